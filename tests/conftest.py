@@ -1,0 +1,31 @@
+"""Shared fixtures: the devices to run on (CPU always, CUDA when present, skipped otherwise)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))  # the float64 references in tests/reference.py
+
+
+def _cuda_available() -> bool:
+    from warp_skin import _runtime
+
+    wp = _runtime.init_warp()
+    return wp.get_cuda_device_count() > 0
+
+
+DEVICES = ["cpu", pytest.param("cuda:0", marks=pytest.mark.skipif(not _cuda_available(), reason="no CUDA device"))]
+
+
+@pytest.fixture(params=DEVICES)
+def device(request):
+    return request.param
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261215)

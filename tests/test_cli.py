@@ -1,0 +1,103 @@
+"""The warp-skin command end to end, in subprocesses: results, one-line errors, nothing clobbered."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from reference import lbs
+
+import warp_skin as ws
+from warp_skin import demo
+
+
+def run_cli(*args, cwd):
+    return subprocess.run(
+        [sys.executable, "-m", "warp_skin.cli", *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=300
+    )
+
+
+def assert_one_line_error(result, match):
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("warp-skin: error: ") and match in lines[0], lines[0]
+    assert "Traceback" not in result.stderr and "Warp" not in result.stderr
+
+
+@pytest.fixture
+def arm_files(tmp_path):
+    mesh_path = tmp_path / "arm.obj"
+    mesh_path.write_text(demo.arm_obj_text(rings=21, segments=8))
+    mesh = ws.load_mesh(mesh_path)
+    capture = demo.arm_capture(mesh.points)
+    ws.save_capture(capture, tmp_path / "arm.json")
+    xforms = demo.arm_region_xforms(75.0, shoulder_degrees=10.0)
+    ws.save_pose(tmp_path / "pose.json", dict(zip(capture.paths, xforms, strict=True)))
+    return tmp_path, mesh, capture, xforms
+
+
+def test_deform_writes_the_reference_result(arm_files):
+    folder, mesh, capture, xforms = arm_files
+    result = run_cli("deform", "arm.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "bent.ply",
+                     "--device", "cpu", cwd=folder)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ""
+    assert "wrote bent.ply" in result.stdout and "Warp" not in result.stdout
+    bent = ws.load_mesh(folder / "bent.ply")
+    expected = lbs(mesh.points, capture.indices, capture.weights, capture.rest_inverse, xforms)
+    np.testing.assert_allclose(bent.points, expected, atol=1e-5)
+    assert bent.normals is not None and np.allclose(np.linalg.norm(bent.normals, axis=1), 1.0, atol=1e-5)
+
+
+def test_deform_sequence_with_frame_tokens(arm_files):
+    folder, mesh, capture, _ = arm_files
+    frames = {f: {"xforms": dict(zip(capture.paths, demo.arm_region_xforms(10.0 * f), strict=True))} for f in (1, 2, 3)}
+    ws.save_pose(folder / "seq.json", {}, frames=frames)
+    result = run_cli("deform", "arm.obj", "--capture", "arm.json", "--pose", "seq.json", "-o", "out/arm.$F4.obj",
+                     "--device", "cpu", cwd=(folder / "out").mkdir() or folder)
+    assert result.returncode == 0, result.stderr
+    assert sorted(p.name for p in (folder / "out").iterdir()) == ["arm.0001.obj", "arm.0002.obj", "arm.0003.obj"]
+
+
+def test_info_reports_the_capture(arm_files):
+    folder, mesh, capture, _ = arm_files
+    result = run_cli("info", "arm.json", "--json", cwd=folder)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["points"] == mesh.point_count and summary["regions"] == 2 and summary["max_influences"] == 2
+    text = run_cli("info", "arm.json", cwd=folder)
+    assert "upper/cregion 0" in text.stdout and "problems     none" in text.stdout
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["deform", "arm.obj", "--capture", "arm.json", "--pose", "nope.json", "-o", "keep.ply"], "nope.json: no such"),
+        (["deform", "arm.obj", "--capture", "bad.json", "--pose", "pose.json", "-o", "keep.ply"], "bad.json: not valid JSON"),
+        (["deform", "small.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "keep.ply"],
+         "mesh small.obj has 3 points but the capture has 168"),
+        (["deform", "arm.obj", "--capture", "arm.json", "--pose", "other_rig.json", "-o", "keep.ply"],
+         "unknown region 'hand/cregion 0'"),
+        (["deform", "arm.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "keep.stl"], "must end in .obj or .ply"),
+        (["deform", "arm.obj", "--capture", "arm.json", "-o", "keep.ply"], "required: --pose"),
+        (["deform", "arm.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "keep.ply", "--device", "cuda:7"],
+         "device 'cuda:7' is not available"),
+        (["info", "arm.obj"], "capture files are .json or .npz"),
+        (["bogus"], "invalid choice: 'bogus'"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2_and_clobbers_nothing(arm_files, args, match):
+    folder, _, _, _ = arm_files
+    (folder / "keep.ply").write_text("precious")
+    (folder / "keep.stl").write_text("precious")
+    (folder / "bad.json").write_text('{"pCapt": [[0, 1')
+    (folder / "small.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (folder / "other_rig.json").write_text(json.dumps({"xforms": {"hand/cregion 0": np.eye(4).ravel().tolist()}}))
+    before = sorted(p.name for p in folder.iterdir())
+    assert_one_line_error(run_cli(*args, cwd=folder), match)
+    assert (folder / "keep.ply").read_text() == "precious"
+    assert sorted(p.name for p in folder.iterdir()) == before

@@ -1,0 +1,162 @@
+"""Linear blend skinning against the independent float64 reference, on random rigs, CPU and CUDA."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from reference import blended_linear_3x3, lbs, random_affine, random_capture_arrays, to_pcapt
+
+import warp_skin as ws
+from warp_skin import _runtime
+
+
+def random_case(rng, n, k, r, unnormalized=False, pad_fraction=0.3):
+    indices, weights = random_capture_arrays(rng, n, k, r, pad_fraction=pad_fraction, unnormalized=unnormalized)
+    rest_world = np.stack([random_affine(rng) for _ in range(r)])
+    data = np.concatenate([np.linalg.inv(rest_world).reshape(r, 16), np.ones((r, 4))], axis=1).reshape(-1)
+    cap = ws.Capture.from_attributes(
+        pCapt=to_pcapt(indices, weights), pCaptPath=[f"b{i}/cregion 0" for i in range(r)], pCaptData=data
+    )
+    points = rng.normal(scale=2.0, size=(n, 3))
+    xforms = np.stack([random_affine(rng) for _ in range(r)])
+    return cap, points, xforms, indices, weights
+
+
+def assert_close(actual, expected, rtol=1e-5):
+    # Relative to the points' magnitude: float32 kernels, float64 reference.
+    scale = max(1.0, float(np.abs(expected).max()))
+    np.testing.assert_allclose(actual, expected, rtol=0, atol=rtol * scale)
+
+
+@pytest.mark.parametrize("k, r", [(1, 3), (2, 5), (4, 64), (8, 12), (16, 20)])
+@pytest.mark.parametrize("with_object", [False, True])
+def test_lbs_matches_reference(device, rng, k, r, with_object):
+    cap, points, xforms, indices, weights = random_case(rng, 500, k, r)
+    object_xform = random_affine(rng) if with_object else None
+    out = ws.deform(points, cap, xforms, object_xform=object_xform, device=device)
+    assert isinstance(out, np.ndarray) and out.shape == (500, 3) and out.dtype == np.float32
+    assert_close(out, lbs(points, indices, weights, cap.rest_inverse, xforms, object_xform))
+
+
+@pytest.mark.parametrize("k", [1, 4])
+def test_unnormalized_keeps_residual_at_rest(device, rng, k):
+    cap, points, xforms, indices, weights = random_case(rng, 400, k, 6, unnormalized=True)
+    assert np.abs(cap.weight_sums() - 1).max() > 0.1
+    object_xform = random_affine(rng)
+    out = ws.deform(points, cap, xforms, object_xform=object_xform, normalize=False, device=device)
+    assert_close(out, lbs(points, indices, weights, cap.rest_inverse, xforms, object_xform, normalize=False))
+    normalized = ws.deform(points, cap, xforms, object_xform=object_xform, device=device)
+    assert_close(normalized, lbs(points, indices, weights, cap.rest_inverse, xforms, object_xform))
+    assert np.abs(out - normalized).max() > 1e-2
+
+
+def test_points_without_influence_do_not_move(device, rng):
+    cap, points, xforms, indices, weights = random_case(rng, 100, 3, 4)
+    attributes = cap.to_attributes()
+    attributes["pCapt"][:10] = -1
+    attributes["pCapt"][10:20, 1::2] = np.where(attributes["pCapt"][10:20, 0::2] >= 0, 0.0, -1.0)  # zero sum
+    cap = ws.Capture.from_attributes(**attributes)
+    for normalize in (True, False):
+        out = ws.deform(points, cap, xforms, normalize=normalize, device=device)
+        np.testing.assert_allclose(out[:20], points[:20], atol=1e-6)
+
+
+def test_identity_pose_reproduces_rest(device, rng):
+    cap, points, _, _, _ = random_case(rng, 300, 4, 8)
+    rest_world = np.linalg.inv(cap.rest_inverse)
+    out = ws.deform(points, cap, rest_world, device=device)
+    assert_close(out, points)
+
+
+def test_mapping_xforms_in_pcaptpath_order(device, rng):
+    cap, points, xforms, indices, weights = random_case(rng, 200, 4, 5)
+    mapping = {path: xforms[i] for i, path in reversed(list(enumerate(cap.paths)))}
+    out = ws.deform(points, cap, mapping, device=device)
+    assert_close(out, lbs(points, indices, weights, cap.rest_inverse, xforms))
+    with pytest.raises(ws.CaptureError, match=r"xforms: no transform for region 'b3/cregion 0'"):
+        ws.deform(points, cap, {p: m for p, m in mapping.items() if p != "b3/cregion 0"}, device=device)
+    with pytest.raises(ws.CaptureError, match=r"xforms: unknown region 'nope/cregion 0'"):
+        ws.deform(points, cap, {**mapping, "nope/cregion 0": np.eye(4)}, device=device)
+
+
+def test_bad_inputs(device, rng):
+    cap, points, xforms, _, _ = random_case(rng, 50, 2, 4)
+    with pytest.raises(ws.CaptureError, match="49 points but the capture has 50"):
+        ws.deform(points[:49], cap, xforms, device=device)
+    with pytest.raises(ws.CaptureError, match=r"xforms: shape \(3, 4, 4\), expected \(4, 4, 4\)"):
+        ws.deform(points, cap, xforms[:3], device=device)
+    bad = xforms.copy()
+    bad[0, 0, 0] = np.nan
+    with pytest.raises(ws.CaptureError, match="xforms: contains NaN"):
+        ws.deform(points, cap, bad, device=device)
+    with pytest.raises(ws.CaptureError, match="method: 'cubic' is not one of"):
+        ws.deform(points, cap, xforms, method="cubic", device=device)
+    with pytest.raises(ws.CaptureError, match="object_xform: singular"):
+        ws.deform(points, cap, xforms, object_xform=np.zeros((4, 4)), device=device)
+
+
+def test_deformer_reuses_uploads_and_batches_poses(device, rng):
+    cap, points, _, indices, weights = random_case(rng, 3000, 4, 10)
+    poses = np.stack([np.stack([random_affine(rng) for _ in range(10)]) for _ in range(5)])
+    objects = np.stack([random_affine(rng) for _ in range(5)])
+    deformer = ws.Deformer(cap, points, device=device)
+    batched = deformer.deform(poses, object_xform=objects)
+    assert batched.shape == (5, 3000, 3)
+    for p in range(5):
+        single = deformer.deform(poses[p], object_xform=objects[p])
+        np.testing.assert_array_equal(batched[p], single)
+        assert_close(single, lbs(points, indices, weights, cap.rest_inverse, poses[p], objects[p]))
+
+
+def test_cpu_chunks_equal_one_launch(rng):
+    # 200k points split over threads must give exactly what one launch gives.
+    cap, points, xforms, _, _ = random_case(rng, 200_000, 4, 16, pad_fraction=0.1)
+    chunked = ws.Deformer(cap, points, device="cpu", threads=4).deform(xforms)
+    single = ws.Deformer(cap, points, device="cpu", threads=1).deform(xforms)
+    np.testing.assert_array_equal(chunked, single)
+
+
+def test_warp_in_warp_out_on_its_device(device, rng):
+    wp = _runtime.init_warp()
+    cap, points, xforms, indices, weights = random_case(rng, 256, 4, 6)
+    points_wp = wp.array(points.astype(np.float32), dtype=wp.vec3, device=device)
+    xforms_wp = wp.array(xforms.astype(np.float32), dtype=wp.mat44, device=device)
+    out = ws.deform(points_wp, cap, xforms_wp)
+    assert isinstance(out, wp.array) and str(out.device) == str(wp.get_device(device)) and out.shape == (256,)
+    assert_close(out.numpy(), lbs(points, indices, weights, cap.rest_inverse, xforms))
+    deformer = ws.Deformer(cap, points, device=device)
+    batch = deformer.deform(wp.array(np.stack([xforms, xforms]).astype(np.float32), dtype=wp.mat44, device=device))
+    assert isinstance(batch, wp.array) and batch.shape == (2, 256)
+
+
+def test_group_leaves_other_points_bit_identical(device, rng):
+    cap, points, xforms, indices, weights = random_case(rng, 400, 4, 6)
+    points32 = points.astype(np.float32)
+    mask = rng.random(400) < 0.4
+    expected = lbs(points32, indices, weights, cap.rest_inverse, xforms)
+    for group in (mask, np.nonzero(mask)[0]):
+        out = ws.deform(points32, cap, xforms, group=group, device=device)
+        np.testing.assert_array_equal(out[~mask], points32[~mask])
+        assert_close(out[mask], expected[mask])
+    with pytest.raises(ws.CaptureError, match="group: point 400 is out of range"):
+        ws.deform(points, cap, xforms, group=[1, 400], device=device)
+
+
+@pytest.mark.parametrize("with_object", [False, True])
+def test_normals_follow_inverse_transpose(device, rng, with_object):
+    cap, points, xforms, indices, weights = random_case(rng, 300, 4, 6)
+    normals = rng.normal(size=(300, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    object_xform = random_affine(rng) if with_object else None
+    out = ws.deform_normals(normals, cap, xforms, object_xform=object_xform, device=device)
+    linear = blended_linear_3x3(indices, weights, cap.rest_inverse, xforms)
+    if object_xform is not None:
+        o = object_xform[:3, :3]
+        linear = o @ linear @ np.linalg.inv(o)
+    expected = np.einsum("ni,nij->nj", normals, np.linalg.inv(linear).transpose(0, 2, 1))
+    expected /= np.linalg.norm(expected, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-6)
+    np.testing.assert_allclose(out, expected, atol=2e-5)
+    # Vectors: the plain 3x3, no translation, no renormalization.
+    vectors = ws.deform_vectors(normals, points, cap, xforms, kind="vector", object_xform=object_xform, device=device)
+    np.testing.assert_allclose(vectors, np.einsum("ni,nij->nj", normals, linear), atol=2e-5)

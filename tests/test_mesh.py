@@ -1,0 +1,81 @@
+"""Meshes: the file's points kept (count and order), faces, UVs and normals written back."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import warp_skin as ws
+from warp_skin import demo
+
+
+@pytest.fixture
+def arm_obj(tmp_path):
+    path = tmp_path / "arm.obj"
+    path.write_text(demo.arm_obj_text(rings=5, segments=6))
+    return path
+
+
+def test_obj_points_are_its_v_lines_despite_uv_seams(arm_obj):
+    v_lines = [line for line in arm_obj.read_text().splitlines() if line.startswith("v ")]
+    vt_lines = [line for line in arm_obj.read_text().splitlines() if line.startswith("vt ")]
+    assert len(vt_lines) > len(v_lines)  # a UV seam: more UVs than points
+    mesh = ws.load_mesh(arm_obj)
+    assert mesh.point_count == len(v_lines) == 30
+    np.testing.assert_array_equal(mesh.points, [[float(x) for x in line.split()[1:]] for line in v_lines])
+    assert mesh.faces.shape == (2 * 4 * 6, 3)  # quads fan-triangulated
+    assert mesh.normals.shape == (30, 3) and np.array_equal(mesh.normal_points, np.arange(30))
+
+
+def test_obj_save_keeps_every_non_point_line(arm_obj, tmp_path):
+    mesh = ws.load_mesh(arm_obj)
+    moved = mesh.points + [1.0, 2.0, 3.0]
+    out = tmp_path / "moved.obj"
+    ws.save_mesh(out, mesh, moved)
+    original, written = arm_obj.read_text().splitlines(), out.read_text().splitlines()
+    assert len(original) == len(written)
+    for before, after in zip(original, written, strict=True):
+        if before.startswith("v "):
+            assert after.startswith("v ")
+        else:
+            assert before == after  # faces with their v/vt/vn triplets, UVs, normals, names
+    np.testing.assert_allclose(ws.load_mesh(out).points, moved, rtol=1e-8)
+
+
+def test_ply_round_trip_keeps_order_normals_and_attributes(arm_obj, tmp_path):
+    mesh = ws.load_mesh(arm_obj)
+    rng = np.random.default_rng(1)
+    points = rng.normal(size=mesh.points.shape)
+    normals = rng.normal(size=mesh.points.shape)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    out = tmp_path / "arm.ply"
+    blend = np.linspace(0, 1, 30)
+    ws.save_mesh(out, mesh, points, normals=normals, point_attributes={"dqblend": blend})
+    back = ws.load_mesh(out)
+    np.testing.assert_allclose(back.points, points, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(back.faces, mesh.faces)
+    np.testing.assert_allclose(back.normals, normals, atol=1e-6)
+    np.testing.assert_allclose(back.point_attributes["dqblend"], blend, atol=1e-7)
+    obj_again = tmp_path / "again.obj"
+    ws.save_mesh(obj_again, back)
+    assert ws.load_mesh(obj_again).point_count == 30
+
+
+def test_bad_mesh_files(tmp_path):
+    with pytest.raises(ws.CaptureError, match="no such mesh file"):
+        ws.load_mesh(tmp_path / "missing.obj")
+    bad = tmp_path / "bad.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nf 1 2 5\n")
+    with pytest.raises(ws.CaptureError, match=r"bad.obj:3: index 5 out of range"):
+        ws.load_mesh(bad)
+    bad.write_text("v 0 zero 0\n")
+    with pytest.raises(ws.CaptureError, match=r"bad.obj:1: bad 'v' line"):
+        ws.load_mesh(bad)
+    stl = tmp_path / "mesh.stl"
+    stl.write_text("solid")
+    with pytest.raises(ws.CaptureError, match="are .obj or .ply"):
+        ws.load_mesh(stl)
+    broken = tmp_path / "broken.ply"
+    broken.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 10\n")
+    with pytest.raises(ws.CaptureError, match="broken.ply: not a readable PLY"):
+        ws.load_mesh(broken)

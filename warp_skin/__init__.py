@@ -1,0 +1,44 @@
+"""warp_skin: Houdini-style capture and skin deformation with NVIDIA Warp kernels.
+
+``import warp_skin`` is light: the capture model loads at once; Warp, trimesh, pygltflib and pxr load on
+first use of the names that need them, and Warp is initialized only when a kernel first runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from .capture import Capture, CaptureError
+
+__version__ = "0.1.0"
+
+# Public name -> the module that defines it; imported on first access (PEP 562).
+_LAZY = {
+    "Deformer": "deform",
+    "METHODS": "deform",
+    "deform": "deform",
+    "deform_normals": "deform",
+    "deform_vectors": "deform",
+    "load_capture": "files",
+    "save_capture": "files",
+    "load_pose": "files",
+    "save_pose": "files",
+    "Mesh": "mesh",
+    "load_mesh": "mesh",
+    "save_mesh": "mesh",
+}
+
+__all__ = ["Capture", "CaptureError", "__version__", *sorted(_LAZY)]
+
+
+def __getattr__(name: str):
+    module_name = _LAZY.get(name)
+    if module_name is None:
+        raise AttributeError(f"module 'warp_skin' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module_name}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -1,0 +1,336 @@
+"""The capture model: Houdini's capture attributes <-> a structure of arrays.
+
+Plain numpy and no Warp, so the model can be built, validated and tested alone. Houdini writes
+``pCapt`` as K ``(region index, weight)`` pairs per point, padded with ``(-1, -1)``; in memory a
+capture keeps them apart as ``indices (N, K) int32`` and ``weights (N, K) float32``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "CAPTURE_DATA_STRIDE",
+    "Capture",
+    "CaptureError",
+    "REGION_SHAPE_NAMES",
+    "REGION_SHAPE_OFFSET",
+]
+
+CAPTURE_DATA_STRIDE = 20
+"""Floats per region in ``pCaptData``: a row-major 4x4 world-to-rest matrix, then 4 shape floats."""
+
+REGION_SHAPE_OFFSET = 16
+"""Offset of the shape floats inside one region's ``pCaptData`` block."""
+
+REGION_SHAPE_NAMES = ("top_height", "bottom_height", "top_bottom_x_ratio", "top_bottom_z_ratio")
+"""Order of the shape floats at offsets 16..19. The reference text puts the top height first; the
+HDK's storage struct lists the bottom cap first. This project follows the reference text: swap the
+first two names here (and nothing else) to follow the HDK instead."""
+
+_SINGULAR_DETERMINANT = 1e-12
+
+
+class CaptureError(ValueError):
+    """Bad capture data; the message names the attribute, file or region at fault."""
+
+
+def _finite_floats(name: str, value, dtype=np.float64) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError) as error:
+        raise CaptureError(f"{name}: not an array of numbers ({error})") from None
+    if not np.all(np.isfinite(array)):
+        raise CaptureError(f"{name}: contains NaN or infinite values")
+    return array
+
+
+def _check_region_index_range(name: str, indices: np.ndarray, region_count: int) -> None:
+    if indices.size == 0:
+        return
+    low, high = int(indices.min()), int(indices.max())
+    if low < -1:
+        raise CaptureError(f"{name}: region index {low} is below -1 (-1 marks an unused pair)")
+    if high >= region_count:
+        raise CaptureError(f"{name}: region index {high} is out of range for {region_count} regions in pCaptPath")
+
+
+def _check_rest_inverse(rest_inverse: np.ndarray, paths: Sequence[str]) -> None:
+    determinants = np.linalg.det(rest_inverse.astype(np.float64)) if len(rest_inverse) else np.zeros(0)
+    for region, determinant in enumerate(determinants):
+        if not abs(determinant) > _SINGULAR_DETERMINANT:
+            raise CaptureError(
+                f"pCaptData: the rest matrix of region {region} ({paths[region]!r}) is singular (det {determinant:.3g})"
+            )
+
+
+@dataclass(eq=False)
+class Capture:
+    """Capture weights of a skin mesh and the rest transforms of its capture regions.
+
+    Attributes:
+        indices: shape [point_count, max_influences], int32; region index of each influence, -1 unused.
+        weights: shape [point_count, max_influences], float32; weight of each influence, -1 where unused
+            (as Houdini pads ``pCapt``); kernels ignore weights whose index is -1.
+        paths: one ``pCaptPath`` entry per region, ``"bone1/cregion 0"``.
+        rest_inverse: shape [region_count, 4, 4], float64; world-to-rest matrix of each region (row vectors).
+        region_shapes: shape [region_count, 4], float64; the shape floats of ``pCaptData`` 16..19.
+        skel_root: ``pCaptSkelRoot``, the parent path of every ``pCaptPath`` entry.
+        frame: ``pCaptFrame``, the rest frame of the capture, or None (the bones' capture pose).
+        alpha: shape [point_count], float32, ``pCaptAlpha``, or None.
+        extra: further point attributes kept beside the capture (e.g. a DQ blend), name -> shape [point_count].
+    """
+
+    indices: np.ndarray
+    weights: np.ndarray
+    paths: list[str]
+    rest_inverse: np.ndarray
+    region_shapes: np.ndarray
+    skel_root: str = ""
+    frame: float | None = None
+    alpha: np.ndarray | None = None
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.indices = np.ascontiguousarray(self.indices, dtype=np.int32)
+        self.weights = np.ascontiguousarray(_finite_floats("pCapt", self.weights, np.float32))
+        self.paths = [str(path) for path in self.paths]
+        self.rest_inverse = _finite_floats("pCaptData", self.rest_inverse).reshape(-1, 4, 4)
+        self.region_shapes = _finite_floats("pCaptData", self.region_shapes).reshape(-1, 4)
+        self.skel_root = str(self.skel_root or "")
+        if self.frame is not None:
+            self.frame = float(_finite_floats("pCaptFrame", self.frame).reshape(-1)[0])
+        if self.alpha is not None:
+            self.alpha = np.ascontiguousarray(_finite_floats("pCaptAlpha", self.alpha, np.float32).reshape(-1))
+        self.extra = {
+            str(name): np.ascontiguousarray(_finite_floats(name, value, np.float32).reshape(-1))
+            for name, value in self.extra.items()
+        }
+        self.validate()
+
+    # --- shape ------------------------------------------------------------------------------------
+    @property
+    def point_count(self) -> int:
+        """Number of captured points N."""
+        return int(self.indices.shape[0])
+
+    @property
+    def max_influences(self) -> int:
+        """Influence pairs per point K (``pCapt`` holds 2K floats)."""
+        return int(self.indices.shape[1])
+
+    @property
+    def region_count(self) -> int:
+        """Number of capture regions R (``pCaptPath`` entries)."""
+        return len(self.paths)
+
+    def region_index(self, path: str) -> int:
+        """Index of a ``pCaptPath`` entry; a CaptureError names an unknown one."""
+        try:
+            return self._path_lookup()[path]
+        except KeyError:
+            raise CaptureError(f"pCaptPath: no region {path!r} in this capture") from None
+
+    def _path_lookup(self) -> dict[str, int]:
+        return {path: region for region, path in enumerate(self.paths)}
+
+    # --- validation -------------------------------------------------------------------------------
+    def validate(self) -> None:
+        """Raise CaptureError, naming the attribute, for any inconsistency."""
+        if self.indices.ndim != 2 or self.weights.shape != self.indices.shape:
+            raise CaptureError(
+                f"pCapt: indices {self.indices.shape} and weights {self.weights.shape} must both be (points, K)"
+            )
+        if self.max_influences < 1:
+            raise CaptureError("pCapt: needs at least one (index, weight) pair per point")
+        region_count = self.region_count
+        if len(set(self.paths)) != region_count:
+            duplicates = sorted({path for path in self.paths if self.paths.count(path) > 1})
+            raise CaptureError(f"pCaptPath: duplicate entries {duplicates}")
+        if self.rest_inverse.shape != (region_count, 4, 4) or self.region_shapes.shape != (region_count, 4):
+            raise CaptureError(
+                f"pCaptData: {len(self.rest_inverse)} regions of rest data for {region_count} pCaptPath entries"
+            )
+        _check_region_index_range("pCapt", self.indices, region_count)
+        used = self.indices >= 0
+        if np.any(self.weights[used] < 0):
+            point = int(np.nonzero(np.any(used & (self.weights < 0), axis=1))[0][0])
+            raise CaptureError(f"pCapt: negative weight at point {point}")
+        _check_rest_inverse(self.rest_inverse, self.paths)
+        if self.alpha is not None and self.alpha.shape != (self.point_count,):
+            raise CaptureError(f"pCaptAlpha: {self.alpha.size} values for {self.point_count} points")
+        for name, values in self.extra.items():
+            if values.shape != (self.point_count,):
+                raise CaptureError(f"{name}: {values.size} values for {self.point_count} points")
+
+    def check_point_count(self, point_count: int, what: str = "mesh") -> None:
+        """Raise CaptureError when a mesh's point count differs from the capture's."""
+        if int(point_count) != self.point_count:
+            raise CaptureError(
+                f"{what} has {point_count} points but the capture has {self.point_count}: "
+                "the capture was made for another mesh"
+            )
+
+    # --- Houdini attributes -----------------------------------------------------------------------
+    @classmethod
+    def from_attributes(
+        cls,
+        pCapt,
+        pCaptPath: Sequence[str],
+        pCaptData,
+        pCaptSkelRoot: str = "",
+        pCaptFrame: float | None = None,
+        pCaptAlpha=None,
+        **extra,
+    ) -> Capture:
+        """Build a capture from Houdini's capture attributes.
+
+        Args:
+            pCapt: shape [point_count, 2 * max_influences] (or a ragged list of per-point lists, padded
+                with (-1, -1)); K (region index, weight) pairs per point.
+            pCaptPath: one entry per region, ``"<sop path> <primitive number>"``.
+            pCaptData: 20 floats per region: a row-major world-to-rest 4x4, then top height, bottom height,
+                top/bottom x-radius ratio, top/bottom z-radius ratio.
+            pCaptSkelRoot: parent path of the ``pCaptPath`` entries.
+            pCaptFrame: rest frame of the capture, or None.
+            pCaptAlpha: shape [point_count], painted alpha, or None.
+            **extra: further per-point float attributes to keep (e.g. a DQ blend).
+        """
+        if isinstance(pCaptPath, str):
+            raise CaptureError("pCaptPath: expected a list of strings, got one string")
+        paths = list(pCaptPath)
+        pairs = _pcapt_matrix(pCapt)
+        indices_float = pairs[:, 0::2]
+        if np.any(indices_float != np.round(indices_float)):
+            raise CaptureError("pCapt: region indices must be whole numbers")
+        data = _finite_floats("pCaptData", pCaptData).reshape(-1)
+        if data.size != CAPTURE_DATA_STRIDE * len(paths):
+            raise CaptureError(
+                f"pCaptData: {data.size} floats, expected {CAPTURE_DATA_STRIDE} x {len(paths)} pCaptPath entries"
+            )
+        blocks = data.reshape(len(paths), CAPTURE_DATA_STRIDE)
+        return cls(
+            indices=indices_float.astype(np.int32),
+            weights=pairs[:, 1::2].astype(np.float32),
+            paths=paths,
+            rest_inverse=blocks[:, :REGION_SHAPE_OFFSET].reshape(-1, 4, 4),
+            region_shapes=blocks[:, REGION_SHAPE_OFFSET:],
+            skel_root=pCaptSkelRoot,
+            frame=pCaptFrame,
+            alpha=pCaptAlpha,
+            extra=extra,
+        )
+
+    def to_attributes(self) -> dict:
+        """The capture as Houdini's attributes: ``pCapt`` shape [N, 2K], ``pCaptData`` shape [20R], ..."""
+        pairs = np.empty((self.point_count, 2 * self.max_influences), dtype=np.float32)
+        pairs[:, 0::2] = self.indices
+        pairs[:, 1::2] = np.where(self.indices >= 0, self.weights, -1.0)
+        data = np.concatenate(
+            [self.rest_inverse.reshape(-1, 16), self.region_shapes.reshape(-1, 4)], axis=1
+        ).reshape(-1)
+        attributes = {
+            "pCapt": pairs,
+            "pCaptPath": list(self.paths),
+            "pCaptData": data,
+            "pCaptSkelRoot": self.skel_root,
+        }
+        if self.frame is not None:
+            attributes["pCaptFrame"] = self.frame
+        if self.alpha is not None:
+            attributes["pCaptAlpha"] = self.alpha.copy()
+        attributes.update({name: values.copy() for name, values in self.extra.items()})
+        return attributes
+
+    # --- derived data -----------------------------------------------------------------------------
+    def weight_sums(self) -> np.ndarray:
+        """shape [point_count]: each point's sum of weights over its used influences."""
+        return np.where(self.indices >= 0, self.weights, 0.0).sum(axis=1, dtype=np.float64)
+
+    def region_shape(self, region: int) -> dict[str, float]:
+        """The shape floats of one region, by name (see REGION_SHAPE_NAMES)."""
+        return dict(zip(REGION_SHAPE_NAMES, (float(v) for v in self.region_shapes[region]), strict=True))
+
+    def resolve_xforms(self, xforms) -> np.ndarray:
+        """Region world transforms as an array: shape [region_count, 4, 4] or [pose_count, region_count, 4, 4].
+
+        Args:
+            xforms: an array of either shape, or a mapping from ``pCaptPath`` entry to a 4x4
+                (every region present, no unknown key).
+        """
+        if isinstance(xforms, Mapping):
+            lookup = self._path_lookup()
+            unknown = sorted(set(xforms) - set(lookup))
+            if unknown:
+                raise CaptureError(f"xforms: unknown region {unknown[0]!r} (not in pCaptPath)")
+            missing = [path for path in self.paths if path not in xforms]
+            if missing:
+                raise CaptureError(f"xforms: no transform for region {missing[0]!r}")
+            stacked = [_finite_floats(f"xforms[{path!r}]", xforms[path]).reshape(-1) for path in self.paths]
+            for path, values in zip(self.paths, stacked, strict=True):
+                if values.size != 16:
+                    raise CaptureError(f"xforms[{path!r}]: expected 16 numbers, got {values.size}")
+            return np.stack(stacked).reshape(-1, 4, 4) if stacked else np.zeros((0, 4, 4))
+        array = _finite_floats("xforms", xforms)
+        if array.ndim not in (3, 4) or array.shape[-3:] != (self.region_count, 4, 4):
+            raise CaptureError(
+                f"xforms: shape {array.shape}, expected ({self.region_count}, 4, 4) or (poses, {self.region_count}, 4, 4)"
+            )
+        return array
+
+    def summary(self) -> dict:
+        """Statistics for ``warp-skin info``: counts, weight sums and the problems found."""
+        sums = self.weight_sums()
+        used = self.indices >= 0
+        influence_counts = used.sum(axis=1)
+        problems = []
+        uncaptured = int(np.count_nonzero(influence_counts == 0))
+        if uncaptured:
+            problems.append(f"{uncaptured} points have no influence (they do not move)")
+        off_one = int(np.count_nonzero((influence_counts > 0) & (np.abs(sums - 1.0) > 1e-3)))
+        if off_one:
+            problems.append(f"{off_one} points have weights not summing to 1 (normalized when deforming)")
+        unused_regions = sorted(set(range(self.region_count)) - set(np.unique(self.indices[used]).tolist()))
+        if unused_regions:
+            problems.append(f"{len(unused_regions)} regions influence no point")
+        def stats(values: np.ndarray) -> dict:
+            if values.size == 0:
+                return {"min": 0.0, "mean": 0.0, "max": 0.0}
+            return {"min": float(values.min()), "mean": float(values.mean()), "max": float(values.max())}
+
+        return {
+            "points": self.point_count,
+            "regions": self.region_count,
+            "max_influences": self.max_influences,
+            "influences_per_point": stats(influence_counts),
+            "weight_sum": stats(sums),
+            "skel_root": self.skel_root,
+            "frame": self.frame,
+            "has_alpha": self.alpha is not None,
+            "problems": problems,
+        }
+
+
+def _pcapt_matrix(pCapt) -> np.ndarray:
+    """pCapt as a float64 [N, 2K] matrix; a ragged list of per-point lists is padded with (-1, -1)."""
+    if isinstance(pCapt, np.ndarray):
+        rows = pCapt
+    else:
+        rows = list(pCapt)
+        lengths = {len(row) for row in rows if hasattr(row, "__len__")}
+        if len(lengths) > 1 or any(not hasattr(row, "__len__") for row in rows):
+            width = max(lengths, default=0)
+            if any(not hasattr(row, "__len__") for row in rows):
+                raise CaptureError("pCapt: expected one list of (index, weight) pairs per point")
+            rows = [list(row) + [-1.0] * (width - len(row)) for row in rows]
+    pairs = _finite_floats("pCapt", rows)
+    if pairs.ndim == 1 and pairs.size == 0:
+        pairs = pairs.reshape(0, 2)
+    if pairs.ndim != 2:
+        raise CaptureError(f"pCapt: expected one row of pairs per point, got shape {pairs.shape}")
+    if pairs.shape[1] % 2:
+        raise CaptureError(f"pCapt: {pairs.shape[1]} floats per point is odd; expected (index, weight) pairs")
+    return pairs

@@ -1,0 +1,587 @@
+"""Deformation: the Deformer and the one-shot ``deform`` / ``deform_normals`` wrappers around the kernels.
+
+The Deformer uploads a capture once (indices, weights, rest inverse, rest points) and reuses its device
+arrays; per call it uploads only the region transforms, forms the R blend matrices (or dual quaternions)
+once per pose in a small kernel, then launches the per-point kernel.
+
+On the CPU Warp runs one launch on one thread, so the points are split into one chunk per core and the
+chunks are launched concurrently from a thread pool (Warp's CPU launches release the GIL). Under a
+``wp.Tape`` (any input with ``requires_grad``) the work is one launch, so the tape records it whole.
+
+numpy in gives numpy out; a Warp array in gives a Warp array out, on its device, without a host copy.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+from . import _runtime
+from .capture import Capture, CaptureError
+
+__all__ = ["METHODS", "Deformer", "deform", "deform_normals", "deform_vectors"]
+
+METHODS = ("linear", "dual_quaternion", "blend")
+"""The skinning methods: linear blend, dual quaternion, and a per-point blend of the two."""
+
+# Below this many points a chunk is not worth a thread: one launch costs a few microseconds, and a
+# point about 20 ns on one core.
+_MIN_POINTS_PER_CHUNK = 16384
+
+_pool: ThreadPoolExecutor | None = None
+
+
+def _thread_pool() -> ThreadPoolExecutor:
+    global _pool
+    if _pool is None:
+        _pool = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="warp_skin")
+    return _pool
+
+
+def _method_code(method: str) -> int:
+    from . import kernels
+
+    codes = {
+        "linear": kernels.METHOD_LINEAR,
+        "dual_quaternion": kernels.METHOD_DUAL_QUATERNION,
+        "blend": kernels.METHOD_BLEND,
+    }
+    if method not in codes:
+        raise CaptureError(f"method: {method!r} is not one of {', '.join(METHODS)}")
+    return codes[method]
+
+
+def _is_warp(value) -> bool:
+    import sys
+
+    warp = sys.modules.get("warp")
+    return warp is not None and isinstance(value, warp.array)
+
+
+def _point_array(name: str, values, point_count: int | None = None) -> np.ndarray:
+    array = np.asarray(values, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise CaptureError(f"{name}: expected shape (points, 3), got {array.shape}")
+    if point_count is not None and array.shape[0] != point_count:
+        raise CaptureError(
+            f"{name}: {array.shape[0]} points but the capture has {point_count}: the capture was made for another mesh"
+        )
+    if not np.all(np.isfinite(array)):
+        raise CaptureError(f"{name}: contains NaN or infinite values")
+    return array
+
+
+class Deformer:
+    """Deforms one skin mesh by its capture, many times, with the capture uploaded once.
+
+    Args:
+        capture: the capture of the mesh.
+        rest_points: shape [point_count, 3]; numpy, or a Warp ``vec3`` array (whose device is used and
+            whose gradient, with ``requires_grad``, is filled by ``wp.Tape.backward``).
+        device: Warp device for numpy input; None means Warp's default device.
+        threads: CPU launches run this many chunks concurrently (default: every core).
+        requires_grad: make the uploaded weights and rest points differentiable (``deformer.weights.grad``).
+        blend: shape [point_count], 0 = linear ... 1 = dual quaternion, for ``method="blend"``; or the
+            name of a per-point attribute kept in ``capture.extra``.
+    """
+
+    def __init__(
+        self,
+        capture: Capture,
+        rest_points,
+        *,
+        device=None,
+        threads: int | None = None,
+        requires_grad: bool = False,
+        blend=None,
+    ):
+        wp = _runtime.init_warp()
+        self.capture = capture
+        self.device = _runtime.resolve_device(device, rest_points)
+        self.threads = max(1, int(threads or os.cpu_count() or 1))
+        self.point_count = capture.point_count
+        self.region_count = capture.region_count
+        self.influence_count = capture.max_influences
+        self.requires_grad = bool(requires_grad)
+        self._warp_points = _is_warp(rest_points)
+        if self._warp_points:
+            if rest_points.dtype != wp.vec3 or rest_points.shape != (self.point_count,):
+                raise CaptureError(
+                    f"rest_points: expected a Warp vec3 array of {self.point_count} points, got "
+                    f"{rest_points.dtype.__name__} {rest_points.shape}"
+                )
+            self.rest_points = rest_points
+        else:
+            points = _point_array("rest_points", rest_points, self.point_count).astype(np.float32)
+            self.rest_points = wp.array(points, dtype=wp.vec3, device=self.device, requires_grad=requires_grad)
+        self.indices = wp.array(capture.indices, dtype=wp.int32, device=self.device)
+        self.weights = wp.array(
+            np.where(capture.indices >= 0, capture.weights, 0.0).astype(np.float32),
+            dtype=wp.float32,
+            device=self.device,
+            requires_grad=requires_grad,
+        )
+        self.rest_inverse = wp.array(
+            capture.rest_inverse.astype(np.float32), dtype=wp.mat44, device=self.device
+        )
+        self._empty_int = wp.zeros(0, dtype=wp.int32, device=self.device)
+        self._empty_float = wp.zeros(0, dtype=wp.float32, device=self.device)
+        self._identity = wp.array(np.eye(4, dtype=np.float32)[None], dtype=wp.mat44, device=self.device)
+        self._pose_buffers: dict[tuple[int, bool], dict] = {}
+        self.blend = self._upload_blend(blend) if blend is not None else None
+
+    # --- inputs -----------------------------------------------------------------------------------
+    def _upload_blend(self, blend):
+        wp = _runtime.init_warp()
+        if isinstance(blend, str):
+            if blend not in self.capture.extra:
+                raise CaptureError(f"blend: the capture has no point attribute {blend!r}")
+            blend = self.capture.extra[blend]
+        if _is_warp(blend):
+            if blend.shape != (self.point_count,):
+                raise CaptureError(f"blend: {blend.shape[0]} values for {self.point_count} points")
+            return blend
+        values = np.asarray(blend, dtype=np.float32).reshape(-1)
+        if values.shape != (self.point_count,):
+            raise CaptureError(f"blend: {values.size} values for {self.point_count} points")
+        if not np.all(np.isfinite(values)):
+            raise CaptureError("blend: contains NaN or infinite values")
+        return wp.array(values, dtype=wp.float32, device=self.device)
+
+    def _upload_group(self, group):
+        """A group as an int32 point mask on the device: a boolean mask or a list of point numbers."""
+        wp = _runtime.init_warp()
+        if group is None:
+            return self._empty_int
+        if _is_warp(group):
+            if group.dtype != wp.int32 or group.shape != (self.point_count,):
+                raise CaptureError(f"group: a Warp mask must be int32 of {self.point_count} points")
+            return group
+        values = np.asarray(group)
+        if values.dtype == bool:
+            if values.shape != (self.point_count,):
+                raise CaptureError(f"group: a mask of {values.size} values for {self.point_count} points")
+            mask = values.astype(np.int32)
+        else:
+            if values.size and not np.issubdtype(values.dtype, np.integer):
+                raise CaptureError("group: expected a boolean mask or a list of point numbers")
+            numbers = values.astype(np.int64).reshape(-1)
+            if numbers.size and (numbers.min() < 0 or numbers.max() >= self.point_count):
+                bad = numbers[(numbers < 0) | (numbers >= self.point_count)][0]
+                raise CaptureError(f"group: point {bad} is out of range for {self.point_count} points")
+            mask = np.zeros(self.point_count, dtype=np.int32)
+            mask[numbers] = 1
+        return wp.array(mask, dtype=wp.int32, device=self.device)
+
+    def _region_xforms(self, xforms):
+        """Region world transforms as a Warp mat44 array of shape [pose_count, region_count], and P."""
+        wp = _runtime.init_warp()
+        if _is_warp(xforms):
+            if xforms.dtype != wp.mat44 or xforms.ndim not in (1, 2) or xforms.shape[-1] != self.region_count:
+                raise CaptureError(
+                    f"xforms: a Warp array must be mat44 of shape ({self.region_count},) or (poses, "
+                    f"{self.region_count}), got {xforms.dtype.__name__} {xforms.shape}"
+                )
+            if str(xforms.device) != str(self.device):
+                raise CaptureError(f"xforms: on {xforms.device}, but the deformer runs on {self.device}")
+            if xforms.ndim == 1:
+                xforms = xforms.reshape((1, self.region_count))
+            return xforms, xforms.shape[0]
+        array = self.capture.resolve_xforms(xforms).astype(np.float32)
+        array = np.ascontiguousarray(array.reshape(-1, self.region_count, 4, 4))
+        return wp.array(array, dtype=wp.mat44, device=self.device), array.shape[0]
+
+    def _object_xforms(self, object_xform, pose_count: int):
+        """(object transforms, their inverses) as Warp mat44 arrays of length pose_count (or 1 each)."""
+        wp = _runtime.init_warp()
+        if object_xform is None:
+            identity = self._identity
+            if pose_count == 1:
+                return identity, identity
+            eye = np.broadcast_to(np.eye(4, dtype=np.float32), (pose_count, 4, 4))
+            stacked = wp.array(np.ascontiguousarray(eye), dtype=wp.mat44, device=self.device)
+            return stacked, stacked
+        if _is_warp(object_xform):
+            raise CaptureError("object_xform: pass a numpy 4x4 (or one per pose); it is uploaded with its inverse")
+        matrices = np.asarray(object_xform, dtype=np.float64)
+        if matrices.shape == (4, 4):
+            matrices = np.broadcast_to(matrices, (pose_count, 4, 4))
+        if matrices.shape != (pose_count, 4, 4):
+            raise CaptureError(f"object_xform: shape {matrices.shape}, expected (4, 4) or ({pose_count}, 4, 4)")
+        if not np.all(np.isfinite(matrices)):
+            raise CaptureError("object_xform: contains NaN or infinite values")
+        if np.any(np.abs(np.linalg.det(matrices)) < 1e-12):
+            raise CaptureError("object_xform: singular matrix")
+        inverses = np.linalg.inv(matrices)
+        return (
+            wp.array(matrices.astype(np.float32), dtype=wp.mat44, device=self.device),
+            wp.array(inverses.astype(np.float32), dtype=wp.mat44, device=self.device),
+        )
+
+    def _buffers(self, pose_count: int, fresh: bool) -> dict:
+        """Per-pose-count device arrays, reused across calls unless a tape needs fresh ones."""
+        wp = _runtime.init_warp()
+        key = (pose_count, fresh)
+        if not fresh and key in self._pose_buffers:
+            return self._pose_buffers[key]
+        shape = (pose_count, self.region_count)
+        grad = fresh and self.requires_grad_any
+        buffers = {
+            "skin_xforms": wp.empty(shape, dtype=wp.mat44, device=self.device, requires_grad=grad),
+            "dq_real": wp.empty(shape, dtype=wp.quat, device=self.device, requires_grad=grad),
+            "dq_dual": wp.empty(shape, dtype=wp.quat, device=self.device, requires_grad=grad),
+            "stretch": wp.empty(shape, dtype=wp.mat33, device=self.device, requires_grad=grad),
+        }
+        if not fresh:
+            self._pose_buffers[key] = buffers
+        return buffers
+
+    # --- the work ---------------------------------------------------------------------------------
+    def _pose_arrays(self, xforms, object_xform, method_code: int):
+        """Run the per-region kernels; returns (pose count, region arrays, object arrays, grad flag)."""
+        wp = _runtime.init_warp()
+        from . import kernels
+
+        region_xforms, pose_count = self._region_xforms(xforms)
+        object_xforms, object_inverses = self._object_xforms(object_xform, pose_count)
+        self.requires_grad_any = self.requires_grad or bool(
+            region_xforms.requires_grad or self.rest_points.requires_grad
+        )
+        buffers = self._buffers(pose_count, fresh=self.requires_grad_any)
+        shape = (pose_count, self.region_count)
+        wp.launch(
+            kernels.combine_region_xforms,
+            dim=shape,
+            inputs=[self.rest_inverse, region_xforms, object_xforms, object_inverses],
+            outputs=[buffers["skin_xforms"]],
+            device=self.device,
+        )
+        if method_code != kernels.METHOD_LINEAR:
+            wp.launch(
+                kernels.region_dual_quaternions,
+                dim=shape,
+                inputs=[self.rest_inverse, region_xforms],
+                outputs=[buffers["dq_real"], buffers["dq_dual"], buffers["stretch"]],
+                device=self.device,
+            )
+        return pose_count, buffers, object_xforms, object_inverses
+
+    def _blend_for(self, method_code: int, blend):
+        from . import kernels
+
+        if method_code != kernels.METHOD_BLEND:
+            return self._empty_float
+        chosen = self._upload_blend(blend) if blend is not None else self.blend
+        if chosen is None:
+            raise CaptureError('blend: method="blend" needs a per-point blend array or attribute name')
+        return chosen
+
+    def _launch_chunked(self, kernel, pose_count: int, inputs: list, output, offset_index: int) -> None:
+        """Launch over (pose, point), in concurrent point chunks on the CPU unless a tape records it."""
+        wp = _runtime.init_warp()
+        point_count = self.point_count
+        chunks = 1
+        if self.device.is_cpu and not self.requires_grad_any:
+            chunks = max(1, min(self.threads, point_count // _MIN_POINTS_PER_CHUNK))
+        if chunks == 1:
+            wp.launch(kernel, dim=(pose_count, point_count), inputs=inputs, outputs=[output], device=self.device)
+            return
+        if not kernel.module.load(self.device):  # compile in this thread, never in a worker
+            raise RuntimeError(f"warp_skin: could not load kernel module {kernel.key}")
+        bounds = np.linspace(0, point_count, chunks + 1).astype(int)
+
+        def run(chunk: int) -> None:
+            chunk_inputs = list(inputs)
+            chunk_inputs[offset_index] = int(bounds[chunk])
+            wp.launch(
+                kernel,
+                dim=(pose_count, int(bounds[chunk + 1] - bounds[chunk])),
+                inputs=chunk_inputs,
+                outputs=[output],
+                device=self.device,
+            )
+
+        for future in [_thread_pool().submit(run, chunk) for chunk in range(chunks)]:
+            future.result()
+
+    def _output(self, pose_count: int, items: int, dtype, fresh_numpy: bool):
+        """An output array [pose_count, items]; on the CPU a fresh numpy array shared zero-copy."""
+        wp = _runtime.init_warp()
+        width = dtype._length_
+        if fresh_numpy and self.device.is_cpu and not self.requires_grad_any:
+            host = np.empty((pose_count, items, width), dtype=np.float32)
+            return wp.array(host, dtype=dtype, device=self.device, copy=False), host
+        array = wp.empty(
+            (pose_count, items), dtype=dtype, device=self.device, requires_grad=self.requires_grad_any
+        )
+        return array, None
+
+    def deform(
+        self,
+        xforms,
+        *,
+        object_xform=None,
+        normalize: bool = True,
+        method: str = "linear",
+        blend=None,
+        group=None,
+    ):
+        """Deform the rest points by region world transforms.
+
+        Args:
+            xforms: region world transforms in ``pCaptPath`` order: shape [region_count, 4, 4], or
+                [pose_count, region_count, 4, 4] for many poses at once; a mapping from ``pCaptPath`` entry
+                to a 4x4; or a Warp ``mat44`` array of shape [region_count] or [pose_count, region_count].
+            object_xform: the skin object's world transform (4x4, or one per pose); None is the identity.
+            normalize: divide weights by their sum (Houdini's "Normalize Weights"); off keeps the residual
+                weight at the rest position.
+            method: ``"linear"``, ``"dual_quaternion"`` or ``"blend"``.
+            blend: shape [point_count] for ``method="blend"`` (overrides the deformer's own), or an
+                attribute name.
+            group: only these points move (a boolean mask of shape [point_count] or point numbers); the
+                others are copied unchanged.
+
+        Returns:
+            shape [point_count, 3] (or [pose_count, point_count, 3] for a pose axis): numpy float32 for
+            numpy input, a Warp ``vec3`` array on the deformer's device when a Warp array came in.
+        """
+        wp = _runtime.init_warp()
+        from . import kernels
+
+        method_code = _method_code(method)
+        single = not _is_warp(xforms) and (isinstance(xforms, Mapping) or np.ndim(xforms) == 3)
+        if _is_warp(xforms):
+            single = xforms.ndim == 1
+        pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
+        warp_out = _is_warp(xforms) or self._warp_points
+        output, host = self._output(pose_count, self.point_count, wp.vec3, fresh_numpy=not warp_out)
+        kernel = kernels.skin_points_kernel(self.influence_count, method_code)
+        inputs = [
+            self.rest_points,
+            self.indices,
+            self.weights,
+            buffers["skin_xforms"],
+            buffers["dq_real"],
+            buffers["dq_dual"],
+            buffers["stretch"],
+            object_xforms,
+            object_inverses,
+            self._blend_for(method_code, blend),
+            self._upload_group(group),
+            int(bool(normalize)),
+            0,
+        ]
+        self._launch_chunked(kernel, pose_count, inputs, output, offset_index=len(inputs) - 1)
+        if warp_out:
+            return output[0] if single else output
+        if host is None:
+            host = output.numpy()
+        return host[0] if single else host
+
+    def deform_vectors(
+        self,
+        vectors,
+        xforms,
+        *,
+        kind: str = "normal",
+        vector_points=None,
+        object_xform=None,
+        normalize: bool = True,
+        method: str = "linear",
+        blend=None,
+        group=None,
+    ):
+        """Deform per-point vectors: normals by the inverse transpose (renormalized), directions by the 3x3.
+
+        Args:
+            vectors: shape [vector_count, 3]: one per point, or per ``vector_points`` entry.
+            xforms: as for :meth:`deform`.
+            kind: ``"normal"`` or ``"vector"``.
+            vector_points: shape [vector_count], the point each vector belongs to (default: vector i to
+                point i), e.g. for an OBJ's ``vn`` list.
+            object_xform, normalize, method, blend, group: as for :meth:`deform`.
+
+        Returns:
+            shape [vector_count, 3] (or with a leading pose axis), numpy or Warp as for :meth:`deform`.
+        """
+        wp = _runtime.init_warp()
+        from . import kernels
+
+        kinds = {"normal": kernels.VECTOR_NORMAL, "vector": kernels.VECTOR_DIRECTION}
+        if kind not in kinds:
+            raise CaptureError(f"kind: {kind!r} is not 'normal' or 'vector'")
+        method_code = _method_code(method)
+        warp_in = _is_warp(vectors)
+        if warp_in:
+            vector_array = vectors
+        else:
+            vector_array = wp.array(
+                _point_array("vectors", vectors).astype(np.float32), dtype=wp.vec3, device=self.device
+            )
+        vector_count = vector_array.shape[0]
+        if vector_points is None:
+            if vector_count != self.point_count:
+                raise CaptureError(
+                    f"vectors: {vector_count} vectors for {self.point_count} points (pass vector_points to map them)"
+                )
+            vector_points = np.arange(vector_count, dtype=np.int32)
+        owners = np.asarray(vector_points, dtype=np.int64).reshape(-1)
+        if owners.shape != (vector_count,) or (owners.size and (owners.min() < 0 or owners.max() >= self.point_count)):
+            raise CaptureError("vector_points: one point number per vector, each in range")
+        single = _is_warp(xforms) and xforms.ndim == 1 or (not _is_warp(xforms) and (isinstance(xforms, Mapping) or np.ndim(xforms) == 3))
+        pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
+        warp_out = warp_in or _is_warp(xforms)
+        output, host = self._output(pose_count, vector_count, wp.vec3, fresh_numpy=not warp_out)
+        wp.launch(
+            kernels.deform_vectors_kernel(self.influence_count, method_code),
+            dim=(pose_count, vector_count),
+            inputs=[
+                vector_array,
+                wp.array(owners.astype(np.int32), dtype=wp.int32, device=self.device),
+                self.indices,
+                self.weights,
+                buffers["skin_xforms"],
+                buffers["dq_real"],
+                buffers["dq_dual"],
+                buffers["stretch"],
+                object_xforms,
+                object_inverses,
+                self._blend_for(method_code, blend),
+                self._upload_group(group),
+                int(bool(normalize)),
+                kinds[kind],
+            ],
+            outputs=[output],
+            device=self.device,
+        )
+        if warp_out:
+            return output[0] if single else output
+        if host is None:
+            host = output.numpy()
+        return host[0] if single else host
+
+    def deform_quaternions(
+        self, quaternions, xforms, *, object_xform=None, normalize: bool = True, method: str = "linear", blend=None, group=None
+    ):
+        """Rotate per-point quaternion attributes (x, y, z, w; Houdini's ``orient``) by each point's rotation.
+
+        Args:
+            quaternions: shape [point_count, 4], (x, y, z, w).
+            xforms, object_xform, normalize, method, blend, group: as for :meth:`deform`.
+
+        Returns:
+            shape [point_count, 4] unit quaternions (or with a leading pose axis), numpy.
+        """
+        wp = _runtime.init_warp()
+        from . import kernels
+
+        values = np.asarray(quaternions, dtype=np.float32)
+        if values.shape != (self.point_count, 4):
+            raise CaptureError(f"quaternions: expected shape ({self.point_count}, 4), got {values.shape}")
+        method_code = _method_code(method)
+        single = isinstance(xforms, Mapping) or (not _is_warp(xforms) and np.ndim(xforms) == 3) or (
+            _is_warp(xforms) and xforms.ndim == 1
+        )
+        pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
+        output = wp.empty((pose_count, self.point_count), dtype=wp.quat, device=self.device)
+        wp.launch(
+            kernels.deform_quaternions_kernel(self.influence_count, method_code),
+            dim=(pose_count, self.point_count),
+            inputs=[
+                wp.array(values, dtype=wp.quat, device=self.device),
+                self.indices,
+                self.weights,
+                buffers["skin_xforms"],
+                buffers["dq_real"],
+                buffers["dq_dual"],
+                buffers["stretch"],
+                object_xforms,
+                object_inverses,
+                self._blend_for(method_code, blend),
+                self._upload_group(group),
+                int(bool(normalize)),
+            ],
+            outputs=[output],
+            device=self.device,
+        )
+        result = output.numpy()
+        return result[0] if single else result
+
+
+def deform(
+    points,
+    capture: Capture,
+    xforms,
+    *,
+    object_xform=None,
+    normalize: bool = True,
+    method: str = "linear",
+    blend=None,
+    group=None,
+    device=None,
+):
+    """Deform points by their capture, once (see :class:`Deformer` to deform the same mesh many times).
+
+    Args:
+        points: shape [point_count, 3], the rest points (numpy, or a Warp vec3 array).
+        capture: their capture.
+        xforms: region world transforms, see :meth:`Deformer.deform`.
+        object_xform, normalize, method, blend, group: see :meth:`Deformer.deform`.
+        device: Warp device for numpy input (None: Warp's default device).
+
+    Returns:
+        shape [point_count, 3] (or [pose_count, point_count, 3]); numpy for numpy input, Warp for Warp input.
+    """
+    deformer = Deformer(capture, points, device=_runtime.resolve_device(device, points, xforms))
+    return deformer.deform(
+        xforms, object_xform=object_xform, normalize=normalize, method=method, blend=blend, group=group
+    )
+
+
+def deform_vectors(vectors, points, capture: Capture, xforms, *, kind: str = "vector", device=None, **options):
+    """Deform per-point vectors (``kind="vector"``: by the 3x3, no translation) or normals; see Deformer."""
+    deformer = Deformer(capture, points, device=_runtime.resolve_device(device, points, xforms, vectors))
+    return deformer.deform_vectors(vectors, xforms, kind=kind, **options)
+
+
+def deform_normals(
+    normals,
+    capture: Capture,
+    xforms,
+    *,
+    method: str = "linear",
+    blend=None,
+    object_xform=None,
+    normalize: bool = True,
+    group=None,
+    vector_points: Sequence[int] | None = None,
+    device=None,
+):
+    """Deform unit normals by the inverse transpose of each point's blended 3x3, renormalized.
+
+    Args:
+        normals: shape [point_count, 3] (or [vector_count, 3] with ``vector_points``).
+        capture, xforms, method, blend, object_xform, normalize, group: see :meth:`Deformer.deform`.
+        vector_points: the point of each normal, when there is not one normal per point.
+        device: Warp device for numpy input.
+
+    Returns:
+        shape [point_count, 3] unit normals (numpy, or Warp for Warp input).
+    """
+    # Normals need no rest positions: the blended 3x3 does not depend on them.
+    placeholder = np.zeros((capture.point_count, 3), dtype=np.float32)
+    deformer = Deformer(capture, placeholder, device=_runtime.resolve_device(device, normals, xforms))
+    return deformer.deform_vectors(
+        normals,
+        xforms,
+        kind="normal",
+        vector_points=vector_points,
+        object_xform=object_xform,
+        normalize=normalize,
+        method=method,
+        blend=blend,
+        group=group,
+    )

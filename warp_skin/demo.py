@@ -1,0 +1,108 @@
+"""Built-in demo data: a tube "arm" along -Z with an upper arm and a forearm, and its elbow poses.
+
+Generated in code (no binary blobs): the examples, the tests and the README's quick start use it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .capture import Capture
+
+__all__ = [
+    "ARM_LENGTH",
+    "ARM_REGION_PATHS",
+    "arm_capture",
+    "arm_obj_text",
+    "arm_points",
+    "arm_region_xforms",
+    "rotation_x",
+    "translation",
+]
+
+ARM_LENGTH = 2.0
+"""Shoulder at z = 0, elbow at z = -1, wrist at z = -2 (bones point down -Z, as Houdini's do)."""
+
+ARM_REGION_PATHS = ["upper/cregion 0", "lower/cregion 0"]
+
+
+def translation(x: float, y: float, z: float) -> np.ndarray:
+    """Row-vector translation matrix (translation in the last row)."""
+    matrix = np.eye(4)
+    matrix[3, :3] = (x, y, z)
+    return matrix
+
+
+def rotation_x(degrees: float) -> np.ndarray:
+    """Row-vector rotation about +X by ``degrees`` (p' = p . M)."""
+    c, s = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
+    matrix = np.eye(4)
+    matrix[1, 1], matrix[1, 2], matrix[2, 1], matrix[2, 2] = c, s, -s, c
+    return matrix
+
+
+def _ring_layout(rings: int, segments: int):
+    z = np.linspace(0.0, -ARM_LENGTH, rings)
+    angle = np.linspace(0.0, 2.0 * math.pi, segments, endpoint=False)
+    return z, angle
+
+
+def arm_points(rings: int = 81, segments: int = 32, radius: float = 0.15) -> np.ndarray:
+    """shape [rings * segments, 3]: the tube's points, ring by ring from the shoulder."""
+    z, angle = _ring_layout(rings, segments)
+    ring = np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1)
+    points = np.empty((rings, segments, 3))
+    points[:, :, :2] = ring[None]
+    points[:, :, 2] = z[:, None]
+    return points.reshape(-1, 3)
+
+
+def arm_obj_text(rings: int = 81, segments: int = 32, radius: float = 0.15) -> str:
+    """The arm as OBJ text: quads, UVs with a seam (u wraps), per-point normals."""
+    points = arm_points(rings, segments, radius)
+    lines = ["# warp_skin demo arm: shoulder at z=0, elbow at z=-1, wrist at z=-2", "o arm"]
+    lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in points]
+    # segments + 1 UV columns: the last column repeats the first point at u = 1, the seam.
+    lines += [f"vt {u / segments:.9g} {v / (rings - 1):.9g}" for v in range(rings) for u in range(segments + 1)]
+    lines += [f"vn {x / radius:.9g} {y / radius:.9g} 0" for x, y, _ in points]
+    for ring in range(rings - 1):
+        for seg in range(segments):
+            nxt = (seg + 1) % segments
+            corners = [(ring, seg, seg), (ring + 1, seg, seg), (ring + 1, nxt, seg + 1), (ring, nxt, seg + 1)]
+            tokens = []
+            for r, s, u in corners:
+                point = r * segments + s + 1
+                uv = r * (segments + 1) + u + 1
+                tokens.append(f"{point}/{uv}/{point}")
+            lines.append("f " + " ".join(tokens))
+    return "\n".join(lines) + "\n"
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def arm_capture(points: np.ndarray, blend_width: float = 0.4) -> Capture:
+    """A two-region capture of the arm: the forearm's weight rises smoothly across the elbow."""
+    elbow = ARM_LENGTH / 2.0
+    lower = _smoothstep((-points[:, 2] - (elbow - blend_width / 2.0)) / blend_width)
+    pairs = np.column_stack([np.zeros(len(points)), 1.0 - lower, np.ones(len(points)), lower])
+    # A point fully on one side keeps one influence; its unused pair is (-1, -1), after the used one.
+    only_upper, only_lower = lower <= 0.0, lower >= 1.0
+    pairs[only_upper, 2:] = -1.0
+    pairs[only_lower] = [1.0, 1.0, -1.0, -1.0]
+    rest_world = [np.eye(4), translation(0.0, 0.0, -elbow)]
+    data = np.concatenate(
+        [np.concatenate([np.linalg.inv(m).reshape(-1), [elbow / 2, elbow / 2, 1.0, 1.0]]) for m in rest_world]
+    )
+    return Capture.from_attributes(pCapt=pairs, pCaptPath=ARM_REGION_PATHS, pCaptData=data, pCaptSkelRoot="/obj")
+
+
+def arm_region_xforms(elbow_degrees: float, shoulder_degrees: float = 0.0) -> np.ndarray:
+    """shape [2, 4, 4]: world transforms of the two regions, child first: world = local . parent_world."""
+    upper_world = rotation_x(shoulder_degrees)
+    lower_world = rotation_x(elbow_degrees) @ translation(0.0, 0.0, -ARM_LENGTH / 2.0) @ upper_world
+    return np.stack([upper_world, lower_world])

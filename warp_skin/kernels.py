@@ -1,0 +1,381 @@
+"""Every Warp kernel and function of warp_skin, and nothing else.
+
+Conventions (SPEC section 1): points are row vectors, ``p' = p . M`` is ``wp.vec4(p, 1.0) @ M``, matrices are
+row-major with the translation in the last row, and transforms compose left to right (child first).
+
+The per-point kernels are made per influence count K by :func:`skin_points_kernel` and friends: the K loop
+is unrolled at code generation (``wp.static``), so the backward pass sees one straight-line body and the
+weight normalization stays differentiable (Warp does not replay dynamic loops in the adjoint).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import warp as wp
+
+__all__ = [
+    "METHOD_BLEND",
+    "METHOD_DUAL_QUATERNION",
+    "METHOD_LINEAR",
+    "VECTOR_NORMAL",
+    "VECTOR_DIRECTION",
+    "combine_region_xforms",
+    "deform_quaternions_kernel",
+    "deform_vectors_kernel",
+    "region_dual_quaternions",
+    "skin_points_kernel",
+]
+
+METHOD_LINEAR = 0
+METHOD_DUAL_QUATERNION = 1
+METHOD_BLEND = 2
+
+VECTOR_NORMAL = 0
+VECTOR_DIRECTION = 1
+
+# K up to this many influences is unrolled; Houdini's pCapt rarely goes past 16, but a capture may.
+_MAX_UNROLL = 64
+
+
+@wp.kernel
+def combine_region_xforms(
+    rest_inverse: wp.array(dtype=wp.mat44),
+    region_xforms: wp.array2d(dtype=wp.mat44),
+    object_xforms: wp.array(dtype=wp.mat44),
+    object_inverses: wp.array(dtype=wp.mat44),
+    # outputs
+    skin_xforms: wp.array2d(dtype=wp.mat44),
+):
+    """Per pose and region, the linear-blend matrix O . C . X . O^-1 (row vectors), formed once per call."""
+    pose, region = wp.tid()
+    skin_xforms[pose, region] = (
+        object_xforms[pose] @ rest_inverse[region] @ region_xforms[pose, region] @ object_inverses[pose]
+    )
+
+
+@wp.func
+def upper3(m: wp.mat44):
+    """The upper-left 3x3 block of a 4x4."""
+    return wp.mat33(m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
+
+
+@wp.func
+def affine_from(linear: wp.mat33, translation: wp.vec3):
+    """The row-vector 4x4 ``p . linear + translation``."""
+    return wp.mat44(
+        linear[0, 0], linear[0, 1], linear[0, 2], 0.0,
+        linear[1, 0], linear[1, 1], linear[1, 2], 0.0,
+        linear[2, 0], linear[2, 1], linear[2, 2], 0.0,
+        translation[0], translation[1], translation[2], 1.0,
+    )  # fmt: skip
+
+
+@wp.kernel
+def region_dual_quaternions(
+    rest_inverse: wp.array(dtype=wp.mat44),
+    region_xforms: wp.array2d(dtype=wp.mat44),
+    # outputs
+    dq_real: wp.array2d(dtype=wp.quat),
+    dq_dual: wp.array2d(dtype=wp.quat),
+    stretch: wp.array2d(dtype=wp.mat33),
+):
+    """Per pose and region, C . X split as p . S . R + t: a unit dual quaternion (R, t) and the stretch S."""
+    pose, region = wp.tid()
+    m = rest_inverse[region] @ region_xforms[pose, region]
+    # Row vectors: p . A = p . S . R. In column form A^T = U diag(sigma) V^T = (U V^T)(V diag(sigma) V^T),
+    # the polar decomposition: U V^T is the proper rotation, V diag(sigma) V^T the symmetric stretch.
+    u, sigma, v = wp.svd3(wp.transpose(upper3(m)))
+    rotation = wp.quat_from_matrix(u @ wp.transpose(v))
+    translation = wp.vec3(m[3, 0], m[3, 1], m[3, 2])
+    dq_real[pose, region] = rotation
+    dq_dual[pose, region] = 0.5 * (wp.quat(translation[0], translation[1], translation[2], 0.0) * rotation)
+    stretch[pose, region] = v @ wp.diag(sigma) @ wp.transpose(v)
+
+
+@functools.cache
+def _point_transform_func(influence_count: int, method: int):
+    """The blended per-point transform for K = influence_count and a METHOD_* constant, unrolled."""
+
+    @wp.func
+    def blend_scales(weight_sum: float, normalize: int):
+        """(scale of the blended influences, weight kept by the rest pose) under the normalize mode."""
+        has_weight = weight_sum > 0.0
+        safe_sum = wp.where(has_weight, weight_sum, 1.0)
+        scale = wp.where(normalize != 0, wp.where(has_weight, 1.0 / safe_sum, 0.0), 1.0)
+        residual = wp.where(normalize != 0, wp.where(has_weight, 0.0, 1.0), 1.0 - weight_sum)
+        return scale, residual
+
+    @wp.func
+    def linear_transform(
+        indices: wp.array2d(dtype=wp.int32),
+        weights: wp.array2d(dtype=wp.float32),
+        skin_xforms: wp.array2d(dtype=wp.mat44),
+        normalize: int,
+        pose: int,
+        point: int,
+    ):
+        """The point's linear-blend matrix sum_k w_k (O C X O^-1)_k, normalized or with the residual at rest."""
+        blended = wp.mat44(0.0)
+        weight_sum = float(0.0)
+        for k in range(wp.static(influence_count)):
+            region = indices[point, k]
+            weight = wp.where(region >= 0, weights[point, k], 0.0)
+            blended += weight * skin_xforms[pose, wp.max(region, 0)]
+            weight_sum += weight
+        scale, residual = blend_scales(weight_sum, normalize)
+        return scale * blended + residual * wp.identity(n=4, dtype=float)
+
+    @wp.func
+    def dual_quaternion_transform(
+        indices: wp.array2d(dtype=wp.int32),
+        weights: wp.array2d(dtype=wp.float32),
+        dq_real: wp.array2d(dtype=wp.quat),
+        dq_dual: wp.array2d(dtype=wp.quat),
+        stretch: wp.array2d(dtype=wp.mat33),
+        object_xform: wp.mat44,
+        object_inverse: wp.mat44,
+        normalize: int,
+        pose: int,
+        point: int,
+    ):
+        """The point's dual-quaternion-blend matrix O . S_blend . DQ_blend . O^-1 (row vectors)."""
+        # Unused pairs come after the used ones, so the first pair is the point's first influence.
+        pivot = dq_real[pose, wp.max(indices[point, 0], 0)]
+        real = wp.quat(0.0, 0.0, 0.0, 0.0)
+        dual = wp.quat(0.0, 0.0, 0.0, 0.0)
+        blended_stretch = wp.mat33(0.0)
+        weight_sum = float(0.0)
+        for k in range(wp.static(influence_count)):
+            region = wp.max(indices[point, k], 0)
+            weight = wp.where(indices[point, k] >= 0, weights[point, k], 0.0)
+            rotation = dq_real[pose, region]
+            signed = wp.where(wp.dot(rotation, pivot) < 0.0, -weight, weight)
+            real += signed * rotation
+            dual += signed * dq_dual[pose, region]
+            blended_stretch += weight * stretch[pose, region]
+            weight_sum += weight
+        scale, residual = blend_scales(weight_sum, normalize)
+        # The residual weight keeps the rest pose: the identity dual quaternion, on the pivot's hemisphere.
+        identity_sign = wp.where(pivot[3] < 0.0, -1.0, 1.0)
+        real = scale * real + wp.quat(0.0, 0.0, 0.0, residual * identity_sign)
+        dual = scale * dual
+        blended_stretch = scale * blended_stretch + residual * wp.identity(n=3, dtype=float)
+        norm = wp.length(real)
+        has_rotation = norm > 0.0
+        inverse_norm = wp.where(has_rotation, 1.0 / wp.where(has_rotation, norm, 1.0), 0.0)
+        real = wp.where(has_rotation, real * inverse_norm, wp.quat_identity())
+        dual = dual * inverse_norm
+        translation_quat = 2.0 * (dual * wp.quat_inverse(real))
+        translation = wp.vec3(translation_quat[0], translation_quat[1], translation_quat[2])
+        # quat_to_matrix rotates column vectors; its transpose rotates row vectors.
+        linear = blended_stretch @ wp.transpose(wp.quat_to_matrix(real))
+        return object_xform @ affine_from(linear, translation) @ object_inverse
+
+    @wp.func
+    def point_transform(
+        indices: wp.array2d(dtype=wp.int32),
+        weights: wp.array2d(dtype=wp.float32),
+        skin_xforms: wp.array2d(dtype=wp.mat44),
+        dq_real: wp.array2d(dtype=wp.quat),
+        dq_dual: wp.array2d(dtype=wp.quat),
+        stretch: wp.array2d(dtype=wp.mat33),
+        object_xforms: wp.array(dtype=wp.mat44),
+        object_inverses: wp.array(dtype=wp.mat44),
+        blend: wp.array(dtype=wp.float32),
+        normalize: int,
+        pose: int,
+        point: int,
+    ):
+        """The point's deformation matrix under the method: linear, dual quaternion, or their blend."""
+        if wp.static(method == METHOD_LINEAR):
+            return linear_transform(indices, weights, skin_xforms, normalize, pose, point)
+        dual_quaternion = dual_quaternion_transform(
+            indices,
+            weights,
+            dq_real,
+            dq_dual,
+            stretch,
+            object_xforms[pose],
+            object_inverses[pose],
+            normalize,
+            pose,
+            point,
+        )
+        if wp.static(method == METHOD_DUAL_QUATERNION):
+            return dual_quaternion
+        amount = blend[point]
+        linear = linear_transform(indices, weights, skin_xforms, normalize, pose, point)
+        return (1.0 - amount) * linear + amount * dual_quaternion
+
+    return point_transform
+
+
+def _specialized(kernel_function):
+    """A Warp kernel in a module of its own, so each (K, method) specialization compiles separately."""
+    return wp.kernel(kernel_function, module="unique", module_options={"max_unroll": _MAX_UNROLL})
+
+
+@functools.cache
+def skin_points_kernel(influence_count: int, method: int = METHOD_LINEAR) -> wp.Kernel:
+    """The point-deforming kernel for K = influence_count and a METHOD_* constant."""
+    point_transform = _point_transform_func(influence_count, method)
+
+    def skin_points(
+        rest_points: wp.array(dtype=wp.vec3),
+        indices: wp.array2d(dtype=wp.int32),
+        weights: wp.array2d(dtype=wp.float32),
+        skin_xforms: wp.array2d(dtype=wp.mat44),
+        dq_real: wp.array2d(dtype=wp.quat),
+        dq_dual: wp.array2d(dtype=wp.quat),
+        stretch: wp.array2d(dtype=wp.mat33),
+        object_xforms: wp.array(dtype=wp.mat44),
+        object_inverses: wp.array(dtype=wp.mat44),
+        blend: wp.array(dtype=wp.float32),
+        point_mask: wp.array(dtype=wp.int32),
+        normalize: int,
+        point_offset: int,
+        # outputs
+        deformed: wp.array2d(dtype=wp.vec3),
+    ):
+        """Deform each (pose, point) of the chunk starting at point_offset; masked-out points are copied."""
+        pose, local = wp.tid()
+        point = local + point_offset
+        rest = rest_points[point]
+        if point_mask.shape[0] > 0:
+            if point_mask[point] == 0:
+                deformed[pose, point] = rest
+                return
+        transform = point_transform(
+            indices,
+            weights,
+            skin_xforms,
+            dq_real,
+            dq_dual,
+            stretch,
+            object_xforms,
+            object_inverses,
+            blend,
+            normalize,
+            pose,
+            point,
+        )
+        moved = wp.vec4(rest[0], rest[1], rest[2], 1.0) @ transform
+        deformed[pose, point] = wp.vec3(moved[0], moved[1], moved[2])
+
+    return _specialized(skin_points)
+
+
+@functools.cache
+def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR) -> wp.Kernel:
+    """The vector-deforming kernel (normals by the inverse transpose, directions by the 3x3) for K and method."""
+    point_transform = _point_transform_func(influence_count, method)
+
+    def deform_vectors(
+        vectors: wp.array(dtype=wp.vec3),
+        vector_points: wp.array(dtype=wp.int32),
+        indices: wp.array2d(dtype=wp.int32),
+        weights: wp.array2d(dtype=wp.float32),
+        skin_xforms: wp.array2d(dtype=wp.mat44),
+        dq_real: wp.array2d(dtype=wp.quat),
+        dq_dual: wp.array2d(dtype=wp.quat),
+        stretch: wp.array2d(dtype=wp.mat33),
+        object_xforms: wp.array(dtype=wp.mat44),
+        object_inverses: wp.array(dtype=wp.mat44),
+        blend: wp.array(dtype=wp.float32),
+        point_mask: wp.array(dtype=wp.int32),
+        normalize: int,
+        vector_kind: int,
+        # outputs
+        deformed: wp.array2d(dtype=wp.vec3),
+    ):
+        """Deform each (pose, vector) by its point's 3x3: VECTOR_NORMAL renormalizes the inverse transpose."""
+        pose, item = wp.tid()
+        point = vector_points[item]
+        vector = vectors[item]
+        if point_mask.shape[0] > 0:
+            if point_mask[point] == 0:
+                deformed[pose, item] = vector
+                return
+        linear = upper3(
+            point_transform(
+                    indices,
+                weights,
+                skin_xforms,
+                dq_real,
+                dq_dual,
+                stretch,
+                object_xforms,
+                object_inverses,
+                blend,
+                normalize,
+                pose,
+                point,
+            )
+        )
+        if vector_kind == VECTOR_NORMAL:
+            # Row vectors: n' = n . (A^-1)^T = n . cofactor(A) / det(A); the rows of the cofactor matrix are
+            # cross products of A's rows. Only det's sign matters after renormalizing, and a degenerate A
+            # stays finite this way.
+            cofactor = wp.matrix_from_rows(
+                wp.cross(linear[1], linear[2]), wp.cross(linear[2], linear[0]), wp.cross(linear[0], linear[1])
+            )
+            moved = wp.where(wp.determinant(linear) < 0.0, -1.0, 1.0) * (vector @ cofactor)
+            moved_length = wp.length(moved)
+            safe_length = wp.where(moved_length > 0.0, moved_length, 1.0)
+            deformed[pose, item] = wp.where(moved_length > 0.0, moved / safe_length, vector)
+        else:
+            deformed[pose, item] = vector @ linear
+
+    return _specialized(deform_vectors)
+
+
+@functools.cache
+def deform_quaternions_kernel(influence_count: int, method: int = METHOD_LINEAR) -> wp.Kernel:
+    """The quaternion-attribute kernel (each rotated by its point's blended rotation) for K and method."""
+    point_transform = _point_transform_func(influence_count, method)
+
+    def deform_quaternions(
+        quaternions: wp.array(dtype=wp.quat),
+        indices: wp.array2d(dtype=wp.int32),
+        weights: wp.array2d(dtype=wp.float32),
+        skin_xforms: wp.array2d(dtype=wp.mat44),
+        dq_real: wp.array2d(dtype=wp.quat),
+        dq_dual: wp.array2d(dtype=wp.quat),
+        stretch: wp.array2d(dtype=wp.mat33),
+        object_xforms: wp.array(dtype=wp.mat44),
+        object_inverses: wp.array(dtype=wp.mat44),
+        blend: wp.array(dtype=wp.float32),
+        point_mask: wp.array(dtype=wp.int32),
+        normalize: int,
+        # outputs
+        deformed: wp.array2d(dtype=wp.quat),
+    ):
+        """Rotate each (pose, point) quaternion by the rotation of the point's blended 3x3 (polar part)."""
+        pose, point = wp.tid()
+        orient = quaternions[point]
+        if point_mask.shape[0] > 0:
+            if point_mask[point] == 0:
+                deformed[pose, point] = orient
+                return
+        linear = upper3(
+            point_transform(
+                    indices,
+                weights,
+                skin_xforms,
+                dq_real,
+                dq_dual,
+                stretch,
+                object_xforms,
+                object_inverses,
+                blend,
+                normalize,
+                pose,
+                point,
+            )
+        )
+        u, sigma, v = wp.svd3(wp.transpose(linear))
+        rotation = wp.quat_from_matrix(u @ wp.transpose(v))
+        deformed[pose, point] = wp.normalize(rotation * orient)
+
+    return _specialized(deform_quaternions)

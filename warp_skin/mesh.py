@@ -1,0 +1,267 @@
+"""Meshes in and out, with the file's points kept: same count, same order.
+
+PLY goes through trimesh (``process=False`` keeps its vertex list as is). OBJ is the exception: trimesh
+either splits a vertex at every UV or normal seam (more points than ``v`` lines) or, with
+``maintain_order``, keeps the ``v`` lines and loses the seams' UVs. A capture is made for the ``v`` lines,
+so warp_skin reads an OBJ's ``v``/``vt``/``vn``/``f`` records itself and rewrites the same file structure
+on save, with only the ``v`` (and ``vn``) coordinates changed: faces, UVs, groups and materials are kept
+line for line. ``Mesh.to_trimesh()`` gives a trimesh object for anything else.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .capture import CaptureError
+from .files import atomic_write
+
+__all__ = ["Mesh", "load_mesh", "save_mesh"]
+
+MESH_SUFFIXES = (".obj", ".ply")
+
+_PLY_POSITION = ("x", "y", "z")
+_PLY_NORMAL = ("nx", "ny", "nz")
+_PLY_COLOR = ("red", "green", "blue", "alpha")
+
+
+@dataclass(eq=False)
+class Mesh:
+    """A polygon mesh as its file holds it.
+
+    Attributes:
+        points: shape [point_count, 3], float64, in file order (an OBJ's ``v`` lines, a PLY's vertices).
+        faces: shape [triangle_count, 3], int64: the polygons fan-triangulated, for viewers and trimesh.
+        normals: shape [normal_count, 3] or None: a PLY's per-point normals, an OBJ's ``vn`` list.
+        normal_points: shape [normal_count], int64, or None: the point each normal belongs to (for an OBJ,
+            the point of the first face corner that uses it; -1 for an unused ``vn``).
+        point_attributes: further per-point PLY properties, name -> shape [point_count] or [point_count, c].
+        colors: shape [point_count, 4] uint8 RGBA, or None.
+        source: the file it was read from.
+    """
+
+    points: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray | None = None
+    normal_points: np.ndarray | None = None
+    point_attributes: dict[str, np.ndarray] = field(default_factory=dict)
+    colors: np.ndarray | None = None
+    source: Path | None = None
+    _obj_lines: list | None = field(default=None, repr=False)
+
+    @property
+    def point_count(self) -> int:
+        return int(self.points.shape[0])
+
+    @property
+    def has_point_normals(self) -> bool:
+        """Whether the mesh carries normals (PLY per point, or OBJ ``vn`` lines in use)."""
+        return self.normals is not None and len(self.normals) > 0
+
+    def to_trimesh(self, points=None):
+        """A ``trimesh.Trimesh`` of this mesh (its vertices the file's points)."""
+        import trimesh
+
+        vertices = self.points if points is None else np.asarray(points)
+        return trimesh.Trimesh(vertices=vertices, faces=self.faces, process=False)
+
+
+def load_mesh(path) -> Mesh:
+    """Read an OBJ or PLY mesh, its points exactly the file's (count and order)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CaptureError(f"{path}: no such mesh file")
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        return _load_obj(path)
+    if suffix == ".ply":
+        return _load_ply(path)
+    raise CaptureError(f"{path}: meshes are .obj or .ply, not {suffix or 'no extension'!r}")
+
+
+def save_mesh(path, mesh: Mesh, points=None, *, normals=None, colors=None, point_attributes=None) -> None:
+    """Write a mesh as OBJ or PLY (by extension), atomically.
+
+    Args:
+        path: the file to write (``.obj`` or ``.ply``).
+        mesh: the mesh whose faces, UVs and structure are written.
+        points: shape [point_count, 3], the (deformed) points to write; default the mesh's own.
+        normals: shape like ``mesh.normals``, (deformed) normals; default the mesh's own.
+        colors: shape [point_count, 3 or 4], floats in [0, 1] or uint8, written as PLY vertex colours.
+        point_attributes: further per-point PLY properties to write.
+    """
+    path = Path(path)
+    points = mesh.points if points is None else np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if points.shape[0] != mesh.point_count:
+        raise CaptureError(f"{path}: {points.shape[0]} points for a mesh of {mesh.point_count}")
+    normals = mesh.normals if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        text = _obj_text(mesh, points, normals)
+        with atomic_write(path, "w") as stream:
+            stream.write(text)
+    elif suffix == ".ply":
+        data = _ply_bytes(mesh, points, normals, colors, point_attributes or {})
+        with atomic_write(path, "wb") as stream:
+            stream.write(data)
+    else:
+        raise CaptureError(f"{path}: meshes are written as .obj or .ply, not {suffix or 'no extension'!r}")
+
+
+# --- OBJ ------------------------------------------------------------------------------------------
+def _obj_index(token: str, count: int, path: Path, line_number: int) -> int:
+    try:
+        index = int(token)
+    except ValueError:
+        raise CaptureError(f"{path}:{line_number}: bad index {token!r} in a face") from None
+    resolved = index - 1 if index > 0 else count + index
+    if index == 0 or not 0 <= resolved < count:
+        raise CaptureError(f"{path}:{line_number}: index {index} out of range ({count} defined so far)")
+    return resolved
+
+
+def _load_obj(path: Path) -> Mesh:
+    points, normals, triangles = [], [], []
+    normal_points: dict[int, int] = {}
+    lines: list = []  # text lines kept verbatim, or ("v", i, tail) / ("vn", i) markers
+    try:
+        text = path.read_text(encoding="utf-8", errors="strict")
+    except UnicodeDecodeError:
+        raise CaptureError(f"{path}: not a text OBJ file") from None
+    for line_number, line in enumerate(text.splitlines(), start=1):
+        fields = line.split()
+        kind = fields[0] if fields else ""
+        try:
+            if kind == "v":
+                points.append([float(x) for x in fields[1:4]])
+                if len(points[-1]) != 3:
+                    raise ValueError
+                lines.append(("v", len(points) - 1, " ".join(fields[4:])))
+                continue
+            if kind == "vn":
+                normals.append([float(x) for x in fields[1:4]])
+                if len(normals[-1]) != 3:
+                    raise ValueError
+                lines.append(("vn", len(normals) - 1))
+                continue
+        except ValueError:
+            raise CaptureError(f"{path}:{line_number}: bad {kind!r} line: {line.strip()!r}") from None
+        if kind == "f":
+            corners = []
+            for corner in fields[1:]:
+                parts = corner.split("/")
+                point = _obj_index(parts[0], len(points), path, line_number)
+                corners.append(point)
+                if len(parts) > 2 and parts[2]:
+                    normal = _obj_index(parts[2], len(normals), path, line_number)
+                    normal_points.setdefault(normal, point)
+            if len(corners) < 3:
+                raise CaptureError(f"{path}:{line_number}: a face needs at least 3 corners")
+            triangles.extend([corners[0], corners[j], corners[j + 1]] for j in range(1, len(corners) - 1))
+        lines.append(line)
+    if not points:
+        raise CaptureError(f"{path}: no 'v' lines: not an OBJ mesh")
+    normal_array = np.asarray(normals, dtype=np.float64).reshape(-1, 3) if normals else None
+    owners = None
+    if normals:
+        owners = np.array([normal_points.get(i, -1) for i in range(len(normals))], dtype=np.int64)
+    return Mesh(
+        points=np.asarray(points, dtype=np.float64),
+        faces=np.asarray(triangles, dtype=np.int64).reshape(-1, 3),
+        normals=normal_array,
+        normal_points=owners,
+        source=path,
+        _obj_lines=lines,
+    )
+
+
+def _format_xyz(values) -> str:
+    return " ".join(f"{value:.9g}" for value in values)
+
+
+def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> str:
+    out = io.StringIO()
+    if mesh._obj_lines is None:
+        # A mesh from a PLY (or built in code): plain v / vn / f records, one normal per point.
+        for point in points:
+            out.write(f"v {_format_xyz(point)}\n")
+        per_point_normals = normals is not None and len(normals) == len(points)
+        if per_point_normals:
+            for normal in normals:
+                out.write(f"vn {_format_xyz(normal)}\n")
+        for face in mesh.faces + 1:
+            corners = [f"{i}//{i}" if per_point_normals else f"{i}" for i in face]
+            out.write("f " + " ".join(corners) + "\n")
+        return out.getvalue()
+    for line in mesh._obj_lines:
+        if isinstance(line, str):
+            out.write(line + "\n")
+        elif line[0] == "v":
+            tail = f" {line[2]}" if line[2] else ""
+            out.write(f"v {_format_xyz(points[line[1]])}{tail}\n")
+        else:
+            out.write(f"vn {_format_xyz(normals[line[1]])}\n")
+    return out.getvalue()
+
+
+# --- PLY ------------------------------------------------------------------------------------------
+def _load_ply(path: Path) -> Mesh:
+    import trimesh
+
+    try:
+        loaded = trimesh.load(path, file_type="ply", process=False)
+    except Exception as error:  # trimesh raises many kinds on a broken file
+        raise CaptureError(f"{path}: not a readable PLY mesh: {error}") from None
+    raw = loaded.metadata.get("_ply_raw", {}) if hasattr(loaded, "metadata") else {}
+    vertex_data = raw.get("vertex", {}).get("data")
+    points = np.asarray(loaded.vertices, dtype=np.float64)
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    normals, colors, attributes = None, None, {}
+    if vertex_data is not None and vertex_data.dtype.names:
+        names = vertex_data.dtype.names
+        if all(n in names for n in _PLY_NORMAL):
+            normals = np.stack([vertex_data[n] for n in _PLY_NORMAL], axis=1).astype(np.float64)
+        if all(n in names for n in _PLY_COLOR[:3]):
+            channels = [vertex_data[n] for n in _PLY_COLOR if n in names]
+            colors = np.stack(channels, axis=1).astype(np.uint8)
+            if colors.shape[1] == 3:
+                colors = np.concatenate([colors, np.full((len(colors), 1), 255, np.uint8)], axis=1)
+        for name in names:
+            if name not in _PLY_POSITION + _PLY_NORMAL + _PLY_COLOR:
+                attributes[name] = np.asarray(vertex_data[name]).reshape(len(points), -1).squeeze(-1)
+    return Mesh(
+        points=points,
+        faces=faces,
+        normals=normals,
+        normal_points=None if normals is None else np.arange(len(points), dtype=np.int64),
+        point_attributes=attributes,
+        colors=colors,
+        source=path,
+    )
+
+
+def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> bytes:
+    import trimesh
+    from trimesh.exchange.ply import export_ply
+
+    shape = trimesh.Trimesh(vertices=points, faces=mesh.faces, process=False)
+    per_point_normals = normals is not None and len(normals) == len(points)
+    if normals is not None and not per_point_normals:
+        normals = None  # an OBJ's vn list has no per-point meaning in a PLY
+    if per_point_normals:
+        shape.vertex_normals = normals
+    chosen_colors = mesh.colors if colors is None else np.asarray(colors)
+    if chosen_colors is not None:
+        if chosen_colors.dtype.kind == "f":
+            chosen_colors = np.clip(np.round(chosen_colors * 255.0), 0, 255).astype(np.uint8)
+        shape.visual.vertex_colors = chosen_colors
+    attributes = {**mesh.point_attributes, **point_attributes}
+    for name, values in attributes.items():
+        values = np.asarray(values)
+        if values.shape[0] != len(points):
+            raise CaptureError(f"point attribute {name!r}: {values.shape[0]} values for {len(points)} points")
+        shape.vertex_attributes[name] = values.astype(np.float32) if values.dtype.kind == "f" else values
+    return export_ply(shape, encoding="binary", vertex_normal=per_point_normals, include_attributes=True)
