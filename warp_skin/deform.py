@@ -279,33 +279,36 @@ class Deformer:
             raise CaptureError('blend: method="blend" needs a per-point blend array or attribute name')
         return chosen
 
-    def _launch_chunked(self, kernel, pose_count: int, inputs: list, output, offset_index: int) -> None:
-        """Launch over (pose, point), in concurrent point chunks on the CPU unless a tape records it."""
+    def _launch_points(self, kernel, pose_count: int, inputs: list, output) -> None:
+        """Launch the point kernel per pose, in concurrent point chunks on the CPU unless a tape records it.
+
+        ``inputs`` ends with the pose number and the chunk's first point, filled in here per launch.
+        """
         wp = _runtime.init_warp()
         point_count = self.point_count
         chunks = 1
         if self.device.is_cpu and not self.requires_grad_any:
             chunks = max(1, min(self.threads, point_count // _MIN_POINTS_PER_CHUNK))
+        bounds = np.linspace(0, point_count, chunks + 1).astype(int)
+        launches = [
+            (pose, int(bounds[c]), int(bounds[c + 1] - bounds[c])) for pose in range(pose_count) for c in range(chunks)
+        ]
+
+        def run(launch) -> None:
+            pose, first, count = launch
+            wp.launch(kernel, dim=count, inputs=[*inputs, pose, first], outputs=[output], device=self.device)
+
         if chunks == 1:
-            wp.launch(kernel, dim=(pose_count, point_count), inputs=inputs, outputs=[output], device=self.device)
+            for launch in launches:
+                run(launch)
             return
         if not kernel.module.load(self.device):  # compile in this thread, never in a worker
             raise RuntimeError(f"warp_skin: could not load kernel module {kernel.key}")
-        bounds = np.linspace(0, point_count, chunks + 1).astype(int)
-
-        def run(chunk: int) -> None:
-            chunk_inputs = list(inputs)
-            chunk_inputs[offset_index] = int(bounds[chunk])
-            wp.launch(
-                kernel,
-                dim=(pose_count, int(bounds[chunk + 1] - bounds[chunk])),
-                inputs=chunk_inputs,
-                outputs=[output],
-                device=self.device,
-            )
-
-        for future in [_thread_pool().submit(run, chunk) for chunk in range(chunks)]:
-            future.result()
+        pool = _thread_pool()
+        # One wave of `chunks` launches per pose keeps every core on the same pose's data.
+        for start in range(0, len(launches), chunks):
+            for future in [pool.submit(run, launch) for launch in launches[start : start + chunks]]:
+                future.result()
 
     def _output(self, pose_count: int, items: int, dtype, fresh_numpy: bool):
         """An output array [pose_count, items]; on the CPU a fresh numpy array shared zero-copy."""
@@ -358,7 +361,7 @@ class Deformer:
         pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
         warp_out = _is_warp(xforms) or self._warp_points
         output, host = self._output(pose_count, self.point_count, wp.vec3, fresh_numpy=not warp_out)
-        kernel = kernels.skin_points_kernel(self.influence_count, method_code)
+        kernel = kernels.skin_points_kernel(self.influence_count, method_code, bool(normalize), group is not None)
         inputs = [
             self.rest_points,
             self.indices,
@@ -371,10 +374,8 @@ class Deformer:
             object_inverses,
             self._blend_for(method_code, blend),
             self._upload_group(group),
-            int(bool(normalize)),
-            0,
         ]
-        self._launch_chunked(kernel, pose_count, inputs, output, offset_index=len(inputs) - 1)
+        self._launch_points(kernel, pose_count, inputs, output)
         if warp_out:
             return output[0] if single else output
         if host is None:
@@ -436,7 +437,7 @@ class Deformer:
         warp_out = warp_in or _is_warp(xforms)
         output, host = self._output(pose_count, vector_count, wp.vec3, fresh_numpy=not warp_out)
         wp.launch(
-            kernels.deform_vectors_kernel(self.influence_count, method_code),
+            kernels.deform_vectors_kernel(self.influence_count, method_code, bool(normalize)),
             dim=(pose_count, vector_count),
             inputs=[
                 vector_array,
@@ -451,7 +452,6 @@ class Deformer:
                 object_inverses,
                 self._blend_for(method_code, blend),
                 self._upload_group(group),
-                int(bool(normalize)),
                 kinds[kind],
             ],
             outputs=[output],
@@ -488,7 +488,7 @@ class Deformer:
         pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
         output = wp.empty((pose_count, self.point_count), dtype=wp.quat, device=self.device)
         wp.launch(
-            kernels.deform_quaternions_kernel(self.influence_count, method_code),
+            kernels.deform_quaternions_kernel(self.influence_count, method_code, bool(normalize)),
             dim=(pose_count, self.point_count),
             inputs=[
                 wp.array(values, dtype=wp.quat, device=self.device),
@@ -502,7 +502,6 @@ class Deformer:
                 object_inverses,
                 self._blend_for(method_code, blend),
                 self._upload_group(group),
-                int(bool(normalize)),
             ],
             outputs=[output],
             device=self.device,

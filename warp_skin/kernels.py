@@ -94,24 +94,31 @@ def region_dual_quaternions(
 
 
 @functools.cache
-def _point_transform_func(influence_count: int, method: int):
-    """The blended per-point transform for K = influence_count and a METHOD_* constant, unrolled."""
+def _blend_scales_func(normalize: bool):
+    """(scale of the blended influences, weight left at the rest pose) for a point's weight sum."""
 
     @wp.func
-    def blend_scales(weight_sum: float, normalize: int):
-        """(scale of the blended influences, weight kept by the rest pose) under the normalize mode."""
-        has_weight = weight_sum > 0.0
-        safe_sum = wp.where(has_weight, weight_sum, 1.0)
-        scale = wp.where(normalize != 0, wp.where(has_weight, 1.0 / safe_sum, 0.0), 1.0)
-        residual = wp.where(normalize != 0, wp.where(has_weight, 0.0, 1.0), 1.0 - weight_sum)
-        return scale, residual
+    def blend_scales(weight_sum: float):
+        """Normalized: 1/sum and no residual (a zero sum stays at rest); else 1 and the residual 1 - sum."""
+        if wp.static(normalize):
+            has_weight = weight_sum > 0.0
+            safe_sum = wp.where(has_weight, weight_sum, 1.0)
+            return wp.where(has_weight, 1.0 / safe_sum, 0.0), wp.where(has_weight, 0.0, 1.0)
+        return 1.0, 1.0 - weight_sum
+
+    return blend_scales
+
+
+@functools.cache
+def _point_transform_func(influence_count: int, method: int, normalize: bool):
+    """The blended per-point transform for K = influence_count, a METHOD_* constant and the normalize mode."""
+    blend_scales = _blend_scales_func(normalize)
 
     @wp.func
     def linear_transform(
         indices: wp.array2d(dtype=wp.int32),
         weights: wp.array2d(dtype=wp.float32),
         skin_xforms: wp.array2d(dtype=wp.mat44),
-        normalize: int,
         pose: int,
         point: int,
     ):
@@ -123,7 +130,7 @@ def _point_transform_func(influence_count: int, method: int):
             weight = wp.where(region >= 0, weights[point, k], 0.0)
             blended += weight * skin_xforms[pose, wp.max(region, 0)]
             weight_sum += weight
-        scale, residual = blend_scales(weight_sum, normalize)
+        scale, residual = blend_scales(weight_sum)
         return scale * blended + residual * wp.identity(n=4, dtype=float)
 
     @wp.func
@@ -135,7 +142,6 @@ def _point_transform_func(influence_count: int, method: int):
         stretch: wp.array2d(dtype=wp.mat33),
         object_xform: wp.mat44,
         object_inverse: wp.mat44,
-        normalize: int,
         pose: int,
         point: int,
     ):
@@ -155,7 +161,7 @@ def _point_transform_func(influence_count: int, method: int):
             dual += signed * dq_dual[pose, region]
             blended_stretch += weight * stretch[pose, region]
             weight_sum += weight
-        scale, residual = blend_scales(weight_sum, normalize)
+        scale, residual = blend_scales(weight_sum)
         # The residual weight keeps the rest pose: the identity dual quaternion, on the pivot's hemisphere.
         identity_sign = wp.where(pivot[3] < 0.0, -1.0, 1.0)
         real = scale * real + wp.quat(0.0, 0.0, 0.0, residual * identity_sign)
@@ -183,13 +189,12 @@ def _point_transform_func(influence_count: int, method: int):
         object_xforms: wp.array(dtype=wp.mat44),
         object_inverses: wp.array(dtype=wp.mat44),
         blend: wp.array(dtype=wp.float32),
-        normalize: int,
         pose: int,
         point: int,
     ):
         """The point's deformation matrix under the method: linear, dual quaternion, or their blend."""
         if wp.static(method == METHOD_LINEAR):
-            return linear_transform(indices, weights, skin_xforms, normalize, pose, point)
+            return linear_transform(indices, weights, skin_xforms, pose, point)
         dual_quaternion = dual_quaternion_transform(
             indices,
             weights,
@@ -198,14 +203,13 @@ def _point_transform_func(influence_count: int, method: int):
             stretch,
             object_xforms[pose],
             object_inverses[pose],
-            normalize,
             pose,
             point,
         )
         if wp.static(method == METHOD_DUAL_QUATERNION):
             return dual_quaternion
         amount = blend[point]
-        linear = linear_transform(indices, weights, skin_xforms, normalize, pose, point)
+        linear = linear_transform(indices, weights, skin_xforms, pose, point)
         return (1.0 - amount) * linear + amount * dual_quaternion
 
     return point_transform
@@ -217,9 +221,14 @@ def _specialized(kernel_function):
 
 
 @functools.cache
-def skin_points_kernel(influence_count: int, method: int = METHOD_LINEAR) -> wp.Kernel:
-    """The point-deforming kernel for K = influence_count and a METHOD_* constant."""
-    point_transform = _point_transform_func(influence_count, method)
+def skin_points_kernel(influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True, grouped: bool = False):
+    """The point-deforming kernel for K = influence_count, a METHOD_* constant, normalize mode and grouping.
+
+    One pose per launch (``pose``) over a chunk of points starting at ``point_offset``: a 1-D launch keeps
+    the CPU loop lean (a 2-D launch, a per-point group test or a runtime normalize flag each cost 5-15%).
+    """
+    point_transform = _point_transform_func(influence_count, method, normalize)
+    blend_scales = _blend_scales_func(normalize)
 
     def skin_points(
         rest_points: wp.array(dtype=wp.vec3),
@@ -233,43 +242,56 @@ def skin_points_kernel(influence_count: int, method: int = METHOD_LINEAR) -> wp.
         object_inverses: wp.array(dtype=wp.mat44),
         blend: wp.array(dtype=wp.float32),
         point_mask: wp.array(dtype=wp.int32),
-        normalize: int,
+        pose: int,
         point_offset: int,
         # outputs
         deformed: wp.array2d(dtype=wp.vec3),
     ):
-        """Deform each (pose, point) of the chunk starting at point_offset; masked-out points are copied."""
-        pose, local = wp.tid()
-        point = local + point_offset
+        """Deform the points of one pose; with a group, points outside it are copied unchanged."""
+        point = wp.tid() + point_offset
         rest = rest_points[point]
-        if point_mask.shape[0] > 0:
+        if wp.static(grouped):
             if point_mask[point] == 0:
                 deformed[pose, point] = rest
                 return
-        transform = point_transform(
-            indices,
-            weights,
-            skin_xforms,
-            dq_real,
-            dq_dual,
-            stretch,
-            object_xforms,
-            object_inverses,
-            blend,
-            normalize,
-            pose,
-            point,
-        )
-        moved = wp.vec4(rest[0], rest[1], rest[2], 1.0) @ transform
-        deformed[pose, point] = wp.vec3(moved[0], moved[1], moved[2])
+        rest_h = wp.vec4(rest[0], rest[1], rest[2], 1.0)
+        if wp.static(method == METHOD_LINEAR):
+            # Transform the point by each influence and blend the results: fewer flops than blending the
+            # 4x4s first, and the same sum.
+            moved = wp.vec3(0.0)
+            weight_sum = float(0.0)
+            for k in range(wp.static(influence_count)):
+                region = indices[point, k]
+                weight = wp.where(region >= 0, weights[point, k], 0.0)
+                q = rest_h @ skin_xforms[pose, wp.max(region, 0)]
+                moved += weight * wp.vec3(q[0], q[1], q[2])
+                weight_sum += weight
+            scale, residual = blend_scales(weight_sum)
+            deformed[pose, point] = scale * moved + residual * rest
+        else:
+            transform = point_transform(
+                indices,
+                weights,
+                skin_xforms,
+                dq_real,
+                dq_dual,
+                stretch,
+                object_xforms,
+                object_inverses,
+                blend,
+                pose,
+                point,
+            )
+            q = rest_h @ transform
+            deformed[pose, point] = wp.vec3(q[0], q[1], q[2])
 
     return _specialized(skin_points)
 
 
 @functools.cache
-def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR) -> wp.Kernel:
+def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True):
     """The vector-deforming kernel (normals by the inverse transpose, directions by the 3x3) for K and method."""
-    point_transform = _point_transform_func(influence_count, method)
+    point_transform = _point_transform_func(influence_count, method, normalize)
 
     def deform_vectors(
         vectors: wp.array(dtype=wp.vec3),
@@ -284,7 +306,6 @@ def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR) -> 
         object_inverses: wp.array(dtype=wp.mat44),
         blend: wp.array(dtype=wp.float32),
         point_mask: wp.array(dtype=wp.int32),
-        normalize: int,
         vector_kind: int,
         # outputs
         deformed: wp.array2d(dtype=wp.vec3),
@@ -299,7 +320,7 @@ def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR) -> 
                 return
         linear = upper3(
             point_transform(
-                    indices,
+                indices,
                 weights,
                 skin_xforms,
                 dq_real,
@@ -308,7 +329,6 @@ def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR) -> 
                 object_xforms,
                 object_inverses,
                 blend,
-                normalize,
                 pose,
                 point,
             )
@@ -331,9 +351,9 @@ def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR) -> 
 
 
 @functools.cache
-def deform_quaternions_kernel(influence_count: int, method: int = METHOD_LINEAR) -> wp.Kernel:
+def deform_quaternions_kernel(influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True):
     """The quaternion-attribute kernel (each rotated by its point's blended rotation) for K and method."""
-    point_transform = _point_transform_func(influence_count, method)
+    point_transform = _point_transform_func(influence_count, method, normalize)
 
     def deform_quaternions(
         quaternions: wp.array(dtype=wp.quat),
@@ -347,7 +367,6 @@ def deform_quaternions_kernel(influence_count: int, method: int = METHOD_LINEAR)
         object_inverses: wp.array(dtype=wp.mat44),
         blend: wp.array(dtype=wp.float32),
         point_mask: wp.array(dtype=wp.int32),
-        normalize: int,
         # outputs
         deformed: wp.array2d(dtype=wp.quat),
     ):
@@ -360,7 +379,7 @@ def deform_quaternions_kernel(influence_count: int, method: int = METHOD_LINEAR)
                 return
         linear = upper3(
             point_transform(
-                    indices,
+                indices,
                 weights,
                 skin_xforms,
                 dq_real,
@@ -369,7 +388,6 @@ def deform_quaternions_kernel(influence_count: int, method: int = METHOD_LINEAR)
                 object_xforms,
                 object_inverses,
                 blend,
-                normalize,
                 pose,
                 point,
             )
