@@ -35,3 +35,26 @@ def test_deform_arm_writes_bent_meshes(tmp_path):
     # The wrist ring turns 120 degrees about the elbow (x axis at z = -1): its centre lands here.
     wrist = bent.points[-32:].mean(axis=0)
     np.testing.assert_allclose(wrist, [0.0, np.sin(np.radians(120)), -1 - np.cos(np.radians(120))], atol=1e-4)
+
+
+def test_twist_wrist_shows_dqs_keeping_the_radius(tmp_path):
+    result = run_example("twist_wrist.py", "--num-frames", "2", "--output-dir", tmp_path / "twist", cwd=tmp_path)
+    last = [line for line in result.stdout.splitlines() if line.strip().startswith("180.0")][0]
+    linear, dual, blend = (float(cell) for cell in last.split("|")[1:])
+    assert linear < 0.01 and abs(dual - 0.15) < 0.0075 and linear < blend < dual
+    assert len(list((tmp_path / "twist").glob("twist_*.ply"))) == 6
+
+
+def test_fit_pose_residual_falls(tmp_path):
+    result = run_example("fit_pose.py", "--num-frames", "60", "--output-dir", tmp_path / "fit", cwd=tmp_path)
+    residuals = [float(line.split()[-1]) for line in result.stdout.splitlines() if "RMS residual" in line]
+    assert len(residuals) >= 3 and residuals[-1] < 0.5 * residuals[0]
+    assert (tmp_path / "fit" / "fitted.ply").is_file()
+
+
+def test_torch_interop_is_zero_copy(tmp_path):
+    import pytest
+
+    pytest.importorskip("torch")
+    result = run_example("torch_interop.py", "--num-frames", "3", "--output-dir", tmp_path / "torch", cwd=tmp_path)
+    assert "zero-copy" in result.stdout and (tmp_path / "torch" / "last_pose.ply").is_file()

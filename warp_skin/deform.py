@@ -129,8 +129,9 @@ class Deformer:
         )
         self._empty_int = wp.zeros(0, dtype=wp.int32, device=self.device)
         self._empty_float = wp.zeros(0, dtype=wp.float32, device=self.device)
-        self._identity = wp.array(np.eye(4, dtype=np.float32)[None], dtype=wp.mat44, device=self.device)
+        self._identities: dict[int, object] = {}
         self._pose_buffers: dict[tuple[int, bool], dict] = {}
+        self._output_buffers: dict[tuple, object] = {}
         self.blend = self._upload_blend(blend) if blend is not None else None
 
     # --- inputs -----------------------------------------------------------------------------------
@@ -198,12 +199,11 @@ class Deformer:
         """(object transforms, their inverses) as Warp mat44 arrays of length pose_count (or 1 each)."""
         wp = _runtime.init_warp()
         if object_xform is None:
-            identity = self._identity
-            if pose_count == 1:
-                return identity, identity
-            eye = np.broadcast_to(np.eye(4, dtype=np.float32), (pose_count, 4, 4))
-            stacked = wp.array(np.ascontiguousarray(eye), dtype=wp.mat44, device=self.device)
-            return stacked, stacked
+            # Kept per pose count: no upload per call, so a call can be captured in a CUDA graph.
+            if pose_count not in self._identities:
+                eye = np.broadcast_to(np.eye(4, dtype=np.float32), (pose_count, 4, 4))
+                self._identities[pose_count] = wp.array(np.ascontiguousarray(eye), dtype=wp.mat44, device=self.device)
+            return self._identities[pose_count], self._identities[pose_count]
         if _is_warp(object_xform):
             raise CaptureError("object_xform: pass a numpy 4x4 (or one per pose); it is uploaded with its inverse")
         matrices = np.asarray(object_xform, dtype=np.float64)
@@ -310,16 +310,19 @@ class Deformer:
             for future in [pool.submit(run, launch) for launch in launches[start : start + chunks]]:
                 future.result()
 
-    def _output(self, pose_count: int, items: int, dtype, fresh_numpy: bool):
-        """An output array [pose_count, items]; on the CPU a fresh numpy array shared zero-copy."""
+    def _output(self, pose_count: int, items: int, dtype, fresh_numpy: bool, reuse_key: str | None = None):
+        """An output array [pose_count, items]: a fresh numpy array shared zero-copy on the CPU, or a
+        device buffer kept per (kind, pose count) and reused by the next call (fresh under a tape)."""
         wp = _runtime.init_warp()
-        width = dtype._length_
         if fresh_numpy and self.device.is_cpu and not self.requires_grad_any:
-            host = np.empty((pose_count, items, width), dtype=np.float32)
+            host = np.empty((pose_count, items, dtype._length_), dtype=np.float32)
             return wp.array(host, dtype=dtype, device=self.device, copy=False), host
-        array = wp.empty(
-            (pose_count, items), dtype=dtype, device=self.device, requires_grad=self.requires_grad_any
-        )
+        key = (reuse_key, pose_count, items)
+        if reuse_key is not None and not self.requires_grad_any and key in self._output_buffers:
+            return self._output_buffers[key], None
+        array = wp.empty((pose_count, items), dtype=dtype, device=self.device, requires_grad=self.requires_grad_any)
+        if reuse_key is not None and not self.requires_grad_any:
+            self._output_buffers[key] = array
         return array, None
 
     def deform(
@@ -348,8 +351,10 @@ class Deformer:
                 others are copied unchanged.
 
         Returns:
-            shape [point_count, 3] (or [pose_count, point_count, 3] for a pose axis): numpy float32 for
-            numpy input, a Warp ``vec3`` array on the deformer's device when a Warp array came in.
+            shape [point_count, 3] (or [pose_count, point_count, 3] for a pose axis): a new numpy float32
+            array for numpy input; for Warp input a Warp ``vec3`` array on the deformer's device, which is
+            the deformer's own output buffer, overwritten by its next call (copy it to keep it), except
+            under a ``wp.Tape``, where every call gets a fresh array.
         """
         wp = _runtime.init_warp()
         from . import kernels
@@ -360,7 +365,7 @@ class Deformer:
             single = xforms.ndim == 1
         pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
         warp_out = _is_warp(xforms) or self._warp_points
-        output, host = self._output(pose_count, self.point_count, wp.vec3, fresh_numpy=not warp_out)
+        output, host = self._output(pose_count, self.point_count, wp.vec3, fresh_numpy=not warp_out, reuse_key="points")
         kernel = kernels.skin_points_kernel(self.influence_count, method_code, bool(normalize), group is not None)
         inputs = [
             self.rest_points,

@@ -18,7 +18,10 @@ __all__ = [
     "arm_obj_text",
     "arm_points",
     "arm_region_xforms",
+    "arm_twist_xforms",
+    "ring_radii",
     "rotation_x",
+    "rotation_z",
     "translation",
 ]
 
@@ -41,6 +44,26 @@ def rotation_x(degrees: float) -> np.ndarray:
     matrix = np.eye(4)
     matrix[1, 1], matrix[1, 2], matrix[2, 1], matrix[2, 2] = c, s, -s, c
     return matrix
+
+
+def rotation_z(degrees: float) -> np.ndarray:
+    """Row-vector rotation about +Z by ``degrees`` (p' = p . M): a twist about the arm's own axis."""
+    c, s = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
+    matrix = np.eye(4)
+    matrix[0, 0], matrix[0, 1], matrix[1, 0], matrix[1, 1] = c, s, -s, c
+    return matrix
+
+
+def arm_twist_xforms(twist_degrees: float) -> np.ndarray:
+    """shape [2, 4, 4]: the forearm twisted about the arm's axis (-Z) by ``twist_degrees``, the upper arm still."""
+    return np.stack([np.eye(4), rotation_z(twist_degrees) @ translation(0.0, 0.0, -ARM_LENGTH / 2.0)])
+
+
+def ring_radii(points: np.ndarray, rings: int) -> np.ndarray:
+    """shape [rings]: each ring's mean distance from its centroid (the tube's cross-section radius)."""
+    by_ring = points.reshape(rings, -1, 3)
+    centres = by_ring.mean(axis=1, keepdims=True)
+    return np.linalg.norm(by_ring - centres, axis=2).mean(axis=1)
 
 
 def _ring_layout(rings: int, segments: int):

@@ -25,6 +25,7 @@ __all__ = [
     "deform_vectors_kernel",
     "region_dual_quaternions",
     "skin_points_kernel",
+    "squared_distance_loss",
 ]
 
 METHOD_LINEAR = 0
@@ -397,3 +398,15 @@ def deform_quaternions_kernel(influence_count: int, method: int = METHOD_LINEAR,
         deformed[pose, point] = wp.normalize(rotation * orient)
 
     return _specialized(deform_quaternions)
+
+
+@wp.kernel
+def squared_distance_loss(
+    points: wp.array(dtype=wp.vec3),
+    targets: wp.array(dtype=wp.vec3),
+    # outputs
+    loss: wp.array(dtype=wp.float32),
+):
+    """loss[0] += |points[i] - targets[i]|^2, summed over the points (a differentiable fitting loss)."""
+    i = wp.tid()
+    wp.atomic_add(loss, 0, wp.length_sq(points[i] - targets[i]))
