@@ -3,7 +3,10 @@
 What it shows: the whole warp_skin round trip on generated data (no input files): an OBJ with UV seams is
 written and read back with its points in file order, a two-region Houdini capture (upper arm, forearm, the
 weights blending across the elbow) is saved as capture attributes, and a Deformer bends the elbow through a
-few angles, writing one OBJ and one PLY per pose. The capture and pose files it writes work with the CLI:
+few angles, writing one OBJ and one PLY per pose. Then the arm is captured from its rig file
+(examples/arm_rig.json: two bones, capture regions, animation channels) with the Capture SOP's regions and
+animated: one PLY per frame, weights as vertex colours; frame 1 (the capture pose) is the rest mesh.
+The capture and pose files it writes work with the CLI:
 
     python examples/deform_arm.py --output-dir out/arm
     warp-skin deform out/arm/arm_rest.obj --capture out/arm/arm_capture.json --pose out/arm/arm_pose_090.json -o bent.ply
@@ -18,6 +21,9 @@ import numpy as np
 
 import warp_skin as ws
 from warp_skin import demo
+from warp_skin.animation import weight_colors
+
+RIG_FILE = Path(__file__).with_name("arm_rig.json")
 
 
 def main() -> None:
@@ -51,6 +57,18 @@ def main() -> None:
         wrist = points[-1]
         print(f"elbow {angle:5.1f} deg: wrote {stem}.obj and {stem}.ply (last wrist point at "
               f"{wrist[0]:+.3f} {wrist[1]:+.3f} {wrist[2]:+.3f})")
+
+    rig = ws.Rig.load(RIG_FILE)
+    rig_capture = ws.capture_regions(mesh.points, rig, max_influences=2, device=args.device)
+    ws.save_capture(rig_capture, out / "arm_rig_capture.json")
+    first, last = rig.frame_range()
+    frames = np.unique(np.round(np.linspace(first, last, max(args.num_frames, 1))))
+    colors = weight_colors(rig_capture)
+    for frame, points in ws.animate(mesh.points, rig_capture, rig, frames, batch=4, device=args.device):
+        path = out / f"arm_rig.{int(frame):04d}.ply"
+        ws.save_mesh(path, mesh, points, colors=colors)
+        moved = np.abs(points - mesh.points).max()
+        print(f"rig frame {frame:6.2f}: wrote {path} (points moved up to {moved:.3f})")
 
 
 if __name__ == "__main__":

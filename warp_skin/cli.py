@@ -220,6 +220,71 @@ def _cmd_deform(args) -> int:
     return 0
 
 
+def _cmd_capture(args) -> int:
+    from .capturing import capture_proximity, capture_regions, outside_count
+    from .files import save_capture
+    from .mesh import load_mesh
+    from .rig import Rig
+
+    output = Path(args.output)
+    if output.suffix.lower() not in (".json", ".npz"):
+        raise CaptureError(f"-o {args.output}: capture files are .json or .npz")
+    rig = Rig.load(args.rig)
+    mesh = load_mesh(args.mesh)
+    device = _device_name(args.device)
+    if args.method == "regions":
+        capture = capture_regions(mesh.points, rig, max_influences=args.max_influences, rest_frame=args.rest_frame,
+                                  outside=args.outside, device=device)
+    else:
+        capture = capture_proximity(mesh.points, rig, max_influences=args.max_influences, dropoff=args.dropoff,
+                                    rest_frame=args.rest_frame, device=device)
+    save_capture(capture, output)
+    outside = outside_count(capture)
+    print(f"warp-skin: captured {capture.point_count} points to {capture.region_count} regions "
+          f"(K={capture.max_influences}, {args.method}); {outside} points outside every region"
+          f"{' (left uncaptured: they do not move)' if outside else ''}; wrote {output}")
+    return 0
+
+
+def _cmd_animate(args) -> int:
+    from .animation import animate, weight_colors
+    from .files import load_capture
+    from .mesh import save_mesh
+    from .rig import Rig
+
+    output = _check_output(args.output)
+    capture = load_capture(args.capture)
+    mesh = _load_mesh_checked(args.mesh, capture)
+    rig = Rig.load(args.rig)
+    rig.check_capture(capture)
+    frames = parse_frame_range(args.frames) if args.frames else list(np.arange(rig.frame_range()[0], rig.frame_range()[1] + 1))
+    if len(frames) > 1 and not has_frame_token(args.output):
+        raise CaptureError(f"-o {args.output}: {len(frames)} frames need $F or $F4 in the output name")
+    if args.color and output.suffix.lower() != ".ply":
+        raise CaptureError("--color writes a PLY vertex colour: the output must be .ply")
+    colors = weight_colors(capture) if args.color else None
+    group = parse_group(args.group, mesh.point_count) if args.group else None
+    blend = _blend_values(args, mesh, capture)
+    frames_iter = animate(mesh.points, capture, rig, frames, batch=args.batch, device=_device_name(args.device),
+                          method=args.method, blend=blend, normalize=not args.no_normalize, group=group)
+    progress = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        progress = tqdm(total=len(frames), unit="frame", desc="warp-skin animate", leave=False)
+    written = []
+    for frame, points in frames_iter:
+        target = Path(expand_frame_tokens(str(output), frame))
+        save_mesh(target, mesh, points, colors=colors)
+        written.append(target)
+        if progress is not None:
+            progress.update(1)
+    if progress is not None:
+        progress.close()
+    print(f"warp-skin: wrote {len(written)} frames ({frames[0]:g}-{frames[-1]:g}) {written[0]} .. {written[-1]}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _OneLineParser(
         prog="warp-skin",
@@ -241,6 +306,30 @@ def build_parser() -> argparse.ArgumentParser:
     deform.add_argument("--frame", type=float, help="deform only this frame of a pose sequence")
     _add_method_options(deform)
     deform.set_defaults(run=_cmd_deform)
+
+    capture = commands.add_parser("capture", help="capture a mesh to a rig's regions (Capture / Capture Proximity)")
+    capture.add_argument("mesh", help="mesh at the capture pose (.obj or .ply)")
+    capture.add_argument("--rig", required=True, help="rig file (.json)")
+    capture.add_argument("-o", "--output", required=True, help="capture file to write (.json or .npz)")
+    capture.add_argument("--method", choices=("regions", "proximity"), default="regions")
+    capture.add_argument("--max-influences", type=int, default=4, help="K: regions kept per point")
+    capture.add_argument("--dropoff", type=float, default=2.0, help="proximity fall-off exponent")
+    capture.add_argument("--rest-frame", type=float, help="capture at this frame instead of the capture pose")
+    capture.add_argument("--outside", choices=("leave", "nearest"), default="leave",
+                         help="points outside every region: leave uncaptured, or give to the nearest region")
+    capture.add_argument("--device", default="auto", help="cpu, cuda, cuda:N, or auto")
+    capture.set_defaults(run=_cmd_capture)
+
+    animate = commands.add_parser("animate", help="deform a mesh through a rig's animation, one file per frame")
+    animate.add_argument("mesh", help="rest mesh (.obj or .ply)")
+    animate.add_argument("--capture", required=True, help="capture file made for this mesh and rig")
+    animate.add_argument("--rig", required=True, help="rig file (.json) with the animation channels")
+    animate.add_argument("--frames", help="frame range, e.g. 1-48 or 1-48:2 (default: the channels' key range)")
+    animate.add_argument("-o", "--output", required=True, help="output pattern with $F/$F4, e.g. out/skin.$F4.ply")
+    animate.add_argument("--color", action="store_true", help="write the capture weights as PLY vertex colours")
+    animate.add_argument("--batch", type=int, default=8, help="frames deformed per call")
+    _add_method_options(animate)
+    animate.set_defaults(run=_cmd_animate)
     return parser
 
 

@@ -20,6 +20,8 @@ __all__ = [
     "METHOD_LINEAR",
     "VECTOR_NORMAL",
     "VECTOR_DIRECTION",
+    "capture_proximity_weights",
+    "capture_region_weights",
     "combine_region_xforms",
     "deform_quaternions_kernel",
     "deform_vectors_kernel",
@@ -410,3 +412,59 @@ def squared_distance_loss(
     """loss[0] += |points[i] - targets[i]|^2, summed over the points (a differentiable fitting loss)."""
     i = wp.tid()
     wp.atomic_add(loss, 0, wp.length_sq(points[i] - targets[i]))
+
+
+@wp.kernel
+def capture_region_weights(
+    points: wp.array(dtype=wp.vec3),
+    rest_inverse: wp.array(dtype=wp.mat44),
+    heights: wp.array(dtype=wp.vec2),
+    top_caps: wp.array(dtype=wp.vec3),
+    bottom_caps: wp.array(dtype=wp.vec3),
+    weight_ranges: wp.array(dtype=wp.vec2),
+    # outputs
+    weights: wp.array2d(dtype=wp.float32),
+):
+    """Capture SOP weight of each (point, region): lerp(max, min, d) inside the capped tube, 0 outside."""
+    point, region = wp.tid()
+    p = points[point]
+    local = wp.vec4(p[0], p[1], p[2], 1.0) @ rest_inverse[region]
+    x, y, z = local[0], local[1], local[2]
+    top = heights[region][0]
+    bottom = heights[region][1]
+    top_cap = top_caps[region]
+    bottom_cap = bottom_caps[region]
+    # Tube part: the elliptic cross-section's radii run linearly from the bottom cap to the top cap.
+    along = wp.clamp((z + bottom) / wp.max(top + bottom, 1e-12), 0.0, 1.0)
+    rx = bottom_cap[0] + (top_cap[0] - bottom_cap[0]) * along
+    ry = bottom_cap[1] + (top_cap[1] - bottom_cap[1]) * along
+    distance = wp.sqrt((x / rx) * (x / rx) + (y / ry) * (y / ry))
+    if z > top:
+        q = wp.vec3(x / top_cap[0], y / top_cap[1], (z - top) / top_cap[2])
+        distance = wp.length(q)
+    elif z < -bottom:
+        q = wp.vec3(x / bottom_cap[0], y / bottom_cap[1], (z + bottom) / bottom_cap[2])
+        distance = wp.length(q)
+    high = weight_ranges[region][0]
+    low = weight_ranges[region][1]
+    weights[point, region] = wp.where(distance <= 1.0, high + (low - high) * distance, 0.0)
+
+
+@wp.kernel
+def capture_proximity_weights(
+    points: wp.array(dtype=wp.vec3),
+    segment_starts: wp.array(dtype=wp.vec3),
+    segment_ends: wp.array(dtype=wp.vec3),
+    dropoff: float,
+    min_distance: float,
+    # outputs
+    weights: wp.array2d(dtype=wp.float32),
+):
+    """Capture Proximity weight of each (point, region): 1 / max(d, eps)^dropoff, d to the centre segment."""
+    point, region = wp.tid()
+    p = points[point]
+    a = segment_starts[region]
+    ab = segment_ends[region] - a
+    u = wp.clamp(wp.dot(p - a, ab) / wp.max(wp.dot(ab, ab), 1e-20), 0.0, 1.0)
+    distance = wp.length(p - (a + u * ab))
+    weights[point, region] = 1.0 / wp.pow(wp.max(distance, min_distance), dropoff)

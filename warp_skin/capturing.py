@@ -1,0 +1,170 @@
+"""Making capture weights from a rig: the Capture SOP (regions) and the Capture Proximity SOP.
+
+Both compute a dense (point, region) weight in a Warp kernel, keep each point's K largest, normalize,
+and write the whole attribute set: ``pCapt``, ``pCaptPath``, ``pCaptData`` (rest inverse at the capture
+pose, or at the rest frame, and the region shape floats), ``pCaptSkelRoot``, ``pCaptFrame`` when a rest
+frame was used.
+
+Points outside every region (Capture SOP only; proximity reaches every point): by default they are left
+uncaptured, as Houdini leaves them, so they do not move; ``outside="nearest"`` gives them to the nearest
+region instead. Either way ``capture.extra["uncaptured"]`` is not added; the count is returned by
+:func:`outside_count` and reported by ``warp-skin capture`` and ``Capture.summary()``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _runtime
+from .capture import Capture, CaptureError
+from .rig import Rig
+
+__all__ = ["capture_proximity", "capture_regions", "outside_count"]
+
+_CHUNK_POINTS = 1 << 18  # dense weights are computed this many points at a time: bounded memory
+
+
+def _points(points) -> np.ndarray:
+    array = np.asarray(points, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] != 3 or not np.all(np.isfinite(array)):
+        raise CaptureError(f"points: expected finite (points, 3), got shape {array.shape}")
+    return array
+
+
+def _keep_largest(dense: np.ndarray, max_influences: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's K largest positive weights (heaviest first), normalized; unused pairs (-1, -1)."""
+    k = min(max_influences, dense.shape[1])
+    if k < dense.shape[1]:
+        top = np.argpartition(-dense, k - 1, axis=1)[:, :k]
+    else:
+        top = np.broadcast_to(np.arange(dense.shape[1]), (len(dense), dense.shape[1])).copy()
+    values = np.take_along_axis(dense, top, axis=1)
+    order = np.argsort(-values, axis=1, kind="stable")
+    top, values = np.take_along_axis(top, order, axis=1), np.take_along_axis(values, order, axis=1)
+    used = values > 0
+    sums = np.where(used, values, 0).sum(axis=1, keepdims=True)
+    weights = np.where(used, values / np.where(sums > 0, sums, 1), -1.0)
+    indices = np.where(used, top, -1)
+    if k < max_influences:  # fewer regions than K: pad to K
+        pad = max_influences - k
+        indices = np.pad(indices, ((0, 0), (0, pad)), constant_values=-1)
+        weights = np.pad(weights, ((0, 0), (0, pad)), constant_values=-1.0)
+    return indices.astype(np.int32), weights.astype(np.float32)
+
+
+def _dense(kernel_inputs_for, points: np.ndarray, region_count: int, kernel, device) -> np.ndarray:
+    wp = _runtime.init_warp()
+    dense = np.empty((len(points), region_count), dtype=np.float32)
+    for start in range(0, len(points), _CHUNK_POINTS):
+        chunk = points[start : start + _CHUNK_POINTS]
+        points_wp = wp.array(chunk.astype(np.float32), dtype=wp.vec3, device=device)
+        out = wp.empty((len(chunk), region_count), dtype=wp.float32, device=device)
+        wp.launch(kernel, dim=(len(chunk), region_count), inputs=[points_wp, *kernel_inputs_for(device)],
+                  outputs=[out], device=device)
+        dense[start : start + len(chunk)] = out.numpy()
+    return dense
+
+
+def _finish(rig: Rig, dense: np.ndarray, max_influences: int, rest_frame, outside: str, proximity=None) -> Capture:
+    if max_influences < 1:
+        raise CaptureError(f"max_influences: {max_influences} (at least 1)")
+    if outside not in ("leave", "nearest"):
+        raise CaptureError(f"outside: {outside!r} is not 'leave' or 'nearest'")
+    indices, weights = _keep_largest(dense, max_influences)
+    if outside == "nearest" and proximity is not None:
+        lost = indices[:, 0] < 0
+        indices[lost, 0] = np.argmax(proximity[lost], axis=1)
+        weights[lost, 0] = 1.0
+    rest_inverse = rig.rest_inverse(rest_frame)
+    shapes = np.stack([region.shape_floats() for region in rig.regions]) if rig.regions else np.zeros((0, 4))
+    return Capture(indices=indices, weights=weights, paths=list(rig.region_paths), rest_inverse=rest_inverse,
+                   region_shapes=shapes, skel_root=rig.skel_root, frame=rest_frame)
+
+
+def _segments(rig: Rig, rest_frame) -> tuple[np.ndarray, np.ndarray]:
+    worlds = rig.region_xforms(rest_frame)
+    starts, ends = [], []
+    for world, region in zip(worlds, rig.regions, strict=True):
+        starts.append((np.array([0, 0, -region.bottom_height, 1.0]) @ world)[:3])
+        ends.append((np.array([0, 0, region.top_height, 1.0]) @ world)[:3])
+    return np.array(starts), np.array(ends)
+
+
+def _proximity_dense(points, rig, rest_frame, dropoff, device):
+    from . import kernels
+
+    wp = _runtime.init_warp()
+    starts, ends = _segments(rig, rest_frame)
+    scale = max(float(np.ptp(points, axis=0).max()) if len(points) else 1.0, 1e-12)
+
+    def inputs(device):
+        return [wp.array(starts.astype(np.float32), dtype=wp.vec3, device=device),
+                wp.array(ends.astype(np.float32), dtype=wp.vec3, device=device),
+                float(dropoff), 1e-6 * scale]
+
+    return _dense(inputs, points, len(rig.regions), kernels.capture_proximity_weights, device)
+
+
+def capture_regions(points, rig: Rig, *, max_influences: int = 4, rest_frame: float | None = None,
+                    outside: str = "leave", device=None) -> Capture:
+    """Capture SOP: weights from each region's capped tube, max weight on the centre line to min at the surface.
+
+    Args:
+        points: shape [point_count, 3], the skin's points at the capture pose (world space).
+        rig: the bones and their regions.
+        max_influences: K, the most regions a point keeps (its K largest weights, normalized).
+        rest_frame: capture at this frame of the animation instead of the bones' capture pose
+            (written as ``pCaptFrame``).
+        outside: ``"leave"`` (points outside every region stay uncaptured and do not move) or
+            ``"nearest"`` (they go wholly to the nearest region's centre segment).
+        device: Warp device for the kernels.
+    """
+    from . import kernels
+
+    wp = _runtime.init_warp()
+    device = _runtime.resolve_device(device)
+    points = _points(points)
+    regions = rig.regions
+    if not regions:
+        raise CaptureError("rig: no capture regions")
+    rest_inverse = rig.rest_inverse(rest_frame)
+
+    def inputs(device):
+        return [
+            wp.array(rest_inverse.astype(np.float32), dtype=wp.mat44, device=device),
+            wp.array(np.array([[r.top_height, r.bottom_height] for r in regions], np.float32), dtype=wp.vec2, device=device),
+            wp.array(np.array([r.top_cap for r in regions], np.float32), dtype=wp.vec3, device=device),
+            wp.array(np.array([r.bottom_cap for r in regions], np.float32), dtype=wp.vec3, device=device),
+            wp.array(np.array([[r.max_weight, r.min_weight] for r in regions], np.float32), dtype=wp.vec2, device=device),
+        ]
+
+    dense = _dense(inputs, points, len(regions), kernels.capture_region_weights, device)
+    proximity = _proximity_dense(points, rig, rest_frame, 2.0, device) if outside == "nearest" else None
+    return _finish(rig, dense, max_influences, rest_frame, outside, proximity)
+
+
+def capture_proximity(points, rig: Rig, *, max_influences: int = 4, dropoff: float = 2.0,
+                      rest_frame: float | None = None, device=None) -> Capture:
+    """Capture Proximity SOP: ``w = 1 / max(d, eps)^dropoff`` from each region's centre segment.
+
+    Args:
+        points: shape [point_count, 3], the skin's points at the capture pose (world space).
+        rig: the bones and their regions.
+        max_influences: K, the most regions a point keeps.
+        dropoff: how fast weight falls with distance (Houdini's default is 2... higher is stiffer).
+        rest_frame: capture at this frame instead of the capture pose.
+        device: Warp device for the kernels.
+    """
+    if not dropoff > 0:
+        raise CaptureError(f"dropoff: {dropoff} (must be positive)")
+    device = _runtime.resolve_device(device)
+    points = _points(points)
+    if not rig.regions:
+        raise CaptureError("rig: no capture regions")
+    dense = _proximity_dense(points, rig, rest_frame, dropoff, device)
+    return _finish(rig, dense, max_influences, rest_frame, "leave")
+
+
+def outside_count(capture: Capture) -> int:
+    """How many points have no influence (outside every region)."""
+    return int(np.count_nonzero(np.all(capture.indices < 0, axis=1)))
