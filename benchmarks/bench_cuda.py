@@ -50,8 +50,10 @@ def main() -> None:
     device = wp.get_device(args.device)
     print(f"device: {device.name} ({device}), warp {wp.config.version}; K={args.influences}, R={args.regions}")
     bytes_per_point = 12 + 8 * args.influences + 12
-    header = (f"{'points':>10} {'poses':>5} | {'deform ms':>9} {'GB/s':>7} | {'graph ms':>8} {'GB/s':>7} | "
-              f"{'copy GB/s':>9} | {'graph/copy':>10} | {'Gpts/s':>7}")
+    header = (
+        f"{'points':>10} {'poses':>5} | {'deform ms':>9} {'GB/s':>7} | {'graph ms':>8} {'GB/s':>7} | "
+        f"{'copy GB/s':>9} | {'graph/copy':>10} | {'Gpts/s':>7}"
+    )
     print(header)
     print("-" * len(header))
     rows = [(n, 1) for n in args.sizes] + ([(1_000_000, args.poses)] if args.poses else [])
@@ -74,8 +76,10 @@ def main() -> None:
         copy_ms = cuda_median_ms(wp, lambda s=source, t=target: wp.copy(t, s), device)
         copy_gbs = 2 * source.capacity / copy_ms / 1e6
         plain_gbs, graph_gbs = total_bytes / plain / 1e6, total_bytes / graphed / 1e6
-        print(f"{n:>10} {pose_count:>5} | {plain:9.3f} {plain_gbs:7.0f} | {graphed:8.3f} {graph_gbs:7.0f} | "
-              f"{copy_gbs:9.0f} | {graph_gbs / copy_gbs:9.0%} | {n * pose_count / graphed / 1e6:7.2f}")
+        print(
+            f"{n:>10} {pose_count:>5} | {plain:9.3f} {plain_gbs:7.0f} | {graphed:8.3f} {graph_gbs:7.0f} | "
+            f"{copy_gbs:9.0f} | {graph_gbs / copy_gbs:9.0%} | {n * pose_count / graphed / 1e6:7.2f}"
+        )
         del deformer, source, target, poses_wp
     # Correctness on the device against the CPU path, same inputs.
     capture, points, xforms = make_rig(100_000, args.influences, args.regions)

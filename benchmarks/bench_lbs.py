@@ -126,12 +126,16 @@ def main() -> None:
 
     wp = _runtime.init_warp()
     have_cuda = wp.get_cuda_device_count() > 0 and "cuda" not in args.skip
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python "
-          f"{platform.python_version()}, numpy {np.__version__}, warp {wp.config.version}")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python "
+        f"{platform.python_version()}, numpy {np.__version__}, warp {wp.config.version}"
+    )
     if have_cuda:
         print(f"cuda: {wp.get_device('cuda:0').name}")
-    print(f"K={args.influences} influences, R={args.regions} regions; median of {args.repeats} after {args.warmup} "
-          f"warm-up runs; times in ms; 'x' columns = contender time / warp_skin all-cores time\n")
+    print(
+        f"K={args.influences} influences, R={args.regions} regions; median of {args.repeats} after {args.warmup} "
+        f"warm-up runs; times in ms; 'x' columns = contender time / warp_skin all-cores time\n"
+    )
 
     contenders = ["warp 1 thread", f"warp {args.threads} threads"]
     notes = []
@@ -207,9 +211,11 @@ def main() -> None:
         deformer = ws.Deformer(capture, points, device="cpu", threads=args.threads)
         batched = median_seconds(lambda: deformer.deform(poses), 1, max(3, args.repeats // 3))
         looped = median_seconds(lambda: [deformer.deform(p) for p in poses], 1, max(3, args.repeats // 3))
-        print(f"\nmany poses, CPU {args.threads} threads, {args.poses} poses x {n} points: one batched call "
-              f"{batched * 1e3:.1f} ms ({args.poses * n / batched / 1e6:.1f} Mpts/s), a loop of single calls "
-              f"{looped * 1e3:.1f} ms ({looped / batched:.2f}x)")
+        print(
+            f"\nmany poses, CPU {args.threads} threads, {args.poses} poses x {n} points: one batched call "
+            f"{batched * 1e3:.1f} ms ({args.poses * n / batched / 1e6:.1f} Mpts/s), a loop of single calls "
+            f"{looped * 1e3:.1f} ms ({looped / batched:.2f}x)"
+        )
     if notes:
         print("\nnotes: " + "; ".join(notes))
 

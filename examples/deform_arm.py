@@ -9,7 +9,7 @@ animated: one PLY per frame, weights as vertex colours; frame 1 (the capture pos
 The capture and pose files it writes work with the CLI:
 
     python examples/deform_arm.py --output-dir out/arm
-    warp-skin deform out/arm/arm_rest.obj --capture out/arm/arm_capture.json --pose out/arm/arm_pose_090.json -o bent.ply
+    cd out/arm && warp-skin deform arm_rest.obj --capture arm_capture.json --pose arm_pose_080.json -o bent.ply
 """
 
 from __future__ import annotations
@@ -41,8 +41,10 @@ def main() -> None:
     mesh = ws.load_mesh(rest_path)
     capture = demo.arm_capture(mesh.points)
     ws.save_capture(capture, out / "arm_capture.json")
-    print(f"wrote {rest_path} ({mesh.point_count} points) and {out / 'arm_capture.json'} "
-          f"({capture.region_count} regions, K={capture.max_influences})")
+    print(
+        f"wrote {rest_path} ({mesh.point_count} points) and {out / 'arm_capture.json'} "
+        f"({capture.region_count} regions, K={capture.max_influences})"
+    )
 
     deformer = ws.Deformer(capture, mesh.points, device=args.device)
     angles = np.linspace(0.0, 120.0, max(args.num_frames, 1))
@@ -55,8 +57,10 @@ def main() -> None:
         ws.save_mesh(stem.with_suffix(".ply"), mesh, points, normals=normals)
         ws.save_pose(out / f"arm_pose_{angle:03.0f}.json", dict(zip(capture.paths, xforms, strict=True)))
         wrist = points[-1]
-        print(f"elbow {angle:5.1f} deg: wrote {stem}.obj and {stem}.ply (last wrist point at "
-              f"{wrist[0]:+.3f} {wrist[1]:+.3f} {wrist[2]:+.3f})")
+        print(
+            f"elbow {angle:5.1f} deg: wrote {stem}.obj and {stem}.ply (last wrist point at "
+            f"{wrist[0]:+.3f} {wrist[1]:+.3f} {wrist[2]:+.3f})"
+        )
 
     rig = ws.Rig.load(RIG_FILE)
     rig_capture = ws.capture_regions(mesh.points, rig, max_influences=2, device=args.device)

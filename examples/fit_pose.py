@@ -35,8 +35,9 @@ def main() -> None:
     target = ws.deform(points, capture, demo.arm_region_xforms(args.target_angle), device=args.device)
     deformer = ws.Deformer(capture, points, device=args.device)
     target_wp = wp.array(target, dtype=wp.vec3, device=deformer.device)
-    xforms = wp.array(demo.arm_region_xforms(0.0).astype(np.float32), dtype=wp.mat44, device=deformer.device,
-                      requires_grad=True)
+    xforms = wp.array(
+        demo.arm_region_xforms(0.0).astype(np.float32), dtype=wp.mat44, device=deformer.device, requires_grad=True
+    )
     # Adam updates flat float arrays: a float32 view of the same 2 x 16 numbers (gradients included).
     flat = wp.array(ptr=xforms.ptr, dtype=wp.float32, shape=(32,), device=deformer.device, copy=False)
     flat.grad = wp.array(ptr=xforms.grad.ptr, dtype=wp.float32, shape=(32,), device=deformer.device, copy=False)
@@ -48,8 +49,13 @@ def main() -> None:
         tape = wp.Tape()
         with tape:
             deformed = deformer.deform(xforms)
-            wp.launch(kernels.squared_distance_loss, dim=deformer.point_count, inputs=[deformed, target_wp],
-                      outputs=[loss], device=deformer.device)
+            wp.launch(
+                kernels.squared_distance_loss,
+                dim=deformer.point_count,
+                inputs=[deformed, target_wp],
+                outputs=[loss],
+                device=deformer.device,
+            )
         tape.backward(loss)
         residual = float(np.sqrt(loss.numpy()[0] / deformer.point_count))
         if step % max(1, args.num_frames // 10) == 0 or step == args.num_frames:

@@ -35,15 +35,18 @@ def main() -> None:
     deformer = ws.Deformer(capture, points, device=args.device)
 
     angles = np.linspace(0.0, 120.0, args.num_frames)
-    xforms = torch.tensor(np.stack([demo.arm_region_xforms(a) for a in angles]), dtype=torch.float32,
-                          device=torch_device)  # (poses, regions, 4, 4)
+    xforms = torch.tensor(
+        np.stack([demo.arm_region_xforms(a) for a in angles]), dtype=torch.float32, device=torch_device
+    )  # (poses, regions, 4, 4)
     # A (P, R, 4, 4) float32 tensor is a (P, R) array of mat44 to Warp: same memory, no copy.
     xforms_wp = wp.from_torch(xforms, dtype=wp.mat44)
     deformed_wp = deformer.deform(xforms_wp)  # Warp (P, N) vec3 on the same device
     deformed = wp.to_torch(deformed_wp)  # torch (P, N, 3), same memory
     assert deformed.data_ptr() == deformed_wp.ptr
-    print(f"torch in {tuple(xforms.shape)} on {xforms.device} -> torch out {tuple(deformed.shape)} "
-          f"on {deformed.device}, zero-copy")
+    print(
+        f"torch in {tuple(xforms.shape)} on {xforms.device} -> torch out {tuple(deformed.shape)} "
+        f"on {deformed.device}, zero-copy"
+    )
     wrist = deformed[:, -1]
     for angle, position in zip(angles, wrist.cpu().numpy(), strict=True):
         print(f"elbow {angle:6.1f} deg: last wrist point {np.round(position, 3)}")

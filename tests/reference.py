@@ -27,8 +27,14 @@ def random_affine(rng: np.random.Generator, scale=(0.5, 2.0)) -> np.ndarray:
 
 def random_capture_arrays(rng, point_count, influence_count, region_count, pad_fraction=0.3, unnormalized=False):
     """indices (N, K) with -1 padding after the used pairs, weights (N, K), as Houdini lays out pCapt."""
-    indices = np.stack([rng.permutation(region_count)[:influence_count] if influence_count <= region_count
-                        else rng.integers(0, region_count, influence_count) for _ in range(point_count)])
+    indices = np.stack(
+        [
+            rng.permutation(region_count)[:influence_count]
+            if influence_count <= region_count
+            else rng.integers(0, region_count, influence_count)
+            for _ in range(point_count)
+        ]
+    )
     weights = rng.uniform(0.05, 1.0, size=(point_count, influence_count))
     if not unnormalized:
         weights /= weights.sum(axis=1, keepdims=True)
@@ -36,8 +42,8 @@ def random_capture_arrays(rng, point_count, influence_count, region_count, pad_f
     padded = rng.random(point_count) < pad_fraction
     used[padded] = rng.integers(0, influence_count, padded.sum()) if influence_count > 1 else 0
     for i in range(point_count):
-        indices[i, used[i]:] = -1
-        weights[i, used[i]:] = -1.0
+        indices[i, used[i] :] = -1
+        weights[i, used[i] :] = -1.0
     return indices.astype(np.int32), weights
 
 
@@ -94,12 +100,14 @@ def blended_linear_3x3(indices, weights, rest_inverse, xforms, normalize=True):
 def quat_mul(a, b):
     ax, ay, az, aw = a
     bx, by, bz, bw = b
-    return np.array([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ])
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
 
 
 def quat_conj(q):

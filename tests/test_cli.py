@@ -42,8 +42,19 @@ def arm_files(tmp_path):
 
 def test_deform_writes_the_reference_result(arm_files):
     folder, mesh, capture, xforms = arm_files
-    result = run_cli("deform", "arm.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "bent.ply",
-                     "--device", "cpu", cwd=folder)
+    result = run_cli(
+        "deform",
+        "arm.obj",
+        "--capture",
+        "arm.json",
+        "--pose",
+        "pose.json",
+        "-o",
+        "bent.ply",
+        "--device",
+        "cpu",
+        cwd=folder,
+    )
     assert result.returncode == 0, result.stderr
     assert result.stderr == ""
     assert "wrote bent.ply" in result.stdout and "Warp" not in result.stdout
@@ -57,8 +68,19 @@ def test_deform_sequence_with_frame_tokens(arm_files):
     folder, mesh, capture, _ = arm_files
     frames = {f: {"xforms": dict(zip(capture.paths, demo.arm_region_xforms(10.0 * f), strict=True))} for f in (1, 2, 3)}
     ws.save_pose(folder / "seq.json", {}, frames=frames)
-    result = run_cli("deform", "arm.obj", "--capture", "arm.json", "--pose", "seq.json", "-o", "out/arm.$F4.obj",
-                     "--device", "cpu", cwd=(folder / "out").mkdir() or folder)
+    result = run_cli(
+        "deform",
+        "arm.obj",
+        "--capture",
+        "arm.json",
+        "--pose",
+        "seq.json",
+        "-o",
+        "out/arm.$F4.obj",
+        "--device",
+        "cpu",
+        cwd=(folder / "out").mkdir() or folder,
+    )
     assert result.returncode == 0, result.stderr
     assert sorted(p.name for p in (folder / "out").iterdir()) == ["arm.0001.obj", "arm.0002.obj", "arm.0003.obj"]
 
@@ -77,15 +99,38 @@ def test_info_reports_the_capture(arm_files):
     "args, match",
     [
         (["deform", "arm.obj", "--capture", "arm.json", "--pose", "nope.json", "-o", "keep.ply"], "nope.json: no such"),
-        (["deform", "arm.obj", "--capture", "bad.json", "--pose", "pose.json", "-o", "keep.ply"], "bad.json: not valid JSON"),
-        (["deform", "small.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "keep.ply"],
-         "mesh small.obj has 3 points but the capture has 168"),
-        (["deform", "arm.obj", "--capture", "arm.json", "--pose", "other_rig.json", "-o", "keep.ply"],
-         "unknown region 'hand/cregion 0'"),
-        (["deform", "arm.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "keep.stl"], "must end in .obj or .ply"),
+        (
+            ["deform", "arm.obj", "--capture", "bad.json", "--pose", "pose.json", "-o", "keep.ply"],
+            "bad.json: not valid JSON",
+        ),
+        (
+            ["deform", "small.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "keep.ply"],
+            "mesh small.obj has 3 points but the capture has 168",
+        ),
+        (
+            ["deform", "arm.obj", "--capture", "arm.json", "--pose", "other_rig.json", "-o", "keep.ply"],
+            "unknown region 'hand/cregion 0'",
+        ),
+        (
+            ["deform", "arm.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "keep.stl"],
+            "must end in .obj or .ply",
+        ),
         (["deform", "arm.obj", "--capture", "arm.json", "-o", "keep.ply"], "required: --pose"),
-        (["deform", "arm.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "keep.ply", "--device", "cuda:7"],
-         "device 'cuda:7' is not available"),
+        (
+            [
+                "deform",
+                "arm.obj",
+                "--capture",
+                "arm.json",
+                "--pose",
+                "pose.json",
+                "-o",
+                "keep.ply",
+                "--device",
+                "cuda:7",
+            ],
+            "device 'cuda:7' is not available",
+        ),
         (["info", "arm.obj"], "capture files are .json or .npz"),
         (["bogus"], "invalid choice: 'bogus'"),
     ],

@@ -16,7 +16,10 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 def run_example(name, *args, cwd):
     result = subprocess.run(
         [sys.executable, str(EXAMPLES / name), "--device", "cpu", *map(str, args)],
-        cwd=cwd, capture_output=True, text=True, timeout=600,
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert result.returncode == 0, result.stderr
     return result

@@ -17,8 +17,13 @@ def taped_loss(deformer, xforms_wp, targets_wp, normalize):
     tape = wp.Tape()
     with tape:
         out = deformer.deform(xforms_wp, normalize=normalize)
-        wp.launch(kernels.squared_distance_loss, dim=out.shape[0], inputs=[out, targets_wp], outputs=[loss],
-                  device=deformer.device)
+        wp.launch(
+            kernels.squared_distance_loss,
+            dim=out.shape[0],
+            inputs=[out, targets_wp],
+            outputs=[loss],
+            device=deformer.device,
+        )
     tape.backward(loss)
     return tape, loss
 
@@ -47,18 +52,22 @@ def test_gradients_match_finite_differences(device, rng, normalize):
 
     grad_x = xforms_wp.grad.numpy()
     for region, row, col in [(0, 0, 0), (1, 2, 1), (2, 3, 2), (3, 1, 2), (0, 3, 0)]:
+
         def bump(e, region=region, row=row, col=col):
             x = xforms.copy()
             x[region, row, col] += e
             return points, used_weights, x
+
         np.testing.assert_allclose(grad_x[region, row, col], central(bump), rtol=1e-4, atol=1e-3)
 
     grad_p = points_wp.grad.numpy()
     for i, axis in [(0, 0), (5, 1), (17, 2), (33, 0)]:
+
         def bump(e, i=i, axis=axis):
             p = points.copy()
             p[i, axis] += e
             return p, used_weights, xforms
+
         np.testing.assert_allclose(grad_p[i, axis], central(bump), rtol=1e-4, atol=1e-3)
 
     grad_w = deformer.weights.grad.numpy()
@@ -66,8 +75,10 @@ def test_gradients_match_finite_differences(device, rng, normalize):
         if indices[i, slot] < 0:
             assert grad_w[i, slot] == 0.0
             continue
+
         def bump(e, i=i, slot=slot):
             w = used_weights.copy()
             w[i, slot] += e
             return points, w, xforms
+
         np.testing.assert_allclose(grad_w[i, slot], central(bump), rtol=1e-4, atol=1e-3)

@@ -33,8 +33,9 @@ def rigid_case(rng, n, k, r, pad_fraction=0.3):
 def test_dqs_matches_reference_on_rigid_poses(device, rng, k, r, normalize):
     cap, points, xforms, indices, weights = rigid_case(rng, 400, k, r)
     object_xform = random_rigid(rng)
-    out = ws.deform(points, cap, xforms, method="dual_quaternion", object_xform=object_xform, normalize=normalize,
-                    device=device)
+    out = ws.deform(
+        points, cap, xforms, method="dual_quaternion", object_xform=object_xform, normalize=normalize, device=device
+    )
     assert_close(out, dqs(points, indices, weights, cap.rest_inverse, xforms, object_xform, normalize=normalize))
 
 

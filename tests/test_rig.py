@@ -63,11 +63,13 @@ def test_transform_order_is_scale_rotate_translate():
 
 def test_channels_linear_cubic_constant_at_keys_and_between():
     keys = [[1, 0.0], [11, 10.0], [21, 0.0]]
-    rig = chain(channels=[
-        {"bone": "lower", "parm": "rx", "keys": keys, "interpolation": "linear"},
-        {"bone": "lower", "parm": "ry", "keys": keys, "interpolation": "constant"},
-        {"bone": "lower", "parm": "rz", "keys": keys, "interpolation": "cubic"},
-    ])
+    rig = chain(
+        channels=[
+            {"bone": "lower", "parm": "rx", "keys": keys, "interpolation": "linear"},
+            {"bone": "lower", "parm": "ry", "keys": keys, "interpolation": "constant"},
+            {"bone": "lower", "parm": "rz", "keys": keys, "interpolation": "cubic"},
+        ]
+    )
     linear, constant, cubic = (rig._channels[("lower", p)] for p in ("rx", "ry", "rz"))
     assert [linear.evaluate(f) for f in (1, 6, 11, 16, 21, 30, -5)] == [0, 5, 10, 5, 0, 0, 0]
     assert [constant.evaluate(f) for f in (1, 10.9, 11, 20, 21)] == [0, 0, 10, 10, 0]
@@ -80,8 +82,10 @@ def test_channels_linear_cubic_constant_at_keys_and_between():
 
 
 def test_rest_inverse_at_capture_pose_and_rest_frame():
-    rig = chain(channels=[{"bone": "lower", "parm": "rx", "keys": [[1, 0], [24, 90]]}],
-                capture={"t": [0, 0, 0], "r": [10, 0, 0], "length": 1})
+    rig = chain(
+        channels=[{"bone": "lower", "parm": "rx", "keys": [[1, 0], [24, 90]]}],
+        capture={"t": [0, 0, 0], "r": [10, 0, 0], "length": 1},
+    )
     np.testing.assert_allclose(rig.rest_inverse() @ rig.region_xforms(None), np.tile(np.eye(4), (2, 1, 1)), atol=1e-12)
     np.testing.assert_allclose(np.linalg.inv(rig.rest_inverse(24.0)), rig.region_xforms(24.0), atol=1e-12)
     assert rig.region_paths == ["upper/cregion 0", "lower/cregion 0"]
@@ -131,9 +135,28 @@ def test_capture_weights_sum_to_one_and_mid_bone_points_belong_to_their_bone(dev
 
 
 def test_capture_regions_max_on_the_centre_line_falling_to_the_surface(device):
-    rig = ws.Rig.from_json({"bones": [{"name": "b", "length": 2.0, "regions": [
-        {"center": [0, 0, -1], "top_height": 1, "bottom_height": 1, "top_cap": [0.5, 0.5, 0.5],
-         "bottom_cap": [0.5, 0.5, 0.5], "max_weight": 0.8, "min_weight": 0.1}]}, {"name": "c", "parent": "b"}]})
+    rig = ws.Rig.from_json(
+        {
+            "bones": [
+                {
+                    "name": "b",
+                    "length": 2.0,
+                    "regions": [
+                        {
+                            "center": [0, 0, -1],
+                            "top_height": 1,
+                            "bottom_height": 1,
+                            "top_cap": [0.5, 0.5, 0.5],
+                            "bottom_cap": [0.5, 0.5, 0.5],
+                            "max_weight": 0.8,
+                            "min_weight": 0.1,
+                        }
+                    ],
+                },
+                {"name": "c", "parent": "b"},
+            ]
+        }
+    )
     radial = np.linspace(0, 0.6, 13)
     points = np.stack([radial, np.zeros_like(radial), np.full_like(radial, -1.0)], axis=1)
     cap = ws.capture_regions(points, rig, max_influences=2, device=device)
@@ -161,7 +184,9 @@ def _region_inputs(rig, device):
     regions = rig.regions
     return [
         wp.array(rig.rest_inverse().astype(np.float32), dtype=wp.mat44, device=device),
-        wp.array(np.array([[r.top_height, r.bottom_height] for r in regions], np.float32), dtype=wp.vec2, device=device),
+        wp.array(
+            np.array([[r.top_height, r.bottom_height] for r in regions], np.float32), dtype=wp.vec2, device=device
+        ),
         wp.array(np.array([r.top_cap for r in regions], np.float32), dtype=wp.vec3, device=device),
         wp.array(np.array([r.bottom_cap for r in regions], np.float32), dtype=wp.vec3, device=device),
         wp.array(np.array([[r.max_weight, r.min_weight] for r in regions], np.float32), dtype=wp.vec2, device=device),
@@ -172,8 +197,10 @@ def test_capture_pose_reproduces_rest_and_90_degree_tip_lands_where_matrices_say
     points, rig = arm
     tip_point = np.array([[0.0, 0.0, -2.0]])
     all_points = np.concatenate([points, tip_point])
-    for cap in (ws.capture_regions(all_points, rig, max_influences=2, device=device),
-                ws.capture_proximity(all_points, rig, max_influences=2, device=device)):
+    for cap in (
+        ws.capture_regions(all_points, rig, max_influences=2, device=device),
+        ws.capture_proximity(all_points, rig, max_influences=2, device=device),
+    ):
         frames = dict(ws.animate(all_points, cap, rig, [1.0, 24.0], device=device))
         np.testing.assert_allclose(frames[1.0], all_points, atol=1e-5)  # frame 1 = capture pose
         # Frame 24: lower rx = 90 and upper ry back at 0, so the child's tip is where the matrices put it.
@@ -195,13 +222,33 @@ def test_rig_file_round_trips(tmp_path):
 def test_cli_capture_then_animate(tmp_path):
     mesh_path = tmp_path / "arm.obj"
     mesh_path.write_text(demo.arm_obj_text(rings=21, segments=8))
-    run = lambda *a: subprocess.run([sys.executable, "-m", "warp_skin.cli", *map(str, a)], cwd=tmp_path,  # noqa: E731
-                                    capture_output=True, text=True, timeout=300)
-    result = run("capture", "arm.obj", "--rig", EXAMPLE_RIG, "-o", "cap.npz", "--max-influences", "2", "--device", "cpu")
+    run = lambda *a: subprocess.run(
+        [sys.executable, "-m", "warp_skin.cli", *map(str, a)],
+        cwd=tmp_path,  # noqa: E731
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    result = run(
+        "capture", "arm.obj", "--rig", EXAMPLE_RIG, "-o", "cap.npz", "--max-influences", "2", "--device", "cpu"
+    )
     assert result.returncode == 0, result.stderr
     assert "0 points outside every region" in result.stdout
-    result = run("animate", "arm.obj", "--capture", "cap.npz", "--rig", EXAMPLE_RIG, "--frames", "1-24:23",
-                 "-o", "out.$F4.ply", "--color", "--device", "cpu")
+    result = run(
+        "animate",
+        "arm.obj",
+        "--capture",
+        "cap.npz",
+        "--rig",
+        EXAMPLE_RIG,
+        "--frames",
+        "1-24:23",
+        "-o",
+        "out.$F4.ply",
+        "--color",
+        "--device",
+        "cpu",
+    )
     assert result.returncode == 0, result.stderr
     assert sorted(p.name for p in tmp_path.glob("out.*.ply")) == ["out.0001.ply", "out.0024.ply"]
     first = ws.load_mesh(tmp_path / "out.0001.ply")

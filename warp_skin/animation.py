@@ -13,8 +13,9 @@ from .rig import Rig
 __all__ = ["animate", "weight_colors"]
 
 
-def animate(points, capture: Capture, rig: Rig, frames: Iterable[float], *, batch: int = 1, device=None,
-            **options) -> Iterator[tuple[float, np.ndarray]]:
+def animate(
+    points, capture: Capture, rig: Rig, frames: Iterable[float], *, batch: int = 1, device=None, **options
+) -> Iterator[tuple[float, np.ndarray]]:
     """Yield ``(frame, deformed points [point_count, 3])`` for each frame, deforming ``batch`` frames per call.
 
     Args:
@@ -45,7 +46,9 @@ def weight_colors(capture: Capture) -> np.ndarray:
     weights = np.where(used, capture.weights, 0.0)
     sums = weights.sum(axis=1, keepdims=True)
     weights = weights / np.where(sums > 0, sums, 1.0)
-    colors = np.einsum("nk,nkc->nc", weights, palette[np.where(used, capture.indices, 0)]) if capture.region_count else None
+    colors = (
+        np.einsum("nk,nkc->nc", weights, palette[np.where(used, capture.indices, 0)]) if capture.region_count else None
+    )
     if colors is None:
         return np.zeros((capture.point_count, 3))
     colors[sums[:, 0] <= 0] = 0.2  # uncaptured: dark grey

@@ -229,9 +229,9 @@ class Capture:
         pairs = np.empty((self.point_count, 2 * self.max_influences), dtype=np.float32)
         pairs[:, 0::2] = self.indices
         pairs[:, 1::2] = np.where(self.indices >= 0, self.weights, -1.0)
-        data = np.concatenate(
-            [self.rest_inverse.reshape(-1, 16), self.region_shapes.reshape(-1, 4)], axis=1
-        ).reshape(-1)
+        data = np.concatenate([self.rest_inverse.reshape(-1, 16), self.region_shapes.reshape(-1, 4)], axis=1).reshape(
+            -1
+        )
         attributes = {
             "pCapt": pairs,
             "pCaptPath": list(self.paths),
@@ -277,7 +277,8 @@ class Capture:
         array = _finite_floats("xforms", xforms)
         if array.ndim not in (3, 4) or array.shape[-3:] != (self.region_count, 4, 4):
             raise CaptureError(
-                f"xforms: shape {array.shape}, expected ({self.region_count}, 4, 4) or (poses, {self.region_count}, 4, 4)"
+                f"xforms: shape {array.shape}, expected ({self.region_count}, 4, 4) "
+                f"or (poses, {self.region_count}, 4, 4)"
             )
         return array
 
@@ -296,6 +297,7 @@ class Capture:
         unused_regions = sorted(set(range(self.region_count)) - set(np.unique(self.indices[used]).tolist()))
         if unused_regions:
             problems.append(f"{len(unused_regions)} regions influence no point")
+
         def stats(values: np.ndarray) -> dict:
             if values.size == 0:
                 return {"min": 0.0, "mean": 0.0, "max": 0.0}

@@ -59,8 +59,13 @@ def _dense(kernel_inputs_for, points: np.ndarray, region_count: int, kernel, dev
         chunk = points[start : start + _CHUNK_POINTS]
         points_wp = wp.array(chunk.astype(np.float32), dtype=wp.vec3, device=device)
         out = wp.empty((len(chunk), region_count), dtype=wp.float32, device=device)
-        wp.launch(kernel, dim=(len(chunk), region_count), inputs=[points_wp, *kernel_inputs_for(device)],
-                  outputs=[out], device=device)
+        wp.launch(
+            kernel,
+            dim=(len(chunk), region_count),
+            inputs=[points_wp, *kernel_inputs_for(device)],
+            outputs=[out],
+            device=device,
+        )
         dense[start : start + len(chunk)] = out.numpy()
     return dense
 
@@ -77,8 +82,15 @@ def _finish(rig: Rig, dense: np.ndarray, max_influences: int, rest_frame, outsid
         weights[lost, 0] = 1.0
     rest_inverse = rig.rest_inverse(rest_frame)
     shapes = np.stack([region.shape_floats() for region in rig.regions]) if rig.regions else np.zeros((0, 4))
-    return Capture(indices=indices, weights=weights, paths=list(rig.region_paths), rest_inverse=rest_inverse,
-                   region_shapes=shapes, skel_root=rig.skel_root, frame=rest_frame)
+    return Capture(
+        indices=indices,
+        weights=weights,
+        paths=list(rig.region_paths),
+        rest_inverse=rest_inverse,
+        region_shapes=shapes,
+        skel_root=rig.skel_root,
+        frame=rest_frame,
+    )
 
 
 def _segments(rig: Rig, rest_frame) -> tuple[np.ndarray, np.ndarray]:
@@ -98,15 +110,19 @@ def _proximity_dense(points, rig, rest_frame, dropoff, device):
     scale = max(float(np.ptp(points, axis=0).max()) if len(points) else 1.0, 1e-12)
 
     def inputs(device):
-        return [wp.array(starts.astype(np.float32), dtype=wp.vec3, device=device),
-                wp.array(ends.astype(np.float32), dtype=wp.vec3, device=device),
-                float(dropoff), 1e-6 * scale]
+        return [
+            wp.array(starts.astype(np.float32), dtype=wp.vec3, device=device),
+            wp.array(ends.astype(np.float32), dtype=wp.vec3, device=device),
+            float(dropoff),
+            1e-6 * scale,
+        ]
 
     return _dense(inputs, points, len(rig.regions), kernels.capture_proximity_weights, device)
 
 
-def capture_regions(points, rig: Rig, *, max_influences: int = 4, rest_frame: float | None = None,
-                    outside: str = "leave", device=None) -> Capture:
+def capture_regions(
+    points, rig: Rig, *, max_influences: int = 4, rest_frame: float | None = None, outside: str = "leave", device=None
+) -> Capture:
     """Capture SOP: weights from each region's capped tube, max weight on the centre line to min at the surface.
 
     Args:
@@ -132,10 +148,14 @@ def capture_regions(points, rig: Rig, *, max_influences: int = 4, rest_frame: fl
     def inputs(device):
         return [
             wp.array(rest_inverse.astype(np.float32), dtype=wp.mat44, device=device),
-            wp.array(np.array([[r.top_height, r.bottom_height] for r in regions], np.float32), dtype=wp.vec2, device=device),
+            wp.array(
+                np.array([[r.top_height, r.bottom_height] for r in regions], np.float32), dtype=wp.vec2, device=device
+            ),
             wp.array(np.array([r.top_cap for r in regions], np.float32), dtype=wp.vec3, device=device),
             wp.array(np.array([r.bottom_cap for r in regions], np.float32), dtype=wp.vec3, device=device),
-            wp.array(np.array([[r.max_weight, r.min_weight] for r in regions], np.float32), dtype=wp.vec2, device=device),
+            wp.array(
+                np.array([[r.max_weight, r.min_weight] for r in regions], np.float32), dtype=wp.vec2, device=device
+            ),
         ]
 
     dense = _dense(inputs, points, len(regions), kernels.capture_region_weights, device)
@@ -143,8 +163,9 @@ def capture_regions(points, rig: Rig, *, max_influences: int = 4, rest_frame: fl
     return _finish(rig, dense, max_influences, rest_frame, outside, proximity)
 
 
-def capture_proximity(points, rig: Rig, *, max_influences: int = 4, dropoff: float = 2.0,
-                      rest_frame: float | None = None, device=None) -> Capture:
+def capture_proximity(
+    points, rig: Rig, *, max_influences: int = 4, dropoff: float = 2.0, rest_frame: float | None = None, device=None
+) -> Capture:
     """Capture Proximity SOP: ``w = 1 / max(d, eps)^dropoff`` from each region's centre segment.
 
     Args:

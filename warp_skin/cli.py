@@ -178,8 +178,10 @@ def _cmd_info(args) -> int:
     print(f"capture      {args.capture}")
     print(f"points       {summary['points']}")
     print(f"regions      {summary['regions']}  (pCaptSkelRoot {summary['skel_root'] or '-'!r})")
-    print(f"influences   K={summary['max_influences']}; used per point min {per_point['min']:g} "
-          f"mean {per_point['mean']:.2f} max {per_point['max']:g}")
+    print(
+        f"influences   K={summary['max_influences']}; used per point min {per_point['min']:g} "
+        f"mean {per_point['mean']:.2f} max {per_point['max']:g}"
+    )
     print(f"weight sum   min {sums['min']:.6g} mean {sums['mean']:.6g} max {sums['max']:.6g}")
     print(f"rest frame   {summary['frame'] if summary['frame'] is not None else 'capture pose'}")
     print(f"alpha        {'yes' if summary['has_alpha'] else 'no'}")
@@ -215,8 +217,11 @@ def _cmd_deform(args) -> int:
         target = Path(expand_frame_tokens(str(output), frame))
         _write_deformed(deformer, mesh, pose, target, args, blend, group)
         written.append(target)
-    print(f"warp-skin: wrote {written[0]}" if len(written) == 1 else f"warp-skin: wrote {len(written)} frames "
-          f"{written[0]} .. {written[-1]}")
+    print(
+        f"warp-skin: wrote {written[0]}"
+        if len(written) == 1
+        else f"warp-skin: wrote {len(written)} frames {written[0]} .. {written[-1]}"
+    )
     return 0
 
 
@@ -233,16 +238,30 @@ def _cmd_capture(args) -> int:
     mesh = load_mesh(args.mesh)
     device = _device_name(args.device)
     if args.method == "regions":
-        capture = capture_regions(mesh.points, rig, max_influences=args.max_influences, rest_frame=args.rest_frame,
-                                  outside=args.outside, device=device)
+        capture = capture_regions(
+            mesh.points,
+            rig,
+            max_influences=args.max_influences,
+            rest_frame=args.rest_frame,
+            outside=args.outside,
+            device=device,
+        )
     else:
-        capture = capture_proximity(mesh.points, rig, max_influences=args.max_influences, dropoff=args.dropoff,
-                                    rest_frame=args.rest_frame, device=device)
+        capture = capture_proximity(
+            mesh.points,
+            rig,
+            max_influences=args.max_influences,
+            dropoff=args.dropoff,
+            rest_frame=args.rest_frame,
+            device=device,
+        )
     save_capture(capture, output)
     outside = outside_count(capture)
-    print(f"warp-skin: captured {capture.point_count} points to {capture.region_count} regions "
-          f"(K={capture.max_influences}, {args.method}); {outside} points outside every region"
-          f"{' (left uncaptured: they do not move)' if outside else ''}; wrote {output}")
+    print(
+        f"warp-skin: captured {capture.point_count} points to {capture.region_count} regions "
+        f"(K={capture.max_influences}, {args.method}); {outside} points outside every region"
+        f"{' (left uncaptured: they do not move)' if outside else ''}; wrote {output}"
+    )
     return 0
 
 
@@ -257,7 +276,11 @@ def _cmd_animate(args) -> int:
     mesh = _load_mesh_checked(args.mesh, capture)
     rig = Rig.load(args.rig)
     rig.check_capture(capture)
-    frames = parse_frame_range(args.frames) if args.frames else list(np.arange(rig.frame_range()[0], rig.frame_range()[1] + 1))
+    frames = (
+        parse_frame_range(args.frames)
+        if args.frames
+        else list(np.arange(rig.frame_range()[0], rig.frame_range()[1] + 1))
+    )
     if len(frames) > 1 and not has_frame_token(args.output):
         raise CaptureError(f"-o {args.output}: {len(frames)} frames need $F or $F4 in the output name")
     if args.color and output.suffix.lower() != ".ply":
@@ -265,8 +288,18 @@ def _cmd_animate(args) -> int:
     colors = weight_colors(capture) if args.color else None
     group = parse_group(args.group, mesh.point_count) if args.group else None
     blend = _blend_values(args, mesh, capture)
-    frames_iter = animate(mesh.points, capture, rig, frames, batch=args.batch, device=_device_name(args.device),
-                          method=args.method, blend=blend, normalize=not args.no_normalize, group=group)
+    frames_iter = animate(
+        mesh.points,
+        capture,
+        rig,
+        frames,
+        batch=args.batch,
+        device=_device_name(args.device),
+        method=args.method,
+        blend=blend,
+        normalize=not args.no_normalize,
+        group=group,
+    )
     progress = None
     if sys.stderr.isatty():
         from tqdm import tqdm
@@ -315,8 +348,12 @@ def build_parser() -> argparse.ArgumentParser:
     capture.add_argument("--max-influences", type=int, default=4, help="K: regions kept per point")
     capture.add_argument("--dropoff", type=float, default=2.0, help="proximity fall-off exponent")
     capture.add_argument("--rest-frame", type=float, help="capture at this frame instead of the capture pose")
-    capture.add_argument("--outside", choices=("leave", "nearest"), default="leave",
-                         help="points outside every region: leave uncaptured, or give to the nearest region")
+    capture.add_argument(
+        "--outside",
+        choices=("leave", "nearest"),
+        default="leave",
+        help="points outside every region: leave uncaptured, or give to the nearest region",
+    )
     capture.add_argument("--device", default="auto", help="cpu, cuda, cuda:N, or auto")
     capture.set_defaults(run=_cmd_capture)
 

@@ -124,9 +124,7 @@ class Deformer:
             device=self.device,
             requires_grad=requires_grad,
         )
-        self.rest_inverse = wp.array(
-            capture.rest_inverse.astype(np.float32), dtype=wp.mat44, device=self.device
-        )
+        self.rest_inverse = wp.array(capture.rest_inverse.astype(np.float32), dtype=wp.mat44, device=self.device)
         self._empty_int = wp.zeros(0, dtype=wp.int32, device=self.device)
         self._empty_float = wp.zeros(0, dtype=wp.float32, device=self.device)
         self._identities: dict[int, object] = {}
@@ -437,7 +435,11 @@ class Deformer:
         owners = np.asarray(vector_points, dtype=np.int64).reshape(-1)
         if owners.shape != (vector_count,) or (owners.size and (owners.min() < 0 or owners.max() >= self.point_count)):
             raise CaptureError("vector_points: one point number per vector, each in range")
-        single = _is_warp(xforms) and xforms.ndim == 1 or (not _is_warp(xforms) and (isinstance(xforms, Mapping) or np.ndim(xforms) == 3))
+        single = (
+            _is_warp(xforms)
+            and xforms.ndim == 1
+            or (not _is_warp(xforms) and (isinstance(xforms, Mapping) or np.ndim(xforms) == 3))
+        )
         pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
         warp_out = warp_in or _is_warp(xforms)
         output, host = self._output(pose_count, vector_count, wp.vec3, fresh_numpy=not warp_out)
@@ -469,7 +471,15 @@ class Deformer:
         return host[0] if single else host
 
     def deform_quaternions(
-        self, quaternions, xforms, *, object_xform=None, normalize: bool = True, method: str = "linear", blend=None, group=None
+        self,
+        quaternions,
+        xforms,
+        *,
+        object_xform=None,
+        normalize: bool = True,
+        method: str = "linear",
+        blend=None,
+        group=None,
     ):
         """Rotate per-point quaternion attributes (x, y, z, w; Houdini's ``orient``) by each point's rotation.
 
@@ -487,8 +497,10 @@ class Deformer:
         if values.shape != (self.point_count, 4):
             raise CaptureError(f"quaternions: expected shape ({self.point_count}, 4), got {values.shape}")
         method_code = _method_code(method)
-        single = isinstance(xforms, Mapping) or (not _is_warp(xforms) and np.ndim(xforms) == 3) or (
-            _is_warp(xforms) and xforms.ndim == 1
+        single = (
+            isinstance(xforms, Mapping)
+            or (not _is_warp(xforms) and np.ndim(xforms) == 3)
+            or (_is_warp(xforms) and xforms.ndim == 1)
         )
         pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
         output = wp.empty((pose_count, self.point_count), dtype=wp.quat, device=self.device)

@@ -170,7 +170,7 @@ def _matrix(path, where: str, values) -> np.ndarray:
 
 def _pose_from(path, where: str, document) -> Pose:
     if not isinstance(document, dict) or not isinstance(document.get("xforms"), dict):
-        raise CaptureError(f"{path}: {where}: expected an object with \"xforms\": {{region path: 16 numbers}}")
+        raise CaptureError(f'{path}: {where}: expected an object with "xforms": {{region path: 16 numbers}}')
     xforms = {str(name): _matrix(path, f"{where}xforms[{name!r}]", value) for name, value in document["xforms"].items()}
     object_xform = document.get("object_xform")
     return Pose(
@@ -227,7 +227,9 @@ def save_pose(path, xforms: dict, object_xform=None, frames: dict | None = None)
     """Write a pose file: one pose (``xforms``, ``object_xform``) or a sequence ``frames={frame: Pose}``."""
 
     def one(pose_xforms, pose_object):
-        document = {"xforms": {name: np.asarray(m, dtype=np.float64).reshape(-1).tolist() for name, m in pose_xforms.items()}}
+        document = {
+            "xforms": {name: np.asarray(m, dtype=np.float64).reshape(-1).tolist() for name, m in pose_xforms.items()}
+        }
         if pose_object is not None:
             document["object_xform"] = np.asarray(pose_object, dtype=np.float64).reshape(-1).tolist()
         return document

@@ -127,7 +127,7 @@ def _point_transform_func(influence_count: int, method: int, normalize: bool):
     ):
         """The point's linear-blend matrix sum_k w_k (O C X O^-1)_k, normalized or with the residual at rest."""
         blended = wp.mat44(0.0)
-        weight_sum = float(0.0)
+        weight_sum = 0.0
         for k in range(wp.static(influence_count)):
             region = indices[point, k]
             weight = wp.where(region >= 0, weights[point, k], 0.0)
@@ -154,7 +154,7 @@ def _point_transform_func(influence_count: int, method: int, normalize: bool):
         real = wp.quat(0.0, 0.0, 0.0, 0.0)
         dual = wp.quat(0.0, 0.0, 0.0, 0.0)
         blended_stretch = wp.mat33(0.0)
-        weight_sum = float(0.0)
+        weight_sum = 0.0
         for k in range(wp.static(influence_count)):
             region = wp.max(indices[point, k], 0)
             weight = wp.where(indices[point, k] >= 0, weights[point, k], 0.0)
@@ -224,7 +224,9 @@ def _specialized(kernel_function):
 
 
 @functools.cache
-def skin_points_kernel(influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True, grouped: bool = False):
+def skin_points_kernel(
+    influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True, grouped: bool = False
+):
     """The point-deforming kernel for K = influence_count, a METHOD_* constant, normalize mode and grouping.
 
     One pose per launch (``pose``) over a chunk of points starting at ``point_offset``: a 1-D launch keeps
@@ -262,7 +264,7 @@ def skin_points_kernel(influence_count: int, method: int = METHOD_LINEAR, normal
             # Transform the point by each influence and blend the results: fewer flops than blending the
             # 4x4s first, and the same sum.
             moved = wp.vec3(0.0)
-            weight_sum = float(0.0)
+            weight_sum = 0.0
             for k in range(wp.static(influence_count)):
                 region = indices[point, k]
                 weight = wp.where(region >= 0, weights[point, k], 0.0)

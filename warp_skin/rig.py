@@ -95,18 +95,25 @@ class Region:
 
     def shape_floats(self) -> np.ndarray:
         """``pCaptData`` 16..19: top height, bottom height, top/bottom x ratio, top/bottom y ratio."""
-        return np.array([
-            self.top_height,
-            self.bottom_height,
-            self.top_cap[0] / self.bottom_cap[0],
-            self.top_cap[1] / self.bottom_cap[1],
-        ])
+        return np.array(
+            [
+                self.top_height,
+                self.bottom_height,
+                self.top_cap[0] / self.bottom_cap[0],
+                self.top_cap[1] / self.bottom_cap[1],
+            ]
+        )
 
     def to_json(self) -> dict:
         return {
-            "center": self.center.tolist(), "r": self.r.tolist(), "top_height": self.top_height,
-            "bottom_height": self.bottom_height, "top_cap": self.top_cap.tolist(),
-            "bottom_cap": self.bottom_cap.tolist(), "max_weight": self.max_weight, "min_weight": self.min_weight,
+            "center": self.center.tolist(),
+            "r": self.r.tolist(),
+            "top_height": self.top_height,
+            "bottom_height": self.bottom_height,
+            "top_cap": self.top_cap.tolist(),
+            "bottom_cap": self.bottom_cap.tolist(),
+            "max_weight": self.max_weight,
+            "min_weight": self.min_weight,
         }
 
 
@@ -134,6 +141,7 @@ class Channel:
             return float(v0)
         if self.interpolation == "linear":
             return float(v0 + (v1 - v0) * u)
+
         # Cubic Hermite with Catmull-Rom slopes (per frame); the end keys take one-sided slopes.
         def slope(k: int) -> float:
             lo, hi = max(k - 1, 0), min(k + 1, len(frames) - 1)
@@ -170,8 +178,9 @@ class Rig:
         fps: frames per second of the channels.
     """
 
-    def __init__(self, bones: list[Bone], channels: list[Channel] | None = None, skel_root: str = "/obj",
-                 fps: float = 24.0):
+    def __init__(
+        self, bones: list[Bone], channels: list[Channel] | None = None, skel_root: str = "/obj", fps: float = 24.0
+    ):
         self.skel_root = skel_root
         self.fps = float(fps)
         names = [bone.name for bone in bones]
@@ -190,11 +199,11 @@ class Rig:
             if channel.bone not in by_name:
                 raise CaptureError(f"rig: channel for unknown bone {channel.bone!r}")
             if channel.parm not in PARMS:
-                raise CaptureError(f"rig: channel {channel.bone}.{channel.parm}: unknown parm (one of {' '.join(PARMS)})")
+                raise CaptureError(
+                    f"rig: channel {channel.bone}.{channel.parm}: unknown parm (one of {' '.join(PARMS)})"
+                )
         self._channels = {(c.bone, c.parm): c for c in self.channels}
-        self.region_paths = [
-            f"{bone.name}/cregion {i}" for bone in self._file_order for i in range(len(bone.regions))
-        ]
+        self.region_paths = [f"{bone.name}/cregion {i}" for bone in self._file_order for i in range(len(bone.regions))]
         self._region_owner = [(bone.name, region) for bone in self._file_order for region in bone.regions]
 
     @staticmethod
@@ -230,8 +239,15 @@ class Rig:
         """(t, r, length) of a bone: its capture pose when frame is None, else the channels at frame."""
         if frame is None:
             return bone.capture_t, bone.capture_r, bone.capture_length
-        values = {"tx": bone.t[0], "ty": bone.t[1], "tz": bone.t[2], "rx": bone.r[0], "ry": bone.r[1],
-                  "rz": bone.r[2], "length": bone.length}
+        values = {
+            "tx": bone.t[0],
+            "ty": bone.t[1],
+            "tz": bone.t[2],
+            "rx": bone.r[0],
+            "ry": bone.r[1],
+            "rz": bone.r[2],
+            "length": bone.length,
+        }
         for parm in PARMS:
             channel = self._channels.get((bone.name, parm))
             if channel is not None:
@@ -315,13 +331,20 @@ class Rig:
             if regions_json is None:
                 regions_json = [{}]
             regions = [cls._region(f"{where}.regions[{j}]", reg, length) for j, reg in enumerate(regions_json)]
-            bones.append(Bone(
-                name=entry["name"], parent=entry.get("parent"), t=t, r=r, rord=rord, length=length,
-                capture_t=_vec3(f"{where}.capture.t", capture.get("t"), t),
-                capture_r=_vec3(f"{where}.capture.r", capture.get("r"), r),
-                capture_length=_number(f"{where}.capture.length", capture.get("length"), length),
-                regions=regions,
-            ))
+            bones.append(
+                Bone(
+                    name=entry["name"],
+                    parent=entry.get("parent"),
+                    t=t,
+                    r=r,
+                    rord=rord,
+                    length=length,
+                    capture_t=_vec3(f"{where}.capture.t", capture.get("t"), t),
+                    capture_r=_vec3(f"{where}.capture.r", capture.get("r"), r),
+                    capture_length=_number(f"{where}.capture.length", capture.get("length"), length),
+                    regions=regions,
+                )
+            )
         channels = []
         for i, entry in enumerate(document.get("channels") or []):
             where = f"channels[{i}]"
@@ -332,11 +355,21 @@ class Rig:
                 raise CaptureError(f"{where}: key frames must increase")
             interpolation = entry.get("interpolation", "linear")
             if interpolation not in INTERPOLATIONS:
-                raise CaptureError(f"{where}: interpolation {interpolation!r} is not one of {', '.join(INTERPOLATIONS)}")
-            channels.append(Channel(bone=str(entry.get("bone")), parm=str(entry.get("parm")), frames=keys[:, 0],
-                                    values=keys[:, 1], interpolation=interpolation))
-        return cls(bones, channels, skel_root=document.get("skel_root", "/obj"),
-                   fps=_number("fps", document.get("fps"), 24.0))
+                raise CaptureError(
+                    f"{where}: interpolation {interpolation!r} is not one of {', '.join(INTERPOLATIONS)}"
+                )
+            channels.append(
+                Channel(
+                    bone=str(entry.get("bone")),
+                    parm=str(entry.get("parm")),
+                    frames=keys[:, 0],
+                    values=keys[:, 1],
+                    interpolation=interpolation,
+                )
+            )
+        return cls(
+            bones, channels, skel_root=document.get("skel_root", "/obj"), fps=_number("fps", document.get("fps"), 24.0)
+        )
 
     @staticmethod
     def _region(where: str, entry: dict, length: float) -> Region:
@@ -360,14 +393,31 @@ class Rig:
     def to_json(self) -> dict:
         bones = []
         for bone in self._file_order:
-            bones.append({
-                "name": bone.name, "parent": bone.parent, "t": bone.t.tolist(), "r": bone.r.tolist(),
-                "rord": bone.rord, "length": bone.length,
-                "capture": {"t": bone.capture_t.tolist(), "r": bone.capture_r.tolist(), "length": bone.capture_length},
-                "regions": [region.to_json() for region in bone.regions],
-            })
-        channels = [{"bone": c.bone, "parm": c.parm, "keys": np.column_stack([c.frames, c.values]).tolist(),
-                     "interpolation": c.interpolation} for c in self.channels]
+            bones.append(
+                {
+                    "name": bone.name,
+                    "parent": bone.parent,
+                    "t": bone.t.tolist(),
+                    "r": bone.r.tolist(),
+                    "rord": bone.rord,
+                    "length": bone.length,
+                    "capture": {
+                        "t": bone.capture_t.tolist(),
+                        "r": bone.capture_r.tolist(),
+                        "length": bone.capture_length,
+                    },
+                    "regions": [region.to_json() for region in bone.regions],
+                }
+            )
+        channels = [
+            {
+                "bone": c.bone,
+                "parm": c.parm,
+                "keys": np.column_stack([c.frames, c.values]).tolist(),
+                "interpolation": c.interpolation,
+            }
+            for c in self.channels
+        ]
         return {"skel_root": self.skel_root, "fps": self.fps, "bones": bones, "channels": channels}
 
     def save(self, path) -> None:
