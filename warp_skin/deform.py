@@ -277,6 +277,21 @@ class Deformer:
             raise CaptureError('blend: method="blend" needs a per-point blend array or attribute name')
         return chosen
 
+    def _skin_inputs(self, buffers, object_xforms, object_inverses, method_code: int, blend, group) -> list:
+        """The kernel arguments every per-point kernel shares, from ``indices`` to ``point_mask``."""
+        return [
+            self.indices,
+            self.weights,
+            buffers["skin_xforms"],
+            buffers["dq_real"],
+            buffers["dq_dual"],
+            buffers["stretch"],
+            object_xforms,
+            object_inverses,
+            self._blend_for(method_code, blend),
+            self._upload_group(group),
+        ]
+
     def _launch_points(self, kernel, pose_count: int, inputs: list, output) -> None:
         """Launch the point kernel per pose, in concurrent point chunks on the CPU unless a tape records it.
 
@@ -367,16 +382,7 @@ class Deformer:
         kernel = kernels.skin_points_kernel(self.influence_count, method_code, bool(normalize), group is not None)
         inputs = [
             self.rest_points,
-            self.indices,
-            self.weights,
-            buffers["skin_xforms"],
-            buffers["dq_real"],
-            buffers["dq_dual"],
-            buffers["stretch"],
-            object_xforms,
-            object_inverses,
-            self._blend_for(method_code, blend),
-            self._upload_group(group),
+            *self._skin_inputs(buffers, object_xforms, object_inverses, method_code, blend, group),
         ]
         self._launch_points(kernel, pose_count, inputs, output)
         if warp_out:
@@ -449,16 +455,7 @@ class Deformer:
             inputs=[
                 vector_array,
                 wp.array(owners.astype(np.int32), dtype=wp.int32, device=self.device),
-                self.indices,
-                self.weights,
-                buffers["skin_xforms"],
-                buffers["dq_real"],
-                buffers["dq_dual"],
-                buffers["stretch"],
-                object_xforms,
-                object_inverses,
-                self._blend_for(method_code, blend),
-                self._upload_group(group),
+                *self._skin_inputs(buffers, object_xforms, object_inverses, method_code, blend, group),
                 kinds[kind],
             ],
             outputs=[output],
@@ -509,16 +506,7 @@ class Deformer:
             dim=(pose_count, self.point_count),
             inputs=[
                 wp.array(values, dtype=wp.quat, device=self.device),
-                self.indices,
-                self.weights,
-                buffers["skin_xforms"],
-                buffers["dq_real"],
-                buffers["dq_dual"],
-                buffers["stretch"],
-                object_xforms,
-                object_inverses,
-                self._blend_for(method_code, blend),
-                self._upload_group(group),
+                *self._skin_inputs(buffers, object_xforms, object_inverses, method_code, blend, group),
             ],
             outputs=[output],
             device=self.device,
