@@ -154,7 +154,7 @@ def main() -> None:
         notes.append("usd-core not installed: pip install usd-core (or .[bench])")
     contenders.append("numpy")
     if have_cuda:
-        contenders += ["cuda", "cuda graph"]
+        contenders += ["cuda"]  # Warp arrays in and out; graphs and bandwidth: bench_cuda.py
     contenders = [c for c in contenders if c.split()[0].lower() not in args.skip]
 
     header = f"{'points':>9} | " + " | ".join(f"{c:>14}" for c in contenders) + " | Mpts/s best CPU"
