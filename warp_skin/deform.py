@@ -61,6 +61,13 @@ def _is_warp(value) -> bool:
     return warp is not None and isinstance(value, warp.array)
 
 
+def _single_pose(xforms) -> bool:
+    """Whether xforms hold one pose (results without a pose axis) rather than a (P, R) batch."""
+    if _is_warp(xforms):
+        return xforms.ndim == 1
+    return isinstance(xforms, Mapping) or np.ndim(xforms) == 3
+
+
 def _point_array(name: str, values, point_count: int | None = None) -> np.ndarray:
     array = np.asarray(values, dtype=np.float64)
     if array.ndim != 2 or array.shape[1] != 3:
@@ -373,9 +380,7 @@ class Deformer:
         from . import kernels
 
         method_code = _method_code(method)
-        single = not _is_warp(xforms) and (isinstance(xforms, Mapping) or np.ndim(xforms) == 3)
-        if _is_warp(xforms):
-            single = xforms.ndim == 1
+        single = _single_pose(xforms)
         pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
         warp_out = _is_warp(xforms) or self._warp_points
         output, host = self._output(pose_count, self.point_count, wp.vec3, fresh_numpy=not warp_out, reuse_key="points")
@@ -441,11 +446,7 @@ class Deformer:
         owners = np.asarray(vector_points, dtype=np.int64).reshape(-1)
         if owners.shape != (vector_count,) or (owners.size and (owners.min() < 0 or owners.max() >= self.point_count)):
             raise CaptureError("vector_points: one point number per vector, each in range")
-        single = (
-            _is_warp(xforms)
-            and xforms.ndim == 1
-            or (not _is_warp(xforms) and (isinstance(xforms, Mapping) or np.ndim(xforms) == 3))
-        )
+        single = _single_pose(xforms)
         pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
         warp_out = warp_in or _is_warp(xforms)
         output, host = self._output(pose_count, vector_count, wp.vec3, fresh_numpy=not warp_out)
@@ -494,11 +495,7 @@ class Deformer:
         if values.shape != (self.point_count, 4):
             raise CaptureError(f"quaternions: expected shape ({self.point_count}, 4), got {values.shape}")
         method_code = _method_code(method)
-        single = (
-            isinstance(xforms, Mapping)
-            or (not _is_warp(xforms) and np.ndim(xforms) == 3)
-            or (_is_warp(xforms) and xforms.ndim == 1)
-        )
+        single = _single_pose(xforms)
         pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
         output = wp.empty((pose_count, self.point_count), dtype=wp.quat, device=self.device)
         wp.launch(
