@@ -13,6 +13,7 @@ from reference import lbs
 
 import warp_skin as ws
 from warp_skin import demo
+from warp_skin.capturing import region_weights
 from warp_skin.rig import euler_matrix
 
 EXAMPLE_RIG = Path(__file__).resolve().parents[1] / "examples" / "arm_rig.json"
@@ -160,8 +161,7 @@ def test_capture_regions_max_on_the_centre_line_falling_to_the_surface(device):
     radial = np.linspace(0, 0.6, 13)
     points = np.stack([radial, np.zeros_like(radial), np.full_like(radial, -1.0)], axis=1)
     cap = ws.capture_regions(points, rig, max_influences=2, device=device)
-    dense = ws.capturing._dense  # the raw weights before normalization, from the kernel
-    raw = dense(lambda d: _region_inputs(rig, d), points, 2, _kernel(), "cpu")[:, 0]
+    raw = region_weights(points, rig, device=device)[:, 0]  # before the K largest are normalized
     np.testing.assert_allclose(raw[0], 0.8, atol=1e-6)  # on the centre line: max weight
     inside = radial <= 0.5
     np.testing.assert_allclose(raw[inside], 0.8 + (0.1 - 0.8) * radial[inside] / 0.5, atol=1e-6)
@@ -169,28 +169,6 @@ def test_capture_regions_max_on_the_centre_line_falling_to_the_surface(device):
     assert np.all(cap.indices[~inside, 0] == -1)  # outside every region: left uncaptured
     nearest = ws.capture_regions(points, rig, max_influences=2, outside="nearest", device=device)
     assert np.all(nearest.indices[:, 0] >= 0)
-
-
-def _kernel():
-    from warp_skin import kernels
-
-    return kernels.capture_region_weights
-
-
-def _region_inputs(rig, device):
-    from warp_skin import _runtime
-
-    wp = _runtime.init_warp()
-    regions = rig.regions
-    return [
-        wp.array(rig.rest_inverse().astype(np.float32), dtype=wp.mat44, device=device),
-        wp.array(
-            np.array([[r.top_height, r.bottom_height] for r in regions], np.float32), dtype=wp.vec2, device=device
-        ),
-        wp.array(np.array([r.top_cap for r in regions], np.float32), dtype=wp.vec3, device=device),
-        wp.array(np.array([r.bottom_cap for r in regions], np.float32), dtype=wp.vec3, device=device),
-        wp.array(np.array([[r.max_weight, r.min_weight] for r in regions], np.float32), dtype=wp.vec2, device=device),
-    ]
 
 
 def test_capture_pose_reproduces_rest_and_90_degree_tip_lands_where_matrices_say(device, arm):

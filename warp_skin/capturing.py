@@ -7,8 +7,8 @@ frame was used.
 
 Points outside every region (Capture SOP only; proximity reaches every point): by default they are left
 uncaptured, as Houdini leaves them, so they do not move; ``outside="nearest"`` gives them to the nearest
-region instead. Either way ``capture.extra["uncaptured"]`` is not added; the count is returned by
-:func:`outside_count` and reported by ``warp-skin capture`` and ``Capture.summary()``.
+region instead. :func:`outside_count` counts them; ``warp-skin capture`` and ``Capture.summary()``
+report the count.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from . import _runtime
 from .capture import Capture, CaptureError
 from .rig import Rig
 
-__all__ = ["capture_proximity", "capture_regions", "outside_count"]
+__all__ = ["capture_proximity", "capture_regions", "outside_count", "region_weights"]
 
 _CHUNK_POINTS = 1 << 18  # dense weights are computed this many points at a time: bounded memory
 
@@ -120,6 +120,37 @@ def _proximity_dense(points, rig, rest_frame, dropoff, device):
     return _dense(inputs, points, len(rig.regions), kernels.capture_proximity_weights, device)
 
 
+def region_weights(points, rig: Rig, *, rest_frame: float | None = None, device=None) -> np.ndarray:
+    """shape [point_count, region_count]: each region's raw Capture SOP weight of each point.
+
+    ``lerp(max_weight, min_weight, d)`` with ``d`` the normalized distance inside the capped tube (0 on the
+    centre line, 1 at the surface), 0 outside; before the K largest are kept and normalized.
+    """
+    from . import kernels
+
+    wp = _runtime.init_warp()
+    device = _runtime.resolve_device(device)
+    points = _points(points)
+    regions = rig.regions
+    if not regions:
+        raise CaptureError("rig: no capture regions")
+    rest_inverse = rig.rest_inverse(rest_frame)
+
+    def inputs(device):
+        def upload(values, dtype):
+            return wp.array(np.asarray(values, dtype=np.float32), dtype=dtype, device=device)
+
+        return [
+            upload(rest_inverse, wp.mat44),
+            upload([[r.top_height, r.bottom_height] for r in regions], wp.vec2),
+            upload([r.top_cap for r in regions], wp.vec3),
+            upload([r.bottom_cap for r in regions], wp.vec3),
+            upload([[r.max_weight, r.min_weight] for r in regions], wp.vec2),
+        ]
+
+    return _dense(inputs, points, len(regions), kernels.capture_region_weights, device)
+
+
 def capture_regions(
     points, rig: Rig, *, max_influences: int = 4, rest_frame: float | None = None, outside: str = "leave", device=None
 ) -> Capture:
@@ -135,30 +166,9 @@ def capture_regions(
             ``"nearest"`` (they go wholly to the nearest region's centre segment).
         device: Warp device for the kernels.
     """
-    from . import kernels
-
-    wp = _runtime.init_warp()
     device = _runtime.resolve_device(device)
     points = _points(points)
-    regions = rig.regions
-    if not regions:
-        raise CaptureError("rig: no capture regions")
-    rest_inverse = rig.rest_inverse(rest_frame)
-
-    def inputs(device):
-        return [
-            wp.array(rest_inverse.astype(np.float32), dtype=wp.mat44, device=device),
-            wp.array(
-                np.array([[r.top_height, r.bottom_height] for r in regions], np.float32), dtype=wp.vec2, device=device
-            ),
-            wp.array(np.array([r.top_cap for r in regions], np.float32), dtype=wp.vec3, device=device),
-            wp.array(np.array([r.bottom_cap for r in regions], np.float32), dtype=wp.vec3, device=device),
-            wp.array(
-                np.array([[r.max_weight, r.min_weight] for r in regions], np.float32), dtype=wp.vec2, device=device
-            ),
-        ]
-
-    dense = _dense(inputs, points, len(regions), kernels.capture_region_weights, device)
+    dense = region_weights(points, rig, rest_frame=rest_frame, device=device)
     proximity = _proximity_dense(points, rig, rest_frame, 2.0, device) if outside == "nearest" else None
     return _finish(rig, dense, max_influences, rest_frame, outside, proximity)
 

@@ -133,9 +133,8 @@ def _read_npz(path: Path) -> dict:
             attributes = {name: archive[name] for name in archive.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as error:
         raise CaptureError(f"{path}: not a readable .npz (truncated or foreign file?): {error}") from None
-    for name in ("pCaptSkelRoot",):
-        if name in attributes:
-            attributes[name] = str(attributes[name])
+    if "pCaptSkelRoot" in attributes:
+        attributes["pCaptSkelRoot"] = str(attributes["pCaptSkelRoot"])
     if "pCaptPath" in attributes:
         attributes["pCaptPath"] = [str(entry) for entry in np.atleast_1d(attributes["pCaptPath"])]
     if "pCaptFrame" in attributes:
