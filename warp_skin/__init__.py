@@ -10,15 +10,14 @@ import importlib
 
 from .capture import Capture, CaptureError
 
+# Imported eagerly (it loads no Warp at import): a lazy `deform` would be shadowed by the submodule of the
+# same name as soon as anything imported `warp_skin.deform`.
+from .deform import METHODS, Deformer, deform, deform_normals, deform_vectors
+
 __version__ = "0.1.0"
 
 # Public name -> the module that defines it; imported on first access (PEP 562).
 _LAZY = {
-    "Deformer": "deform",
-    "METHODS": "deform",
-    "deform": "deform",
-    "deform_normals": "deform",
-    "deform_vectors": "deform",
     "load_capture": "files",
     "save_capture": "files",
     "load_pose": "files",
@@ -28,12 +27,24 @@ _LAZY = {
     "capture_proximity": "capturing",
     "animate": "animation",
     "weight_colors": "animation",
+    "load_gltf": "gltf",
+    "write_usd": "usd",
     "Mesh": "mesh",
     "load_mesh": "mesh",
     "save_mesh": "mesh",
 }
 
-__all__ = ["Capture", "CaptureError", "__version__", *sorted(_LAZY)]
+__all__ = [
+    "METHODS",
+    "Capture",
+    "CaptureError",
+    "Deformer",
+    "__version__",
+    "deform",
+    "deform_normals",
+    "deform_vectors",
+    *sorted(_LAZY),
+]
 
 
 def __getattr__(name: str):

@@ -265,24 +265,97 @@ def _cmd_capture(args) -> int:
     return 0
 
 
+_GLTF_SUFFIXES = (".glb", ".gltf")
+_USD_SUFFIXES = (".usd", ".usda", ".usdc")
+
+
+def _safe_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") or "mesh"
+
+
+def _gltf_frames(asset, animation: str, fps: float, frames_text: str | None) -> list[float]:
+    if animation not in asset.durations:
+        raise CaptureError(f"--animation: no clip {animation!r} (clips: {', '.join(asset.animations) or 'none'})")
+    if frames_text:
+        return parse_frame_range(frames_text)
+    last = 1 + int(np.ceil(asset.durations[animation] * fps - 1e-9))
+    return [float(f) for f in range(1, last + 1)]
+
+
+def _combined_mesh(meshes):
+    """Several meshes as one (points and faces concatenated), for one file per frame."""
+    from .mesh import Mesh
+
+    offsets = np.cumsum([0] + [len(m.rest_points) for m in meshes])
+    return Mesh(
+        points=np.concatenate([m.rest_points for m in meshes]),
+        faces=np.concatenate([m.faces + offsets[i] for i, m in enumerate(meshes)]),
+    )
+
+
+def _write_frames(output: Path, mesh, frames_iter, frame_count: int, fps: float, colors=None) -> list[Path]:
+    """Write ``(frame, points)`` pairs: one USD point cache, or one OBJ/PLY per frame ($F tokens)."""
+    from .mesh import save_mesh
+
+    progress = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        progress = tqdm(total=frame_count, unit="frame", desc="warp-skin animate", leave=False)
+
+    def ticking(pairs):
+        for pair in pairs:
+            yield pair
+            if progress is not None:
+                progress.update(1)
+
+    try:
+        if output.suffix.lower() in _USD_SUFFIXES:
+            from .usd import write_usd
+
+            write_usd(output, mesh, ticking(frames_iter), fps=fps)
+            return [output]
+        written = []
+        for frame, points in ticking(frames_iter):
+            target = Path(expand_frame_tokens(str(output), frame))
+            save_mesh(target, mesh, points, colors=colors)
+            written.append(target)
+        return written
+    finally:
+        if progress is not None:
+            progress.close()
+
+
+def _check_animation_output(path: str, frame_count: int) -> Path:
+    from .mesh import MESH_SUFFIXES
+
+    output = Path(path)
+    suffix = output.suffix.lower()
+    if suffix not in MESH_SUFFIXES + _USD_SUFFIXES:
+        raise CaptureError(f"-o {path}: the output must end in .obj, .ply or .usd/.usda/.usdc")
+    if suffix in MESH_SUFFIXES and frame_count > 1 and not has_frame_token(path):
+        raise CaptureError(f"-o {path}: {frame_count} frames need $F or $F4 in the output name (or a .usd file)")
+    if not output.parent.is_dir():
+        raise CaptureError(f"-o {path}: folder {output.parent} does not exist")
+    return output
+
+
 def _cmd_animate(args) -> int:
     from .animation import animate, weight_colors
     from .files import load_capture
-    from .mesh import save_mesh
     from .rig import Rig
 
-    output = _check_output(args.output)
+    if Path(args.mesh).suffix.lower() in _GLTF_SUFFIXES:
+        return _animate_gltf(args)
+    if not args.capture or not args.rig:
+        raise CaptureError("animate: a mesh needs --capture and --rig (a .glb/.gltf carries its own)")
     capture = load_capture(args.capture)
     mesh = _load_mesh_checked(args.mesh, capture)
     rig = Rig.load(args.rig)
     rig.check_capture(capture)
-    frames = (
-        parse_frame_range(args.frames)
-        if args.frames
-        else list(np.arange(rig.frame_range()[0], rig.frame_range()[1] + 1))
-    )
-    if len(frames) > 1 and not has_frame_token(args.output):
-        raise CaptureError(f"-o {args.output}: {len(frames)} frames need $F or $F4 in the output name")
+    first, last = rig.frame_range()
+    frames = parse_frame_range(args.frames) if args.frames else [float(f) for f in np.arange(first, last + 1)]
+    output = _check_animation_output(args.output, len(frames))
     if args.color and output.suffix.lower() != ".ply":
         raise CaptureError("--color writes a PLY vertex colour: the output must be .ply")
     colors = weight_colors(capture) if args.color else None
@@ -300,21 +373,80 @@ def _cmd_animate(args) -> int:
         normalize=not args.no_normalize,
         group=group,
     )
-    progress = None
-    if sys.stderr.isatty():
-        from tqdm import tqdm
+    fps = args.fps or rig.fps
+    written = _write_frames(output, mesh, frames_iter, len(frames), fps, colors)
+    _print_written(written, frames)
+    return 0
 
-        progress = tqdm(total=len(frames), unit="frame", desc="warp-skin animate", leave=False)
-    written = []
-    for frame, points in frames_iter:
-        target = Path(expand_frame_tokens(str(output), frame))
-        save_mesh(target, mesh, points, colors=colors)
-        written.append(target)
-        if progress is not None:
-            progress.update(1)
-    if progress is not None:
-        progress.close()
-    print(f"warp-skin: wrote {len(written)} frames ({frames[0]:g}-{frames[-1]:g}) {written[0]} .. {written[-1]}")
+
+def _animate_gltf(args) -> int:
+    from .deform import Deformer
+    from .gltf import load_gltf
+
+    asset = load_gltf(args.mesh)
+    if not args.animation:
+        raise CaptureError(f"--animation: say which clip ({', '.join(asset.animations) or 'none'})")
+    fps = args.fps or 24.0
+    frames = _gltf_frames(asset, args.animation, fps, args.frames)
+    output = _check_animation_output(args.output, len(frames))
+    device = _device_name(args.device)
+    deformers = [Deformer(m.capture, m.rest_points, device=device) for m in asset.meshes]
+    combined = _combined_mesh(asset.meshes)
+
+    def frames_iter():
+        for frame in frames:
+            worlds = asset.node_worlds(args.animation, (frame - 1.0) / fps)
+            parts = [
+                d.deform(worlds[m.joint_nodes], method=args.method)
+                for d, m in zip(deformers, asset.meshes, strict=True)
+            ]
+            yield frame, np.concatenate(parts)
+
+    written = _write_frames(output, combined, frames_iter(), len(frames), fps)
+    _print_written(written, frames)
+    return 0
+
+
+def _print_written(written: list[Path], frames: list[float]) -> None:
+    if len(written) == 1 and len(frames) > 1:
+        print(f"warp-skin: wrote {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) to {written[0]}")
+    else:
+        print(f"warp-skin: wrote {len(written)} frames ({frames[0]:g}-{frames[-1]:g}) {written[0]} .. {written[-1]}")
+
+
+def _cmd_convert(args) -> int:
+    from .files import save_capture, save_pose
+    from .gltf import load_gltf
+    from .mesh import save_mesh
+
+    asset = load_gltf(args.asset)
+    folder = Path(args.output)
+    if folder.exists() and not folder.is_dir():
+        raise CaptureError(f"-o {args.output}: exists and is not a folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    fps = args.fps
+    names = [_safe_name(m.name) for m in asset.meshes]
+    written = 0
+    for name, mesh in zip(names, asset.meshes, strict=True):
+        save_mesh(folder / f"{name}.{args.format}", mesh.to_mesh())
+        save_capture(mesh.capture, folder / f"{name}.capture.{args.capture_format}")
+        written += 2
+        for clip in asset.animations:
+            frames = {}
+            for frame in _gltf_frames(asset, clip, fps, None):
+                xforms = mesh.region_xforms(clip, (frame - 1.0) / fps)
+                frames[frame] = {"xforms": dict(zip(mesh.capture.paths, xforms, strict=True))}
+            save_pose(folder / f"{name}.{_safe_name(clip)}.pose.json", {}, frames=frames)
+            written += 1
+        if mesh.renormalized_points:
+            print(
+                f"warp-skin: {mesh.name}: {mesh.renormalized_points} points' weights did not sum to 1 "
+                "and were renormalized"
+            )
+    print(
+        f"warp-skin: wrote {written} files for {len(asset.meshes)} skinned meshes and "
+        f"{len(asset.animations)} clips at {fps:g} fps to {folder}"
+    )
     return 0
 
 
@@ -358,15 +490,25 @@ def build_parser() -> argparse.ArgumentParser:
     capture.set_defaults(run=_cmd_capture)
 
     animate = commands.add_parser("animate", help="deform a mesh through a rig's animation, one file per frame")
-    animate.add_argument("mesh", help="rest mesh (.obj or .ply)")
-    animate.add_argument("--capture", required=True, help="capture file made for this mesh and rig")
-    animate.add_argument("--rig", required=True, help="rig file (.json) with the animation channels")
+    animate.add_argument("mesh", help="rest mesh (.obj or .ply), or a skinned .glb/.gltf")
+    animate.add_argument("--capture", help="capture file made for this mesh and rig (not for .glb/.gltf)")
+    animate.add_argument("--rig", help="rig file (.json) with the animation channels (not for .glb/.gltf)")
+    animate.add_argument("--animation", help="glTF clip to play (for .glb/.gltf)")
+    animate.add_argument("--fps", type=float, help="frames per second (default: the rig's, 24 for glTF)")
     animate.add_argument("--frames", help="frame range, e.g. 1-48 or 1-48:2 (default: the channels' key range)")
     animate.add_argument("-o", "--output", required=True, help="output pattern with $F/$F4, e.g. out/skin.$F4.ply")
     animate.add_argument("--color", action="store_true", help="write the capture weights as PLY vertex colours")
     animate.add_argument("--batch", type=int, default=8, help="frames deformed per call")
     _add_method_options(animate)
     animate.set_defaults(run=_cmd_animate)
+
+    convert = commands.add_parser("convert", help="glTF skins to meshes, capture files and per-clip pose files")
+    convert.add_argument("asset", help="skinned .glb or .gltf")
+    convert.add_argument("-o", "--output", required=True, help="folder to write into")
+    convert.add_argument("--format", choices=("ply", "obj"), default="ply", help="mesh format")
+    convert.add_argument("--capture-format", choices=("npz", "json"), default="json", help="capture file format")
+    convert.add_argument("--fps", type=float, default=24.0, help="frames per second of the pose files")
+    convert.set_defaults(run=_cmd_convert)
     return parser
 
 

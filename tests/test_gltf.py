@@ -1,0 +1,429 @@
+"""glTF skins and animations in, USD point caches out.
+
+The reference here is written from the glTF 2.0 spec, apart from warp_skin/gltf.py: its own accessor
+decoding, column-vector matrices (world = parent @ T @ R @ S, joint matrix = world @ inverseBind) and its
+own LINEAR sampler, in float64.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import warp_skin as ws
+
+pygltflib = pytest.importorskip("pygltflib", reason="pygltflib is not installed (the gltf extra)")
+
+ROBOT = Path(__file__).resolve().parents[2] / "shared" / "assets" / "RobotExpressive.glb"  # ../shared beside the repo
+
+
+# --- an independent float64 glTF skinning reference --------------------------------------------------
+_DTYPES = {5121: np.uint8, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
+_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT4": 16}
+
+
+def raw_accessor(gltf, index):
+    accessor = gltf.accessors[index]
+    view = gltf.bufferViews[accessor.bufferView]
+    dtype = np.dtype(_DTYPES[accessor.componentType])
+    width = _WIDTH[accessor.type]
+    blob = gltf.binary_blob()
+    stride = view.byteStride or dtype.itemsize * width
+    start = (view.byteOffset or 0) + (accessor.byteOffset or 0)
+    rows = [np.frombuffer(blob, dtype=dtype, count=width, offset=start + i * stride) for i in range(accessor.count)]
+    values = np.array(rows, dtype=np.float64)
+    if accessor.normalized:
+        values /= np.iinfo(dtype).max
+    return values
+
+
+def column_trs(t, r, s):
+    x, y, z, w = np.asarray(r, dtype=np.float64) / np.linalg.norm(r)
+    rotation = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    m = np.eye(4)
+    m[:3, :3] = rotation @ np.diag(s)
+    m[:3, 3] = t
+    return m
+
+
+def reference_sample(gltf, animation_name, node, path, default, time):
+    animation = next(a for a in gltf.animations if a.name == animation_name)
+    for channel in animation.channels:
+        if channel.target.node == node and channel.target.path == path:
+            sampler = animation.samplers[channel.sampler]
+            times = raw_accessor(gltf, sampler.input)[:, 0]
+            values = raw_accessor(gltf, sampler.output)
+            time = min(max(time, times[0]), times[-1])
+            k = max(0, min(int(np.searchsorted(times, time, side="right")) - 1, len(times) - 2))
+            u = 0.0 if times[k + 1] == times[k] else (time - times[k]) / (times[k + 1] - times[k])
+            a, b = values[k], values[k + 1]
+            if path != "rotation":
+                return a + u * (b - a)
+            if np.dot(a, b) < 0:
+                b = -b
+            theta = np.arccos(np.clip(np.dot(a, b), -1, 1))
+            if theta < 1e-6:
+                q = a + u * (b - a)
+            else:
+                q = (np.sin((1 - u) * theta) * a + np.sin(u * theta) * b) / np.sin(theta)
+            return q / np.linalg.norm(q)
+    return np.asarray(default, dtype=np.float64)
+
+
+def reference_worlds(gltf, animation=None, time=0.0):
+    parents = {child: i for i, node in enumerate(gltf.nodes) for child in (node.children or [])}
+    worlds = {}
+
+    def world(i):
+        if i not in worlds:
+            node = gltf.nodes[i]
+            if node.matrix is not None:
+                local = np.array(node.matrix, dtype=np.float64).reshape(4, 4).T
+            else:
+                t = node.translation or [0, 0, 0]
+                r = node.rotation or [0, 0, 0, 1]
+                s = node.scale or [1, 1, 1]
+                if animation is not None:
+                    t = reference_sample(gltf, animation, i, "translation", t, time)
+                    r = reference_sample(gltf, animation, i, "rotation", r, time)
+                    s = reference_sample(gltf, animation, i, "scale", s, time)
+                local = column_trs(t, r, s)
+            worlds[i] = local if i not in parents else world(parents[i]) @ local
+        return worlds[i]
+
+    return [world(i) for i in range(len(gltf.nodes))]
+
+
+def reference_skin(gltf, node_index, primitive_index, animation=None, time=0.0):
+    node = gltf.nodes[node_index]
+    skin = gltf.skins[node.skin]
+    attributes = gltf.meshes[node.mesh].primitives[primitive_index].attributes
+    positions = raw_accessor(gltf, attributes.POSITION)
+    joints = raw_accessor(gltf, attributes.JOINTS_0).astype(int)
+    weights = raw_accessor(gltf, attributes.WEIGHTS_0)
+    weights /= weights.sum(axis=1, keepdims=True)
+    inverse_bind = raw_accessor(gltf, skin.inverseBindMatrices).reshape(-1, 4, 4).transpose(0, 2, 1)
+    worlds = reference_worlds(gltf, animation, time)
+    joint_matrices = np.stack([worlds[j] @ inverse_bind[k] for k, j in enumerate(skin.joints)])
+    homogeneous = np.concatenate([positions, np.ones((len(positions), 1))], axis=1)
+    blended = np.einsum("nk,nkij->nij", weights, joint_matrices[joints])
+    return np.einsum("nij,nj->ni", blended, homogeneous)[:, :3]
+
+
+# --- the real asset ----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def robot():
+    if not ROBOT.is_file():
+        pytest.skip("shared/assets/RobotExpressive.glb is not beside the checkout")
+    return ws.load_gltf(ROBOT), pygltflib.GLTF2().load(str(ROBOT))
+
+
+def test_robot_loads_its_skinned_hands(robot):
+    asset, _ = robot
+    assert [m.name for m in asset.meshes] == ["Hand.R/0", "Hand.R/1", "Hand.L/0", "Hand.L/1"]
+    assert [len(m.rest_points) for m in asset.meshes] == [256, 298, 256, 298]  # 554 points a hand
+    assert len(asset.animations) == 14 and "Wave" in asset.animations and asset.durations["Wave"] > 1.0
+    for mesh in asset.meshes:
+        assert mesh.capture.region_count == 43 and len(set(mesh.capture.paths)) == 43
+        np.testing.assert_allclose(mesh.capture.weight_sums(), 1.0, atol=1e-6)
+        assert mesh.renormalized_points > 0  # this asset's weights sum to up to 1.75: renormalized, reported
+
+
+@pytest.mark.parametrize(
+    "animation, time", [(None, 0.0), ("Wave", 0.0), ("Wave", 0.77), ("Walking", 0.4), ("Dance", 99.0)]
+)
+def test_robot_deforms_as_the_gltf_spec_says(robot, device, animation, time):
+    asset, gltf = robot
+    deformed = asset.deform(animation, time, device=device)
+    hand_nodes = [i for i, n in enumerate(gltf.nodes) if n.skin is not None]
+    expected = [reference_skin(gltf, node, p, animation, time) for node in hand_nodes for p in range(2)]
+    size = np.ptp(np.concatenate(expected), axis=0).max()
+    for out, ref in zip(deformed, expected, strict=True):
+        np.testing.assert_allclose(out, ref, atol=1e-5 * size)
+
+
+def test_robot_matches_usdskel_on_the_same_joint_matrices(robot):
+    pytest.importorskip("pxr")
+    from pxr import UsdSkel
+    from test_usdskel import usdskel_skin
+
+    asset, _ = robot
+    for mesh in asset.meshes:
+        xforms = mesh.region_xforms("Wave", 0.9)
+        out = ws.deform(mesh.rest_points, mesh.capture, xforms, device="cpu")
+        expected = usdskel_skin(UsdSkel.Tokens.classicLinear, mesh.rest_points, mesh.capture, xforms)
+        np.testing.assert_allclose(out, expected, atol=1e-5 * np.abs(expected).max())
+
+
+def test_bad_animation_and_time(robot):
+    asset, _ = robot
+    with pytest.raises(ws.CaptureError, match="no animation 'Moonwalk'"):
+        asset.deform("Moonwalk", 0.0)
+    with pytest.raises(ws.CaptureError, match="time: 'soon' is not a number"):
+        asset.meshes[0].region_xforms("Wave", "soon")
+
+
+# --- small synthetic files ---------------------------------------------------------------------------
+class Builder:
+    """Packs numpy arrays into one buffer and makes accessors for them."""
+
+    def __init__(self):
+        self.blob = bytearray()
+        self.gltf = pygltflib.GLTF2(asset=pygltflib.Asset(version="2.0"), scene=0)
+        self.gltf.buffers = [pygltflib.Buffer(byteLength=0)]
+
+    def accessor(self, values, component, kind, normalized=False):
+        array = np.ascontiguousarray(values, dtype={5121: np.uint8, 5123: np.uint16, 5126: np.float32}[component])
+        while len(self.blob) % 4:
+            self.blob.append(0)
+        self.gltf.bufferViews.append(pygltflib.BufferView(buffer=0, byteOffset=len(self.blob), byteLength=array.nbytes))
+        self.blob.extend(array.tobytes())
+        count = array.shape[0]
+        extra = {}
+        if kind in ("VEC3",) and component == 5126:
+            extra = {"min": array.min(0).tolist(), "max": array.max(0).tolist()}
+        self.gltf.accessors.append(
+            pygltflib.Accessor(
+                bufferView=len(self.gltf.bufferViews) - 1,
+                componentType=component,
+                count=count,
+                type=kind,
+                normalized=normalized,
+                **extra,
+            )
+        )
+        return len(self.gltf.accessors) - 1
+
+    def save(self, path):
+        self.gltf.buffers[0].byteLength = len(self.blob)
+        self.gltf.set_binary_blob(bytes(self.blob))
+        self.gltf.save_binary(str(path))
+        return path
+
+
+def two_joint_file(
+    tmp_path,
+    *,
+    joints_1=False,
+    byte_weights=True,
+    with_ibm=True,
+    ibm_type="MAT4",
+    interpolation="LINEAR",
+    skin=True,
+    name="two.glb",
+):
+    b = Builder()
+    points = np.array([[10, 0, 0], [10, 1, 0], [10, 2, 0], [11, 2, 0]], dtype=np.float32)  # bound under the root
+    position = b.accessor(points, 5126, "VEC3")
+    indices = b.accessor(np.array([0, 1, 2, 1, 3, 2], np.uint16).reshape(-1, 1), 5123, "SCALAR")
+    joints = np.array([[0, 1, 0, 0], [0, 1, 0, 0], [1, 0, 0, 0], [1, 0, 0, 0]], np.uint8)
+    if byte_weights:
+        weights = b.accessor(
+            np.array([[255, 0, 0, 0], [128, 127, 0, 0], [255, 0, 0, 0], [200, 0, 0, 0]], np.uint8),
+            5121,
+            "VEC4",
+            normalized=True,
+        )
+    else:
+        weights = b.accessor(np.array([[1, 0, 0, 0], [0.5, 0.5, 0, 0], [1, 0, 0, 0], [1, 0, 0, 0]]), 5126, "VEC4")
+    attributes = pygltflib.Attributes(POSITION=position, JOINTS_0=b.accessor(joints, 5121, "VEC4"), WEIGHTS_0=weights)
+    if joints_1:
+        attributes.JOINTS_1 = b.accessor(np.array([[1, 0, 0, 0]] * 4, np.uint8), 5121, "VEC4")
+        attributes.WEIGHTS_1 = b.accessor(np.array([[0.25, 0, 0, 0]] * 4), 5126, "VEC4")
+    b.gltf.meshes = [
+        pygltflib.Mesh(name="strip", primitives=[pygltflib.Primitive(attributes=attributes, indices=indices)])
+    ]
+    # Nodes: 0 a matrix root (translate x by 10), 1 joint "root", 2 joint "tip" (child, at y = 1), 3 the skin.
+    root_matrix = np.eye(4)
+    root_matrix[3, :3] = [10, 0, 0]  # column-major storage: translation in elements 12-14
+    b.gltf.nodes = [
+        pygltflib.Node(name="rig", matrix=root_matrix.reshape(-1).tolist(), children=[1]),
+        pygltflib.Node(name="joint", children=[2]),
+        pygltflib.Node(name="joint", translation=[0, 1, 0]),  # a repeated name: made unique
+        pygltflib.Node(name="strip", mesh=0, skin=0 if skin else None, translation=[5, 5, 5]),
+    ]
+    b.gltf.scenes = [pygltflib.Scene(nodes=[0, 3])]
+    if skin:
+        inverse_bind = None
+        if with_ibm:
+            binds = np.stack([np.eye(4), np.eye(4)])
+            binds[1, 3, :3] = [0, -1, 0]  # joint 2 rests at y = 1
+            binds[:, 3, 0] -= 10  # under the matrix root
+            width = {"MAT4": (16, "MAT4"), "VEC4": (4, "VEC4")}[ibm_type]
+            inverse_bind = b.accessor(binds.reshape(-1, width[0]), 5126, width[1])
+        b.gltf.skins = [pygltflib.Skin(joints=[1, 2], inverseBindMatrices=inverse_bind)]
+    times = b.accessor(np.array([[0.0], [1.0], [2.0]]), 5126, "SCALAR")
+    angle = np.radians([0.0, 90.0, 0.0])
+    quats = np.stack([np.zeros(3), np.zeros(3), np.sin(angle / 2), np.cos(angle / 2)], axis=1)  # about z
+    if interpolation == "CUBICSPLINE":
+        tangents = np.zeros_like(quats)
+        tangents[0] = [0, 0, 0.5, 0.0]
+        quats = np.stack([tangents, quats, tangents], axis=1).reshape(-1, 4)
+    rotation = b.accessor(quats, 5126, "VEC4")
+    b.gltf.animations = [
+        pygltflib.Animation(
+            name="bend",
+            samplers=[pygltflib.AnimationSampler(input=times, output=rotation, interpolation=interpolation)],
+            channels=[
+                pygltflib.AnimationChannel(sampler=0, target=pygltflib.AnimationChannelTarget(node=2, path="rotation"))
+            ],
+        )
+    ]
+    return b.save(tmp_path / name)
+
+
+def test_synthetic_skin_decodes_weights_names_and_matrices(tmp_path):
+    asset = ws.load_gltf(two_joint_file(tmp_path))
+    mesh = asset.meshes[0]
+    assert mesh.capture.paths == ["joint", "joint_1"]
+    # Normalized unsigned bytes decoded; (128, 127)/255 renormalized; empty slots (weight 0) are (-1, -1).
+    np.testing.assert_allclose(mesh.capture.weights[1, :2], [128 / 255, 127 / 255], atol=1e-6)
+    assert mesh.capture.indices[0].tolist() == [0, -1, -1, -1]
+    assert mesh.renormalized_points == 1  # point 3's 200/255 does not sum to 1: renormalized, counted
+    np.testing.assert_allclose(mesh.capture.weight_sums(), 1.0, atol=1e-6)
+    np.testing.assert_allclose(mesh.capture.rest_inverse[1][3, :3], [-10, -1, 0])
+    # At rest the skin sits where it was bound; the skinned node's own transform (5, 5, 5) is ignored.
+    np.testing.assert_allclose(asset.deform(None, 0.0)[0], mesh.rest_points, atol=1e-6)
+
+
+def test_synthetic_linear_animation_bends_the_tip_joint(tmp_path):
+    asset = ws.load_gltf(two_joint_file(tmp_path, byte_weights=False))
+    out = asset.deform("bend", 1.0)[0]
+    # Joint 2 (at (10, 1)) turned 90 degrees about z: the point at (10, 2), fully on it, goes to (9, 1).
+    np.testing.assert_allclose(out[2], [9, 1, 0], atol=1e-5)
+    np.testing.assert_allclose(
+        asset.deform("bend", 0.5)[0][2], [10 - np.sin(np.pi / 4), 1 + np.cos(np.pi / 4), 0], atol=1e-5
+    )  # slerp: 45 degrees at the middle
+    np.testing.assert_allclose(asset.deform("bend", 5.0)[0], asset.deform("bend", 2.0)[0])  # clamped
+
+
+def test_step_and_cubicspline_samplers(tmp_path):
+    step = ws.load_gltf(two_joint_file(tmp_path, byte_weights=False, interpolation="STEP", name="step.glb"))
+    np.testing.assert_allclose(step.deform("bend", 0.99)[0][2], [10, 2, 0], atol=1e-5)  # holds the first key
+    np.testing.assert_allclose(step.deform("bend", 1.0)[0][2], [9, 1, 0], atol=1e-5)
+    cubic = ws.load_gltf(two_joint_file(tmp_path, byte_weights=False, interpolation="CUBICSPLINE", name="c.glb"))
+    np.testing.assert_allclose(cubic.deform("bend", 1.0)[0][2], [9, 1, 0], atol=1e-5)  # at a key: its value
+    # Between keys 0 and 1: the Hermite curve of the values and the (dt-scaled) out/in tangents, normalized.
+    u = 0.5
+    p0, p1 = np.array([0, 0, 0, 1.0]), np.array([0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
+    m0, m1 = np.array([0, 0, 0.5, 0.0]), np.zeros(4)
+    q = (2 * u**3 - 3 * u**2 + 1) * p0 + (u**3 - 2 * u**2 + u) * m0 + (-2 * u**3 + 3 * u**2) * p1 + (u**3 - u**2) * m1
+    q /= np.linalg.norm(q)
+    angle = 2 * np.arctan2(q[2], q[3])
+    np.testing.assert_allclose(cubic.deform("bend", 0.5)[0][2], [10 - np.sin(angle), 1 + np.cos(angle), 0], atol=1e-5)
+
+
+def test_joints_1_set_and_missing_inverse_bind(tmp_path):
+    asset = ws.load_gltf(two_joint_file(tmp_path, joints_1=True, byte_weights=False, with_ibm=False))
+    mesh = asset.meshes[0]
+    assert mesh.capture.max_influences == 8
+    assert mesh.capture.indices[0, :2].tolist() == [0, 1]  # JOINTS_1's influence joined in
+    np.testing.assert_allclose(mesh.capture.weights[0, :2], [0.8, 0.2], atol=1e-6)
+    np.testing.assert_array_equal(mesh.capture.rest_inverse, np.tile(np.eye(4), (2, 1, 1)))  # identity
+
+
+def test_bad_gltf_files(tmp_path):
+    with pytest.raises(ws.CaptureError, match="no skinned mesh"):
+        ws.load_gltf(two_joint_file(tmp_path, skin=False, name="noskin.glb"))
+    with pytest.raises(ws.CaptureError, match="inverseBindMatrices: accessor .* is VEC4, expected MAT4"):
+        ws.load_gltf(two_joint_file(tmp_path, ibm_type="VEC4", name="vec4.glb"))
+    truncated = tmp_path / "truncated.glb"
+    truncated.write_bytes(two_joint_file(tmp_path).read_bytes()[:-40])
+    with pytest.raises(ws.CaptureError, match="truncated"):
+        ws.load_gltf(truncated)
+    with pytest.raises(ws.CaptureError, match="no such glTF file"):
+        ws.load_gltf(tmp_path / "missing.glb")
+
+
+# --- USD out, CLI --------------------------------------------------------------------------------------
+def test_write_usd_reads_back_every_frame(tmp_path):
+    pxr = pytest.importorskip("pxr")
+    from pxr import Usd, UsdGeom
+
+    asset = ws.load_gltf(two_joint_file(tmp_path, byte_weights=False))
+    mesh = asset.meshes[0].to_mesh()
+    frames = [(f, asset.deform("bend", (f - 1) / 24.0)[0]) for f in range(1, 50)]
+    assert ws.write_usd(tmp_path / "anim.usda", mesh, frames, fps=24.0) == 49
+    stage = Usd.Stage.Open(str(tmp_path / "anim.usda"))
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode(), stage.GetTimeCodesPerSecond()) == (1, 49, 24)
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
+    geometry = UsdGeom.Mesh(stage.GetDefaultPrim())
+    assert list(geometry.GetFaceVertexIndicesAttr().Get()) == mesh.faces.reshape(-1).tolist()
+    for frame, points in frames:
+        np.testing.assert_allclose(np.asarray(geometry.GetPointsAttr().Get(frame)), points, atol=1e-6)
+    assert pxr
+
+
+def run_cli(*args, cwd):
+    return subprocess.run(
+        [sys.executable, "-m", "warp_skin.cli", *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=300
+    )
+
+
+def test_cli_convert_then_deform_matches_the_asset(tmp_path, robot):
+    asset, _ = robot
+    result = run_cli("convert", ROBOT, "-o", "robot", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "points' weights did not sum to 1 and were renormalized" in result.stdout
+    folder = tmp_path / "robot"
+    pose = json.loads((folder / "Hand.R_1.Wave.pose.json").read_text())
+    assert set(pose["frames"]) >= {"1", "10"}
+    result = run_cli(
+        "deform",
+        "robot/Hand.R_1.ply",
+        "--capture",
+        "robot/Hand.R_1.capture.json",
+        "--pose",
+        "robot/Hand.R_1.Wave.pose.json",
+        "--frame",
+        "10",
+        "-o",
+        "wave10.ply",
+        "--device",
+        "cpu",
+        cwd=tmp_path,
+    )
+    assert result.returncode == 0, result.stderr
+    expected = asset.deform("Wave", 9 / 24.0, device="cpu")[1]
+    np.testing.assert_allclose(ws.load_mesh(tmp_path / "wave10.ply").points, expected, atol=1e-5)
+
+
+def test_cli_animate_gltf_to_usd_and_ply(tmp_path, robot):
+    pytest.importorskip("pxr")
+    from pxr import Usd, UsdGeom
+
+    asset, _ = robot
+    result = run_cli(
+        "animate",
+        ROBOT,
+        "--animation",
+        "Wave",
+        "--fps",
+        "12",
+        "--frames",
+        "1-5",
+        "-o",
+        "wave.usd",
+        "--device",
+        "cpu",
+        cwd=tmp_path,
+    )
+    assert result.returncode == 0, result.stderr
+    stage = Usd.Stage.Open(str(tmp_path / "wave.usd"))
+    points = UsdGeom.Mesh(stage.GetDefaultPrim()).GetPointsAttr()
+    np.testing.assert_allclose(np.asarray(points.Get(5)), np.concatenate(asset.deform("Wave", 4 / 12.0)), atol=1e-5)
+    result = run_cli("animate", ROBOT, "--animation", "Wave", "--frames", "1-2", "-o", "w.$F4.ply", cwd=tmp_path)
+    assert result.returncode == 0 and (tmp_path / "w.0002.ply").is_file(), result.stderr
+    bad = run_cli("animate", ROBOT, "--animation", "Moonwalk", "-o", "x.usd", cwd=tmp_path)
+    assert bad.returncode == 2 and bad.stderr.startswith("warp-skin: error: --animation: no clip 'Moonwalk'")

@@ -1,0 +1,469 @@
+"""glTF 2.0 skins and animations in, as Houdini capture attributes (the optional ``gltf`` extra, pygltflib).
+
+A glTF skin is linear blend skinning with joints for regions: ``pCaptPath`` are the joints' node names
+(made unique), ``pCaptData`` the inverse bind matrices, ``pCapt`` every ``JOINTS_n`` / ``WEIGHTS_n`` set.
+glTF stores matrices column-major for column vectors; read row-major, the same 16 numbers are the transpose,
+which is exactly the row-vector matrix warp_skin uses, so no element moves.
+
+- Every skinned mesh primitive becomes one :class:`GltfMesh`: its points in accessor order, its
+  triangles, normals and UVs, its capture. The skinned mesh node's own transform is ignored, as the glTF
+  spec says; the joints' world transforms place it in the world, as a glTF viewer shows it.
+- Node transforms are TRS (column vectors: ``T . R . S``; row vectors: ``S . R . T``) or a matrix.
+- Animations: LINEAR (slerp on the short path for rotations), STEP and CUBICSPLINE samplers, clamped
+  outside each sampler's keys. Morph-target weights are not applied (the skinned meshes of the test asset
+  have none; a skinned primitive with targets is reported in ``GltfMesh.morph_targets``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .capture import Capture, CaptureError
+
+__all__ = ["GltfAsset", "GltfMesh", "load_gltf"]
+
+_COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
+_WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+_NORMALIZED_SCALE = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
+_WEIGHT_TOLERANCE = 2e-3
+
+
+# --- accessors ------------------------------------------------------------------------------------
+class _Reader:
+    """Decodes accessors of one glTF document (GLB binary chunk, data URIs or files beside it)."""
+
+    def __init__(self, gltf, path: Path):
+        self.gltf, self.path = gltf, path
+        self._buffers: dict[int, bytes] = {}
+
+    def buffer(self, index: int) -> bytes:
+        if index not in self._buffers:
+            buffer = self.gltf.buffers[index]
+            if buffer.uri is None:
+                data = self.gltf.binary_blob()
+                if data is None:
+                    raise CaptureError(f"{self.path}: buffer {index} has no data")
+            elif buffer.uri.startswith("data:"):
+                data = self.gltf.decode_data_uri(buffer.uri)
+            else:
+                file = self.path.parent / buffer.uri
+                if not file.is_file():
+                    raise CaptureError(f"{self.path}: buffer file {buffer.uri!r} is missing")
+                data = file.read_bytes()
+            self._buffers[index] = bytes(data)
+        return self._buffers[index]
+
+    def accessor(self, index: int, expect: tuple[str, ...] | None = None, what: str = "accessor") -> np.ndarray:
+        """shape [count, width] (or [count] for SCALAR); normalized integers decoded to [0, 1] / [-1, 1]."""
+        try:
+            accessor = self.gltf.accessors[index]
+        except (IndexError, TypeError):
+            raise CaptureError(f"{self.path}: {what}: accessor {index} does not exist") from None
+        if expect is not None and accessor.type not in expect:
+            raise CaptureError(f"{self.path}: {what}: accessor {index} is {accessor.type}, expected {'/'.join(expect)}")
+        if accessor.componentType not in _COMPONENTS or accessor.type not in _WIDTHS:
+            raise CaptureError(f"{self.path}: {what}: unsupported accessor {accessor.type}/{accessor.componentType}")
+        dtype = np.dtype(_COMPONENTS[accessor.componentType]).newbyteorder("<")
+        width, count = _WIDTHS[accessor.type], accessor.count
+        if accessor.bufferView is None:
+            values = np.zeros((count, width), dtype=dtype)
+        else:
+            view = self.gltf.bufferViews[accessor.bufferView]
+            data = self.buffer(view.buffer)
+            start = (view.byteOffset or 0) + (accessor.byteOffset or 0)
+            element = dtype.itemsize * width
+            stride = view.byteStride or element
+            end = start + stride * (count - 1) + element if count else start
+            if end > len(data) or start < 0:
+                raise CaptureError(f"{self.path}: {what}: accessor {index} runs past its buffer (truncated file?)")
+            values = np.ndarray(
+                (count, width), dtype=dtype, buffer=data, offset=start, strides=(stride, dtype.itemsize)
+            )
+            values = values.copy()
+        if accessor.sparse is not None and accessor.sparse.count:
+            values = self._apply_sparse(accessor, values, dtype, width)
+        if accessor.normalized and dtype.type in _NORMALIZED_SCALE:
+            values = np.maximum(values.astype(np.float64) / _NORMALIZED_SCALE[dtype.type], -1.0)
+        return values[:, 0] if width == 1 else values
+
+    def _apply_sparse(self, accessor, values, dtype, width):
+        sparse = accessor.sparse
+        idx_view = self.gltf.bufferViews[sparse.indices.bufferView]
+        idx_dtype = np.dtype(_COMPONENTS[sparse.indices.componentType]).newbyteorder("<")
+        start = (idx_view.byteOffset or 0) + (sparse.indices.byteOffset or 0)
+        indices = np.frombuffer(self.buffer(idx_view.buffer), dtype=idx_dtype, count=sparse.count, offset=start)
+        val_view = self.gltf.bufferViews[sparse.values.bufferView]
+        start = (val_view.byteOffset or 0) + (sparse.values.byteOffset or 0)
+        replaced = np.frombuffer(self.buffer(val_view.buffer), dtype=dtype, count=sparse.count * width, offset=start)
+        values = values.copy()
+        values[indices.astype(np.int64)] = replaced.reshape(-1, width)
+        return values
+
+
+def _unique_names(names: list[str]) -> list[str]:
+    """Names made unique the way a DCC would: repeats get ``_1``, ``_2``, ..."""
+    seen: dict[str, int] = {}
+    taken = set(names)
+    out = []
+    for name in names:
+        if name not in seen:
+            seen[name] = 0
+            out.append(name)
+            continue
+        while True:
+            seen[name] += 1
+            candidate = f"{name}_{seen[name]}"
+            if candidate not in taken:
+                taken.add(candidate)
+                out.append(candidate)
+                break
+    return out
+
+
+# --- quaternions, row-vector matrices ---------------------------------------------------------------
+def _quat_matrix(q) -> np.ndarray:
+    """Row-vector 4x4 of a unit quaternion (x, y, z, w): the transpose of its column-vector rotation."""
+    x, y, z, w = q / np.linalg.norm(q)
+    column = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    matrix = np.eye(4)
+    matrix[:3, :3] = column.T
+    return matrix
+
+
+def _trs_matrix(t, r, s) -> np.ndarray:
+    """Row-vector ``S . R . T`` (glTF's column-vector ``T . R . S``)."""
+    scale = np.diag([*s, 1.0])
+    translate = np.eye(4)
+    translate[3, :3] = t
+    return scale @ _quat_matrix(np.asarray(r, dtype=np.float64)) @ translate
+
+
+def _slerp(a: np.ndarray, b: np.ndarray, u: float) -> np.ndarray:
+    if np.dot(a, b) < 0:  # the short path
+        b = -b
+    dot = min(1.0, float(np.dot(a, b)))
+    if dot > 0.9995:
+        out = a + u * (b - a)
+    else:
+        theta = math.acos(dot)
+        out = (math.sin((1 - u) * theta) * a + math.sin(u * theta) * b) / math.sin(theta)
+    return out / np.linalg.norm(out)
+
+
+@dataclass
+class _Sampler:
+    times: np.ndarray
+    values: np.ndarray  # [keys, width], or [keys, 3, width] for CUBICSPLINE (in-tangent, value, out-tangent)
+    interpolation: str
+    path: str
+
+    def evaluate(self, time: float) -> np.ndarray:
+        times, values = self.times, self.values
+        cubic = self.interpolation == "CUBICSPLINE"
+        key = (lambda k: values[k, 1]) if cubic else (lambda k: values[k])
+        if time <= times[0] or len(times) == 1:
+            return self._finish(key(0))
+        if time >= times[-1]:
+            return self._finish(key(len(times) - 1))
+        i = int(np.searchsorted(times, time, side="right")) - 1
+        dt = times[i + 1] - times[i]
+        u = (time - times[i]) / dt
+        if self.interpolation == "STEP":
+            return self._finish(values[i])
+        if cubic:
+            p0, m0 = values[i, 1], dt * values[i, 2]
+            p1, m1 = values[i + 1, 1], dt * values[i + 1, 0]
+            u2, u3 = u * u, u * u * u
+            out = (2 * u3 - 3 * u2 + 1) * p0 + (u3 - 2 * u2 + u) * m0 + (-2 * u3 + 3 * u2) * p1 + (u3 - u2) * m1
+            return self._finish(out)
+        if self.path == "rotation":
+            return _slerp(values[i], values[i + 1], u)
+        return values[i] + u * (values[i + 1] - values[i])
+
+    def _finish(self, value):
+        return value / np.linalg.norm(value) if self.path == "rotation" else value
+
+
+# --- the model ------------------------------------------------------------------------------------
+@dataclass(eq=False)
+class GltfMesh:
+    """One skinned mesh primitive of a glTF asset.
+
+    Attributes:
+        name: ``"<mesh name>"``, with ``"/<primitive index>"`` when the mesh has several primitives.
+        rest_points: shape [point_count, 3], the primitive's POSITION accessor, in order.
+        faces: shape [triangle_count, 3].
+        normals: shape [point_count, 3] or None; uvs: shape [point_count, 2] or None.
+        capture: the skin as Houdini capture attributes (regions = the skin's joints).
+        renormalized_points: how many points' weights did not sum to 1 and were renormalized.
+        morph_targets: how many morph targets the primitive has (not applied).
+    """
+
+    name: str
+    rest_points: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray | None
+    uvs: np.ndarray | None
+    capture: Capture
+    joint_nodes: list[int]
+    renormalized_points: int = 0
+    morph_targets: int = 0
+    _asset: GltfAsset | None = field(default=None, repr=False)
+
+    def region_xforms(self, animation: str | None = None, time: float = 0.0) -> np.ndarray:
+        """shape [joint_count, 4, 4]: the joints' world transforms (row vectors) at ``time`` seconds of a clip.
+
+        ``animation=None`` is the nodes' own (rest) transforms.
+        """
+        worlds = self._asset.node_worlds(animation, time)
+        return worlds[self.joint_nodes]
+
+    def to_mesh(self):
+        """This primitive as a :class:`warp_skin.Mesh` (for ``save_mesh``)."""
+        from .mesh import Mesh
+
+        return Mesh(
+            points=self.rest_points,
+            faces=self.faces,
+            normals=self.normals,
+            normal_points=None if self.normals is None else np.arange(len(self.rest_points)),
+        )
+
+
+class GltfAsset:
+    """A loaded glTF file: its skinned meshes and animation clips."""
+
+    def __init__(self, path: Path, gltf, reader: _Reader):
+        self.path = path
+        self._gltf = gltf
+        self._reader = reader
+        nodes = gltf.nodes or []
+        self.node_names = _unique_names([node.name or f"node{i}" for i, node in enumerate(nodes)])
+        self._parents = np.full(len(nodes), -1, dtype=np.int64)
+        for i, node in enumerate(nodes):
+            for child in node.children or []:
+                self._parents[child] = i
+        self._order = self._topological_order()
+        self._rest_trs = [self._node_trs(node) for node in nodes]
+        self._clips = {}
+        names = _unique_names([a.name or f"animation{i}" for i, a in enumerate(gltf.animations or [])])
+        for name, animation in zip(names, gltf.animations or [], strict=True):
+            self._clips[name] = self._read_clip(name, animation)
+        self.meshes = self._read_meshes()
+        if not self.meshes:
+            raise CaptureError(f"{path}: no skinned mesh (no node with both a mesh and a skin, JOINTS_0, WEIGHTS_0)")
+
+    # --- nodes ---
+    def _topological_order(self) -> list[int]:
+        order, state = [], {}
+
+        def visit(i: int) -> None:
+            if state.get(i) == 2:
+                return
+            if state.get(i) == 1:
+                raise CaptureError(f"{self.path}: node hierarchy has a cycle at node {i}")
+            state[i] = 1
+            if self._parents[i] >= 0:
+                visit(int(self._parents[i]))
+            state[i] = 2
+            order.append(i)
+
+        for i in range(len(self._parents)):
+            visit(i)
+        return order
+
+    @staticmethod
+    def _node_trs(node):
+        if node.matrix is not None:
+            return ("matrix", np.asarray(node.matrix, dtype=np.float64).reshape(4, 4))
+        t = np.asarray(node.translation if node.translation is not None else [0, 0, 0], dtype=np.float64)
+        r = np.asarray(node.rotation if node.rotation is not None else [0, 0, 0, 1], dtype=np.float64)
+        s = np.asarray(node.scale if node.scale is not None else [1, 1, 1], dtype=np.float64)
+        return ("trs", t, r, s)
+
+    @property
+    def animations(self) -> list[str]:
+        """The clips' names, in file order."""
+        return list(self._clips)
+
+    @property
+    def durations(self) -> dict[str, float]:
+        """Each clip's length in seconds (its last key time)."""
+        return {name: clip["duration"] for name, clip in self._clips.items()}
+
+    def _read_clip(self, name: str, animation) -> dict:
+        samplers = {}
+        duration = 0.0
+        for channel in animation.channels:
+            target = channel.target
+            if target.node is None or target.path not in ("translation", "rotation", "scale"):
+                continue  # morph weights and pointer targets are not applied
+            sampler = animation.samplers[channel.sampler]
+            interpolation = sampler.interpolation or "LINEAR"
+            if interpolation not in ("LINEAR", "STEP", "CUBICSPLINE"):
+                raise CaptureError(f"{self.path}: animation {name!r}: unknown interpolation {interpolation!r}")
+            times = np.asarray(self._reader.accessor(sampler.input, ("SCALAR",), f"animation {name!r} input"), float)
+            values = np.asarray(self._reader.accessor(sampler.output, None, f"animation {name!r} output"), float)
+            width = 4 if target.path == "rotation" else 3
+            values = (
+                values.reshape(len(times), 3, width) if interpolation == "CUBICSPLINE" else values.reshape(-1, width)
+            )
+            samplers[(target.node, target.path)] = _Sampler(times, values, interpolation, target.path)
+            duration = max(duration, float(times[-1]) if len(times) else 0.0)
+        return {"samplers": samplers, "duration": duration}
+
+    def node_worlds(self, animation: str | None = None, time: float = 0.0) -> np.ndarray:
+        """shape [node_count, 4, 4]: every node's world transform (row vectors) at ``time`` of a clip."""
+        if animation is not None and animation not in self._clips:
+            raise CaptureError(
+                f"{self.path}: no animation {animation!r} (animations: {', '.join(self._clips) or 'none'})"
+            )
+        try:
+            time = float(time)
+        except (TypeError, ValueError):
+            raise CaptureError(f"time: {time!r} is not a number") from None
+        if not math.isfinite(time):
+            raise CaptureError(f"time: {time!r} is not a finite number")
+        samplers = self._clips[animation]["samplers"] if animation is not None else {}
+        worlds = np.empty((len(self._rest_trs), 4, 4))
+        for i in self._order:
+            rest = self._rest_trs[i]
+            if rest[0] == "matrix":
+                local = rest[1]  # matrix nodes are not animated (glTF: TRS only)
+            else:
+                t, r, s = rest[1:]
+                t = samplers[(i, "translation")].evaluate(time) if (i, "translation") in samplers else t
+                r = samplers[(i, "rotation")].evaluate(time) if (i, "rotation") in samplers else r
+                s = samplers[(i, "scale")].evaluate(time) if (i, "scale") in samplers else s
+                local = _trs_matrix(t, r, s)
+            parent = self._parents[i]
+            worlds[i] = local if parent < 0 else local @ worlds[parent]
+        return worlds
+
+    # --- meshes ---
+    def _read_meshes(self) -> list[GltfMesh]:
+        gltf, reader = self._gltf, self._reader
+        meshes = []
+        for node in gltf.nodes or []:
+            if node.mesh is None or node.skin is None:
+                continue
+            skin = gltf.skins[node.skin]
+            joints = list(skin.joints)
+            if skin.inverseBindMatrices is None:
+                inverse_bind = np.tile(np.eye(4), (len(joints), 1, 1))
+            else:
+                ibm = reader.accessor(skin.inverseBindMatrices, ("MAT4",), "inverseBindMatrices")
+                if len(ibm) != len(joints):
+                    raise CaptureError(
+                        f"{self.path}: inverseBindMatrices has {len(ibm)} matrices for {len(joints)} joints"
+                    )
+                inverse_bind = np.asarray(ibm, dtype=np.float64).reshape(-1, 4, 4)  # column-major = row-vector form
+            paths = [self.node_names[j] for j in joints]
+            mesh = gltf.meshes[node.mesh]
+            for p, primitive in enumerate(mesh.primitives):
+                meshes.append(self._read_primitive(mesh, p, primitive, joints, paths, inverse_bind))
+        return meshes
+
+    def _read_primitive(self, mesh, p, primitive, joints, paths, inverse_bind) -> GltfMesh:
+        reader = self._reader
+        attributes = primitive.attributes
+        name = (mesh.name or "mesh") + (f"/{p}" if len(mesh.primitives) > 1 else "")
+        present = {key: value for key, value in vars(attributes).items() if value is not None}
+        if present.get("POSITION") is None:
+            raise CaptureError(f"{self.path}: mesh {name!r} has no POSITION")
+        points = np.asarray(reader.accessor(present["POSITION"], ("VEC3",), f"mesh {name!r} POSITION"), np.float64)
+        index_sets, weight_sets = [], []
+        n = 0
+        while f"JOINTS_{n}" in present:
+            if f"WEIGHTS_{n}" not in present:
+                raise CaptureError(f"{self.path}: mesh {name!r} has JOINTS_{n} but no WEIGHTS_{n}")
+            index_sets.append(np.asarray(reader.accessor(present[f"JOINTS_{n}"], ("VEC4",), f"JOINTS_{n}"), np.int64))
+            weight_sets.append(np.asarray(reader.accessor(present[f"WEIGHTS_{n}"], ("VEC4",), f"WEIGHTS_{n}"), float))
+            n += 1
+        if not index_sets:
+            raise CaptureError(f"{self.path}: mesh {name!r} is skinned but has no JOINTS_0/WEIGHTS_0")
+        indices = np.concatenate(index_sets, axis=1)
+        weights = np.concatenate(weight_sets, axis=1)
+        if indices.shape[0] != len(points) or weights.shape[0] != len(points):
+            raise CaptureError(f"{self.path}: mesh {name!r}: JOINTS/WEIGHTS counts differ from POSITION's")
+        if indices.size and (indices.min() < 0 or indices.max() >= len(joints)):
+            raise CaptureError(f"{self.path}: mesh {name!r}: joint index {int(indices.max())} out of range")
+        if np.any(weights < 0) or not np.all(np.isfinite(weights)):
+            raise CaptureError(f"{self.path}: mesh {name!r}: negative or non-finite weights")
+        sums = weights.sum(axis=1)
+        off = (sums > 0) & (np.abs(sums - 1.0) > _WEIGHT_TOLERANCE)
+        weights = np.where(sums[:, None] > 0, weights / np.where(sums > 0, sums, 1.0)[:, None], weights)
+        # Heaviest first; empty slots (weight 0) become Houdini's (-1, -1) after the used pairs.
+        order = np.argsort(-weights, axis=1, kind="stable")
+        indices = np.take_along_axis(indices, order, axis=1)
+        weights = np.take_along_axis(weights, order, axis=1)
+        used = weights > 0
+        pairs = np.empty((len(points), 2 * indices.shape[1]))
+        pairs[:, 0::2] = np.where(used, indices, -1)
+        pairs[:, 1::2] = np.where(used, weights, -1.0)
+        region_shapes = np.ones((len(joints), 4))
+        data = np.concatenate([inverse_bind.reshape(-1, 16), region_shapes], axis=1).reshape(-1)
+        capture = Capture.from_attributes(pCapt=pairs, pCaptPath=paths, pCaptData=data, pCaptSkelRoot="/")
+        faces = None
+        if primitive.indices is not None:
+            faces = np.asarray(reader.accessor(primitive.indices, ("SCALAR",), f"mesh {name!r} indices"), np.int64)
+        else:
+            faces = np.arange(len(points), dtype=np.int64)
+        mode = 4 if primitive.mode is None else primitive.mode
+        faces = faces.reshape(-1, 3) if mode == 4 else np.zeros((0, 3), dtype=np.int64)
+        normals = uvs = None
+        if attributes.NORMAL is not None:
+            normals = np.asarray(reader.accessor(attributes.NORMAL, ("VEC3",), "NORMAL"), np.float64)
+        if attributes.TEXCOORD_0 is not None:
+            uvs = np.asarray(reader.accessor(attributes.TEXCOORD_0, ("VEC2",), "TEXCOORD_0"), np.float64)
+        return GltfMesh(
+            name=name,
+            rest_points=points,
+            faces=faces,
+            normals=normals,
+            uvs=uvs,
+            capture=capture,
+            joint_nodes=list(joints),
+            renormalized_points=int(off.sum()),
+            morph_targets=len(primitive.targets or []),
+            _asset=self,
+        )
+
+    # --- deformation ---
+    def deform(self, animation: str | None = None, time: float = 0.0, *, device=None) -> list[np.ndarray]:
+        """Every skinned mesh deformed at ``time`` seconds of a clip: a list of shape [point_count, 3]."""
+        from .deform import deform
+
+        worlds = self.node_worlds(animation, time)
+        return [deform(m.rest_points, m.capture, worlds[m.joint_nodes], device=device) for m in self.meshes]
+
+
+def load_gltf(path) -> GltfAsset:
+    """Read a ``.glb`` or ``.gltf`` file's skinned meshes and animations (needs pygltflib: ``pip install
+    warp-skin[gltf]``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CaptureError(f"{path}: no such glTF file")
+    if path.suffix.lower() not in (".glb", ".gltf"):
+        raise CaptureError(f"{path}: glTF files are .glb or .gltf")
+    try:
+        from pygltflib import GLTF2
+    except ImportError:
+        raise CaptureError("glTF support needs pygltflib: pip install 'warp-skin[gltf]'") from None
+    try:
+        gltf = GLTF2().load(str(path))
+    except Exception as error:  # pygltflib raises many kinds on a broken file
+        raise CaptureError(f"{path}: not a readable glTF file: {error}") from None
+    if gltf is None:
+        raise CaptureError(f"{path}: not a readable glTF file")
+    return GltfAsset(path, gltf, _Reader(gltf, path))
