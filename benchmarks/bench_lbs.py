@@ -122,6 +122,7 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="CPU threads for warp_skin and torch")
     parser.add_argument("--skip", nargs="*", default=[], help="contenders to skip: numpy torch usdskel cuda")
+    parser.add_argument("--scaling", action="store_true", help="also print warp_skin's per-call cost for small N")
     args = parser.parse_args()
 
     wp = _runtime.init_warp()
@@ -216,8 +217,27 @@ def main() -> None:
             f"{batched * 1e3:.1f} ms ({args.poses * n / batched / 1e6:.1f} Mpts/s), a loop of single calls "
             f"{looped * 1e3:.1f} ms ({looped / batched:.2f}x)"
         )
+    if args.scaling:
+        print_scaling(args)
     if notes:
         print("\nnotes: " + "; ".join(notes))
+
+
+def print_scaling(args) -> None:
+    """Per-call time and time per point for small meshes: where the fixed cost of a call dominates."""
+    print(
+        "\nscaling (warp_skin CPU, numpy in and out): below the N where ns/point stops falling, the fixed cost "
+        "of a call (launch, transform upload, output allocation) dominates"
+    )
+    print(f"{'points':>9} | {'1 thread us':>11} {'ns/pt':>7} | {f'{args.threads} threads us':>11} {'ns/pt':>7}")
+    for n in (100, 1_000, 3_000, 10_000, 30_000, 100_000, 300_000, 1_000_000):
+        capture, points, xforms = make_rig(n, args.influences, args.regions)
+        cells = []
+        for threads in (1, args.threads):
+            deformer = ws.Deformer(capture, points, device="cpu", threads=threads)
+            seconds = median_seconds(lambda d=deformer: d.deform(xforms), args.warmup, max(args.repeats, 15))
+            cells.append(f"{seconds * 1e6:11.1f} {seconds / n * 1e9:7.1f}")
+        print(f"{n:>9} | " + " | ".join(cells))
 
 
 if __name__ == "__main__":

@@ -137,6 +137,9 @@ class Deformer:
         self._identities: dict[int, object] = {}
         self._pose_buffers: dict[tuple[int, bool], dict] = {}
         self._output_buffers: dict[tuple, object] = {}
+        self._xform_buffers: dict[int, object] = {}
+        self._recorded: dict[tuple, tuple[list, list]] = {}
+        self._chunk_plans: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
         self.blend = self._upload_blend(blend) if blend is not None else None
 
     # --- inputs -----------------------------------------------------------------------------------
@@ -196,9 +199,20 @@ class Deformer:
             if xforms.ndim == 1:
                 xforms = xforms.reshape((1, self.region_count))
             return xforms, xforms.shape[0]
-        array = self.capture.resolve_xforms(xforms).astype(np.float32)
-        array = np.ascontiguousarray(array.reshape(-1, self.region_count, 4, 4))
-        return wp.array(array, dtype=wp.mat44, device=self.device), array.shape[0]
+        array = self.capture.resolve_xforms(xforms).reshape(-1, self.region_count, 4, 4)
+        pose_count = array.shape[0]
+        # One upload buffer per pose count, refilled each call: no allocation, and launches recorded
+        # against it stay valid.
+        if pose_count not in self._xform_buffers:
+            buffer = wp.empty((pose_count, self.region_count), dtype=wp.mat44, device=self.device)
+            host_view = buffer.numpy().reshape(array.shape) if self.device.is_cpu else None
+            self._xform_buffers[pose_count] = (buffer, host_view)
+        buffer, host_view = self._xform_buffers[pose_count]
+        if host_view is not None:
+            host_view[...] = array
+        else:
+            buffer.assign(array.astype(np.float32))
+        return buffer, pose_count
 
     def _object_xforms(self, object_xform, pose_count: int):
         """(object transforms, their inverses) as Warp mat44 arrays of length pose_count (or 1 each)."""
@@ -247,7 +261,7 @@ class Deformer:
     # --- the work ---------------------------------------------------------------------------------
     def _pose_arrays(self, xforms, object_xform, method_code: int):
         """Run the per-region kernels; returns (pose count, region arrays, object arrays, grad flag)."""
-        wp = _runtime.init_warp()
+        _runtime.init_warp()
         from . import kernels
 
         region_xforms, pose_count = self._region_xforms(xforms)
@@ -257,20 +271,18 @@ class Deformer:
         )
         buffers = self._buffers(pose_count, fresh=self.requires_grad_any)
         shape = (pose_count, self.region_count)
-        wp.launch(
+        self._launch(
             kernels.combine_region_xforms,
-            dim=shape,
-            inputs=[self.rest_inverse, region_xforms, object_xforms, object_inverses],
-            outputs=[buffers["skin_xforms"]],
-            device=self.device,
+            shape,
+            [self.rest_inverse, region_xforms, object_xforms, object_inverses, buffers["skin_xforms"]],
+            ("combine", pose_count),
         )
         if method_code != kernels.METHOD_LINEAR:
-            wp.launch(
+            self._launch(
                 kernels.region_dual_quaternions,
-                dim=shape,
-                inputs=[self.rest_inverse, region_xforms],
-                outputs=[buffers["dq_real"], buffers["dq_dual"], buffers["stretch"]],
-                device=self.device,
+                shape,
+                [self.rest_inverse, region_xforms, buffers["dq_real"], buffers["dq_dual"], buffers["stretch"]],
+                ("dual_quaternions", pose_count),
             )
         return pose_count, buffers, object_xforms, object_inverses
 
@@ -299,24 +311,53 @@ class Deformer:
             self._upload_group(group),
         ]
 
+    def _launch(self, kernel, dim, params: list, record_key=None) -> list:
+        """Launch ``kernel`` with ``params`` (inputs then outputs); returns nothing useful to callers.
+
+        Outside a tape, launches are recorded once per ``record_key`` and replayed, re-packing only the
+        parameters whose object changed since the last call: ``wp.launch`` packs every argument anew,
+        which costs more than the kernel itself on small meshes. Under a tape, plain launches, so the
+        tape records them.
+        """
+        wp = _runtime.init_warp()
+        if self.requires_grad_any or record_key is None:
+            wp.launch(kernel, dim=dim, inputs=params, device=self.device)
+            return
+        recorded = self._recorded.get(record_key)
+        if recorded is None:
+            launch = wp.launch(kernel, dim=dim, inputs=params, device=self.device, record_cmd=True)
+            self._recorded[record_key] = (launch, list(params))
+        else:
+            launch, last = recorded
+            for index, (value, previous) in enumerate(zip(params, last, strict=True)):
+                if value is not previous:
+                    launch.set_param_at_index(index, value)
+                    last[index] = value
+        self._recorded[record_key][0].launch()
+
     def _launch_points(self, kernel, pose_count: int, inputs: list, output) -> None:
         """Launch the point kernel per pose, in concurrent point chunks on the CPU unless a tape records it.
 
         ``inputs`` ends with the pose number and the chunk's first point, filled in here per launch.
         """
-        wp = _runtime.init_warp()
+        _runtime.init_warp()
         point_count = self.point_count
         chunks = 1
         if self.device.is_cpu and not self.requires_grad_any:
             chunks = max(1, min(self.threads, point_count // _MIN_POINTS_PER_CHUNK))
-        bounds = np.linspace(0, point_count, chunks + 1).astype(int)
-        launches = [
-            (pose, int(bounds[c]), int(bounds[c + 1] - bounds[c])) for pose in range(pose_count) for c in range(chunks)
-        ]
+        launches = self._chunk_plans.get((pose_count, chunks))
+        if launches is None:
+            bounds = np.linspace(0, point_count, chunks + 1).astype(int)
+            launches = [
+                (pose, int(bounds[c]), int(bounds[c + 1] - bounds[c]))
+                for pose in range(pose_count)
+                for c in range(chunks)
+            ]
+            self._chunk_plans[(pose_count, chunks)] = launches
 
         def run(launch) -> None:
             pose, first, count = launch
-            wp.launch(kernel, dim=count, inputs=[*inputs, pose, first], outputs=[output], device=self.device)
+            self._launch(kernel, count, [*inputs, pose, first, output], (kernel, pose, first, count))
 
         if chunks == 1:
             for launch in launches:
