@@ -124,7 +124,11 @@ class Deformer:
         else:
             points = _point_array("rest_points", rest_points, self.point_count).astype(np.float32)
             self.rest_points = wp.array(points, dtype=wp.vec3, device=self.device, requires_grad=requires_grad)
-        self.indices = wp.array(capture.indices, dtype=wp.int32, device=self.device)
+        # Unused pairs go up as (region 0, weight 0), which the kernels can use without a test per
+        # influence; with requires_grad they keep their -1, so their weights get no gradient.
+        self._padding_cleared = not requires_grad
+        uploaded_indices = capture.indices if requires_grad else np.maximum(capture.indices, 0)
+        self.indices = wp.array(uploaded_indices, dtype=wp.int32, device=self.device)
         self.weights = wp.array(
             np.where(capture.indices >= 0, capture.weights, 0.0).astype(np.float32),
             dtype=wp.float32,
@@ -425,7 +429,9 @@ class Deformer:
         pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
         warp_out = _is_warp(xforms) or self._warp_points
         output, host = self._output(pose_count, self.point_count, wp.vec3, fresh_numpy=not warp_out, reuse_key="points")
-        kernel = kernels.skin_points_kernel(self.influence_count, method_code, bool(normalize), group is not None)
+        kernel = kernels.skin_points_kernel(
+            self.influence_count, method_code, bool(normalize), group is not None, self._padding_cleared
+        )
         inputs = [
             self.rest_points,
             *self._skin_inputs(buffers, object_xforms, object_inverses, method_code, blend, group),

@@ -225,12 +225,18 @@ def _specialized(kernel_function):
 
 @functools.cache
 def skin_points_kernel(
-    influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True, grouped: bool = False
+    influence_count: int,
+    method: int = METHOD_LINEAR,
+    normalize: bool = True,
+    grouped: bool = False,
+    padding_cleared: bool = False,
 ):
     """The point-deforming kernel for K = influence_count, a METHOD_* constant, normalize mode and grouping.
 
     One pose per launch (``pose``) over a chunk of points starting at ``point_offset``: a 1-D launch keeps
     the CPU loop lean (a 2-D launch, a per-point group test or a runtime normalize flag each cost 5-15%).
+    ``padding_cleared``: unused pairs were uploaded as (region 0, weight 0), so the linear path skips the
+    per-influence index test (7% on the CPU); only right where no weight gradient is wanted for them.
     """
     point_transform = _point_transform_func(influence_count, method, normalize)
     blend_scales = _blend_scales_func(normalize)
@@ -267,8 +273,11 @@ def skin_points_kernel(
             weight_sum = 0.0
             for k in range(wp.static(influence_count)):
                 region = indices[point, k]
-                weight = wp.where(region >= 0, weights[point, k], 0.0)
-                q = rest_h @ skin_xforms[pose, wp.max(region, 0)]
+                weight = weights[point, k]
+                if wp.static(not padding_cleared):
+                    weight = wp.where(region >= 0, weight, 0.0)
+                    region = wp.max(region, 0)
+                q = rest_h @ skin_xforms[pose, region]
                 moved += weight * wp.vec3(q[0], q[1], q[2])
                 weight_sum += weight
             scale, residual = blend_scales(weight_sum)
