@@ -237,3 +237,20 @@ def test_cli_capture_then_animate(tmp_path):
     bad = run("animate", "arm.obj", "--capture", "cap.npz", "--rig", other, "--frames", "1-2", "-o", "x.$F.ply")
     assert bad.returncode == 2 and bad.stderr.startswith("warp-skin: error: the capture was made for another rig")
     assert not list(tmp_path.glob("x.*"))
+
+
+def test_skel_root_resolution_absolute_and_relative():
+    from warp_skin.capture import resolve_region_path
+
+    assert resolve_region_path("/obj", "upper/cregion 0") == "/obj/upper/cregion 0"
+    assert resolve_region_path("../..", "arm/upper/cregion 2", "/obj/skin/deform1") == "/obj/arm/upper/cregion 2"
+    with pytest.raises(ws.CaptureError, match=r"pCaptSkelRoot: '\.\./\.\.' is relative"):
+        resolve_region_path("../..", "upper/cregion 0")
+    rig = ws.Rig.load(EXAMPLE_RIG)  # skel_root /obj
+    points = demo.arm_points(rings=11, segments=6)
+    cap = ws.capture_regions(points, rig, max_influences=2)
+    relative = ws.Capture.from_attributes(**{**cap.to_attributes(), "pCaptSkelRoot": ".."})
+    rig.check_capture(relative, skin_path="/obj/skin")  # ../ of /obj/skin is /obj: the same regions
+    elsewhere = ws.Capture.from_attributes(**{**cap.to_attributes(), "pCaptSkelRoot": "/obj/other_rig"})
+    with pytest.raises(ws.CaptureError, match="made for another rig: region '/obj/other_rig/upper/cregion 0'"):
+        rig.check_capture(elsewhere)

@@ -14,6 +14,7 @@ import numpy as np
 
 __all__ = [
     "CAPTURE_DATA_STRIDE",
+    "resolve_region_path",
     "Capture",
     "CaptureError",
     "REGION_SHAPE_NAMES",
@@ -36,6 +37,32 @@ _SINGULAR_DETERMINANT = 1e-12
 
 class CaptureError(ValueError):
     """Bad capture data; the message names the attribute, file or region at fault."""
+
+
+def resolve_region_path(skel_root: str, entry: str, skin_path: str | None = None) -> str:
+    """The absolute node path of a ``pCaptPath`` entry, as the Deform SOP resolves it.
+
+    Args:
+        skel_root: ``pCaptSkelRoot``: absolute (``/obj``) or relative (``../..``).
+        entry: a ``pCaptPath`` entry, ``"<sop path> <primitive number>"``; the primitive number is kept.
+        skin_path: the node the capture is evaluated in (e.g. ``/obj/skin/deform1``); a relative root is
+            relative to it.
+
+    Returns:
+        ``"/obj/upper/cregion 0"`` style: the resolved SOP path, a space, the primitive number.
+    """
+    import posixpath
+
+    sop, _, primitive = entry.rpartition(" ")
+    if not sop or not primitive.isdigit():
+        sop, primitive = entry, ""
+    root = skel_root or "."
+    if not root.startswith("/"):
+        if skin_path is None:
+            raise CaptureError(f"pCaptSkelRoot: {skel_root!r} is relative: say which node it is relative to")
+        root = posixpath.join(skin_path, root)
+    resolved = posixpath.normpath(posixpath.join(root, sop))
+    return f"{resolved} {primitive}" if primitive else resolved
 
 
 def _finite_floats(name: str, value, dtype=np.float64) -> np.ndarray:
@@ -133,6 +160,10 @@ class Capture:
             return self._path_lookup()[path]
         except KeyError:
             raise CaptureError(f"pCaptPath: no region {path!r} in this capture") from None
+
+    def region_full_paths(self, skin_path: str | None = None) -> list[str]:
+        """Every ``pCaptPath`` entry resolved against ``pCaptSkelRoot`` (see :func:`resolve_region_path`)."""
+        return [resolve_region_path(self.skel_root, path, skin_path) for path in self.paths]
 
     def _path_lookup(self) -> dict[str, int]:
         return {path: region for region, path in enumerate(self.paths)}

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .capture import CaptureError
+from .capture import CaptureError, resolve_region_path
 
 __all__ = ["Bone", "Channel", "Region", "Rig", "euler_matrix", "srt_matrix"]
 
@@ -288,10 +288,21 @@ class Rig:
         rest, now = self.region_xforms(None), self.region_xforms(frame if frame is not None else None)
         return [{"path": p, "rest_xform": rest[i], "xform": now[i]} for i, p in enumerate(self.region_paths)]
 
-    def check_capture(self, capture) -> None:
-        """A capture made for another rig is refused: its pCaptPath must be this rig's region paths."""
-        if list(capture.paths) != self.region_paths:
-            missing = [p for p in capture.paths if p not in self.region_paths]
+    def region_full_paths(self) -> list[str]:
+        """The region paths resolved against the rig's ``skel_root``: ``"/obj/upper/cregion 0"``."""
+        return [resolve_region_path(self.skel_root or "/", path) for path in self.region_paths]
+
+    def check_capture(self, capture, skin_path: str | None = None) -> None:
+        """A capture made for another rig is refused: its regions, resolved against its ``pCaptSkelRoot``
+        (relative roots against ``skin_path``), must be this rig's regions, in order. Without a way to
+        resolve a relative root, the entries are compared as written."""
+        ours = self.region_full_paths()
+        try:
+            theirs = capture.region_full_paths(skin_path)
+        except CaptureError:
+            ours, theirs = self.region_paths, list(capture.paths)
+        if theirs != ours:
+            missing = [p for p in theirs if p not in ours]
             detail = f"region {missing[0]!r} is not in the rig" if missing else "regions differ in order or count"
             raise CaptureError(f"the capture was made for another rig: {detail}")
 
