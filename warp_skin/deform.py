@@ -33,6 +33,19 @@ _MIN_POINTS_PER_CHUNK = 16384
 
 _pool: ThreadPoolExecutor | None = None
 
+_STATE_FIELDS = (
+    "indices",
+    "weights",
+    "skin_xforms",
+    "dq_real",
+    "dq_dual",
+    "stretch",
+    "object_xforms",
+    "object_inverses",
+    "blend",
+    "point_mask",
+)
+
 
 def _thread_pool() -> ThreadPoolExecutor:
     global _pool
@@ -143,6 +156,7 @@ class Deformer:
         self._output_buffers: dict[tuple, object] = {}
         self._xform_buffers: dict[int, object] = {}
         self._recorded: dict[tuple, tuple[list, list]] = {}
+        self._states: dict[int, tuple] = {}
         self._chunk_plans: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
         self.blend = self._upload_blend(blend) if blend is not None else None
 
@@ -300,9 +314,12 @@ class Deformer:
             raise CaptureError('blend: method="blend" needs a per-point blend array or attribute name')
         return chosen
 
-    def _skin_inputs(self, buffers, object_xforms, object_inverses, method_code: int, blend, group) -> list:
-        """The kernel arguments every per-point kernel shares, from ``indices`` to ``point_mask``."""
-        return [
+    def _skin_state(self, buffers, object_xforms, object_inverses, method_code: int, blend, group):
+        """The kernels' :class:`~warp_skin.kernels.SkinState`, the same object while its arrays are the same
+        (so a recorded launch need not re-pack it)."""
+        from . import kernels
+
+        fields = (
             self.indices,
             self.weights,
             buffers["skin_xforms"],
@@ -313,7 +330,16 @@ class Deformer:
             object_inverses,
             self._blend_for(method_code, blend),
             self._upload_group(group),
-        ]
+        )
+        cached = self._states.get(id(buffers))
+        if cached is not None and all(a is b for a, b in zip(cached[0], fields, strict=True)):
+            return cached[1]
+        state = kernels.SkinState()
+        for name, value in zip(_STATE_FIELDS, fields, strict=True):
+            setattr(state, name, value)
+        if not self.requires_grad_any:  # taped calls get fresh buffers: nothing to reuse, nothing to keep
+            self._states[id(buffers)] = (fields, state)
+        return state
 
     def _launch(self, kernel, dim, params: list, record_key=None) -> list:
         """Launch ``kernel`` with ``params`` (inputs then outputs); returns nothing useful to callers.
@@ -434,7 +460,7 @@ class Deformer:
         )
         inputs = [
             self.rest_points,
-            *self._skin_inputs(buffers, object_xforms, object_inverses, method_code, blend, group),
+            self._skin_state(buffers, object_xforms, object_inverses, method_code, blend, group),
         ]
         self._launch_points(kernel, pose_count, inputs, output)
         if warp_out:
@@ -503,7 +529,7 @@ class Deformer:
             inputs=[
                 vector_array,
                 wp.array(owners.astype(np.int32), dtype=wp.int32, device=self.device),
-                *self._skin_inputs(buffers, object_xforms, object_inverses, method_code, blend, group),
+                self._skin_state(buffers, object_xforms, object_inverses, method_code, blend, group),
                 kinds[kind],
             ],
             outputs=[output],
@@ -550,7 +576,7 @@ class Deformer:
             dim=(pose_count, self.point_count),
             inputs=[
                 wp.array(values, dtype=wp.quat, device=self.device),
-                *self._skin_inputs(buffers, object_xforms, object_inverses, method_code, blend, group),
+                self._skin_state(buffers, object_xforms, object_inverses, method_code, blend, group),
             ],
             outputs=[output],
             device=self.device,

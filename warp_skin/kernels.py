@@ -15,6 +15,7 @@ import functools
 import warp as wp
 
 __all__ = [
+    "SkinState",
     "METHOD_BLEND",
     "METHOD_DUAL_QUATERNION",
     "METHOD_LINEAR",
@@ -112,57 +113,57 @@ def _blend_scales_func(normalize: bool):
     return blend_scales
 
 
+@wp.struct
+class SkinState:
+    """What every per-point kernel reads: the capture on the device and the per-pose region data."""
+
+    indices: wp.array2d(dtype=wp.int32)  # [point_count, K] region of each influence
+    weights: wp.array2d(dtype=wp.float32)  # [point_count, K], 0 where unused
+    skin_xforms: wp.array2d(dtype=wp.mat44)  # [pose_count, region_count] O . C . X . O^-1
+    dq_real: wp.array2d(dtype=wp.quat)  # [pose_count, region_count] rotation of C . X
+    dq_dual: wp.array2d(dtype=wp.quat)  # [pose_count, region_count] translation part of the dual quaternion
+    stretch: wp.array2d(dtype=wp.mat33)  # [pose_count, region_count] symmetric stretch of C . X
+    object_xforms: wp.array(dtype=wp.mat44)  # [pose_count] the skin object's transform O
+    object_inverses: wp.array(dtype=wp.mat44)  # [pose_count] O^-1
+    blend: wp.array(dtype=wp.float32)  # [point_count] 0 = linear ... 1 = dual quaternion, or empty
+    point_mask: wp.array(dtype=wp.int32)  # [point_count] 1 = deform, 0 = copy; or empty (all)
+
+
 @functools.cache
 def _point_transform_func(influence_count: int, method: int, normalize: bool):
     """The blended per-point transform for K = influence_count, a METHOD_* constant and the normalize mode."""
     blend_scales = _blend_scales_func(normalize)
 
     @wp.func
-    def linear_transform(
-        indices: wp.array2d(dtype=wp.int32),
-        weights: wp.array2d(dtype=wp.float32),
-        skin_xforms: wp.array2d(dtype=wp.mat44),
-        pose: int,
-        point: int,
-    ):
+    def linear_transform(state: SkinState, pose: int, point: int):
         """The point's linear-blend matrix sum_k w_k (O C X O^-1)_k, normalized or with the residual at rest."""
         blended = wp.mat44(0.0)
         weight_sum = 0.0
         for k in range(wp.static(influence_count)):
-            region = indices[point, k]
-            weight = wp.where(region >= 0, weights[point, k], 0.0)
-            blended += weight * skin_xforms[pose, wp.max(region, 0)]
+            region = state.indices[point, k]
+            weight = wp.where(region >= 0, state.weights[point, k], 0.0)
+            blended += weight * state.skin_xforms[pose, wp.max(region, 0)]
             weight_sum += weight
         scale, residual = blend_scales(weight_sum)
         return scale * blended + residual * wp.identity(n=4, dtype=float)
 
     @wp.func
-    def dual_quaternion_transform(
-        indices: wp.array2d(dtype=wp.int32),
-        weights: wp.array2d(dtype=wp.float32),
-        dq_real: wp.array2d(dtype=wp.quat),
-        dq_dual: wp.array2d(dtype=wp.quat),
-        stretch: wp.array2d(dtype=wp.mat33),
-        object_xform: wp.mat44,
-        object_inverse: wp.mat44,
-        pose: int,
-        point: int,
-    ):
+    def dual_quaternion_transform(state: SkinState, pose: int, point: int):
         """The point's dual-quaternion-blend matrix O . S_blend . DQ_blend . O^-1 (row vectors)."""
         # Unused pairs come after the used ones, so the first pair is the point's first influence.
-        pivot = dq_real[pose, wp.max(indices[point, 0], 0)]
+        pivot = state.dq_real[pose, wp.max(state.indices[point, 0], 0)]
         real = wp.quat(0.0, 0.0, 0.0, 0.0)
         dual = wp.quat(0.0, 0.0, 0.0, 0.0)
         blended_stretch = wp.mat33(0.0)
         weight_sum = 0.0
         for k in range(wp.static(influence_count)):
-            region = wp.max(indices[point, k], 0)
-            weight = wp.where(indices[point, k] >= 0, weights[point, k], 0.0)
-            rotation = dq_real[pose, region]
+            region = wp.max(state.indices[point, k], 0)
+            weight = wp.where(state.indices[point, k] >= 0, state.weights[point, k], 0.0)
+            rotation = state.dq_real[pose, region]
             signed = wp.where(wp.dot(rotation, pivot) < 0.0, -weight, weight)
             real += signed * rotation
-            dual += signed * dq_dual[pose, region]
-            blended_stretch += weight * stretch[pose, region]
+            dual += signed * state.dq_dual[pose, region]
+            blended_stretch += weight * state.stretch[pose, region]
             weight_sum += weight
         scale, residual = blend_scales(weight_sum)
         # The residual weight keeps the rest pose: the identity dual quaternion, on the pivot's hemisphere.
@@ -179,41 +180,18 @@ def _point_transform_func(influence_count: int, method: int, normalize: bool):
         translation = wp.vec3(translation_quat[0], translation_quat[1], translation_quat[2])
         # quat_to_matrix rotates column vectors; its transpose rotates row vectors.
         linear = blended_stretch @ wp.transpose(wp.quat_to_matrix(real))
-        return object_xform @ affine_from(linear, translation) @ object_inverse
+        return state.object_xforms[pose] @ affine_from(linear, translation) @ state.object_inverses[pose]
 
     @wp.func
-    def point_transform(
-        indices: wp.array2d(dtype=wp.int32),
-        weights: wp.array2d(dtype=wp.float32),
-        skin_xforms: wp.array2d(dtype=wp.mat44),
-        dq_real: wp.array2d(dtype=wp.quat),
-        dq_dual: wp.array2d(dtype=wp.quat),
-        stretch: wp.array2d(dtype=wp.mat33),
-        object_xforms: wp.array(dtype=wp.mat44),
-        object_inverses: wp.array(dtype=wp.mat44),
-        blend: wp.array(dtype=wp.float32),
-        pose: int,
-        point: int,
-    ):
+    def point_transform(state: SkinState, pose: int, point: int):
         """The point's deformation matrix under the method: linear, dual quaternion, or their blend."""
         if wp.static(method == METHOD_LINEAR):
-            return linear_transform(indices, weights, skin_xforms, pose, point)
-        dual_quaternion = dual_quaternion_transform(
-            indices,
-            weights,
-            dq_real,
-            dq_dual,
-            stretch,
-            object_xforms[pose],
-            object_inverses[pose],
-            pose,
-            point,
-        )
+            return linear_transform(state, pose, point)
+        dual_quaternion = dual_quaternion_transform(state, pose, point)
         if wp.static(method == METHOD_DUAL_QUATERNION):
             return dual_quaternion
-        amount = blend[point]
-        linear = linear_transform(indices, weights, skin_xforms, pose, point)
-        return (1.0 - amount) * linear + amount * dual_quaternion
+        amount = state.blend[point]
+        return (1.0 - amount) * linear_transform(state, pose, point) + amount * dual_quaternion
 
     return point_transform
 
@@ -243,16 +221,7 @@ def skin_points_kernel(
 
     def skin_points(
         rest_points: wp.array(dtype=wp.vec3),
-        indices: wp.array2d(dtype=wp.int32),
-        weights: wp.array2d(dtype=wp.float32),
-        skin_xforms: wp.array2d(dtype=wp.mat44),
-        dq_real: wp.array2d(dtype=wp.quat),
-        dq_dual: wp.array2d(dtype=wp.quat),
-        stretch: wp.array2d(dtype=wp.mat33),
-        object_xforms: wp.array(dtype=wp.mat44),
-        object_inverses: wp.array(dtype=wp.mat44),
-        blend: wp.array(dtype=wp.float32),
-        point_mask: wp.array(dtype=wp.int32),
+        state: SkinState,
         pose: int,
         point_offset: int,
         # outputs
@@ -262,7 +231,7 @@ def skin_points_kernel(
         point = wp.tid() + point_offset
         rest = rest_points[point]
         if wp.static(grouped):
-            if point_mask[point] == 0:
+            if state.point_mask[point] == 0:
                 deformed[pose, point] = rest
                 return
         rest_h = wp.vec4(rest[0], rest[1], rest[2], 1.0)
@@ -272,31 +241,18 @@ def skin_points_kernel(
             moved = wp.vec3(0.0)
             weight_sum = 0.0
             for k in range(wp.static(influence_count)):
-                region = indices[point, k]
-                weight = weights[point, k]
+                region = state.indices[point, k]
+                weight = state.weights[point, k]
                 if wp.static(not padding_cleared):
                     weight = wp.where(region >= 0, weight, 0.0)
                     region = wp.max(region, 0)
-                q = rest_h @ skin_xforms[pose, region]
+                q = rest_h @ state.skin_xforms[pose, region]
                 moved += weight * wp.vec3(q[0], q[1], q[2])
                 weight_sum += weight
             scale, residual = blend_scales(weight_sum)
             deformed[pose, point] = scale * moved + residual * rest
         else:
-            transform = point_transform(
-                indices,
-                weights,
-                skin_xforms,
-                dq_real,
-                dq_dual,
-                stretch,
-                object_xforms,
-                object_inverses,
-                blend,
-                pose,
-                point,
-            )
-            q = rest_h @ transform
+            q = rest_h @ point_transform(state, pose, point)
             deformed[pose, point] = wp.vec3(q[0], q[1], q[2])
 
     return _specialized(skin_points)
@@ -310,16 +266,7 @@ def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR, nor
     def deform_vectors(
         vectors: wp.array(dtype=wp.vec3),
         vector_points: wp.array(dtype=wp.int32),
-        indices: wp.array2d(dtype=wp.int32),
-        weights: wp.array2d(dtype=wp.float32),
-        skin_xforms: wp.array2d(dtype=wp.mat44),
-        dq_real: wp.array2d(dtype=wp.quat),
-        dq_dual: wp.array2d(dtype=wp.quat),
-        stretch: wp.array2d(dtype=wp.mat33),
-        object_xforms: wp.array(dtype=wp.mat44),
-        object_inverses: wp.array(dtype=wp.mat44),
-        blend: wp.array(dtype=wp.float32),
-        point_mask: wp.array(dtype=wp.int32),
+        state: SkinState,
         vector_kind: int,
         # outputs
         deformed: wp.array2d(dtype=wp.vec3),
@@ -328,25 +275,11 @@ def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR, nor
         pose, item = wp.tid()
         point = vector_points[item]
         vector = vectors[item]
-        if point_mask.shape[0] > 0:
-            if point_mask[point] == 0:
+        if state.point_mask.shape[0] > 0:
+            if state.point_mask[point] == 0:
                 deformed[pose, item] = vector
                 return
-        linear = upper3(
-            point_transform(
-                indices,
-                weights,
-                skin_xforms,
-                dq_real,
-                dq_dual,
-                stretch,
-                object_xforms,
-                object_inverses,
-                blend,
-                pose,
-                point,
-            )
-        )
+        linear = upper3(point_transform(state, pose, point))
         if vector_kind == VECTOR_NORMAL:
             # Row vectors: n' = n . (A^-1)^T = n . cofactor(A) / det(A); the rows of the cofactor matrix are
             # cross products of A's rows. Only det's sign matters after renormalizing, and a degenerate A
@@ -371,44 +304,19 @@ def deform_quaternions_kernel(influence_count: int, method: int = METHOD_LINEAR,
 
     def deform_quaternions(
         quaternions: wp.array(dtype=wp.quat),
-        indices: wp.array2d(dtype=wp.int32),
-        weights: wp.array2d(dtype=wp.float32),
-        skin_xforms: wp.array2d(dtype=wp.mat44),
-        dq_real: wp.array2d(dtype=wp.quat),
-        dq_dual: wp.array2d(dtype=wp.quat),
-        stretch: wp.array2d(dtype=wp.mat33),
-        object_xforms: wp.array(dtype=wp.mat44),
-        object_inverses: wp.array(dtype=wp.mat44),
-        blend: wp.array(dtype=wp.float32),
-        point_mask: wp.array(dtype=wp.int32),
+        state: SkinState,
         # outputs
         deformed: wp.array2d(dtype=wp.quat),
     ):
         """Rotate each (pose, point) quaternion by the rotation of the point's blended 3x3 (polar part)."""
         pose, point = wp.tid()
         orient = quaternions[point]
-        if point_mask.shape[0] > 0:
-            if point_mask[point] == 0:
+        if state.point_mask.shape[0] > 0:
+            if state.point_mask[point] == 0:
                 deformed[pose, point] = orient
                 return
-        linear = upper3(
-            point_transform(
-                indices,
-                weights,
-                skin_xforms,
-                dq_real,
-                dq_dual,
-                stretch,
-                object_xforms,
-                object_inverses,
-                blend,
-                pose,
-                point,
-            )
-        )
-        u, sigma, v = wp.svd3(wp.transpose(linear))
-        rotation = wp.quat_from_matrix(u @ wp.transpose(v))
-        deformed[pose, point] = wp.normalize(rotation * orient)
+        u, sigma, v = wp.svd3(wp.transpose(upper3(point_transform(state, pose, point))))
+        deformed[pose, point] = wp.normalize(wp.quat_from_matrix(u @ wp.transpose(v)) * orient)
 
     return _specialized(deform_quaternions)
 
