@@ -259,18 +259,18 @@ class Deformer:
         )
 
     def _buffers(self, pose_count: int, fresh: bool) -> dict:
-        """Per-pose-count device arrays, reused across calls unless a tape needs fresh ones."""
+        """Per-pose-count device arrays, reused across calls; ``fresh`` (a tape records the call) gives new
+        differentiable ones."""
         wp = _runtime.init_warp()
         key = (pose_count, fresh)
         if not fresh and key in self._pose_buffers:
             return self._pose_buffers[key]
         shape = (pose_count, self.region_count)
-        grad = fresh and self.requires_grad_any
         buffers = {
-            "skin_xforms": wp.empty(shape, dtype=wp.mat44, device=self.device, requires_grad=grad),
-            "dq_real": wp.empty(shape, dtype=wp.quat, device=self.device, requires_grad=grad),
-            "dq_dual": wp.empty(shape, dtype=wp.quat, device=self.device, requires_grad=grad),
-            "stretch": wp.empty(shape, dtype=wp.mat33, device=self.device, requires_grad=grad),
+            "skin_xforms": wp.empty(shape, dtype=wp.mat44, device=self.device, requires_grad=fresh),
+            "dq_real": wp.empty(shape, dtype=wp.quat, device=self.device, requires_grad=fresh),
+            "dq_dual": wp.empty(shape, dtype=wp.quat, device=self.device, requires_grad=fresh),
+            "stretch": wp.empty(shape, dtype=wp.mat33, device=self.device, requires_grad=fresh),
         }
         if not fresh:
             self._pose_buffers[key] = buffers
@@ -278,7 +278,11 @@ class Deformer:
 
     # --- the work ---------------------------------------------------------------------------------
     def _pose_arrays(self, xforms, object_xform, method_code: int):
-        """Run the per-region kernels; returns (pose count, region arrays, object arrays, grad flag)."""
+        """Upload the poses and run the per-region kernels.
+
+        Returns (pose count, per-region buffers, object transforms, their inverses), and sets
+        ``requires_grad_any`` (whether a tape may differentiate this call), which the launches read.
+        """
         _runtime.init_warp()
         from . import kernels
 
