@@ -37,6 +37,7 @@ _STATE_FIELDS = (
     "indices",
     "weights",
     "skin_xforms",
+    "skin_rows",
     "dq_real",
     "dq_dual",
     "stretch",
@@ -262,12 +263,15 @@ class Deformer:
         """Per-pose-count device arrays, reused across calls; ``fresh`` (a tape records the call) gives new
         differentiable ones."""
         wp = _runtime.init_warp()
+        from . import kernels
+
         key = (pose_count, fresh)
         if not fresh and key in self._pose_buffers:
             return self._pose_buffers[key]
         shape = (pose_count, self.region_count)
         buffers = {
             "skin_xforms": wp.empty(shape, dtype=wp.mat44, device=self.device, requires_grad=fresh),
+            "skin_rows": wp.empty(shape, dtype=kernels.mat34, device=self.device, requires_grad=fresh),
             "dq_real": wp.empty(shape, dtype=wp.quat, device=self.device, requires_grad=fresh),
             "dq_dual": wp.empty(shape, dtype=wp.quat, device=self.device, requires_grad=fresh),
             "stretch": wp.empty(shape, dtype=wp.mat33, device=self.device, requires_grad=fresh),
@@ -296,7 +300,14 @@ class Deformer:
         self._launch(
             kernels.combine_region_xforms,
             shape,
-            [self.rest_inverse, region_xforms, object_xforms, object_inverses, buffers["skin_xforms"]],
+            [
+                self.rest_inverse,
+                region_xforms,
+                object_xforms,
+                object_inverses,
+                buffers["skin_xforms"],
+                buffers["skin_rows"],
+            ],
             ("combine", pose_count),
         )
         if method_code != kernels.METHOD_LINEAR:
@@ -327,6 +338,7 @@ class Deformer:
             self.indices,
             self.weights,
             buffers["skin_xforms"],
+            buffers["skin_rows"],
             buffers["dq_real"],
             buffers["dq_dual"],
             buffers["stretch"],
@@ -460,7 +472,12 @@ class Deformer:
         warp_out = _is_warp(xforms) or self._warp_points
         output, host = self._output(pose_count, self.point_count, wp.vec3, fresh_numpy=not warp_out, reuse_key="points")
         kernel = kernels.skin_points_kernel(
-            self.influence_count, method_code, bool(normalize), group is not None, self._padding_cleared
+            self.influence_count,
+            method_code,
+            bool(normalize),
+            group is not None,
+            self._padding_cleared,
+            self.device.is_cuda,
         )
         inputs = [
             self.rest_points,

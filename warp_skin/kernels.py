@@ -16,6 +16,7 @@ import warp as wp
 
 __all__ = [
     "SkinState",
+    "mat34",
     "METHOD_BLEND",
     "METHOD_DUAL_QUATERNION",
     "METHOD_LINEAR",
@@ -38,6 +39,9 @@ METHOD_BLEND = 2
 VECTOR_NORMAL = 0
 VECTOR_DIRECTION = 1
 
+mat34 = wp.types.matrix(shape=(3, 4), dtype=wp.float32)
+"""The first three columns of a row-vector 4x4, as rows: ``rows @ (p, 1)`` is ``(p, 1) @ M`` without w."""
+
 # K up to this many influences is unrolled; Houdini's pCapt rarely goes past 16, but a capture may.
 _MAX_UNROLL = 64
 
@@ -50,12 +54,19 @@ def combine_region_xforms(
     object_inverses: wp.array(dtype=wp.mat44),
     # outputs
     skin_xforms: wp.array2d(dtype=wp.mat44),
+    skin_rows: wp.array2d(dtype=mat34),
 ):
     """Per pose and region, the linear-blend matrix O . C . X . O^-1 (row vectors), formed once per call."""
     pose, region = wp.tid()
-    skin_xforms[pose, region] = (
-        object_xforms[pose] @ rest_inverse[region] @ region_xforms[pose, region] @ object_inverses[pose]
-    )
+    m = object_xforms[pose] @ rest_inverse[region] @ region_xforms[pose, region] @ object_inverses[pose]
+    skin_xforms[pose, region] = m
+    # The same matrix as three rows of (column j of m): on CUDA, `rows @ (p, 1)` runs 2.4x faster than
+    # `(p, 1) @ m` (measured on an H100); on the CPU the 4x4 form is faster.
+    skin_rows[pose, region] = mat34(
+        m[0, 0], m[1, 0], m[2, 0], m[3, 0],
+        m[0, 1], m[1, 1], m[2, 1], m[3, 1],
+        m[0, 2], m[1, 2], m[2, 2], m[3, 2],
+    )  # fmt: skip
 
 
 @wp.func
@@ -120,6 +131,7 @@ class SkinState:
     indices: wp.array2d(dtype=wp.int32)  # [point_count, K] region of each influence
     weights: wp.array2d(dtype=wp.float32)  # [point_count, K], 0 where unused
     skin_xforms: wp.array2d(dtype=wp.mat44)  # [pose_count, region_count] O . C . X . O^-1
+    skin_rows: wp.array2d(dtype=mat34)  # [pose_count, region_count] the same, columns 0-2 as rows
     dq_real: wp.array2d(dtype=wp.quat)  # [pose_count, region_count] rotation of C . X
     dq_dual: wp.array2d(dtype=wp.quat)  # [pose_count, region_count] translation part of the dual quaternion
     stretch: wp.array2d(dtype=wp.mat33)  # [pose_count, region_count] symmetric stretch of C . X
@@ -208,6 +220,7 @@ def skin_points_kernel(
     normalize: bool = True,
     grouped: bool = False,
     padding_cleared: bool = False,
+    row_layout: bool = False,
 ):
     """The point-deforming kernel for K = influence_count, a METHOD_* constant, normalize mode and grouping.
 
@@ -215,6 +228,7 @@ def skin_points_kernel(
     the CPU loop lean (a 2-D launch, a per-point group test or a runtime normalize flag each cost 5-15%).
     ``padding_cleared``: unused pairs were uploaded as (region 0, weight 0), so the linear path skips the
     per-influence index test (7% on the CPU); only right where no weight gradient is wanted for them.
+    ``row_layout``: read the blend matrices as ``skin_rows`` (the faster form on CUDA).
     """
     point_transform = _point_transform_func(influence_count, method, normalize)
     blend_scales = _blend_scales_func(normalize)
@@ -246,8 +260,11 @@ def skin_points_kernel(
                 if wp.static(not padding_cleared):
                     weight = wp.where(region >= 0, weight, 0.0)
                     region = wp.max(region, 0)
-                q = rest_h @ state.skin_xforms[pose, region]
-                moved += weight * wp.vec3(q[0], q[1], q[2])
+                if wp.static(row_layout):
+                    moved += weight * (state.skin_rows[pose, region] @ rest_h)
+                else:
+                    q = rest_h @ state.skin_xforms[pose, region]
+                    moved += weight * wp.vec3(q[0], q[1], q[2])
                 weight_sum += weight
             scale, residual = blend_scales(weight_sum)
             deformed[pose, point] = scale * moved + residual * rest
