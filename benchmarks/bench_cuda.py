@@ -1,10 +1,16 @@
 """warp_skin on an NVIDIA GPU: LBS throughput as a fraction of a device-to-device copy, in one run.
 
 Warp arrays in and out (no host copies). Each row is the median of CUDA-event timings after warm-up, for
-a plain ``Deformer.deform`` call and for the same call replayed from a captured CUDA graph. "Effective"
-bandwidth counts the bytes a point must move at least: its rest position, K indices and K weights read,
-its deformed position written (56 bytes at K = 4); the copy column is ``wp.copy`` of a buffer of the same
-total size (read + write), measured in the same run.
+a plain ``Deformer.deform`` call and for the same call replayed from a captured CUDA graph, with the two
+LBS kernels side by side: ``staged`` (the default on CUDA: each block stages its blend matrices in shared
+memory, up to 8 poses a launch) and ``gather`` (``staged_matrices = False``: each thread reads its four
+matrices from global memory, one launch per pose). Influences are drawn per point at random (the worst
+case for the gather) or in mesh order (neighbouring points share regions, as on a real mesh).
+
+"Effective" bandwidth counts the bytes the work must move at least: each point's rest position, K
+indices and K weights read once, and its deformed position written once per pose (56 bytes at K = 4 and
+one pose). The copy column is ``wp.copy`` of a buffer as big as 56 bytes a point and pose (read + write),
+measured in the same run.
 
     python benchmarks/bench_cuda.py --sizes 1000000 4000000 16000000 --poses 64
 """
@@ -49,38 +55,50 @@ def main() -> None:
     wp = _runtime.init_warp()
     device = wp.get_device(args.device)
     print(f"device: {device.name} ({device}), warp {wp.config.version}; K={args.influences}, R={args.regions}")
-    bytes_per_point = 12 + 8 * args.influences + 12
+    input_bytes = 12 + 8 * args.influences
     header = (
-        f"{'points':>10} {'poses':>5} | {'deform ms':>9} {'GB/s':>7} | {'graph ms':>8} {'GB/s':>7} | "
-        f"{'copy GB/s':>9} | {'graph/copy':>10} | {'Gpts/s':>7}"
+        f"{'points':>10} {'poses':>5} {'influences':>10} {'kernel':>6} | {'deform ms':>9} | {'graph ms':>8} "
+        f"{'GB/s':>6} | {'copy GB/s':>9} | {'of copy':>7} | {'Gpt/s':>6} | {'gather/staged':>13}"
     )
     print(header)
     print("-" * len(header))
     rows = [(n, 1) for n in args.sizes] + ([(1_000_000, args.poses)] if args.poses else [])
     for n, pose_count in rows:
-        capture, points, xforms = make_rig(n, args.influences, args.regions)
-        deformer = ws.Deformer(capture, points, device=device)
-        rng = np.random.default_rng(2)
-        poses = np.broadcast_to(xforms, (pose_count, *xforms.shape)) * rng.uniform(0.95, 1.05, (pose_count, 1, 1, 1))
-        poses_wp = wp.array(np.ascontiguousarray(poses, dtype=np.float32), dtype=wp.mat44, device=device)
-        plain = cuda_median_ms(wp, lambda d=deformer, x=poses_wp: d.deform(x), device)
-        # Capture one call (its output buffer already exists, so the graph allocates nothing) and replay it.
-        deformer.deform(poses_wp)
-        with wp.ScopedCapture(device=device) as capture_scope:
-            deformer.deform(poses_wp)
-        graph = capture_scope.graph
-        graphed = cuda_median_ms(wp, lambda g=graph: wp.capture_launch(g), device)
-        total_bytes = bytes_per_point * n * pose_count
-        source = wp.empty(total_bytes // 4 // 2, dtype=wp.float32, device=device)
+        # The copy baseline, once per size: 56 bytes a point and pose, half read and half written.
+        source = wp.empty((12 + 8 * args.influences + 12) * n * pose_count // 8, dtype=wp.float32, device=device)
         target = wp.empty_like(source)
         copy_ms = cuda_median_ms(wp, lambda s=source, t=target: wp.copy(t, s), device)
         copy_gbs = 2 * source.capacity / copy_ms / 1e6
-        plain_gbs, graph_gbs = total_bytes / plain / 1e6, total_bytes / graphed / 1e6
-        print(
-            f"{n:>10} {pose_count:>5} | {plain:9.3f} {plain_gbs:7.0f} | {graphed:8.3f} {graph_gbs:7.0f} | "
-            f"{copy_gbs:9.0f} | {graph_gbs / copy_gbs:9.0%} | {n * pose_count / graphed / 1e6:7.2f}"
-        )
-        del deformer, source, target, poses_wp
+        del source, target
+        for mesh_order in (False, True):
+            capture, points, xforms = make_rig(n, args.influences, args.regions, mesh_order=mesh_order)
+            deformer = ws.Deformer(capture, points, device=device)
+            rng = np.random.default_rng(2)
+            poses = np.broadcast_to(xforms, (pose_count, *xforms.shape)) * rng.uniform(
+                0.95, 1.05, (pose_count, 1, 1, 1)
+            )
+            poses_wp = wp.array(np.ascontiguousarray(poses, dtype=np.float32), dtype=wp.mat44, device=device)
+            results = {}
+            for kernel, staged in (("gather", False), ("staged", None)):
+                deformer.staged_matrices = staged
+                plain = cuda_median_ms(wp, lambda d=deformer, x=poses_wp: d.deform(x), device)
+                # Capture one call (its output buffer already exists, so the graph allocates nothing).
+                deformer.deform(poses_wp)
+                with wp.ScopedCapture(device=device) as capture_scope:
+                    deformer.deform(poses_wp)
+                graph = capture_scope.graph
+                graphed = cuda_median_ms(wp, lambda g=graph: wp.capture_launch(g), device)
+                results[kernel] = (plain, graphed, deformer.deform(poses_wp).numpy())
+            np.testing.assert_allclose(results["staged"][2], results["gather"][2], rtol=0, atol=1e-4)
+            for kernel, (plain, graphed, _) in results.items():
+                gbs = (input_bytes + 12 * pose_count) * n / graphed / 1e6
+                ratio = results["gather"][1] / graphed
+                print(
+                    f"{n:>10} {pose_count:>5} {'mesh' if mesh_order else 'random':>10} {kernel:>6} | "
+                    f"{plain:9.3f} | {graphed:8.3f} {gbs:6.0f} | {copy_gbs:9.0f} | {gbs / copy_gbs:7.0%} | "
+                    f"{n * pose_count / graphed / 1e6:6.1f} | {ratio:12.2f}x"
+                )
+            del deformer, poses_wp, results
     # Correctness on the device against the CPU path, same inputs.
     capture, points, xforms = make_rig(100_000, args.influences, args.regions)
     gpu = ws.deform(points, capture, xforms, device=device)

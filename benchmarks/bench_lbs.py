@@ -40,10 +40,18 @@ def median_seconds(run, warmup: int, repeats: int, sync=None) -> float:
     return statistics.median(times)
 
 
-def make_rig(n: int, k: int, r: int, seed: int = 0):
+def make_rig(n: int, k: int, r: int, seed: int = 0, mesh_order: bool = False):
+    """A random capture of n points (each K distinct regions of R), rest points and posed transforms.
+
+    ``mesh_order``: the points sorted by their regions, so neighbours share influences as on a real mesh
+    (runs of about n / 4096 points); otherwise every point draws its regions at random (the worst case
+    for the gather of blend matrices).
+    """
     rng = np.random.default_rng(seed)
     indices = np.stack([rng.choice(r, size=k, replace=False) for _ in range(min(n, 4096))])
     indices = indices[rng.integers(0, len(indices), n)].astype(np.int32)
+    if mesh_order:
+        indices = indices[np.lexsort(indices.T[::-1])]
     weights = rng.random((n, k)).astype(np.float32)
     weights /= weights.sum(axis=1, keepdims=True)
 

@@ -160,3 +160,48 @@ def test_normals_follow_inverse_transpose(device, rng, with_object):
     # Vectors: the plain 3x3, no translation, no renormalization.
     vectors = ws.deform_vectors(normals, points, cap, xforms, kind="vector", object_xform=object_xform, device=device)
     np.testing.assert_allclose(vectors, np.einsum("ni,nij->nj", normals, linear), atol=2e-5)
+
+
+@pytest.mark.parametrize("staged", [False, True])
+@pytest.mark.parametrize("k, r, pose_count", [(1, 5, 1), (4, 64, 1), (4, 64, 11), (16, 200, 3), (3, 600, 2)])
+def test_both_lbs_kernels_match_reference(device, rng, staged, k, r, pose_count):
+    # The staged kernel (shared-memory matrices, pose chunks) runs by default on CUDA; forced here on the
+    # CPU too, and the gather kernel forced off on CUDA, so both are checked on every device. R = 600 is
+    # past the staged kernel's shared budget and falls back to the gather kernel.
+    n = 1037  # not a multiple of any block size
+    cap, points, _, indices, weights = random_case(rng, n, k, r, unnormalized=True)
+    poses = np.stack([np.stack([random_affine(rng) for _ in range(r)]) for _ in range(pose_count)])
+    objects = np.stack([random_affine(rng) for _ in range(pose_count)])
+    mask = rng.random(n) < 0.7
+    deformer = ws.Deformer(cap, points, device=device)
+    deformer.staged_matrices = staged
+    for normalize in (True, False):
+        out = deformer.deform(poses, object_xform=objects, normalize=normalize)
+        grouped = deformer.deform(poses, object_xform=objects, normalize=normalize, group=mask)
+        for p in range(pose_count):
+            expected = lbs(points, indices, weights, cap.rest_inverse, poses[p], objects[p], normalize=normalize)
+            assert_close(out[p], expected)
+            assert_close(grouped[p][mask], expected[mask])
+            np.testing.assert_array_equal(grouped[p][~mask], points.astype(np.float32)[~mask])
+
+
+@pytest.mark.parametrize("staged", [False, None])
+def test_cuda_graph_replays_new_poses(rng, staged):
+    # A captured call replays with whatever the xforms array holds at launch: the documented way to cut
+    # launch overhead for repeated frames. CUDA only.
+    wp = _runtime.init_warp()
+    if wp.get_cuda_device_count() == 0:
+        pytest.skip("no CUDA device")
+    cap, points, xforms, indices, weights = random_case(rng, 5000, 4, 12)
+    deformer = ws.Deformer(cap, points, device="cuda:0")
+    deformer.staged_matrices = staged
+    poses = np.stack([np.stack([random_affine(rng) for _ in range(12)]) for _ in range(3)])
+    xforms_wp = wp.array(poses.astype(np.float32), dtype=wp.mat44, device="cuda:0")
+    out = deformer.deform(xforms_wp)  # first call: compile, allocate the output buffer
+    with wp.ScopedCapture(device="cuda:0") as scope:
+        out = deformer.deform(xforms_wp)
+    later = np.stack([np.stack([random_affine(rng) for _ in range(12)]) for _ in range(3)])
+    xforms_wp.assign(later.astype(np.float32))
+    wp.capture_launch(scope.graph)
+    for p in range(3):
+        assert_close(out.numpy()[p], lbs(points, indices, weights, cap.rest_inverse, later[p]))

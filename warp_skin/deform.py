@@ -31,6 +31,11 @@ METHODS = ("linear", "dual_quaternion", "blend")
 # point about 20 ns on one core.
 _MIN_POINTS_PER_CHUNK = 16384
 
+# The staged LBS kernel (CUDA): threads a block, and the shared memory a block's matrices may take: up to
+# 512 regions for one pose, or 8 poses of 64 regions. Beyond it the kernel reads them from global memory.
+_STAGED_BLOCK_DIM = 256
+_STAGED_SHARED_BYTES = 24576
+
 _pool: ThreadPoolExecutor | None = None
 
 _STATE_FIELDS = (
@@ -66,6 +71,22 @@ def _method_code(method: str) -> int:
     if method not in codes:
         raise CaptureError(f"method: {method!r} is not one of {', '.join(METHODS)}")
     return codes[method]
+
+
+def _staged_layout(region_count: int, pose_count: int) -> tuple[int, int, int] | None:
+    """(region capacity, pose chunk, points per thread) for the staged LBS kernel, or None if R is too big.
+
+    The capacity is R rounded up to 16 and the chunk a power of two up to 8, so few variants compile.
+    Measured on an H200: one pose runs best at 4 points a thread, many at 8 poses a block, 1 point a thread.
+    """
+    capacity = -(-max(region_count, 1) // 16) * 16
+    fits = _STAGED_SHARED_BYTES // (capacity * 48)  # a 3x4 float32 matrix is 48 bytes
+    if fits < 1:
+        return None
+    chunk = 1
+    while chunk * 2 <= min(8, fits) and chunk < pose_count:
+        chunk *= 2
+    return capacity, chunk, 4 if chunk == 1 else 1
 
 
 def _is_warp(value) -> bool:
@@ -107,6 +128,11 @@ class Deformer:
         requires_grad: make the uploaded weights and rest points differentiable (``deformer.weights.grad``).
         blend: shape [point_count], 0 = linear ... 1 = dual quaternion, for ``method="blend"``; or the
             name of a per-point attribute kept in ``capture.extra``.
+
+    Attributes:
+        staged_matrices: linear blending stages each block's blend matrices in shared memory and deforms
+            up to 8 poses a launch: None (default) on CUDA, True also on the CPU (one thread a block, far
+            slower: for tests), False never. Not under a tape, nor past 512 regions.
     """
 
     def __init__(
@@ -160,6 +186,7 @@ class Deformer:
         self._states: dict[int, tuple] = {}
         self._chunk_plans: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
         self.blend = self._upload_blend(blend) if blend is not None else None
+        self.staged_matrices: bool | None = None
 
     # --- inputs -----------------------------------------------------------------------------------
     def _upload_blend(self, blend):
@@ -357,8 +384,8 @@ class Deformer:
             self._states[id(buffers)] = (fields, state)
         return state
 
-    def _launch(self, kernel, dim, params: list, record_key=None) -> list:
-        """Launch ``kernel`` with ``params`` (inputs then outputs); returns nothing useful to callers.
+    def _launch(self, kernel, dim, params: list, record_key=None, block_dim: int | None = None) -> None:
+        """Launch ``kernel`` with ``params`` (inputs then outputs), with ``block_dim`` threads a block if given.
 
         Outside a tape, launches are recorded once per ``record_key`` and replayed, re-packing only the
         parameters whose object changed since the last call: ``wp.launch`` packs every argument anew,
@@ -366,12 +393,13 @@ class Deformer:
         tape records them.
         """
         wp = _runtime.init_warp()
+        options = {} if block_dim is None else {"block_dim": block_dim}
         if self.requires_grad_any or record_key is None:
-            wp.launch(kernel, dim=dim, inputs=params, device=self.device)
+            wp.launch(kernel, dim=dim, inputs=params, device=self.device, **options)
             return
         recorded = self._recorded.get(record_key)
         if recorded is None:
-            launch = wp.launch(kernel, dim=dim, inputs=params, device=self.device, record_cmd=True)
+            launch = wp.launch(kernel, dim=dim, inputs=params, device=self.device, record_cmd=True, **options)
             self._recorded[record_key] = (launch, list(params))
         else:
             launch, last = recorded
@@ -416,6 +444,28 @@ class Deformer:
         for start in range(0, len(launches), chunks):
             for future in [pool.submit(run, launch) for launch in launches[start : start + chunks]]:
                 future.result()
+
+    def _staged_layout_for(self, method_code: int, pose_count: int):
+        """The staged kernel's layout where it runs this call (LBS on CUDA, no tape, R fits), else None."""
+        from . import kernels
+
+        use = self.staged_matrices if self.staged_matrices is not None else self.device.is_cuda
+        if not use or method_code != kernels.METHOD_LINEAR or self.requires_grad_any or not self._padding_cleared:
+            return None
+        return _staged_layout(self.region_count, pose_count)
+
+    def _launch_staged(self, layout, normalize: bool, grouped: bool, pose_count: int, state, output) -> None:
+        """One tiled launch of the staged LBS kernel over every pose and point (one thread a block on the CPU)."""
+        from . import kernels
+
+        capacity, pose_chunk, points_per_thread = layout
+        kernel = kernels.skin_points_staged_kernel(
+            self.influence_count, normalize, grouped, capacity, pose_chunk, points_per_thread
+        )
+        block_dim = _STAGED_BLOCK_DIM if self.device.is_cuda else 1
+        blocks = -(-self.point_count // (block_dim * points_per_thread))
+        dim = (-(-pose_count // pose_chunk), blocks, block_dim)
+        self._launch(kernel, dim, [self.rest_points, state, output], (kernel, pose_count), block_dim=block_dim)
 
     def _output(self, pose_count: int, items: int, dtype, fresh_numpy: bool, reuse_key: str | None = None):
         """An output array [pose_count, items]: a fresh numpy array shared zero-copy on the CPU, or a
@@ -471,19 +521,20 @@ class Deformer:
         pose_count, buffers, object_xforms, object_inverses = self._pose_arrays(xforms, object_xform, method_code)
         warp_out = _is_warp(xforms) or self._warp_points
         output, host = self._output(pose_count, self.point_count, wp.vec3, fresh_numpy=not warp_out, reuse_key="points")
-        kernel = kernels.skin_points_kernel(
-            self.influence_count,
-            method_code,
-            bool(normalize),
-            group is not None,
-            self._padding_cleared,
-            self.device.is_cuda,
-        )
-        inputs = [
-            self.rest_points,
-            self._skin_state(buffers, object_xforms, object_inverses, method_code, blend, group),
-        ]
-        self._launch_points(kernel, pose_count, inputs, output)
+        state = self._skin_state(buffers, object_xforms, object_inverses, method_code, blend, group)
+        layout = self._staged_layout_for(method_code, pose_count)
+        if layout is not None:
+            self._launch_staged(layout, bool(normalize), group is not None, pose_count, state, output)
+        else:
+            kernel = kernels.skin_points_kernel(
+                self.influence_count,
+                method_code,
+                bool(normalize),
+                group is not None,
+                self._padding_cleared,
+                self.device.is_cuda,
+            )
+            self._launch_points(kernel, pose_count, [self.rest_points, state], output)
         if warp_out:
             return output[0] if single else output
         if host is None:

@@ -29,6 +29,7 @@ __all__ = [
     "deform_vectors_kernel",
     "region_dual_quaternions",
     "skin_points_kernel",
+    "skin_points_staged_kernel",
     "squared_distance_loss",
 ]
 
@@ -273,6 +274,68 @@ def skin_points_kernel(
             deformed[pose, point] = wp.vec3(q[0], q[1], q[2])
 
     return _specialized(skin_points)
+
+
+@functools.cache
+def skin_points_staged_kernel(
+    influence_count: int,
+    normalize: bool,
+    grouped: bool,
+    region_capacity: int,
+    pose_chunk: int,
+    points_per_thread: int,
+):
+    """LBS for CUDA with each block's blend matrices staged in shared memory (launched tiled).
+
+    Reading four of R 3x4 matrices per point from global memory is a scattered gather that the L1 cache
+    serves a few bytes a request; from shared memory it is 1.5-2x faster at 4M points with random
+    influences (H200). A block stages ``pose_chunk`` poses (``skin_rows`` rows; a tile past the last pose
+    or region reads as zeros) and each thread reads its points' indices and weights once for all of them.
+    Unused pairs must have been uploaded as (region 0, weight 0); no tape (see ``skin_points_kernel``).
+    Launch dims: [ceil(pose_count / pose_chunk), ceil(point_count / (block_dim * points_per_thread))].
+    """
+    blend_scales = _blend_scales_func(normalize)
+    index_vector = wp.types.vector(influence_count, wp.int32)
+    weight_vector = wp.types.vector(influence_count, wp.float32)
+
+    def skin_points_staged(
+        rest_points: wp.array(dtype=wp.vec3),
+        state: SkinState,
+        # outputs
+        deformed: wp.array2d(dtype=wp.vec3),
+    ):
+        """Deform a block of points for a chunk of poses; with a group, points outside it are copied."""
+        chunk, block, lane = wp.tid()
+        first_pose = chunk * wp.static(pose_chunk)
+        rows = wp.tile_load(
+            state.skin_rows, shape=(pose_chunk, region_capacity), offset=(first_pose, 0), storage="shared"
+        )
+        pose_count = state.skin_rows.shape[0]
+        for step in range(wp.static(points_per_thread)):
+            point = (block * wp.static(points_per_thread) + step) * wp.block_dim() + lane
+            if point < rest_points.shape[0]:
+                rest = rest_points[point]
+                moves = True
+                if wp.static(grouped):
+                    moves = state.point_mask[point] != 0
+                regions = index_vector()
+                weights = weight_vector()
+                weight_sum = 0.0
+                for k in range(wp.static(influence_count)):
+                    regions[k] = state.indices[point, k]
+                    weights[k] = state.weights[point, k]
+                    weight_sum += weights[k]
+                scale, residual = blend_scales(weight_sum)
+                rest_h = wp.vec4(rest[0], rest[1], rest[2], 1.0)
+                for q in range(wp.static(pose_chunk)):
+                    pose = first_pose + q
+                    if pose < pose_count:
+                        moved = wp.vec3(0.0)
+                        for k in range(wp.static(influence_count)):
+                            moved += weights[k] * (wp.tile_extract(rows, q, regions[k]) @ rest_h)
+                        deformed[pose, point] = wp.where(moves, scale * moved + residual * rest, rest)
+
+    return _specialized(skin_points_staged)
 
 
 @functools.cache
