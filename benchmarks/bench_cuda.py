@@ -2,9 +2,9 @@
 
 Warp arrays in and out (no host copies). Each row is the median of CUDA-event timings after warm-up, for
 a plain ``Deformer.deform`` call and for the same call replayed from a captured CUDA graph, with the two
-LBS kernels side by side: ``staged`` (the default on CUDA: each block stages its blend matrices in shared
-memory, up to 8 poses a launch) and ``gather`` (``staged_matrices = False``: each thread reads its four
-matrices from global memory, one launch per pose). Influences are drawn per point at random (the worst
+LBS kernels side by side: ``gather`` (the default: each thread reads its four matrices from global
+memory, one launch per pose) and ``staged`` (``Deformer.staged_matrices = True``: each block stages its
+blend matrices in shared memory, up to 8 poses a launch). Influences are drawn per point at random (the worst
 case for the gather) or in mesh order (neighbouring points share regions, as on a real mesh).
 
 "Effective" bandwidth counts the bytes the work must move at least: each point's rest position, K
@@ -79,7 +79,7 @@ def main() -> None:
             )
             poses_wp = wp.array(np.ascontiguousarray(poses, dtype=np.float32), dtype=wp.mat44, device=device)
             results = {}
-            for kernel, staged in (("gather", False), ("staged", None)):
+            for kernel, staged in (("gather", False), ("staged", True)):
                 deformer.staged_matrices = staged
                 plain = cuda_median_ms(wp, lambda d=deformer, x=poses_wp: d.deform(x), device)
                 # Capture one call (its output buffer already exists, so the graph allocates nothing).

@@ -165,9 +165,8 @@ def test_normals_follow_inverse_transpose(device, rng, with_object):
 @pytest.mark.parametrize("staged", [False, True])
 @pytest.mark.parametrize("k, r, pose_count", [(1, 5, 1), (4, 64, 1), (4, 64, 11), (16, 200, 3), (3, 600, 2)])
 def test_both_lbs_kernels_match_reference(device, rng, staged, k, r, pose_count):
-    # The staged kernel (shared-memory matrices, pose chunks) runs by default on CUDA; forced here on the
-    # CPU too, and the gather kernel forced off on CUDA, so both are checked on every device. R = 600 is
-    # past the staged kernel's shared budget and falls back to the gather kernel.
+    # Both LBS kernels on every device: the gather kernel (the default) and the staged one (shared-memory
+    # matrices, pose chunks). R = 600 is past the staged kernel's shared budget and falls back to gather.
     n = 1037  # not a multiple of any block size
     cap, points, _, indices, weights = random_case(rng, n, k, r, unnormalized=True)
     poses = np.stack([np.stack([random_affine(rng) for _ in range(r)]) for _ in range(pose_count)])
@@ -185,7 +184,7 @@ def test_both_lbs_kernels_match_reference(device, rng, staged, k, r, pose_count)
             np.testing.assert_array_equal(grouped[p][~mask], points.astype(np.float32)[~mask])
 
 
-@pytest.mark.parametrize("staged", [False, None])
+@pytest.mark.parametrize("staged", [False, True])
 def test_cuda_graph_replays_new_poses(rng, staged):
     # A captured call replays with whatever the xforms array holds at launch: the documented way to cut
     # launch overhead for repeated frames. CUDA only.
@@ -205,3 +204,19 @@ def test_cuda_graph_replays_new_poses(rng, staged):
     wp.capture_launch(scope.graph)
     for p in range(3):
         assert_close(out.numpy()[p], lbs(points, indices, weights, cap.rest_inverse, later[p]))
+
+
+@pytest.mark.parametrize("k, r, pose_count", [(4, 64, 1), (4, 64, 11), (2, 200, 3)])
+def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, k, r, pose_count):
+    # With Warp's CPU blocks on, the staged kernel runs on the CPU as on CUDA: 256 threads a block
+    # sharing one tile of matrices, each thread on its own points.
+    wp = _runtime.init_warp()
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    n = 2 * 256 * 4 + 37  # blocks full and one partial
+    cap, points, _, indices, weights = random_case(rng, n, k, r)
+    poses = np.stack([np.stack([random_affine(rng) for _ in range(r)]) for _ in range(pose_count)])
+    deformer = ws.Deformer(cap, points, device="cpu")
+    deformer.staged_matrices = True
+    out = deformer.deform(poses)
+    for p in range(pose_count):
+        assert_close(out[p], lbs(points, indices, weights, cap.rest_inverse, poses[p]))

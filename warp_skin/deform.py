@@ -130,9 +130,12 @@ class Deformer:
             name of a per-point attribute kept in ``capture.extra``.
 
     Attributes:
-        staged_matrices: linear blending stages each block's blend matrices in shared memory and deforms
-            up to 8 poses a launch: None (default) on CUDA, True also on the CPU (one thread a block, far
-            slower: for tests), False never. Not under a tape, nor past 512 regions.
+        staged_matrices: False (default): each thread reads its blend matrices from global memory, one
+            launch per pose. True: linear blending stages each block's matrices in shared memory and
+            deforms up to 8 poses a launch (not under a tape, nor past 512 regions; on the CPU it is far
+            slower and there only for tests). On CUDA with random influences it was 1.5-1.8x faster at
+            4M-16M points and 2.6x for 64 poses (an H200, benchmarks/RESULTS.md); it becomes the CUDA
+            default once it has passed the CUDA tests on a GPU, which it has not yet.
     """
 
     def __init__(
@@ -186,7 +189,7 @@ class Deformer:
         self._states: dict[int, tuple] = {}
         self._chunk_plans: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
         self.blend = self._upload_blend(blend) if blend is not None else None
-        self.staged_matrices: bool | None = None
+        self.staged_matrices = False
 
     # --- inputs -----------------------------------------------------------------------------------
     def _upload_blend(self, blend):
@@ -446,11 +449,15 @@ class Deformer:
                 future.result()
 
     def _staged_layout_for(self, method_code: int, pose_count: int):
-        """The staged kernel's layout where it runs this call (LBS on CUDA, no tape, R fits), else None."""
+        """The staged kernel's layout where it runs this call (asked for, LBS, no tape, R fits), else None."""
         from . import kernels
 
-        use = self.staged_matrices if self.staged_matrices is not None else self.device.is_cuda
-        if not use or method_code != kernels.METHOD_LINEAR or self.requires_grad_any or not self._padding_cleared:
+        if (
+            not self.staged_matrices
+            or method_code != kernels.METHOD_LINEAR
+            or self.requires_grad_any
+            or not self._padding_cleared
+        ):
             return None
         return _staged_layout(self.region_count, pose_count)
 
@@ -462,7 +469,9 @@ class Deformer:
         kernel = kernels.skin_points_staged_kernel(
             self.influence_count, normalize, grouped, capacity, pose_chunk, points_per_thread
         )
-        block_dim = _STAGED_BLOCK_DIM if self.device.is_cuda else 1
+        wp = _runtime.init_warp()
+        # CPU launches run one thread a block unless Warp's experimental CPU blocks are on.
+        block_dim = _STAGED_BLOCK_DIM if self.device.is_cuda or wp.config.enable_cpu_blocks else 1
         blocks = -(-self.point_count // (block_dim * points_per_thread))
         dim = (-(-pose_count // pose_chunk), blocks, block_dim)
         self._launch(kernel, dim, [self.rest_points, state, output], (kernel, pose_count), block_dim=block_dim)
