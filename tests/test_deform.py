@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 from reference import blended_linear_3x3, lbs, random_affine, random_capture_arrays, to_pcapt
@@ -206,12 +208,16 @@ def test_cuda_graph_replays_new_poses(rng, staged):
         assert_close(out.numpy()[p], lbs(points, indices, weights, cap.rest_inverse, later[p]))
 
 
+@pytest.mark.parametrize("four_points_a_thread", [False, True])
 @pytest.mark.parametrize("k, r, pose_count", [(4, 64, 1), (4, 64, 11), (2, 200, 3)])
-def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, k, r, pose_count):
+def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, four_points_a_thread, k, r, pose_count):
     # With Warp's CPU blocks on, the staged kernel runs on the CPU as on CUDA: 256 threads a block
-    # sharing one tile of matrices, each thread on its own points.
+    # sharing one tile of matrices, each thread on its own points (4 of them for one big pose).
     wp = _runtime.init_warp()
     monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    if four_points_a_thread:
+        # The module, not the function of the same name that the package exports.
+        monkeypatch.setattr(sys.modules["warp_skin.deform"], "_STAGED_FOUR_POINTS_FROM", 0)
     n = 2 * 256 * 4 + 37  # blocks full and one partial
     cap, points, _, indices, weights = random_case(rng, n, k, r)
     poses = np.stack([np.stack([random_affine(rng) for _ in range(r)]) for _ in range(pose_count)])

@@ -35,6 +35,8 @@ _MIN_POINTS_PER_CHUNK = 16384
 # 512 regions for one pose, or 8 poses of 64 regions. Beyond it the kernel reads them from global memory.
 _STAGED_BLOCK_DIM = 256
 _STAGED_SHARED_BYTES = 24576
+# From this many points a one-pose staged launch gives each thread 4 points (measured, see _staged_layout).
+_STAGED_FOUR_POINTS_FROM = 4_000_000
 
 _pool: ThreadPoolExecutor | None = None
 
@@ -73,11 +75,13 @@ def _method_code(method: str) -> int:
     return codes[method]
 
 
-def _staged_layout(region_count: int, pose_count: int) -> tuple[int, int, int] | None:
+def _staged_layout(region_count: int, pose_count: int, point_count: int) -> tuple[int, int, int] | None:
     """(region capacity, pose chunk, points per thread) for the staged LBS kernel, or None if R is too big.
 
     The capacity is R rounded up to 16 and the chunk a power of two up to 8, so few variants compile.
-    Measured on an H200: one pose runs best at 4 points a thread, many at 8 poses a block, 1 point a thread.
+    Measured on an H200 (K=4, R=64): many poses ran best at 8 poses a block and 1 point a thread; one pose
+    at 4 points a thread from 4M points on (1.14x at 16M), but at 1 point a thread at 1M (1.27x with
+    mesh-ordered influences), where 4 leave too few threads to hide the tile load.
     """
     capacity = -(-max(region_count, 1) // 16) * 16
     fits = _STAGED_SHARED_BYTES // (capacity * 48)  # a 3x4 float32 matrix is 48 bytes
@@ -86,7 +90,8 @@ def _staged_layout(region_count: int, pose_count: int) -> tuple[int, int, int] |
     chunk = 1
     while chunk * 2 <= min(8, fits) and chunk < pose_count:
         chunk *= 2
-    return capacity, chunk, 4 if chunk == 1 else 1
+    points_per_thread = 4 if chunk == 1 and point_count >= _STAGED_FOUR_POINTS_FROM else 1
+    return capacity, chunk, points_per_thread
 
 
 def _is_warp(value) -> bool:
@@ -459,7 +464,7 @@ class Deformer:
             or not self._padding_cleared
         ):
             return None
-        return _staged_layout(self.region_count, pose_count)
+        return _staged_layout(self.region_count, pose_count, self.point_count)
 
     def _launch_staged(self, layout, normalize: bool, grouped: bool, pose_count: int, state, output) -> None:
         """One tiled launch of the staged LBS kernel over every pose and point (one thread a block on the CPU)."""
