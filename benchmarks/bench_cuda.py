@@ -65,7 +65,7 @@ def main() -> None:
     rows = [(n, 1) for n in args.sizes] + ([(1_000_000, args.poses)] if args.poses else [])
     for n, pose_count in rows:
         # The copy baseline, once per size: 56 bytes a point and pose, half read and half written.
-        source = wp.empty((12 + 8 * args.influences + 12) * n * pose_count // 8, dtype=wp.float32, device=device)
+        source = wp.empty((input_bytes + 12) * n * pose_count // 8, dtype=wp.float32, device=device)
         target = wp.empty_like(source)
         copy_ms = cuda_median_ms(wp, lambda s=source, t=target: wp.copy(t, s), device)
         copy_gbs = 2 * source.capacity / copy_ms / 1e6

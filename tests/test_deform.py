@@ -9,7 +9,7 @@ import pytest
 from reference import blended_linear_3x3, lbs, random_affine, random_capture_arrays, to_pcapt
 
 import warp_skin as ws
-from warp_skin import _runtime
+from warp_skin import _runtime, kernels
 
 
 def random_case(rng, n, k, r, unnormalized=False, pad_fraction=0.3):
@@ -22,6 +22,11 @@ def random_case(rng, n, k, r, unnormalized=False, pad_fraction=0.3):
     points = rng.normal(scale=2.0, size=(n, 3))
     xforms = np.stack([random_affine(rng) for _ in range(r)])
     return cap, points, xforms, indices, weights
+
+
+def staged_layout(deformer, pose_count):
+    """The staged kernel's (capacity, pose chunk, points a thread) for an LBS call, or None (gather kernel)."""
+    return deformer._staged_layout_for(kernels.METHOD_LINEAR, pose_count)
 
 
 def assert_close(actual, expected, rtol=1e-5):
@@ -176,6 +181,7 @@ def test_both_lbs_kernels_match_reference(device, rng, staged, k, r, pose_count)
     mask = rng.random(n) < 0.7
     deformer = ws.Deformer(cap, points, device=device)
     deformer.staged_matrices = staged
+    assert (staged_layout(deformer, pose_count) is not None) == (staged and r <= 512)
     for normalize in (True, False):
         out = deformer.deform(poses, object_xform=objects, normalize=normalize)
         grouped = deformer.deform(poses, object_xform=objects, normalize=normalize, group=mask)
@@ -208,9 +214,11 @@ def test_cuda_graph_replays_new_poses(rng, staged):
         assert_close(out.numpy()[p], lbs(points, indices, weights, cap.rest_inverse, later[p]))
 
 
-@pytest.mark.parametrize("four_points_a_thread", [False, True])
-@pytest.mark.parametrize("k, r, pose_count", [(4, 64, 1), (4, 64, 11), (2, 200, 3)])
-def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, four_points_a_thread, k, r, pose_count):
+@pytest.mark.parametrize(
+    "k, r, pose_count, four_points_a_thread",
+    [(4, 64, 1, False), (4, 64, 1, True), (4, 64, 11, False), (2, 200, 3, False)],
+)
+def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, k, r, pose_count, four_points_a_thread):
     # With Warp's CPU blocks on, the staged kernel runs on the CPU as on CUDA: 256 threads a block
     # sharing one tile of matrices, each thread on its own points (4 of them for one big pose).
     wp = _runtime.init_warp()
@@ -223,6 +231,7 @@ def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, four_poi
     poses = np.stack([np.stack([random_affine(rng) for _ in range(r)]) for _ in range(pose_count)])
     deformer = ws.Deformer(cap, points, device="cpu")
     deformer.staged_matrices = True
+    assert staged_layout(deformer, pose_count)[2] == (4 if four_points_a_thread else 1)
     out = deformer.deform(poses)
     for p in range(pose_count):
         assert_close(out[p], lbs(points, indices, weights, cap.rest_inverse, poses[p]))

@@ -80,8 +80,8 @@ def _staged_layout(region_count: int, pose_count: int, point_count: int) -> tupl
 
     The capacity is R rounded up to 16 and the chunk a power of two up to 8, so few variants compile.
     Measured on an H200 (K=4, R=64): many poses ran best at 8 poses a block and 1 point a thread; one pose
-    at 4 points a thread from 4M points on (1.14x at 16M), but at 1 point a thread at 1M (1.27x with
-    mesh-ordered influences), where 4 leave too few threads to hide the tile load.
+    at 4 points a thread from 4M points on (1.06x at 16M with random influences, 1.14x mesh-ordered), but
+    at 1 point a thread at 1M (1.27x mesh-ordered), where 4 leave too few threads to hide the tile load.
     """
     capacity = -(-max(region_count, 1) // 16) * 16
     fits = _STAGED_SHARED_BYTES // (capacity * 48)  # a 3x4 float32 matrix is 48 bytes
@@ -195,6 +195,8 @@ class Deformer:
         self._chunk_plans: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
         self.blend = self._upload_blend(blend) if blend is not None else None
         self.staged_matrices = False
+        # Whether a tape may differentiate the current call; each call's set-up sets it (_pose_arrays).
+        self.requires_grad_any = self.requires_grad
 
     # --- inputs -----------------------------------------------------------------------------------
     def _upload_blend(self, blend):
@@ -457,12 +459,8 @@ class Deformer:
         """The staged kernel's layout where it runs this call (asked for, LBS, no tape, R fits), else None."""
         from . import kernels
 
-        if (
-            not self.staged_matrices
-            or method_code != kernels.METHOD_LINEAR
-            or self.requires_grad_any
-            or not self._padding_cleared
-        ):
+        # Outside a tape the padding was uploaded cleared, which the staged kernel relies on.
+        if not self.staged_matrices or method_code != kernels.METHOD_LINEAR or self.requires_grad_any:
             return None
         return _staged_layout(self.region_count, pose_count, self.point_count)
 

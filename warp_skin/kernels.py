@@ -288,8 +288,8 @@ def skin_points_staged_kernel(
     """LBS for CUDA with each block's blend matrices staged in shared memory (launched tiled).
 
     Reading four of R 3x4 matrices per point from global memory is a scattered gather that the L1 cache
-    serves a few bytes a request; from shared memory it is 1.5-2x faster at 4M points with random
-    influences (H200). A block stages ``pose_chunk`` poses (``skin_rows`` rows; a tile past the last pose
+    serves a few bytes a request; from shared memory it was 1.5-1.8x faster at 4M-16M points with
+    random influences (H200). A block stages ``pose_chunk`` poses (``skin_rows`` rows; a tile past the last pose
     or region reads as zeros) and each thread reads its points' indices and weights once for all of them.
     Unused pairs must have been uploaded as (region 0, weight 0); no tape (see ``skin_points_kernel``).
     Launch dims: [ceil(pose_count / pose_chunk), ceil(point_count / (block_dim * points_per_thread))].
