@@ -209,9 +209,13 @@ def _point_transform_func(influence_count: int, method: int, normalize: bool):
     return point_transform
 
 
-def _specialized(kernel_function):
-    """A Warp kernel in a module of its own, so each (K, method) specialization compiles separately."""
-    return wp.kernel(kernel_function, module="unique", module_options={"max_unroll": _MAX_UNROLL})
+def _specialized(kernel_function, backward: bool = True):
+    """A Warp kernel in a module of its own, so each (K, method) specialization compiles separately.
+
+    ``backward=False`` leaves out the adjoint, for kernels never run under a tape: it compiles faster.
+    """
+    options = {"max_unroll": _MAX_UNROLL, "enable_backward": backward}
+    return wp.kernel(kernel_function, module="unique", module_options=options)
 
 
 @functools.cache
@@ -335,7 +339,9 @@ def skin_points_staged_kernel(
                             moved += weights[k] * (wp.tile_extract(rows, q, regions[k]) @ rest_h)
                         deformed[pose, point] = wp.where(moves, scale * moved + residual * rest, rest)
 
-    return _specialized(skin_points_staged)
+    # Never under a tape (the gather kernel runs there), so no adjoint: for sm_90 on the development VM,
+    # K = 16 at 8 poses compiled in 6 s without it against 76 s with it.
+    return _specialized(skin_points_staged, backward=False)
 
 
 @functools.cache

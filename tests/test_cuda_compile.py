@@ -1,0 +1,66 @@
+"""Every kernel the CUDA paths launch compiles for CUDA, even on a machine without a GPU.
+
+Warp's wheel bundles NVRTC, so CUDA code generation and compilation (an sm_90 cubin: H100, H200) can be
+checked anywhere: a kernel whose CUDA-only branches (``row_layout``, shared-memory tiles) break fails here
+on the CPU CI, not first on a user's GPU. Whether the compiled kernels compute the right thing is what
+the device-parametrized reference tests check on CUDA.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+from warp_skin import _runtime, kernels
+
+ARCH = 90
+
+
+@pytest.fixture(scope="module")
+def nvrtc():
+    wp = _runtime.init_warp()
+    runtime = sys.modules["warp._src.context"].runtime
+    if not runtime.is_cuda_enabled or ARCH not in runtime.nvrtc_supported_archs:
+        pytest.skip(f"this Warp build cannot compile for sm_{ARCH} (no CUDA or no NVRTC)")
+    return wp
+
+
+def staged_variants():
+    """The staged kernel's layouts that the package picks for a few (R, poses, points)."""
+    layouts = {
+        sys.modules["warp_skin.deform"]._staged_layout(r, p, n)
+        for r, p, n in [(64, 1, 1_000_000), (64, 1, 16_000_000), (64, 64, 1_000_000), (200, 3, 5000), (500, 1, 10)]
+    }
+    return [(k, True, grouped, *layout) for layout in sorted(layouts) for k, grouped in ((4, False), (16, True))]
+
+
+CASES = [
+    ("gather, linear", kernels.skin_points_kernel, (4, kernels.METHOD_LINEAR, True, False, True, True)),
+    (
+        "gather, linear, grouped, taped",
+        kernels.skin_points_kernel,
+        (8, kernels.METHOD_LINEAR, False, True, False, True),
+    ),
+    (
+        "gather, dual quaternion",
+        kernels.skin_points_kernel,
+        (4, kernels.METHOD_DUAL_QUATERNION, True, False, True, True),
+    ),
+    ("gather, blend", kernels.skin_points_kernel, (4, kernels.METHOD_BLEND, True, True, True, True)),
+    ("vectors", kernels.deform_vectors_kernel, (4, kernels.METHOD_DUAL_QUATERNION, True)),
+    ("quaternions", kernels.deform_quaternions_kernel, (4, kernels.METHOD_LINEAR, True)),
+] + [(f"staged {args}", kernels.skin_points_staged_kernel, args) for args in staged_variants()]
+
+
+@pytest.mark.parametrize("factory, args", [case[1:] for case in CASES], ids=[case[0] for case in CASES])
+def test_kernel_compiles_for_cuda(nvrtc, tmp_path, factory, args):
+    kernel = factory(*args)
+    artifacts = nvrtc.compile_aot_module(kernel.module, arch=ARCH, module_dir=tmp_path, use_ptx=False)
+    assert [path.name.endswith(f".sm{ARCH}.cubin") and path.stat().st_size > 0 for path in artifacts] == [True]
+
+
+def test_shared_kernels_compile_for_cuda(nvrtc, tmp_path):
+    # The plain @wp.kernel functions (blend matrices, dual quaternions, capture weights, the loss).
+    artifacts = nvrtc.compile_aot_module("warp_skin.kernels", arch=ARCH, module_dir=tmp_path, use_ptx=False)
+    assert [path.name.endswith(f".sm{ARCH}.cubin") and path.stat().st_size > 0 for path in artifacts] == [True]
