@@ -477,7 +477,8 @@ class Deformer:
         block_dim = _STAGED_BLOCK_DIM if self.device.is_cuda or wp.config.enable_cpu_blocks else 1
         blocks = -(-self.point_count // (block_dim * points_per_thread))
         dim = (-(-pose_count // pose_chunk), blocks, block_dim)
-        self._launch(kernel, dim, [self.rest_points, state, output], (kernel, pose_count), block_dim=block_dim)
+        record_key = (kernel, pose_count, block_dim)  # block_dim follows wp.config.enable_cpu_blocks on the CPU
+        self._launch(kernel, dim, [self.rest_points, state, output], record_key, block_dim=block_dim)
 
     def _output(self, pose_count: int, items: int, dtype, fresh_numpy: bool, reuse_key: str | None = None):
         """An output array [pose_count, items]: a fresh numpy array shared zero-copy on the CPU, or a
