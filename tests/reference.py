@@ -80,6 +80,23 @@ def lbs(points, indices, weights, rest_inverse, xforms, object_xform=None, norma
     return out
 
 
+def lbs_vectorized(points, indices, weights, rest_inverse, xforms, normalize=True):
+    """float64 LBS without a Python loop per point, for large meshes: sum_k w_k (p, 1) C X / sum_k w_k, or
+    unnormalized with the residual 1 - sum_k w_k at the rest position."""
+    skin = rest_inverse @ xforms
+    homogeneous = np.concatenate([np.asarray(points, dtype=np.float64), np.ones((len(points), 1))], axis=1)
+    w = np.where(indices >= 0, weights, 0.0).astype(np.float64)
+    total = np.zeros((len(points), 4))
+    for k in range(indices.shape[1]):
+        total += w[:, k, None] * np.einsum("ni,nij->nj", homogeneous, skin[np.maximum(indices[:, k], 0)])
+    sums = w.sum(axis=1, keepdims=True)
+    if normalize:
+        moved = np.where(sums > 0, total / np.where(sums > 0, sums, 1.0), homogeneous)
+    else:
+        moved = total + (1.0 - sums) * homogeneous
+    return moved[:, :3]
+
+
 def blended_linear_3x3(indices, weights, rest_inverse, xforms, normalize=True):
     """shape [N, 3, 3]: each point's blended upper 3x3 of sum w C X (row vectors)."""
     skin = (rest_inverse @ xforms)[:, :3, :3]

@@ -14,6 +14,7 @@ numpy in gives numpy out; a Warp array in gives a Warp array out, on its device,
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 
@@ -40,6 +41,11 @@ _STAGED_FOUR_POINTS_FROM = 4_000_000
 
 _pool: ThreadPoolExecutor | None = None
 
+# A tiled kernel on the CPU keeps its tile storage pointer in a module-global static (x86-64,
+# NVIDIA/warp#1413): two concurrent launches of it would read each other's stack. Held around every CPU
+# launch of the staged (tiled) kernel.
+_CPU_TILE_LOCK = threading.Lock()
+
 _STATE_FIELDS = (
     "indices",
     "weights",
@@ -53,6 +59,34 @@ _STATE_FIELDS = (
     "blend",
     "point_mask",
 )
+
+
+_pool_ready: set = set()
+_pool_ready_lock = threading.Lock()
+
+
+def _ready_for_pool(kernel, device, launch) -> None:
+    """Make ``kernel`` safe to replay from pool threads on ``device``: once per kernel and device, in the
+    calling thread, load its one-thread-a-block CPU variant (``wp.load_module``) and run ``launch`` once,
+    so that Warp's per-kernel argument-struct cache is built here and never raced by two workers.
+
+    Warp gives no thread-safety guarantee for its CPU launches (NVIDIA/warp#224). What a pool thread may
+    still do is replay a recorded launch whose module is loaded and whose struct types are cached: that
+    only reads Warp's state. (Each CPU kernel's entry also stores a pointer to its stack tile storage in a
+    module-global static on x86-64 (NVIDIA/warp#1413); the gather kernels never read it, so concurrent
+    stores are harmless there. The tiled staged kernel does read it and is never launched concurrently:
+    see ``_CPU_TILE_LOCK``.)
+    """
+    key = (kernel, str(device))
+    if key in _pool_ready:
+        return
+    with _pool_ready_lock:
+        if key in _pool_ready:
+            return
+        wp = _runtime.init_warp()
+        wp.load_module(kernel.module, device=device, block_dim=1)
+        launch.launch()
+        _pool_ready.add(key)
 
 
 def _thread_pool() -> ThreadPoolExecutor:
@@ -403,26 +437,37 @@ class Deformer:
         tape records them.
         """
         wp = _runtime.init_warp()
-        options = {} if block_dim is None else {"block_dim": block_dim}
         if self.requires_grad_any or record_key is None:
+            options = {} if block_dim is None else {"block_dim": block_dim}
             wp.launch(kernel, dim=dim, inputs=params, device=self.device, **options)
             return
+        self._recorded_launch(kernel, dim, params, record_key, block_dim).launch()
+
+    def _recorded_launch(self, kernel, dim, params: list, record_key, block_dim: int | None = None):
+        """The recorded launch of ``record_key`` with ``params`` set (recorded on first use), not launched."""
+        wp = _runtime.init_warp()
         recorded = self._recorded.get(record_key)
         if recorded is None:
+            options = {} if block_dim is None else {"block_dim": block_dim}
             launch = wp.launch(kernel, dim=dim, inputs=params, device=self.device, record_cmd=True, **options)
             self._recorded[record_key] = (launch, list(params))
-        else:
-            launch, last = recorded
-            for index, (value, previous) in enumerate(zip(params, last, strict=True)):
-                if value is not previous:
-                    launch.set_param_at_index(index, value)
-                    last[index] = value
-        self._recorded[record_key][0].launch()
+            return launch
+        launch, last = recorded
+        for index, (value, previous) in enumerate(zip(params, last, strict=True)):
+            if value is not previous:
+                launch.set_param_at_index(index, value)
+                last[index] = value
+        return launch
 
     def _launch_points(self, kernel, pose_count: int, inputs: list, output) -> None:
         """Launch the point kernel per pose, in concurrent point chunks on the CPU unless a tape records it.
 
         ``inputs`` ends with the pose number and the chunk's first point, filled in here per launch.
+
+        Warp's CPU runtime is not thread-safe (loading a module, looking up its hooks and building a
+        kernel's argument-struct cache all mutate shared state), so a pool thread only replays a launch
+        that this thread recorded, of a module variant this thread loaded, whose argument structs this
+        thread has built: see :func:`_ready_for_pool`.
         """
         _runtime.init_warp()
         point_count = self.point_count
@@ -439,20 +484,27 @@ class Deformer:
             ]
             self._chunk_plans[(pose_count, chunks)] = launches
 
-        def run(launch) -> None:
+        def params(launch) -> tuple[list, tuple]:
             pose, first, count = launch
-            self._launch(kernel, count, [*inputs, pose, first, output], (kernel, pose, first, count))
+            return [*inputs, pose, first, output], (kernel, pose, first, count)
 
         if chunks == 1:
             for launch in launches:
-                run(launch)
+                launch_params, key = params(launch)
+                self._launch(kernel, launch[2], launch_params, key)
             return
-        if not kernel.module.load(self.device):  # compile in this thread, never in a worker
-            raise RuntimeError(f"warp_skin: could not load kernel module {kernel.key}")
+        # In this thread: load the exact variant the chunks run (CPU: one thread a block), record every
+        # launch (which packs its arguments), and replay one, which builds Warp's argument-struct cache.
+        recorded = [self._recorded_launch(kernel, launch[2], *params(launch), block_dim=1) for launch in launches]
+        _ready_for_pool(kernel, self.device, recorded[0])
         pool = _thread_pool()
-        # One wave of `chunks` launches per pose keeps every core on the same pose's data.
-        for start in range(0, len(launches), chunks):
-            for future in [pool.submit(run, launch) for launch in launches[start : start + chunks]]:
+        # One wave of `chunks` launches per pose keeps every core on the same pose's data; this thread
+        # runs the wave's first chunk itself.
+        for start in range(0, len(recorded), chunks):
+            wave = recorded[start : start + chunks]
+            futures = [pool.submit(launch.launch) for launch in wave[1:]]
+            wave[0].launch()
+            for future in futures:
                 future.result()
 
     def _staged_layout_for(self, method_code: int, pose_count: int):
@@ -478,7 +530,11 @@ class Deformer:
         blocks = -(-self.point_count // (block_dim * points_per_thread))
         dim = (-(-pose_count // pose_chunk), blocks, block_dim)
         record_key = (kernel, pose_count, block_dim)  # block_dim follows wp.config.enable_cpu_blocks on the CPU
-        self._launch(kernel, dim, [self.rest_points, state, output], record_key, block_dim=block_dim)
+        if self.device.is_cpu:
+            with _CPU_TILE_LOCK:
+                self._launch(kernel, dim, [self.rest_points, state, output], record_key, block_dim=block_dim)
+        else:
+            self._launch(kernel, dim, [self.rest_points, state, output], record_key, block_dim=block_dim)
 
     def _output(self, pose_count: int, items: int, dtype, fresh_numpy: bool, reuse_key: str | None = None):
         """An output array [pose_count, items]: a fresh numpy array shared zero-copy on the CPU, or a
