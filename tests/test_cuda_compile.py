@@ -29,7 +29,7 @@ def nvrtc():
 def staged_variants():
     """The staged kernel's layouts that the package picks for a few (R, poses, points)."""
     layouts = {
-        sys.modules["warp_skin.deform"]._staged_layout(r, p, n)
+        kernels.staged_layout(r, p, n)
         for r, p, n in [(64, 1, 1_000_000), (64, 1, 16_000_000), (64, 64, 1_000_000), (200, 3, 5000), (500, 1, 10)]
     }
     return [(k, True, grouped, *layout) for layout in sorted(layouts) for k, grouped in ((4, False), (16, True))]

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pytest
 from reference import blended_linear_3x3, lbs, random_affine, random_capture_arrays, to_pcapt
@@ -26,7 +24,9 @@ def random_case(rng, n, k, r, unnormalized=False, pad_fraction=0.3):
 
 def staged_layout(deformer, pose_count):
     """The staged kernel's (capacity, pose chunk, points a thread) for an LBS call, or None (gather kernel)."""
-    return deformer._staged_layout_for(kernels.METHOD_LINEAR, pose_count)
+    if not deformer.staged_matrices:
+        return None
+    return kernels.staged_layout(deformer.region_count, pose_count, deformer.point_count)
 
 
 def assert_close(actual, expected, rtol=1e-5):
@@ -224,8 +224,7 @@ def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, k, r, po
     wp = _runtime.init_warp()
     monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
     if four_points_a_thread:
-        # The module, not the function of the same name that the package exports.
-        monkeypatch.setattr(sys.modules["warp_skin.deform"], "_STAGED_FOUR_POINTS_FROM", 0)
+        monkeypatch.setattr(kernels, "STAGED_FOUR_POINTS_FROM", 0)
     n = 2 * 256 * 4 + 37  # blocks full and one partial
     cap, points, _, indices, weights = random_case(rng, n, k, r)
     poses = np.stack([np.stack([random_affine(rng) for _ in range(r)]) for _ in range(pose_count)])

@@ -1,18 +1,17 @@
 """warp_skin: Houdini-style capture and skin deformation with NVIDIA Warp kernels.
 
 ``import warp_skin`` is light: the capture model loads at once; Warp, trimesh, pygltflib and pxr load on
-first use of the names that need them, and Warp is initialized only when a kernel first runs.
+first use of the names that need them, and Warp is initialized only when a kernel first runs. Importing
+or using the library changes no ``wp.config`` value and no file descriptor of the host process.
 """
 
 from __future__ import annotations
 
 import importlib
 
-from .capture import Capture, CaptureError
-
-# Imported eagerly (it loads no Warp at import): a lazy `deform` would be shadowed by the submodule of the
-# same name as soon as anything imported `warp_skin.deform`.
-from .deform import METHODS, Deformer, deform, deform_normals, deform_vectors
+from .capture import Capture
+from .deformer import METHODS, Deformer, deform, deform_normals, deform_vectors
+from .errors import CaptureError, DeviceError, FileFormatError, RigError, UsageError, WarpSkinError
 
 __version__ = "0.1.0"
 
@@ -28,6 +27,8 @@ _LAZY = {
     "animate": "animation",
     "weight_colors": "animation",
     "load_gltf": "gltf",
+    "put_capture": "skinning",
+    "SkinModel": "skinning",
     "write_usd": "usd",
     "Mesh": "mesh",
     "load_mesh": "mesh",
@@ -39,6 +40,11 @@ __all__ = [
     "Capture",
     "CaptureError",
     "Deformer",
+    "DeviceError",
+    "FileFormatError",
+    "RigError",
+    "UsageError",
+    "WarpSkinError",
     "__version__",
     "deform",
     "deform_normals",

@@ -1,22 +1,399 @@
-"""Animate: frames of a rig -> deformed points, one Deformer reused for the whole sequence."""
+"""The frame pipeline: a source of poses, one reused Deformer per skin, and writers, for every input kind.
+
+A *source* says which skins it has and, for a frame, each skin's region transforms:
+
+- :class:`RigSource`: a mesh, its capture and a rig with animation channels;
+- :class:`GltfSource`: every skinned mesh of a glTF asset and one of its clips;
+- :class:`PoseSequenceSource`: a mesh, its capture and a pose file's frames.
+
+:func:`animate_frames` deforms any source's frames, ``batch`` frames a call, with one
+:class:`~warp_skin.Deformer` per skin made once and reused; every option (method, normalize, group,
+blend attribute, normals) means the same for every source, or is refused naming the option and the
+source. :func:`write_frames` writes the results: one OBJ/PLY per frame (``$F`` tokens, missing folders
+created) or one USD point cache.
+
+A frame flows: source (poses) -> Deformer (device) -> :class:`Frame` (host arrays) -> writer (file).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+import itertools
+import math
+import re
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from .capture import Capture
-from .deform import Deformer
+from .deformer import Deformer
+from .errors import UsageError
 from .rig import Rig
 
-__all__ = ["animate", "weight_colors"]
+__all__ = [
+    "Frame",
+    "GltfSource",
+    "PoseSequenceSource",
+    "RigSource",
+    "Skin",
+    "animate",
+    "animate_frames",
+    "combined_mesh",
+    "expand_frame_tokens",
+    "has_frame_token",
+    "weight_colors",
+    "write_frames",
+]
+
+_FRAME_TOKEN = re.compile(r"\$\{?(FF|F(\d*))\}?")
+_USD_SUFFIXES = (".usd", ".usda", ".usdc")
+
+
+def expand_frame_tokens(pattern: str, frame: float) -> str:
+    """Houdini's frame tokens: ``$F`` (integer frame), ``$F4`` (zero-padded to 4), ``$FF`` (float frame)."""
+
+    def replace(match: re.Match) -> str:
+        if match.group(1) == "FF":
+            return f"{frame:g}"
+        width = int(match.group(2) or 0)
+        return f"{int(round(frame)):0{width}d}"
+
+    return _FRAME_TOKEN.sub(replace, pattern)
+
+
+def has_frame_token(pattern: str) -> bool:
+    """Whether a file name holds a ``$F``, ``$F4`` or ``$FF`` token."""
+    return bool(_FRAME_TOKEN.search(pattern))
+
+
+@dataclass(eq=False)
+class Skin:
+    """One deformable mesh of a source.
+
+    Attributes:
+        name: for messages (``"arm.obj"``, ``"Hand/0"``).
+        mesh: its rest mesh (:class:`warp_skin.Mesh`): points, faces, normals, point attributes.
+        capture: its capture, made for the mesh's points.
+    """
+
+    name: str
+    mesh: object
+    capture: Capture
+
+
+@dataclass(eq=False)
+class Frame:
+    """One deformed frame of a source, all skins in one array (in the order of the source's skins).
+
+    Attributes:
+        frame: the frame number.
+        points: shape [point_count, 3], float32.
+        normals: shape like the combined mesh's normals, or None when the mesh has none or normals
+            were not asked for.
+    """
+
+    frame: float
+    points: np.ndarray
+    normals: np.ndarray | None
+
+
+class RigSource:
+    """A mesh and its capture, posed by a rig's channels (frame numbers as the rig's keys)."""
+
+    def __init__(self, mesh, capture: Capture, rig: Rig, *, name: str = "rig"):
+        capture.check_point_count(mesh.point_count, what=f"mesh {getattr(mesh, 'source', None) or 'mesh'}")
+        rig.check_capture(capture)
+        self.name = name
+        self.rig = rig
+        self.skins = [Skin(str(getattr(mesh, "source", None) or "mesh"), mesh, capture)]
+        self.fps = rig.fps
+
+    def default_frames(self) -> list[float]:
+        first, last = self.rig.frame_range()
+        return [float(f) for f in np.arange(first, last + 1)]
+
+    def poses(self, frame: float) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        return [(self.rig.region_xforms(frame), None)]
+
+
+class GltfSource:
+    """Every skinned mesh of a glTF asset, posed by one clip: frame F is at time (F - 1) / fps."""
+
+    def __init__(self, asset, clip: str, fps: float = 24.0):
+        if clip not in asset.durations:
+            raise UsageError(f"--animation: no clip {clip!r} (clips: {', '.join(asset.animations) or 'none'})")
+        if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
+            raise UsageError(f"fps: {fps!r} (a positive number)")
+        self.name = f"glTF {Path(asset.path).name}"
+        self.asset = asset
+        self.clip = clip
+        self.fps = float(fps)
+        self.skins = [Skin(m.name, m.to_mesh(), m.capture) for m in asset.meshes]
+
+    def default_frames(self) -> list[float]:
+        last = 1 + int(np.ceil(self.asset.durations[self.clip] * self.fps - 1e-9))
+        return [float(f) for f in range(1, last + 1)]
+
+    def poses(self, frame: float) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        worlds = self.asset.node_worlds(self.clip, (frame - 1.0) / self.fps)
+        return [(worlds[m.joint_nodes], None) for m in self.asset.meshes]
+
+
+class PoseSequenceSource:
+    """A mesh and its capture, posed by a pose file's frames (``{frame: Pose}``)."""
+
+    def __init__(self, mesh, capture: Capture, poses: dict, *, name: str = "pose file"):
+        capture.check_point_count(mesh.point_count, what=f"mesh {getattr(mesh, 'source', None) or 'mesh'}")
+        for pose in poses.values():
+            capture.resolve_xforms(pose.xforms)  # a pose for another rig fails before anything is written
+        self.name = name
+        self.skins = [Skin(str(getattr(mesh, "source", None) or "mesh"), mesh, capture)]
+        self._poses = poses
+        self.fps = 24.0
+
+    def default_frames(self) -> list[float]:
+        return list(self._poses)
+
+    def poses(self, frame: float) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        if frame not in self._poses:
+            raise UsageError(f"frames: the {self.name} has no frame {frame:g}")
+        pose = self._poses[frame]
+        return [(pose.xforms, pose.object_xform)]
+
+
+def combined_mesh(skins: list[Skin]):
+    """The skins' meshes as one (points, faces, normals concatenated), for one file per frame; a single
+    skin's own mesh as it is (an OBJ keeps its file structure)."""
+    from .mesh import Mesh
+
+    if len(skins) == 1:
+        return skins[0].mesh
+    meshes = [skin.mesh for skin in skins]
+    offsets = np.cumsum([0] + [m.point_count for m in meshes])
+    normals = normal_points = None
+    if all(m.has_point_normals for m in meshes):
+        normals = np.concatenate([m.normals for m in meshes])
+        normal_points = np.concatenate([m.normal_points + offsets[i] for i, m in enumerate(meshes)])
+    return Mesh(
+        points=np.concatenate([m.points for m in meshes]),
+        faces=np.concatenate([m.faces + offsets[i] for i, m in enumerate(meshes)]),
+        normals=normals,
+        normal_points=normal_points,
+    )
+
+
+def _split(name: str, values, skins: list[Skin], source_name: str) -> list:
+    """A per-point array over all skins' points, as one array per skin."""
+    total = sum(skin.mesh.point_count for skin in skins)
+    values = np.asarray(values)
+    if values.shape[0] != total:
+        raise UsageError(f"{name}: {values.shape[0]} values for the {source_name}'s {total} points")
+    bounds = np.cumsum([0] + [skin.mesh.point_count for skin in skins])
+    return [values[bounds[i] : bounds[i + 1]] for i in range(len(skins))]
+
+
+def _group_masks(group, skins: list[Skin], source_name: str) -> list | None:
+    """The group (point numbers over all skins, or a boolean mask) as one boolean mask per skin."""
+    if group is None:
+        return None
+    total = sum(skin.mesh.point_count for skin in skins)
+    values = np.asarray(group)
+    if values.dtype == bool:
+        mask = values
+    else:
+        numbers = values.astype(np.int64).reshape(-1)
+        if numbers.size and (numbers.min() < 0 or numbers.max() >= total):
+            raise UsageError(
+                f"group: point {int(numbers.max())} is out of range for the {source_name}'s {total} points"
+            )
+        mask = np.zeros(total, dtype=bool)
+        mask[numbers] = True
+    return _split("group", mask, skins, source_name)
+
+
+def _blend_values(blend, skins: list[Skin], source_name: str) -> list:
+    """Per skin, the blend amounts: from a point attribute's name (mesh or capture) or an array over all points."""
+    if not isinstance(blend, str):
+        return _split("blend", np.asarray(blend, dtype=np.float32).reshape(-1), skins, source_name)
+    values = []
+    for skin in skins:
+        attributes = getattr(skin.mesh, "point_attributes", {}) or {}
+        if blend in attributes:
+            values.append(np.asarray(attributes[blend], dtype=np.float32).reshape(-1))
+        elif blend in skin.capture.extra:
+            values.append(skin.capture.extra[blend])
+        else:
+            raise UsageError(
+                f"--blend-attrib {blend}: the {source_name} ({skin.name}) has no point attribute {blend!r}"
+            )
+    return values
+
+
+def animate_frames(
+    source,
+    frames: Iterable[float] | None = None,
+    *,
+    method: str = "linear",
+    normalize: bool = True,
+    group=None,
+    blend=None,
+    normals: bool = True,
+    batch: int = 8,
+    device=None,
+    threads: int | None = None,
+) -> Iterator[Frame]:
+    """Deform a source's frames, ``batch`` at a time, one Deformer per skin made once and reused.
+
+    Args:
+        source: a :class:`RigSource`, :class:`GltfSource` or :class:`PoseSequenceSource`.
+        frames: frame numbers (fractional allowed); None is the source's own range.
+        method: ``"linear"``, ``"dual_quaternion"`` or ``"blend"``.
+        normalize: divide weights by their sum; off keeps the residual at rest.
+        group: point numbers over all skins' points (in the source's skin order), or a boolean mask;
+            only these move.
+        blend: for ``method="blend"``: a point attribute's name (on the mesh or the capture) or an array
+            over all points; 0 = linear ... 1 = dual quaternion.
+        normals: deform the meshes' normals (when every skin has them).
+        batch: frames deformed per call (a pose axis): the fixed cost of a call is paid once a batch.
+        device: Warp device; threads: CPU chunks (see :class:`~warp_skin.Deformer`).
+
+    Yields:
+        a :class:`Frame` per frame, in order.
+    """
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise UsageError(f"batch: {batch!r} (a whole number, at least 1)")
+    frame_list = source.default_frames() if frames is None else [_frame_number(f) for f in frames]
+    skins = source.skins
+    masks = _group_masks(group, skins, source.name)
+    blends = _blend_values(blend, skins, source.name) if method == "blend" else [None] * len(skins)
+    if method != "blend" and blend is not None:
+        raise UsageError(f"blend: given, but method is {method!r} (it is for method='blend')")
+    deform_normals = normals and all(skin.mesh.has_point_normals for skin in skins)
+    deformers = [
+        Deformer(skin.capture, skin.mesh.points, device=device, threads=threads, blend=blends[i])
+        for i, skin in enumerate(skins)
+    ]
+    try:
+        for start in range(0, len(frame_list), batch):
+            chunk = frame_list[start : start + batch]
+            per_frame = [source.poses(frame) for frame in chunk]
+            points, normal_parts = [], []
+            for i, (skin, deformer) in enumerate(zip(skins, deformers, strict=True)):
+                xforms = np.stack([skin.capture.resolve_xforms(poses[i][0]) for poses in per_frame])
+                objects = [poses[i][1] for poses in per_frame]
+                object_xform = (
+                    None
+                    if all(o is None for o in objects)
+                    else np.stack([np.eye(4) if o is None else o for o in objects])
+                )
+                options = dict(
+                    object_xform=object_xform,
+                    normalize=normalize,
+                    method=method,
+                    group=None if masks is None else masks[i],
+                )
+                points.append(deformer.deform(xforms, **options))
+                if deform_normals:
+                    normal_parts.append(_deformed_normals(deformer, skin.mesh, xforms, options))
+            for b, frame in enumerate(chunk):
+                yield Frame(
+                    frame=frame,
+                    points=np.concatenate([p[b] for p in points]),
+                    normals=np.concatenate([n[b] for n in normal_parts]) if deform_normals else None,
+                )
+    finally:
+        for deformer in deformers:
+            deformer.close()
+
+
+def _deformed_normals(deformer: Deformer, mesh, xforms: np.ndarray, options: dict) -> np.ndarray:
+    """shape [batch, normal_count, 3]: the mesh's normals deformed (unused OBJ ``vn`` lines copied)."""
+    used = mesh.normal_points >= 0
+    out = np.broadcast_to(mesh.normals, (len(xforms), *mesh.normals.shape)).astype(np.float32)
+    if np.any(used):
+        out[:, used] = deformer.deform_vectors(
+            mesh.normals[used], xforms, kind="normal", vector_points=mesh.normal_points[used], **options
+        )
+    return out
+
+
+def _frame_number(value) -> float:
+    try:
+        frame = float(value)
+    except (TypeError, ValueError):
+        raise UsageError(f"frames: {value!r} is not a frame number") from None
+    if not math.isfinite(frame):
+        raise UsageError(f"frames: {value!r} is not a finite frame number")
+    return frame
+
+
+def write_frames(
+    output,
+    mesh,
+    frames: Iterable[Frame],
+    *,
+    fps: float = 24.0,
+    colors=None,
+    on_frame: Callable[[Frame], None] | None = None,
+) -> list[Path]:
+    """Write frames: one USD point cache (``.usd``/``.usda``/``.usdc``), or one OBJ/PLY per frame.
+
+    Args:
+        output: the file, or a pattern with ``$F``/``$F4``/``$FF`` for one file per frame; missing
+            folders are created (as Houdini's ROPs do).
+        mesh: the (combined) rest mesh whose structure is written.
+        frames: from :func:`animate_frames`.
+        fps: the USD stage's frames per second.
+        colors: shape [point_count, 3], floats in [0, 1], written as PLY vertex colours.
+        on_frame: called after each frame is written (a progress bar).
+
+    Returns:
+        the files written.
+    """
+    from .mesh import save_mesh
+
+    output = Path(output)
+    if output.suffix.lower() in _USD_SUFFIXES:
+        from .usd import write_usd
+
+        output.parent.mkdir(parents=True, exist_ok=True)
+        frames = iter(frames)
+        first = next(frames, None)
+        if first is None:
+            raise UsageError(f"{output}: no frames to write")
+        # USD vertex normals are one per point: an OBJ's vn list (per face corner) is not written.
+        with_normals = first.normals is not None and len(first.normals) == len(first.points)
+        pending: list = []
+
+        def points_of():
+            for frame in itertools.chain([first], frames):
+                pending.append(frame.normals)
+                yield frame.frame, frame.points
+                if on_frame is not None:
+                    on_frame(frame)
+
+        def normals_of():
+            while pending:
+                yield pending.pop(0)
+
+        write_usd(output, mesh, points_of(), fps=fps, normals=normals_of() if with_normals else None)
+        return [output]
+    written = []
+    for frame in frames:
+        target = Path(expand_frame_tokens(str(output), frame.frame))
+        target.parent.mkdir(parents=True, exist_ok=True)
+        save_mesh(target, mesh, frame.points, normals=frame.normals, colors=colors)
+        written.append(target)
+        if on_frame is not None:
+            on_frame(frame)
+    return written
 
 
 def animate(
     points, capture: Capture, rig: Rig, frames: Iterable[float], *, batch: int = 1, device=None, **options
 ) -> Iterator[tuple[float, np.ndarray]]:
-    """Yield ``(frame, deformed points [point_count, 3])`` for each frame, deforming ``batch`` frames per call.
+    """Yield ``(frame, deformed points [point_count, 3])`` for each frame of a rig, ``batch`` frames a call.
 
     Args:
         points: shape [point_count, 3], the rest points the capture was made for.
@@ -27,14 +404,15 @@ def animate(
         device: Warp device.
         **options: ``method``, ``blend``, ``normalize``, ``group``, as for :meth:`Deformer.deform`.
     """
-    rig.check_capture(capture)
-    deformer = Deformer(capture, points, device=device)
-    frames = [float(f) for f in frames]
-    for start in range(0, len(frames), max(1, batch)):
-        chunk = frames[start : start + max(1, batch)]
-        poses = np.stack([rig.region_xforms(f) for f in chunk])
-        deformed = deformer.deform(poses, **options)
-        yield from zip(chunk, deformed, strict=True)
+    from .mesh import Mesh
+
+    unknown = sorted(set(options) - {"method", "blend", "normalize", "group", "threads"})
+    if unknown:
+        raise UsageError(f"animate: unknown option {unknown[0]!r}")
+    mesh = Mesh(points=np.asarray(points, dtype=np.float64).reshape(-1, 3), faces=np.zeros((0, 3), dtype=np.int64))
+    source = RigSource(mesh, capture, rig)
+    for frame in animate_frames(source, list(frames), batch=batch, device=device, normals=False, **options):
+        yield frame.frame, frame.points
 
 
 def weight_colors(capture: Capture) -> np.ndarray:
@@ -46,11 +424,9 @@ def weight_colors(capture: Capture) -> np.ndarray:
     weights = np.where(used, capture.weights, 0.0)
     sums = weights.sum(axis=1, keepdims=True)
     weights = weights / np.where(sums > 0, sums, 1.0)
-    colors = (
-        np.einsum("nk,nkc->nc", weights, palette[np.where(used, capture.indices, 0)]) if capture.region_count else None
-    )
-    if colors is None:
+    if not capture.region_count:
         return np.zeros((capture.point_count, 3))
+    colors = np.einsum("nk,nkc->nc", weights, palette[np.where(used, capture.indices, 0)])
     colors[sums[:, 0] <= 0] = 0.2  # uncaptured: dark grey
     return colors
 

@@ -12,11 +12,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .checks import finite_array
+from .errors import CaptureError, RigError
+
 __all__ = [
     "CAPTURE_DATA_STRIDE",
     "resolve_region_path",
     "Capture",
     "CaptureError",
+    "ordered_pairs",
     "REGION_SHAPE_NAMES",
     "REGION_SHAPE_OFFSET",
 ]
@@ -33,10 +37,6 @@ HDK's storage struct lists the bottom cap first. This project follows the refere
 first two names here (and nothing else) to follow the HDK instead."""
 
 _SINGULAR_DETERMINANT = 1e-12
-
-
-class CaptureError(ValueError):
-    """Bad capture data; the message names the attribute, file or region at fault."""
 
 
 def resolve_region_path(skel_root: str, entry: str, skin_path: str | None = None) -> str:
@@ -63,16 +63,6 @@ def resolve_region_path(skel_root: str, entry: str, skin_path: str | None = None
         root = posixpath.join(skin_path, root)
     resolved = posixpath.normpath(posixpath.join(root, sop))
     return f"{resolved} {primitive}" if primitive else resolved
-
-
-def _finite_floats(name: str, value, dtype=np.float64) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=dtype)
-    except (TypeError, ValueError) as error:
-        raise CaptureError(f"{name}: not an array of numbers ({error})") from None
-    if not np.all(np.isfinite(array)):
-        raise CaptureError(f"{name}: contains NaN or infinite values")
-    return array
 
 
 def _check_region_index_range(name: str, indices: np.ndarray, region_count: int) -> None:
@@ -123,17 +113,20 @@ class Capture:
 
     def __post_init__(self) -> None:
         self.indices = np.ascontiguousarray(self.indices, dtype=np.int32)
-        self.weights = np.ascontiguousarray(_finite_floats("pCapt", self.weights, np.float32))
+        self.weights = np.ascontiguousarray(finite_array("pCapt", self.weights, dtype=np.float32))
         self.paths = [str(path) for path in self.paths]
-        self.rest_inverse = _finite_floats("pCaptData", self.rest_inverse).reshape(-1, 4, 4)
-        self.region_shapes = _finite_floats("pCaptData", self.region_shapes).reshape(-1, 4)
+        self.rest_inverse = finite_array("pCaptData", self.rest_inverse).reshape(-1, 4, 4)
+        self.region_shapes = finite_array("pCaptData", self.region_shapes).reshape(-1, 4)
         self.skel_root = str(self.skel_root or "")
         if self.frame is not None:
-            self.frame = float(_finite_floats("pCaptFrame", self.frame).reshape(-1)[0])
+            frame = finite_array("pCaptFrame", self.frame).reshape(-1)
+            if frame.size != 1:
+                raise CaptureError(f"pCaptFrame: expected one number, got {frame.size}")
+            self.frame = float(frame[0])
         if self.alpha is not None:
-            self.alpha = np.ascontiguousarray(_finite_floats("pCaptAlpha", self.alpha, np.float32).reshape(-1))
+            self.alpha = np.ascontiguousarray(finite_array("pCaptAlpha", self.alpha, dtype=np.float32).reshape(-1))
         self.extra = {
-            str(name): np.ascontiguousarray(_finite_floats(name, value, np.float32).reshape(-1))
+            str(name): np.ascontiguousarray(finite_array(name, value, dtype=np.float32).reshape(-1))
             for name, value in self.extra.items()
         }
         self.validate()
@@ -237,7 +230,7 @@ class Capture:
         indices_float = pairs[:, 0::2]
         if np.any(indices_float != np.round(indices_float)):
             raise CaptureError("pCapt: region indices must be whole numbers")
-        data = _finite_floats("pCaptData", pCaptData).reshape(-1)
+        data = finite_array("pCaptData", pCaptData).reshape(-1)
         if data.size != CAPTURE_DATA_STRIDE * len(paths):
             raise CaptureError(
                 f"pCaptData: {data.size} floats, expected {CAPTURE_DATA_STRIDE} x {len(paths)} pCaptPath entries"
@@ -296,18 +289,20 @@ class Capture:
             lookup = self._path_lookup()
             unknown = sorted(set(xforms) - set(lookup))
             if unknown:
-                raise CaptureError(f"xforms: unknown region {unknown[0]!r} (not in pCaptPath)")
+                raise RigError(f"xforms: unknown region {unknown[0]!r} (not in pCaptPath)")
             missing = [path for path in self.paths if path not in xforms]
             if missing:
-                raise CaptureError(f"xforms: no transform for region {missing[0]!r}")
-            stacked = [_finite_floats(f"xforms[{path!r}]", xforms[path]).reshape(-1) for path in self.paths]
+                raise RigError(f"xforms: no transform for region {missing[0]!r}")
+            stacked = [
+                finite_array(f"xforms[{path!r}]", xforms[path], error=RigError).reshape(-1) for path in self.paths
+            ]
             for path, values in zip(self.paths, stacked, strict=True):
                 if values.size != 16:
-                    raise CaptureError(f"xforms[{path!r}]: expected 16 numbers, got {values.size}")
+                    raise RigError(f"xforms[{path!r}]: expected 16 numbers, got {values.size}")
             return np.stack(stacked).reshape(-1, 4, 4) if stacked else np.zeros((0, 4, 4))
-        array = _finite_floats("xforms", xforms)
+        array = finite_array("xforms", xforms, error=RigError)
         if array.ndim not in (3, 4) or array.shape[-3:] != (self.region_count, 4, 4):
-            raise CaptureError(
+            raise RigError(
                 f"xforms: shape {array.shape}, expected ({self.region_count}, 4, 4) "
                 f"or (poses, {self.region_count}, 4, 4)"
             )
@@ -347,6 +342,28 @@ class Capture:
         }
 
 
+def ordered_pairs(indices, weights) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's (region, weight) pairs heaviest first and normalized to sum 1; pairs of weight 0 or
+    less become Houdini's unused ``(-1, -1)``, after the used ones.
+
+    Args:
+        indices: shape [point_count, K], region numbers.
+        weights: shape [point_count, K], weights (any positive scale; a point of all zeros stays unused).
+
+    Returns:
+        (indices int32, weights float32), both shape [point_count, K].
+    """
+    indices = np.asarray(indices, dtype=np.int64)
+    weights = np.asarray(weights, dtype=np.float64)
+    order = np.argsort(-weights, axis=1, kind="stable")
+    indices = np.take_along_axis(indices, order, axis=1)
+    weights = np.take_along_axis(weights, order, axis=1)
+    used = weights > 0
+    sums = np.where(used, weights, 0.0).sum(axis=1, keepdims=True)
+    weights = np.where(used, weights / np.where(sums > 0, sums, 1.0), -1.0)
+    return np.where(used, indices, -1).astype(np.int32), weights.astype(np.float32)
+
+
 def _pcapt_matrix(pCapt) -> np.ndarray:
     """pCapt as a float64 [N, 2K] matrix; a ragged list of per-point lists is padded with (-1, -1)."""
     if isinstance(pCapt, np.ndarray):
@@ -359,7 +376,7 @@ def _pcapt_matrix(pCapt) -> np.ndarray:
             if any(not hasattr(row, "__len__") for row in rows):
                 raise CaptureError("pCapt: expected one list of (index, weight) pairs per point")
             rows = [list(row) + [-1.0] * (width - len(row)) for row in rows]
-    pairs = _finite_floats("pCapt", rows)
+    pairs = finite_array("pCapt", rows)
     if pairs.ndim == 1 and pairs.size == 0:
         pairs = pairs.reshape(0, 2)
     if pairs.ndim != 2:

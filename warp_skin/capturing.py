@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 from . import _runtime
-from .capture import Capture, CaptureError
+from .capture import Capture, ordered_pairs
+from .errors import UsageError
 from .rig import Rig
 
 __all__ = ["capture_proximity", "capture_regions", "outside_count", "region_weights"]
@@ -27,29 +28,21 @@ _CHUNK_POINTS = 1 << 18  # dense weights are computed this many points at a time
 def _points(points) -> np.ndarray:
     array = np.asarray(points, dtype=np.float64)
     if array.ndim != 2 or array.shape[1] != 3 or not np.all(np.isfinite(array)):
-        raise CaptureError(f"points: expected finite (points, 3), got shape {array.shape}")
+        raise UsageError(f"points: expected finite (points, 3), got shape {array.shape}")
     return array
 
 
 def _keep_largest(dense: np.ndarray, max_influences: int) -> tuple[np.ndarray, np.ndarray]:
     """Each row's K largest positive weights (heaviest first), normalized; unused pairs (-1, -1)."""
     k = min(max_influences, dense.shape[1])
-    if k < dense.shape[1]:
-        top = np.argpartition(-dense, k - 1, axis=1)[:, :k]
-    else:
-        top = np.broadcast_to(np.arange(dense.shape[1]), (len(dense), dense.shape[1])).copy()
-    values = np.take_along_axis(dense, top, axis=1)
-    order = np.argsort(-values, axis=1, kind="stable")
-    top, values = np.take_along_axis(top, order, axis=1), np.take_along_axis(values, order, axis=1)
-    used = values > 0
-    sums = np.where(used, values, 0).sum(axis=1, keepdims=True)
-    weights = np.where(used, values / np.where(sums > 0, sums, 1), -1.0)
-    indices = np.where(used, top, -1)
+    top = (
+        np.argpartition(-dense, k - 1, axis=1)[:, :k] if k < dense.shape[1] else np.tile(np.arange(k), (len(dense), 1))
+    )
+    indices, weights = ordered_pairs(top, np.take_along_axis(dense, top, axis=1))
     if k < max_influences:  # fewer regions than K: pad to K
-        pad = max_influences - k
-        indices = np.pad(indices, ((0, 0), (0, pad)), constant_values=-1)
-        weights = np.pad(weights, ((0, 0), (0, pad)), constant_values=-1.0)
-    return indices.astype(np.int32), weights.astype(np.float32)
+        pad = ((0, 0), (0, max_influences - k))
+        indices, weights = np.pad(indices, pad, constant_values=-1), np.pad(weights, pad, constant_values=-1.0)
+    return indices, weights
 
 
 def _dense(kernel_inputs_for, points: np.ndarray, region_count: int, kernel, device) -> np.ndarray:
@@ -72,9 +65,9 @@ def _dense(kernel_inputs_for, points: np.ndarray, region_count: int, kernel, dev
 
 def _finish(rig: Rig, dense: np.ndarray, max_influences: int, rest_frame, outside: str, proximity=None) -> Capture:
     if max_influences < 1:
-        raise CaptureError(f"max_influences: {max_influences} (at least 1)")
+        raise UsageError(f"max_influences: {max_influences} (at least 1)")
     if outside not in ("leave", "nearest"):
-        raise CaptureError(f"outside: {outside!r} is not 'leave' or 'nearest'")
+        raise UsageError(f"outside: {outside!r} is not 'leave' or 'nearest'")
     indices, weights = _keep_largest(dense, max_influences)
     if outside == "nearest" and proximity is not None:
         lost = indices[:, 0] < 0
@@ -133,7 +126,7 @@ def region_weights(points, rig: Rig, *, rest_frame: float | None = None, device=
     points = _points(points)
     regions = rig.regions
     if not regions:
-        raise CaptureError("rig: no capture regions")
+        raise UsageError("rig: no capture regions")
     rest_inverse = rig.rest_inverse(rest_frame)
 
     def inputs(device):
@@ -187,11 +180,11 @@ def capture_proximity(
         device: Warp device for the kernels.
     """
     if not dropoff > 0:
-        raise CaptureError(f"dropoff: {dropoff} (must be positive)")
+        raise UsageError(f"dropoff: {dropoff} (must be positive)")
     device = _runtime.resolve_device(device)
     points = _points(points)
     if not rig.regions:
-        raise CaptureError("rig: no capture regions")
+        raise UsageError("rig: no capture regions")
     dense = _proximity_dense(points, rig, rest_frame, dropoff, device)
     return _finish(rig, dense, max_influences, rest_frame, "leave")
 

@@ -8,41 +8,59 @@ to a temporary name and renamed into place, so an existing output is never clobb
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import math
+import os
 import re
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from .capture import CaptureError
+from .animation import expand_frame_tokens, has_frame_token
+from .errors import UsageError, WarpSkinError
 
 __all__ = ["main", "expand_frame_tokens", "parse_frame_range", "parse_group"]
-
-_FRAME_TOKEN = re.compile(r"\$\{?(FF|F(\d*))\}?")
 
 
 class _OneLineParser(argparse.ArgumentParser):
     """argparse, but a usage error is one line (the usage is one ``--help`` away)."""
 
     def error(self, message):
-        raise CaptureError(message)
+        raise UsageError(message)
 
 
-def expand_frame_tokens(pattern: str, frame: float) -> str:
-    """Houdini's frame tokens: ``$F`` (integer frame), ``$F4`` (zero-padded to 4), ``$FF`` (float frame)."""
+@contextlib.contextmanager
+def _silenced_stderr_fd():
+    """Point file descriptor 2 at /dev/null while the block runs: Warp's CUDA driver probe writes its
+    warning there from native code, past Python's sys.stderr."""
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
-    def replace(match: re.Match) -> str:
-        if match.group(1) == "FF":
-            return f"{frame:g}"
-        width = int(match.group(2) or 0)
-        return f"{int(round(frame)):0{width}d}"
 
-    return _FRAME_TOKEN.sub(replace, pattern)
+def _quiet_warp():
+    """Initialize Warp for the command line: no banner, no per-module load lines, no driver warning.
 
+    The command line owns its process, so it may set ``wp.config``; the library never does.
+    """
+    import warp as wp
 
-def has_frame_token(pattern: str) -> bool:
-    return bool(_FRAME_TOKEN.search(pattern))
+    from . import _runtime
+
+    wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no banner, no module-load lines
+    with _silenced_stderr_fd():
+        return _runtime.init_warp()
 
 
 def parse_frame_range(text: str) -> list[float]:
@@ -51,12 +69,12 @@ def parse_frame_range(text: str) -> list[float]:
     for part in text.split(","):
         match = re.fullmatch(r"\s*(-?[\d.]+)\s*(?:-\s*(-?[\d.]+)\s*(?::\s*([\d.]+))?)?\s*", part)
         if not match:
-            raise CaptureError(f"--frames: {text!r} is not a frame range like 1-48 or 1-48:2")
+            raise UsageError(f"--frames: {text!r} is not a frame range like 1-48 or 1-48:2")
         start = float(match.group(1))
         end = float(match.group(2)) if match.group(2) else start
         step = float(match.group(3)) if match.group(3) else 1.0
         if step <= 0 or end < start:
-            raise CaptureError(f"--frames: {part.strip()!r} must run forwards with a positive step")
+            raise UsageError(f"--frames: {part.strip()!r} must run forwards with a positive step")
         count = int(np.floor((end - start) / step + 1e-9)) + 1
         frames.extend(start + i * step for i in range(count))
     return frames
@@ -82,76 +100,87 @@ def parse_group(text: str, point_count: int) -> np.ndarray:
             continue
         match = re.fullmatch(r"(\d+)(?:-(\d+))?", token)
         if not match:
-            raise CaptureError(f"--group: {token!r} is neither a point number, a range like 0-99, nor a file")
+            raise UsageError(f"--group: {token!r} is neither a point number, a range like 0-99, nor a file")
         first = int(match.group(1))
         last = int(match.group(2)) if match.group(2) else first
         if last < first:
-            raise CaptureError(f"--group: range {token!r} runs backwards")
+            raise UsageError(f"--group: range {token!r} runs backwards")
         numbers.extend(range(first, last + 1))
     array = np.asarray(numbers, dtype=np.int64)
     if array.size and array.max() >= point_count:
-        raise CaptureError(f"--group: point {int(array.max())} is out of range for {point_count} points")
+        raise UsageError(f"--group: point {int(array.max())} is out of range for {point_count} points")
     return array
 
 
 def _device_name(requested: str) -> str:
-    from . import _runtime
-
-    wp = _runtime.init_warp()
+    wp = _quiet_warp()
     if requested == "auto":
         return "cuda:0" if wp.get_cuda_device_count() > 0 else "cpu"
-    return requested
+    from . import _runtime
+
+    return str(_runtime.resolve_device(requested))
 
 
-def _load_mesh_checked(path: str, capture):
-    from .mesh import load_mesh
-
-    mesh = load_mesh(path)
-    capture.check_point_count(mesh.point_count, what=f"mesh {path}")
-    return mesh
+_GLTF_SUFFIXES = (".glb", ".gltf")
+_USD_SUFFIXES = (".usd", ".usda", ".usdc")
 
 
-def _check_output(path: str) -> Path:
+def _mesh_output(path: str, inputs: list, frame_count: int) -> Path:
+    """The output pattern, checked: a known format, a frame token for many frames, not onto an input."""
     from .mesh import MESH_SUFFIXES
 
     output = Path(path)
-    if output.suffix.lower() not in MESH_SUFFIXES:
-        raise CaptureError(f"-o {path}: the output must end in .obj or .ply")
+    suffix = output.suffix.lower()
+    if suffix not in MESH_SUFFIXES + _USD_SUFFIXES:
+        raise UsageError(f"-o {path}: the output must end in .obj, .ply or .usd/.usda/.usdc")
+    if suffix in MESH_SUFFIXES and frame_count > 1 and not has_frame_token(path):
+        raise UsageError(f"-o {path}: {frame_count} frames need $F or $F4 in the output name (or a .usd file)")
+    for name in inputs:
+        if name and Path(name).exists() and not has_frame_token(path) and output.resolve() == Path(name).resolve():
+            raise UsageError(f"-o {path}: is an input of this command; write somewhere else")
     return output
 
 
-def _blend_values(args, mesh, capture):
-    if args.method != "blend":
-        return None
-    name = args.blend_attrib
-    if name in mesh.point_attributes:
-        return np.asarray(mesh.point_attributes[name], dtype=np.float32)
-    if name in capture.extra:
-        return capture.extra[name]
-    raise CaptureError(f"--blend-attrib: neither the mesh nor the capture has a point attribute {name!r}")
-
-
-def _write_deformed(deformer, mesh, pose, output: Path, args, blend, group) -> None:
-    """Deform one pose and write it: points, and normals when the mesh has them."""
-    from .mesh import save_mesh
-
-    options = dict(
-        object_xform=pose.object_xform,
-        normalize=not args.no_normalize,
+def _method_options(args) -> dict:
+    """The deformation options every source takes, from the command line."""
+    if args.batch < 1:
+        raise UsageError(f"--batch: {args.batch} (at least 1)")
+    return dict(
         method=args.method,
-        blend=blend,
-        group=group,
+        normalize=not args.no_normalize,
+        blend=args.blend_attrib if args.method == "blend" else None,
+        normals=not args.no_normals,
+        batch=args.batch,
+        device=_device_name(args.device),
     )
-    points = deformer.deform(pose.xforms, **options)
-    normals = None
-    if mesh.has_point_normals and not args.no_normals:
-        used = mesh.normal_points >= 0
-        normals = mesh.normals.copy()
-        if np.any(used):
-            normals[used] = deformer.deform_vectors(
-                mesh.normals[used], pose.xforms, kind="normal", vector_points=mesh.normal_points[used], **options
-            )
-    save_mesh(output, mesh, points, normals=normals)
+
+
+def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
+    """Deform and write a source's frames: the one path every frame-producing command takes."""
+    from .animation import animate_frames, combined_mesh, weight_colors, write_frames
+
+    mesh = combined_mesh(source.skins)
+    colors = None
+    if getattr(args, "color", False):
+        if output.suffix.lower() != ".ply":
+            raise UsageError(f"--color writes PLY vertex colours: -o {output} is not a .ply")
+        colors = np.concatenate([weight_colors(skin.capture) for skin in source.skins])
+    group = parse_group(args.group, mesh.point_count) if args.group else None
+    frame_iter = animate_frames(source, frames, group=group, **_method_options(args))
+    progress = None
+    if sys.stderr.isatty() and len(frames) > 1:
+        from tqdm import tqdm
+
+        progress = tqdm(total=len(frames), unit="frame", desc="warp-skin", leave=False)
+    try:
+        written = write_frames(
+            output, mesh, frame_iter, fps=fps, colors=colors, on_frame=progress.update if progress else None
+        )
+    finally:
+        if progress is not None:
+            progress.close()
+    _print_written(written, frames)
+    return 0
 
 
 def _add_method_options(parser: argparse.ArgumentParser) -> None:
@@ -163,6 +192,7 @@ def _add_method_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--blend-attrib", default="dqblend", help="per-point blend attribute for --method blend")
     parser.add_argument("--group", help="deform only these points: a file of point numbers or ranges like 0-99")
     parser.add_argument("--no-normals", action="store_true", help="copy normals instead of deforming them")
+    parser.add_argument("--batch", type=int, default=8, help="frames deformed per call (default 8)")
 
 
 def _cmd_info(args) -> int:
@@ -194,35 +224,22 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_deform(args) -> int:
-    from .deform import Deformer
+    from .animation import PoseSequenceSource
     from .files import load_capture, load_pose_frames
+    from .mesh import load_mesh
 
-    output = _check_output(args.output)
     capture = load_capture(args.capture)
-    mesh = _load_mesh_checked(args.mesh, capture)
+    mesh = load_mesh(args.mesh)
     poses = load_pose_frames(args.pose)
     if args.frame is not None:
         if args.frame not in poses:
-            raise CaptureError(f"--frame: {args.pose} has no frame {args.frame:g}")
+            raise UsageError(f"--frame: {args.pose} has no frame {args.frame:g}")
         poses = {args.frame: poses[args.frame]}
-    if len(poses) > 1 and not has_frame_token(args.output):
-        raise CaptureError(f"{args.pose} holds {len(poses)} frames: put $F or $F4 in -o, or pick one with --frame")
-    group = parse_group(args.group, mesh.point_count) if args.group else None
-    blend = _blend_values(args, mesh, capture)
-    deformer = Deformer(capture, mesh.points, device=_device_name(args.device))
-    for pose in poses.values():
-        capture.resolve_xforms(pose.xforms)  # refuse a pose for another rig before anything is written
-    written = []
-    for frame, pose in poses.items():
-        target = Path(expand_frame_tokens(str(output), frame))
-        _write_deformed(deformer, mesh, pose, target, args, blend, group)
-        written.append(target)
-    print(
-        f"warp-skin: wrote {written[0]}"
-        if len(written) == 1
-        else f"warp-skin: wrote {len(written)} frames {written[0]} .. {written[-1]}"
-    )
-    return 0
+    if len(poses) > 1 and not has_frame_token(args.output) and Path(args.output).suffix.lower() not in _USD_SUFFIXES:
+        raise UsageError(f"{args.pose} holds {len(poses)} frames: put $F or $F4 in -o, or pick one with --frame")
+    output = _mesh_output(args.output, [args.mesh, args.capture, args.pose], len(poses))
+    source = PoseSequenceSource(mesh, capture, poses, name=f"pose file {args.pose}")
+    return _run_frames(source, list(poses), output, args, fps=24.0)
 
 
 def _cmd_capture(args) -> int:
@@ -233,7 +250,7 @@ def _cmd_capture(args) -> int:
 
     output = Path(args.output)
     if output.suffix.lower() not in (".json", ".npz"):
-        raise CaptureError(f"-o {args.output}: capture files are .json or .npz")
+        raise UsageError(f"-o {args.output}: capture files are .json or .npz")
     rig = Rig.load(args.rig)
     mesh = load_mesh(args.mesh)
     device = _device_name(args.device)
@@ -255,6 +272,7 @@ def _cmd_capture(args) -> int:
             rest_frame=args.rest_frame,
             device=device,
         )
+    output.parent.mkdir(parents=True, exist_ok=True)
     save_capture(capture, output)
     outside = outside_count(capture)
     print(
@@ -265,166 +283,70 @@ def _cmd_capture(args) -> int:
     return 0
 
 
-_GLTF_SUFFIXES = (".glb", ".gltf")
-_USD_SUFFIXES = (".usd", ".usda", ".usdc")
-
-
 def _safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") or "mesh"
 
 
-def _gltf_frames(asset, animation: str, fps: float, frames_text: str | None) -> list[float]:
-    if animation not in asset.durations:
-        raise CaptureError(f"--animation: no clip {animation!r} (clips: {', '.join(asset.animations) or 'none'})")
-    if frames_text:
-        return parse_frame_range(frames_text)
-    last = 1 + int(np.ceil(asset.durations[animation] * fps - 1e-9))
-    return [float(f) for f in range(1, last + 1)]
-
-
-def _combined_mesh(meshes):
-    """Several meshes as one (points and faces concatenated), for one file per frame."""
-    from .mesh import Mesh
-
-    offsets = np.cumsum([0] + [len(m.rest_points) for m in meshes])
-    return Mesh(
-        points=np.concatenate([m.rest_points for m in meshes]),
-        faces=np.concatenate([m.faces + offsets[i] for i, m in enumerate(meshes)]),
-    )
-
-
-def _write_frames(output: Path, mesh, frames_iter, frame_count: int, fps: float, colors=None) -> list[Path]:
-    """Write ``(frame, points)`` pairs: one USD point cache, or one OBJ/PLY per frame ($F tokens)."""
-    from .mesh import save_mesh
-
-    progress = None
-    if sys.stderr.isatty():
-        from tqdm import tqdm
-
-        progress = tqdm(total=frame_count, unit="frame", desc="warp-skin animate", leave=False)
-
-    def ticking(pairs):
-        for pair in pairs:
-            yield pair
-            if progress is not None:
-                progress.update(1)
-
-    try:
-        if output.suffix.lower() in _USD_SUFFIXES:
-            from .usd import write_usd
-
-            write_usd(output, mesh, ticking(frames_iter), fps=fps)
-            return [output]
-        written = []
-        for frame, points in ticking(frames_iter):
-            target = Path(expand_frame_tokens(str(output), frame))
-            save_mesh(target, mesh, points, colors=colors)
-            written.append(target)
-        return written
-    finally:
-        if progress is not None:
-            progress.close()
-
-
-def _check_animation_output(path: str, frame_count: int) -> Path:
-    from .mesh import MESH_SUFFIXES
-
-    output = Path(path)
-    suffix = output.suffix.lower()
-    if suffix not in MESH_SUFFIXES + _USD_SUFFIXES:
-        raise CaptureError(f"-o {path}: the output must end in .obj, .ply or .usd/.usda/.usdc")
-    if suffix in MESH_SUFFIXES and frame_count > 1 and not has_frame_token(path):
-        raise CaptureError(f"-o {path}: {frame_count} frames need $F or $F4 in the output name (or a .usd file)")
-    if not output.parent.is_dir():
-        raise CaptureError(f"-o {path}: folder {output.parent} does not exist")
-    return output
+def _fps(value, default: float) -> float:
+    if value is None:
+        return default
+    if not (math.isfinite(value) and value > 0):
+        raise UsageError(f"--fps: {value:g} (a positive number)")
+    return value
 
 
 def _cmd_animate(args) -> int:
-    from .animation import animate, weight_colors
-    from .files import load_capture
-    from .rig import Rig
+    from .animation import GltfSource, RigSource
 
     if Path(args.mesh).suffix.lower() in _GLTF_SUFFIXES:
-        return _animate_gltf(args)
-    if not args.capture or not args.rig:
-        raise CaptureError("animate: a mesh needs --capture and --rig (a .glb/.gltf carries its own)")
-    capture = load_capture(args.capture)
-    mesh = _load_mesh_checked(args.mesh, capture)
-    rig = Rig.load(args.rig)
-    rig.check_capture(capture)
-    first, last = rig.frame_range()
-    frames = parse_frame_range(args.frames) if args.frames else [float(f) for f in np.arange(first, last + 1)]
-    output = _check_animation_output(args.output, len(frames))
-    if args.color and output.suffix.lower() != ".ply":
-        raise CaptureError("--color writes a PLY vertex colour: the output must be .ply")
-    colors = weight_colors(capture) if args.color else None
-    group = parse_group(args.group, mesh.point_count) if args.group else None
-    blend = _blend_values(args, mesh, capture)
-    frames_iter = animate(
-        mesh.points,
-        capture,
-        rig,
-        frames,
-        batch=args.batch,
-        device=_device_name(args.device),
-        method=args.method,
-        blend=blend,
-        normalize=not args.no_normalize,
-        group=group,
-    )
-    fps = args.fps or rig.fps
-    written = _write_frames(output, mesh, frames_iter, len(frames), fps, colors)
-    _print_written(written, frames)
-    return 0
+        from .gltf import load_gltf
 
+        for option in ("capture", "rig"):
+            if getattr(args, option):
+                raise UsageError(f"--{option}: a .glb/.gltf carries its own; leave --{option} out")
+        asset = load_gltf(args.mesh)
+        if not args.animation:
+            raise UsageError(f"--animation: say which clip ({', '.join(asset.animations) or 'none'})")
+        source = GltfSource(asset, args.animation, _fps(args.fps, 24.0))
+        fps = source.fps
+    else:
+        from .files import load_capture
+        from .mesh import load_mesh
+        from .rig import Rig
 
-def _animate_gltf(args) -> int:
-    from .deform import Deformer
-    from .gltf import load_gltf
-
-    asset = load_gltf(args.mesh)
-    if not args.animation:
-        raise CaptureError(f"--animation: say which clip ({', '.join(asset.animations) or 'none'})")
-    fps = args.fps or 24.0
-    frames = _gltf_frames(asset, args.animation, fps, args.frames)
-    output = _check_animation_output(args.output, len(frames))
-    device = _device_name(args.device)
-    deformers = [Deformer(m.capture, m.rest_points, device=device) for m in asset.meshes]
-    combined = _combined_mesh(asset.meshes)
-
-    def frames_iter():
-        for frame in frames:
-            worlds = asset.node_worlds(args.animation, (frame - 1.0) / fps)
-            parts = [
-                d.deform(worlds[m.joint_nodes], method=args.method)
-                for d, m in zip(deformers, asset.meshes, strict=True)
-            ]
-            yield frame, np.concatenate(parts)
-
-    written = _write_frames(output, combined, frames_iter(), len(frames), fps)
-    _print_written(written, frames)
-    return 0
+        if not args.capture or not args.rig:
+            raise UsageError("animate: a mesh needs --capture and --rig (a .glb/.gltf carries its own)")
+        if args.animation:
+            raise UsageError("--animation: picks a glTF clip; a rig's channels are its animation")
+        mesh, capture, rig = load_mesh(args.mesh), load_capture(args.capture), Rig.load(args.rig)
+        source = RigSource(mesh, capture, rig, name=f"rig {args.rig}")
+        fps = _fps(args.fps, source.fps)
+    frames = parse_frame_range(args.frames) if args.frames else source.default_frames()
+    output = _mesh_output(args.output, [args.mesh, args.capture, args.rig], len(frames))
+    return _run_frames(source, frames, output, args, fps)
 
 
 def _print_written(written: list[Path], frames: list[float]) -> None:
-    if len(written) == 1 and len(frames) > 1:
+    if len(written) == 1 and len(frames) == 1:
+        print(f"warp-skin: wrote {written[0]}")
+    elif len(written) == 1:
         print(f"warp-skin: wrote {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) to {written[0]}")
     else:
         print(f"warp-skin: wrote {len(written)} frames ({frames[0]:g}-{frames[-1]:g}) {written[0]} .. {written[-1]}")
 
 
 def _cmd_convert(args) -> int:
+    from .animation import GltfSource
     from .files import save_capture, save_pose
     from .gltf import load_gltf
     from .mesh import save_mesh
 
+    fps = _fps(args.fps, 24.0)
     asset = load_gltf(args.asset)
     folder = Path(args.output)
     if folder.exists() and not folder.is_dir():
-        raise CaptureError(f"-o {args.output}: exists and is not a folder")
+        raise UsageError(f"-o {args.output}: exists and is not a folder")
     folder.mkdir(parents=True, exist_ok=True)
-    fps = args.fps
     names = [_safe_name(m.name) for m in asset.meshes]
     written = 0
     for name, mesh in zip(names, asset.meshes, strict=True):
@@ -433,7 +355,7 @@ def _cmd_convert(args) -> int:
         written += 2
         for clip in asset.animations:
             frames = {}
-            for frame in _gltf_frames(asset, clip, fps, None):
+            for frame in GltfSource(asset, clip, fps).default_frames():
                 xforms = mesh.region_xforms(clip, (frame - 1.0) / fps)
                 frames[frame] = {"xforms": dict(zip(mesh.capture.paths, xforms, strict=True))}
             save_pose(folder / f"{name}.{_safe_name(clip)}.pose.json", {}, frames=frames)
@@ -467,7 +389,9 @@ def build_parser() -> argparse.ArgumentParser:
     deform.add_argument("mesh", help="rest mesh (.obj or .ply) whose points the capture was made for")
     deform.add_argument("--capture", required=True, help="capture file (.json or .npz)")
     deform.add_argument("--pose", required=True, help="pose file (.json): region world transforms")
-    deform.add_argument("-o", "--output", required=True, help="output mesh (.obj or .ply); $F/$F4 for frames")
+    deform.add_argument(
+        "-o", "--output", required=True, help="output (.obj, .ply, .usd); $F/$F4 for frames; folders are created"
+    )
     deform.add_argument("--frame", type=float, help="deform only this frame of a pose sequence")
     _add_method_options(deform)
     deform.set_defaults(run=_cmd_deform)
@@ -496,9 +420,13 @@ def build_parser() -> argparse.ArgumentParser:
     animate.add_argument("--animation", help="glTF clip to play (for .glb/.gltf)")
     animate.add_argument("--fps", type=float, help="frames per second (default: the rig's, 24 for glTF)")
     animate.add_argument("--frames", help="frame range, e.g. 1-48 or 1-48:2 (default: the channels' key range)")
-    animate.add_argument("-o", "--output", required=True, help="output pattern with $F/$F4, e.g. out/skin.$F4.ply")
+    animate.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="output pattern with $F/$F4, e.g. out/skin.$F4.ply, or one .usd cache; missing folders are created",
+    )
     animate.add_argument("--color", action="store_true", help="write the capture weights as PLY vertex colours")
-    animate.add_argument("--batch", type=int, default=8, help="frames deformed per call")
     _add_method_options(animate)
     animate.set_defaults(run=_cmd_animate)
 
@@ -518,7 +446,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
         return args.run(args)
-    except CaptureError as error:
+    except WarpSkinError as error:
         print(f"warp-skin: error: {error}", file=sys.stderr)
         return 2
     except OSError as error:

@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from .capture import Capture
+from .xforms import rotation_x, rotation_z, translation
 
 __all__ = [
     "ARM_LENGTH",
@@ -29,29 +30,6 @@ ARM_LENGTH = 2.0
 """Shoulder at z = 0, elbow at z = -1, wrist at z = -2 (bones point down -Z, as Houdini's do)."""
 
 ARM_REGION_PATHS = ["upper/cregion 0", "lower/cregion 0"]
-
-
-def translation(x: float, y: float, z: float) -> np.ndarray:
-    """Row-vector translation matrix (translation in the last row)."""
-    matrix = np.eye(4)
-    matrix[3, :3] = (x, y, z)
-    return matrix
-
-
-def rotation_x(degrees: float) -> np.ndarray:
-    """Row-vector rotation about +X by ``degrees`` (p' = p . M)."""
-    c, s = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
-    matrix = np.eye(4)
-    matrix[1, 1], matrix[1, 2], matrix[2, 1], matrix[2, 2] = c, s, -s, c
-    return matrix
-
-
-def rotation_z(degrees: float) -> np.ndarray:
-    """Row-vector rotation about +Z by ``degrees`` (p' = p . M): a twist about the arm's own axis."""
-    c, s = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
-    matrix = np.eye(4)
-    matrix[0, 0], matrix[0, 1], matrix[1, 0], matrix[1, 1] = c, s, -s, c
-    return matrix
 
 
 def arm_twist_xforms(twist_degrees: float) -> np.ndarray:

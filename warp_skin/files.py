@@ -1,4 +1,4 @@
-"""Capture and pose files (SPEC section 6), with atomic writes.
+"""Capture and pose files, and the atomic writes every writer of the package goes through.
 
 - Capture file: ``.json`` with Houdini's attribute names as keys (``pCapt`` a list of per-point lists), or
   ``.npz`` with the same names as arrays. Both round-trip exactly: JSON floats are written with Python's
@@ -19,33 +19,68 @@ from pathlib import Path
 
 import numpy as np
 
-from .capture import Capture, CaptureError
+from .capture import Capture
+from .errors import CaptureError, FileFormatError, RigError
 
-__all__ = ["Pose", "atomic_write", "load_capture", "load_pose", "load_pose_frames", "save_capture", "save_pose"]
+__all__ = [
+    "Pose",
+    "atomic_path",
+    "atomic_write",
+    "load_capture",
+    "load_pose",
+    "load_pose_frames",
+    "save_capture",
+    "save_pose",
+]
 
 _CAPTURE_KEYS = ("pCapt", "pCaptPath", "pCaptData", "pCaptSkelRoot", "pCaptFrame", "pCaptAlpha")
 _FORMAT_TAG = "warp_skin.capture"
 
 
-@contextlib.contextmanager
-def atomic_write(path, mode: str = "wb"):
-    """Write through a temporary file in the same folder, renamed over ``path`` only on success.
+def _umask() -> int:
+    """The process's umask, read without changing it (``os.umask`` sets it, racing other threads)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    return 0o022
 
-    A failed write leaves neither a partial file nor a clobbered old one.
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """A temporary file beside ``path`` to write to, renamed over ``path`` only when the block succeeds.
+
+    A failed or interrupted write leaves neither a partial file nor a clobbered old one. The temporary
+    name is short (any name legal for ``path`` works) and keeps ``path``'s suffix (USD picks its format
+    by it); the file ends with the permissions a plain ``open(path, "w")`` would give.
+
+    Raises:
+        FileFormatError: the folder does not exist.
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
-        raise CaptureError(f"{path}: folder {folder} does not exist")
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+        raise FileFormatError(f"{path}: folder {folder} does not exist")
+    handle, temporary = tempfile.mkstemp(prefix=".ws", suffix=f".tmp{path.suffix[:16]}", dir=folder)
+    os.close(handle)
     try:
-        with os.fdopen(handle, mode) as stream:
-            yield stream
+        yield Path(temporary)
+        os.chmod(temporary, 0o666 & ~_umask())
         os.replace(temporary, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(temporary)
         raise
+
+
+@contextlib.contextmanager
+def atomic_write(path, mode: str = "wb"):
+    """Write through a stream on a temporary file, renamed over ``path`` on success (see :func:`atomic_path`)."""
+    with atomic_path(path) as temporary, open(temporary, mode) as stream:
+        yield stream
 
 
 def _suffix(path) -> str:
@@ -69,7 +104,7 @@ def save_capture(capture: Capture, path) -> None:
         with atomic_write(path, "wb") as stream:
             np.savez_compressed(stream, **arrays)
     else:
-        raise CaptureError(f"{path}: capture files are .json or .npz, not {suffix or 'no extension'!r}")
+        raise FileFormatError(f"{path}: capture files are .json or .npz, not {suffix or 'no extension'!r}")
 
 
 def _jsonable(attributes: dict) -> dict:
@@ -86,7 +121,7 @@ def load_capture(path) -> Capture:
     """Read a ``.json`` or ``.npz`` capture file; a CaptureError names the file and what is wrong."""
     path = Path(path)
     if not path.is_file():
-        raise CaptureError(f"{path}: no such capture file")
+        raise FileFormatError(f"{path}: no such capture file")
     suffix = _suffix(path)
     try:
         if suffix == ".json":
@@ -94,7 +129,7 @@ def load_capture(path) -> Capture:
         elif suffix == ".npz":
             attributes = _read_npz(path)
         else:
-            raise CaptureError(f"{path}: capture files are .json or .npz, not {suffix or 'no extension'!r}")
+            raise FileFormatError(f"{path}: capture files are .json or .npz, not {suffix or 'no extension'!r}")
         missing = [key for key in ("pCapt", "pCaptPath", "pCaptData") if key not in attributes]
         if missing:
             raise CaptureError(f"{path}: not a capture file (no {', '.join(missing)})")
@@ -110,7 +145,7 @@ def load_capture(path) -> Capture:
         )
     except CaptureError as error:
         message = str(error)
-        raise CaptureError(message if message.startswith(str(path)) else f"{path}: {message}") from None
+        raise type(error)(message if message.startswith(str(path)) else f"{path}: {message}") from None
 
 
 def _read_json(path: Path) -> dict:
@@ -118,9 +153,9 @@ def _read_json(path: Path) -> dict:
         with open(path, encoding="utf-8") as stream:
             document = json.load(stream)
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise CaptureError(f"{path}: not valid JSON (truncated or foreign file?): {error}") from None
+        raise FileFormatError(f"{path}: not valid JSON (truncated or foreign file?): {error}") from None
     if not isinstance(document, dict):
-        raise CaptureError(f"{path}: not a capture file (expected a JSON object of attributes)")
+        raise FileFormatError(f"{path}: not a capture file (expected a JSON object of attributes)")
     pCapt = document.get("pCapt")
     if pCapt is not None and not isinstance(pCapt, list):
         raise CaptureError(f"{path}: pCapt must be a list of per-point lists")
@@ -132,7 +167,7 @@ def _read_npz(path: Path) -> dict:
         with np.load(path, allow_pickle=False) as archive:
             attributes = {name: archive[name] for name in archive.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError) as error:
-        raise CaptureError(f"{path}: not a readable .npz (truncated or foreign file?): {error}") from None
+        raise FileFormatError(f"{path}: not a readable .npz (truncated or foreign file?): {error}") from None
     if "pCaptSkelRoot" in attributes:
         attributes["pCaptSkelRoot"] = str(attributes["pCaptSkelRoot"])
     if "pCaptPath" in attributes:
@@ -159,17 +194,17 @@ def _matrix(path, where: str, values) -> np.ndarray:
     try:
         array = np.asarray(values, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
-        raise CaptureError(f"{path}: {where}: expected 16 numbers") from None
+        raise RigError(f"{path}: {where}: expected 16 numbers") from None
     if array.size != 16:
-        raise CaptureError(f"{path}: {where}: expected 16 numbers, got {array.size}")
+        raise RigError(f"{path}: {where}: expected 16 numbers, got {array.size}")
     if not np.all(np.isfinite(array)):
-        raise CaptureError(f"{path}: {where}: contains NaN or infinite values")
+        raise RigError(f"{path}: {where}: contains NaN or infinite values")
     return array.reshape(4, 4)
 
 
 def _pose_from(path, where: str, document) -> Pose:
     if not isinstance(document, dict) or not isinstance(document.get("xforms"), dict):
-        raise CaptureError(f'{path}: {where}: expected an object with "xforms": {{region path: 16 numbers}}')
+        raise RigError(f'{path}: {where}: expected an object with "xforms": {{region path: 16 numbers}}')
     xforms = {str(name): _matrix(path, f"{where}xforms[{name!r}]", value) for name, value in document["xforms"].items()}
     object_xform = document.get("object_xform")
     return Pose(
@@ -181,12 +216,12 @@ def _pose_from(path, where: str, document) -> Pose:
 def _read_pose_document(path) -> dict:
     path = Path(path)
     if not path.is_file():
-        raise CaptureError(f"{path}: no such pose file")
+        raise FileFormatError(f"{path}: no such pose file")
     try:
         with open(path, encoding="utf-8") as stream:
             return json.load(stream)
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise CaptureError(f"{path}: not valid JSON: {error}") from None
+        raise FileFormatError(f"{path}: not valid JSON: {error}") from None
 
 
 def load_pose_frames(path) -> dict[float, Pose]:
@@ -200,12 +235,12 @@ def load_pose_frames(path) -> dict[float, Pose]:
             try:
                 frame = float(key)
             except ValueError:
-                raise CaptureError(f"{path}: frames: key {key!r} is not a frame number") from None
+                raise RigError(f"{path}: frames: key {key!r} is not a frame number") from None
             if not math.isfinite(frame):
-                raise CaptureError(f"{path}: frames: key {key!r} is not a frame number")
+                raise RigError(f"{path}: frames: key {key!r} is not a frame number")
             poses[frame] = _pose_from(path, f"frame {key}: ", value)
         if not poses:
-            raise CaptureError(f"{path}: frames: no frames")
+            raise RigError(f"{path}: frames: no frames")
         return dict(sorted(poses.items()))
     return {1.0: _pose_from(path, "", document)}
 
@@ -215,10 +250,10 @@ def load_pose(path, frame: float | None = None) -> Pose:
     poses = load_pose_frames(path)
     if frame is None:
         if len(poses) > 1:
-            raise CaptureError(f"{path}: holds {len(poses)} frames; say which one")
+            raise RigError(f"{path}: holds {len(poses)} frames; say which one")
         return next(iter(poses.values()))
     if float(frame) not in poses:
-        raise CaptureError(f"{path}: no frame {frame:g} (frames {min(poses):g} to {max(poses):g})")
+        raise RigError(f"{path}: no frame {frame:g} (frames {min(poses):g} to {max(poses):g})")
     return poses[float(frame)]
 
 

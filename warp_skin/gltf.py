@@ -22,7 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .capture import Capture, CaptureError
+from .capture import Capture, ordered_pairs
+from .errors import FileFormatError, UsageError
+from .xforms import hermite, slerp, trs_matrix
 
 __all__ = ["GltfAsset", "GltfMesh", "load_gltf"]
 
@@ -46,13 +48,13 @@ class _Reader:
             if buffer.uri is None:
                 data = self.gltf.binary_blob()
                 if data is None:
-                    raise CaptureError(f"{self.path}: buffer {index} has no data")
+                    raise FileFormatError(f"{self.path}: buffer {index} has no data")
             elif buffer.uri.startswith("data:"):
                 data = self.gltf.decode_data_uri(buffer.uri)
             else:
                 file = self.path.parent / buffer.uri
                 if not file.is_file():
-                    raise CaptureError(f"{self.path}: buffer file {buffer.uri!r} is missing")
+                    raise FileFormatError(f"{self.path}: buffer file {buffer.uri!r} is missing")
                 data = file.read_bytes()
             self._buffers[index] = bytes(data)
         return self._buffers[index]
@@ -62,11 +64,13 @@ class _Reader:
         try:
             accessor = self.gltf.accessors[index]
         except (IndexError, TypeError):
-            raise CaptureError(f"{self.path}: {what}: accessor {index} does not exist") from None
+            raise FileFormatError(f"{self.path}: {what}: accessor {index} does not exist") from None
         if expect is not None and accessor.type not in expect:
-            raise CaptureError(f"{self.path}: {what}: accessor {index} is {accessor.type}, expected {'/'.join(expect)}")
+            raise FileFormatError(
+                f"{self.path}: {what}: accessor {index} is {accessor.type}, expected {'/'.join(expect)}"
+            )
         if accessor.componentType not in _COMPONENTS or accessor.type not in _WIDTHS:
-            raise CaptureError(f"{self.path}: {what}: unsupported accessor {accessor.type}/{accessor.componentType}")
+            raise FileFormatError(f"{self.path}: {what}: unsupported accessor {accessor.type}/{accessor.componentType}")
         dtype = np.dtype(_COMPONENTS[accessor.componentType]).newbyteorder("<")
         width, count = _WIDTHS[accessor.type], accessor.count
         if accessor.bufferView is None:
@@ -79,7 +83,7 @@ class _Reader:
             stride = view.byteStride or element
             end = start + stride * (count - 1) + element if count else start
             if end > len(data) or start < 0:
-                raise CaptureError(f"{self.path}: {what}: accessor {index} runs past its buffer (truncated file?)")
+                raise FileFormatError(f"{self.path}: {what}: accessor {index} runs past its buffer (truncated file?)")
             values = np.ndarray(
                 (count, width), dtype=dtype, buffer=data, offset=start, strides=(stride, dtype.itemsize)
             )
@@ -124,42 +128,6 @@ def _unique_names(names: list[str]) -> list[str]:
     return out
 
 
-# --- quaternions, row-vector matrices ---------------------------------------------------------------
-def _quat_matrix(q) -> np.ndarray:
-    """Row-vector 4x4 of a unit quaternion (x, y, z, w): the transpose of its column-vector rotation."""
-    x, y, z, w = q / np.linalg.norm(q)
-    column = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-    matrix = np.eye(4)
-    matrix[:3, :3] = column.T
-    return matrix
-
-
-def _trs_matrix(t, r, s) -> np.ndarray:
-    """Row-vector ``S . R . T`` (glTF's column-vector ``T . R . S``)."""
-    scale = np.diag([*s, 1.0])
-    translate = np.eye(4)
-    translate[3, :3] = t
-    return scale @ _quat_matrix(np.asarray(r, dtype=np.float64)) @ translate
-
-
-def _slerp(a: np.ndarray, b: np.ndarray, u: float) -> np.ndarray:
-    if np.dot(a, b) < 0:  # the short path
-        b = -b
-    dot = min(1.0, float(np.dot(a, b)))
-    if dot > 0.9995:
-        out = a + u * (b - a)
-    else:
-        theta = math.acos(dot)
-        out = (math.sin((1 - u) * theta) * a + math.sin(u * theta) * b) / math.sin(theta)
-    return out / np.linalg.norm(out)
-
-
 @dataclass
 class _Sampler:
     times: np.ndarray
@@ -180,14 +148,10 @@ class _Sampler:
         u = (time - times[i]) / dt
         if self.interpolation == "STEP":
             return self._finish(values[i])
-        if cubic:
-            p0, m0 = values[i, 1], dt * values[i, 2]
-            p1, m1 = values[i + 1, 1], dt * values[i + 1, 0]
-            u2, u3 = u * u, u * u * u
-            out = (2 * u3 - 3 * u2 + 1) * p0 + (u3 - 2 * u2 + u) * m0 + (-2 * u3 + 3 * u2) * p1 + (u3 - u2) * m1
-            return self._finish(out)
+        if cubic:  # glTF's tangents are per second: scaled to the key interval
+            return self._finish(hermite(values[i, 1], dt * values[i, 2], values[i + 1, 1], dt * values[i + 1, 0], u))
         if self.path == "rotation":
-            return _slerp(values[i], values[i + 1], u)
+            return slerp(values[i], values[i + 1], u)
         return values[i] + u * (values[i + 1] - values[i])
 
     def _finish(self, value):
@@ -260,8 +224,9 @@ class GltfAsset:
         for name, animation in zip(names, gltf.animations or [], strict=True):
             self._clips[name] = self._read_clip(name, animation)
         self.meshes = self._read_meshes()
+        self._deformers: dict[str, list] = {}
         if not self.meshes:
-            raise CaptureError(f"{path}: no skinned mesh (no node with both a mesh and a skin, JOINTS_0, WEIGHTS_0)")
+            raise FileFormatError(f"{path}: no skinned mesh (no node with both a mesh and a skin, JOINTS_0, WEIGHTS_0)")
 
     # --- nodes ---
     def _topological_order(self) -> list[int]:
@@ -271,7 +236,7 @@ class GltfAsset:
             if state.get(i) == 2:
                 return
             if state.get(i) == 1:
-                raise CaptureError(f"{self.path}: node hierarchy has a cycle at node {i}")
+                raise FileFormatError(f"{self.path}: node hierarchy has a cycle at node {i}")
             state[i] = 1
             if self._parents[i] >= 0:
                 visit(int(self._parents[i]))
@@ -311,7 +276,7 @@ class GltfAsset:
             sampler = animation.samplers[channel.sampler]
             interpolation = sampler.interpolation or "LINEAR"
             if interpolation not in ("LINEAR", "STEP", "CUBICSPLINE"):
-                raise CaptureError(f"{self.path}: animation {name!r}: unknown interpolation {interpolation!r}")
+                raise FileFormatError(f"{self.path}: animation {name!r}: unknown interpolation {interpolation!r}")
             times = np.asarray(self._reader.accessor(sampler.input, ("SCALAR",), f"animation {name!r} input"), float)
             values = np.asarray(self._reader.accessor(sampler.output, None, f"animation {name!r} output"), float)
             width = 4 if target.path == "rotation" else 3
@@ -325,15 +290,15 @@ class GltfAsset:
     def node_worlds(self, animation: str | None = None, time: float = 0.0) -> np.ndarray:
         """shape [node_count, 4, 4]: every node's world transform (row vectors) at ``time`` of a clip."""
         if animation is not None and animation not in self._clips:
-            raise CaptureError(
+            raise UsageError(
                 f"{self.path}: no animation {animation!r} (animations: {', '.join(self._clips) or 'none'})"
             )
         try:
             time = float(time)
         except (TypeError, ValueError):
-            raise CaptureError(f"time: {time!r} is not a number") from None
+            raise UsageError(f"time: {time!r} is not a number") from None
         if not math.isfinite(time):
-            raise CaptureError(f"time: {time!r} is not a finite number")
+            raise UsageError(f"time: {time!r} is not a finite number")
         samplers = self._clips[animation]["samplers"] if animation is not None else {}
         worlds = np.empty((len(self._rest_trs), 4, 4))
         for i in self._order:
@@ -345,7 +310,7 @@ class GltfAsset:
                 t = samplers[(i, "translation")].evaluate(time) if (i, "translation") in samplers else t
                 r = samplers[(i, "rotation")].evaluate(time) if (i, "rotation") in samplers else r
                 s = samplers[(i, "scale")].evaluate(time) if (i, "scale") in samplers else s
-                local = _trs_matrix(t, r, s)
+                local = trs_matrix(t, r, s)
             parent = self._parents[i]
             worlds[i] = local if parent < 0 else local @ worlds[parent]
         return worlds
@@ -364,7 +329,7 @@ class GltfAsset:
             else:
                 ibm = reader.accessor(skin.inverseBindMatrices, ("MAT4",), "inverseBindMatrices")
                 if len(ibm) != len(joints):
-                    raise CaptureError(
+                    raise FileFormatError(
                         f"{self.path}: inverseBindMatrices has {len(ibm)} matrices for {len(joints)} joints"
                     )
                 inverse_bind = np.asarray(ibm, dtype=np.float64).reshape(-1, 4, 4)  # column-major = row-vector form
@@ -380,40 +345,38 @@ class GltfAsset:
         name = (mesh.name or "mesh") + (f"/{p}" if len(mesh.primitives) > 1 else "")
         present = {key: value for key, value in vars(attributes).items() if value is not None}
         if present.get("POSITION") is None:
-            raise CaptureError(f"{self.path}: mesh {name!r} has no POSITION")
+            raise FileFormatError(f"{self.path}: mesh {name!r} has no POSITION")
         points = np.asarray(reader.accessor(present["POSITION"], ("VEC3",), f"mesh {name!r} POSITION"), np.float64)
         index_sets, weight_sets = [], []
         n = 0
         while f"JOINTS_{n}" in present:
             if f"WEIGHTS_{n}" not in present:
-                raise CaptureError(f"{self.path}: mesh {name!r} has JOINTS_{n} but no WEIGHTS_{n}")
+                raise FileFormatError(f"{self.path}: mesh {name!r} has JOINTS_{n} but no WEIGHTS_{n}")
             index_sets.append(np.asarray(reader.accessor(present[f"JOINTS_{n}"], ("VEC4",), f"JOINTS_{n}"), np.int64))
             weight_sets.append(np.asarray(reader.accessor(present[f"WEIGHTS_{n}"], ("VEC4",), f"WEIGHTS_{n}"), float))
             n += 1
         if not index_sets:
-            raise CaptureError(f"{self.path}: mesh {name!r} is skinned but has no JOINTS_0/WEIGHTS_0")
+            raise FileFormatError(f"{self.path}: mesh {name!r} is skinned but has no JOINTS_0/WEIGHTS_0")
         indices = np.concatenate(index_sets, axis=1)
         weights = np.concatenate(weight_sets, axis=1)
         if indices.shape[0] != len(points) or weights.shape[0] != len(points):
-            raise CaptureError(f"{self.path}: mesh {name!r}: JOINTS/WEIGHTS counts differ from POSITION's")
+            raise FileFormatError(f"{self.path}: mesh {name!r}: JOINTS/WEIGHTS counts differ from POSITION's")
         if indices.size and (indices.min() < 0 or indices.max() >= len(joints)):
-            raise CaptureError(f"{self.path}: mesh {name!r}: joint index {int(indices.max())} out of range")
+            raise FileFormatError(f"{self.path}: mesh {name!r}: joint index {int(indices.max())} out of range")
         if np.any(weights < 0) or not np.all(np.isfinite(weights)):
-            raise CaptureError(f"{self.path}: mesh {name!r}: negative or non-finite weights")
+            raise FileFormatError(f"{self.path}: mesh {name!r}: negative or non-finite weights")
         sums = weights.sum(axis=1)
         off = (sums > 0) & (np.abs(sums - 1.0) > _WEIGHT_TOLERANCE)
-        weights = np.where(sums[:, None] > 0, weights / np.where(sums > 0, sums, 1.0)[:, None], weights)
-        # Heaviest first; empty slots (weight 0) become Houdini's (-1, -1) after the used pairs.
-        order = np.argsort(-weights, axis=1, kind="stable")
-        indices = np.take_along_axis(indices, order, axis=1)
-        weights = np.take_along_axis(weights, order, axis=1)
-        used = weights > 0
-        pairs = np.empty((len(points), 2 * indices.shape[1]))
-        pairs[:, 0::2] = np.where(used, indices, -1)
-        pairs[:, 1::2] = np.where(used, weights, -1.0)
-        region_shapes = np.ones((len(joints), 4))
-        data = np.concatenate([inverse_bind.reshape(-1, 16), region_shapes], axis=1).reshape(-1)
-        capture = Capture.from_attributes(pCapt=pairs, pCaptPath=paths, pCaptData=data, pCaptSkelRoot="/")
+        # Heaviest first, normalized; empty slots (weight 0) become Houdini's (-1, -1) after the used pairs.
+        indices, weights = ordered_pairs(indices, weights)
+        capture = Capture(
+            indices=indices,
+            weights=weights,
+            paths=paths,
+            rest_inverse=inverse_bind,
+            region_shapes=np.ones((len(joints), 4)),
+            skel_root="/",
+        )
         faces = None
         if primitive.indices is not None:
             faces = np.asarray(reader.accessor(primitive.indices, ("SCALAR",), f"mesh {name!r} indices"), np.int64)
@@ -441,11 +404,18 @@ class GltfAsset:
 
     # --- deformation ---
     def deform(self, animation: str | None = None, time: float = 0.0, *, device=None) -> list[np.ndarray]:
-        """Every skinned mesh deformed at ``time`` seconds of a clip: a list of shape [point_count, 3]."""
-        from .deform import deform
+        """Every skinned mesh deformed at ``time`` seconds of a clip: a list of shape [point_count, 3].
 
+        The meshes' Deformers are made on the first call for a device and reused by later ones.
+        """
+        from . import _runtime
+        from .deformer import Deformer
+
+        key = str(_runtime.resolve_device(device))
+        if key not in self._deformers:
+            self._deformers[key] = [Deformer(m.capture, m.rest_points, device=key) for m in self.meshes]
         worlds = self.node_worlds(animation, time)
-        return [deform(m.rest_points, m.capture, worlds[m.joint_nodes], device=device) for m in self.meshes]
+        return [d.deform(worlds[m.joint_nodes]) for d, m in zip(self._deformers[key], self.meshes, strict=True)]
 
 
 def load_gltf(path) -> GltfAsset:
@@ -453,17 +423,17 @@ def load_gltf(path) -> GltfAsset:
     warp-skin[gltf]``)."""
     path = Path(path)
     if not path.is_file():
-        raise CaptureError(f"{path}: no such glTF file")
+        raise FileFormatError(f"{path}: no such glTF file")
     if path.suffix.lower() not in (".glb", ".gltf"):
-        raise CaptureError(f"{path}: glTF files are .glb or .gltf")
+        raise FileFormatError(f"{path}: glTF files are .glb or .gltf")
     try:
         from pygltflib import GLTF2
     except ImportError:
-        raise CaptureError("glTF support needs pygltflib: pip install 'warp-skin[gltf]'") from None
+        raise UsageError("glTF support needs pygltflib: pip install 'warp-skin[gltf]'") from None
     try:
         gltf = GLTF2().load(str(path))
     except Exception as error:  # pygltflib raises many kinds on a broken file
-        raise CaptureError(f"{path}: not a readable glTF file: {error}") from None
+        raise FileFormatError(f"{path}: not a readable glTF file: {error}") from None
     if gltf is None:
-        raise CaptureError(f"{path}: not a readable glTF file")
+        raise FileFormatError(f"{path}: not a readable glTF file")
     return GltfAsset(path, gltf, _Reader(gltf, path))

@@ -1,11 +1,14 @@
-"""Every Warp kernel and function of warp_skin, and nothing else.
+"""Every Warp kernel and function of warp_skin, each with its launch contract; nothing else.
 
-Conventions (SPEC section 1): points are row vectors, ``p' = p . M`` is ``wp.vec4(p, 1.0) @ M``, matrices are
-row-major with the translation in the last row, and transforms compose left to right (child first).
+Conventions: points are row vectors, ``p' = p . M`` is ``wp.vec4(p, 1.0) @ M``, matrices are row-major
+with the translation in the last row, and transforms compose left to right (child first).
 
 The per-point kernels are made per influence count K by :func:`skin_points_kernel` and friends: the K loop
 is unrolled at code generation (``wp.static``), so the backward pass sees one straight-line body and the
 weight normalization stays differentiable (Warp does not replay dynamic loops in the adjoint).
+
+Launch contracts (dims, block size, layouts) are in each factory's docstring; :func:`staged_layout` picks
+the staged kernel's layout. The launchers are in :mod:`warp_skin.skinning`.
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ __all__ = [
     "skin_points_kernel",
     "skin_points_staged_kernel",
     "squared_distance_loss",
+    "staged_layout",
+    "STAGED_BLOCK_DIM",
 ]
 
 METHOD_LINEAR = 0
@@ -57,12 +62,15 @@ def combine_region_xforms(
     skin_xforms: wp.array2d(dtype=wp.mat44),
     skin_rows: wp.array2d(dtype=mat34),
 ):
-    """Per pose and region, the linear-blend matrix O . C . X . O^-1 (row vectors), formed once per call."""
+    """Per pose and region, the linear-blend matrix O . C . X . O^-1 (row vectors), formed once per call.
+
+    Launch: ``dim = (pose_count, region_count)``.
+    """
     pose, region = wp.tid()
     m = object_xforms[pose] @ rest_inverse[region] @ region_xforms[pose, region] @ object_inverses[pose]
     skin_xforms[pose, region] = m
-    # The same matrix as three rows of (column j of m): on CUDA, `rows @ (p, 1)` runs 2.4x faster than
-    # `(p, 1) @ m` (measured on an H100); on the CPU the 4x4 form is faster.
+    # The same matrix as three rows of (column j of m): on CUDA `rows @ (p, 1)` runs faster than
+    # `(p, 1) @ m`; on the CPU the 4x4 form is faster.
     skin_rows[pose, region] = mat34(
         m[0, 0], m[1, 0], m[2, 0], m[3, 0],
         m[0, 1], m[1, 1], m[2, 1], m[3, 1],
@@ -96,7 +104,10 @@ def region_dual_quaternions(
     dq_dual: wp.array2d(dtype=wp.quat),
     stretch: wp.array2d(dtype=wp.mat33),
 ):
-    """Per pose and region, C . X split as p . S . R + t: a unit dual quaternion (R, t) and the stretch S."""
+    """Per pose and region, C . X split as p . S . R + t: a unit dual quaternion (R, t) and the stretch S.
+
+    Launch: ``dim = (pose_count, region_count)``.
+    """
     pose, region = wp.tid()
     m = rest_inverse[region] @ region_xforms[pose, region]
     # Row vectors: p . A = p . S . R. In column form A^T = U diag(sigma) V^T = (U V^T)(V diag(sigma) V^T),
@@ -229,11 +240,12 @@ def skin_points_kernel(
 ):
     """The point-deforming kernel for K = influence_count, a METHOD_* constant, normalize mode and grouping.
 
-    One pose per launch (``pose``) over a chunk of points starting at ``point_offset``: a 1-D launch keeps
-    the CPU loop lean (a 2-D launch, a per-point group test or a runtime normalize flag each cost 5-15%).
-    ``padding_cleared``: unused pairs were uploaded as (region 0, weight 0), so the linear path skips the
-    per-influence index test (7% on the CPU); only right where no weight gradient is wanted for them.
-    ``row_layout``: read the blend matrices as ``skin_rows`` (the faster form on CUDA).
+    Launch: ``dim = count`` (1-D), one pose (``pose``) over the points ``point_offset .. point_offset +
+    count``; on the CPU with ``block_dim=1``, one launch per chunk of points, chunks run concurrently. A
+    1-D launch keeps the CPU loop lean (a 2-D launch, a per-point group test or a runtime normalize flag
+    each cost 5-15%). ``padding_cleared``: unused pairs were uploaded as (region 0, weight 0), so the
+    linear path skips the per-influence index test; right only where no weight gradient is wanted for
+    them. ``row_layout``: read the blend matrices as ``skin_rows`` (the faster form on CUDA).
     """
     point_transform = _point_transform_func(influence_count, method, normalize)
     blend_scales = _blend_scales_func(normalize)
@@ -280,6 +292,36 @@ def skin_points_kernel(
     return _specialized(skin_points)
 
 
+STAGED_BLOCK_DIM = 256
+"""Threads a block of the staged kernel on CUDA (and on the CPU with ``wp.config.enable_cpu_blocks``)."""
+
+STAGED_SHARED_BYTES = 24576
+"""Shared memory a block's staged matrices may take: 512 regions of one pose, or 8 poses of 64 regions."""
+
+STAGED_FOUR_POINTS_FROM = 4_000_000
+"""From this many points a one-pose staged launch gives each thread 4 points (see :func:`staged_layout`)."""
+
+
+def staged_layout(region_count: int, pose_count: int, point_count: int) -> tuple[int, int, int] | None:
+    """(region capacity, pose chunk, points per thread) for :func:`skin_points_staged_kernel`, or None when
+    the regions do not fit in shared memory.
+
+    The capacity is R rounded up to 16 and the chunk a power of two up to 8, so few variants compile.
+    Many poses run best at 8 poses a block and 1 point a thread; one pose at 4 points a thread from
+    :data:`STAGED_FOUR_POINTS_FROM` points (more threads hide the tile load below that). Measured on an
+    H200: benchmarks/RESULTS.md.
+    """
+    capacity = -(-max(region_count, 1) // 16) * 16
+    fits = STAGED_SHARED_BYTES // (capacity * 48)  # a 3x4 float32 matrix is 48 bytes
+    if fits < 1:
+        return None
+    chunk = 1
+    while chunk * 2 <= min(8, fits) and chunk < pose_count:
+        chunk *= 2
+    points_per_thread = 4 if chunk == 1 and point_count >= STAGED_FOUR_POINTS_FROM else 1
+    return capacity, chunk, points_per_thread
+
+
 @functools.cache
 def skin_points_staged_kernel(
     influence_count: int,
@@ -291,12 +333,15 @@ def skin_points_staged_kernel(
 ):
     """LBS for CUDA with each block's blend matrices staged in shared memory (launched tiled).
 
-    Reading four of R 3x4 matrices per point from global memory is a scattered gather that the L1 cache
-    serves a few bytes a request; from shared memory it was 1.5-1.8x faster at 4M-16M points with
-    random influences (H200). A block stages ``pose_chunk`` poses (``skin_rows`` rows; a tile past the last pose
-    or region reads as zeros) and each thread reads its points' indices and weights once for all of them.
-    Unused pairs must have been uploaded as (region 0, weight 0); no tape (see ``skin_points_kernel``).
-    Launch dims: [ceil(pose_count / pose_chunk), ceil(point_count / (block_dim * points_per_thread))].
+    Reading four of R 3x4 matrices per point from global memory is a scattered gather; from shared memory
+    it is one tile load a block. A block stages ``pose_chunk`` poses (``skin_rows`` rows; a tile past the
+    last pose or region reads as zeros) and each thread reads its points' indices and weights once for
+    all of them. Unused pairs must have been uploaded as (region 0, weight 0); never under a tape.
+
+    Launch: ``dim = (ceil(pose_count / pose_chunk), ceil(point_count / (block_dim * points_per_thread)),
+    block_dim)``, ``block_dim = STAGED_BLOCK_DIM`` (1 on the CPU unless CPU blocks are on); the layout
+    from :func:`staged_layout`. On the CPU a tiled kernel keeps its tile storage in a module-global
+    static, so its launches must not run concurrently.
     """
     blend_scales = _blend_scales_func(normalize)
     index_vector = wp.types.vector(influence_count, wp.int32)
@@ -339,14 +384,17 @@ def skin_points_staged_kernel(
                             moved += weights[k] * (wp.tile_extract(rows, q, regions[k]) @ rest_h)
                         deformed[pose, point] = wp.where(moves, scale * moved + residual * rest, rest)
 
-    # Never under a tape (the gather kernel runs there), so no adjoint: for sm_90 on the development VM,
-    # K = 16 at 8 poses compiled in 6 s without it against 76 s with it.
+    # Never under a tape (the gather kernel runs there), so no adjoint: it compiles far faster without
+    # (K = 16 at 8 poses for sm_90: 6 s against 76 s).
     return _specialized(skin_points_staged, backward=False)
 
 
 @functools.cache
 def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True):
-    """The vector-deforming kernel (normals by the inverse transpose, directions by the 3x3) for K and method."""
+    """The vector-deforming kernel (normals by the inverse transpose, directions by the 3x3) for K and method.
+
+    Launch: ``dim = (pose_count, vector_count)``.
+    """
     point_transform = _point_transform_func(influence_count, method, normalize)
 
     def deform_vectors(
@@ -385,7 +433,10 @@ def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR, nor
 
 @functools.cache
 def deform_quaternions_kernel(influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True):
-    """The quaternion-attribute kernel (each rotated by its point's blended rotation) for K and method."""
+    """The quaternion-attribute kernel (each rotated by its point's blended rotation) for K and method.
+
+    Launch: ``dim = (pose_count, point_count)``.
+    """
     point_transform = _point_transform_func(influence_count, method, normalize)
 
     def deform_quaternions(

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .capture import CaptureError
+from .errors import FileFormatError, UsageError
 from .files import atomic_write
 
 __all__ = ["Mesh", "load_mesh", "save_mesh"]
@@ -73,13 +73,13 @@ def load_mesh(path) -> Mesh:
     """Read an OBJ or PLY mesh, its points exactly the file's (count and order)."""
     path = Path(path)
     if not path.is_file():
-        raise CaptureError(f"{path}: no such mesh file")
+        raise FileFormatError(f"{path}: no such mesh file")
     suffix = path.suffix.lower()
     if suffix == ".obj":
         return _load_obj(path)
     if suffix == ".ply":
         return _load_ply(path)
-    raise CaptureError(f"{path}: meshes are .obj or .ply, not {suffix or 'no extension'!r}")
+    raise FileFormatError(f"{path}: meshes are .obj or .ply, not {suffix or 'no extension'!r}")
 
 
 def save_mesh(path, mesh: Mesh, points=None, *, normals=None, colors=None, point_attributes=None) -> None:
@@ -96,7 +96,7 @@ def save_mesh(path, mesh: Mesh, points=None, *, normals=None, colors=None, point
     path = Path(path)
     points = mesh.points if points is None else np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if points.shape[0] != mesh.point_count:
-        raise CaptureError(f"{path}: {points.shape[0]} points for a mesh of {mesh.point_count}")
+        raise UsageError(f"{path}: {points.shape[0]} points for a mesh of {mesh.point_count}")
     normals = mesh.normals if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     suffix = path.suffix.lower()
     if suffix == ".obj":
@@ -108,7 +108,7 @@ def save_mesh(path, mesh: Mesh, points=None, *, normals=None, colors=None, point
         with atomic_write(path, "wb") as stream:
             stream.write(data)
     else:
-        raise CaptureError(f"{path}: meshes are written as .obj or .ply, not {suffix or 'no extension'!r}")
+        raise FileFormatError(f"{path}: meshes are written as .obj or .ply, not {suffix or 'no extension'!r}")
 
 
 # --- OBJ ------------------------------------------------------------------------------------------
@@ -116,10 +116,10 @@ def _obj_index(token: str, count: int, path: Path, line_number: int) -> int:
     try:
         index = int(token)
     except ValueError:
-        raise CaptureError(f"{path}:{line_number}: bad index {token!r} in a face") from None
+        raise FileFormatError(f"{path}:{line_number}: bad index {token!r} in a face") from None
     resolved = index - 1 if index > 0 else count + index
     if index == 0 or not 0 <= resolved < count:
-        raise CaptureError(f"{path}:{line_number}: index {index} out of range ({count} defined so far)")
+        raise FileFormatError(f"{path}:{line_number}: index {index} out of range ({count} defined so far)")
     return resolved
 
 
@@ -130,7 +130,7 @@ def _load_obj(path: Path) -> Mesh:
     try:
         text = path.read_text(encoding="utf-8", errors="strict")
     except UnicodeDecodeError:
-        raise CaptureError(f"{path}: not a text OBJ file") from None
+        raise FileFormatError(f"{path}: not a text OBJ file") from None
     for line_number, line in enumerate(text.splitlines(), start=1):
         fields = line.split()
         kind = fields[0] if fields else ""
@@ -148,7 +148,7 @@ def _load_obj(path: Path) -> Mesh:
                 lines.append(("vn", len(normals) - 1))
                 continue
         except ValueError:
-            raise CaptureError(f"{path}:{line_number}: bad {kind!r} line: {line.strip()!r}") from None
+            raise FileFormatError(f"{path}:{line_number}: bad {kind!r} line: {line.strip()!r}") from None
         if kind == "f":
             corners = []
             for corner in fields[1:]:
@@ -159,11 +159,11 @@ def _load_obj(path: Path) -> Mesh:
                     normal = _obj_index(parts[2], len(normals), path, line_number)
                     normal_points.setdefault(normal, point)
             if len(corners) < 3:
-                raise CaptureError(f"{path}:{line_number}: a face needs at least 3 corners")
+                raise FileFormatError(f"{path}:{line_number}: a face needs at least 3 corners")
             triangles.extend([corners[0], corners[j], corners[j + 1]] for j in range(1, len(corners) - 1))
         lines.append(line)
     if not points:
-        raise CaptureError(f"{path}: no 'v' lines: not an OBJ mesh")
+        raise FileFormatError(f"{path}: no 'v' lines: not an OBJ mesh")
     normal_array = np.asarray(normals, dtype=np.float64).reshape(-1, 3) if normals else None
     owners = None
     if normals:
@@ -214,7 +214,7 @@ def _load_ply(path: Path) -> Mesh:
     try:
         loaded = trimesh.load(path, file_type="ply", process=False)
     except Exception as error:  # trimesh raises many kinds on a broken file
-        raise CaptureError(f"{path}: not a readable PLY mesh: {error}") from None
+        raise FileFormatError(f"{path}: not a readable PLY mesh: {error}") from None
     raw = loaded.metadata.get("_ply_raw", {}) if hasattr(loaded, "metadata") else {}
     vertex_data = raw.get("vertex", {}).get("data")
     points = np.asarray(loaded.vertices, dtype=np.float64)
@@ -262,6 +262,6 @@ def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> b
     for name, values in attributes.items():
         values = np.asarray(values)
         if values.shape[0] != len(points):
-            raise CaptureError(f"point attribute {name!r}: {values.shape[0]} values for {len(points)} points")
+            raise UsageError(f"point attribute {name!r}: {values.shape[0]} values for {len(points)} points")
         shape.vertex_attributes[name] = values.astype(np.float32) if values.dtype.kind == "f" else values
     return export_ply(shape, encoding="binary", vertex_normal=per_point_normals, include_attributes=True)

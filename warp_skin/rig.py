@@ -1,4 +1,4 @@
-"""Bones, capture regions and their animation (SPEC sections 5 and 6): the rig model, plain numpy.
+"""Bones, capture regions and their animation: the rig model and its file, plain numpy.
 
 Conventions, as Houdini's: row vectors, transforms compose child first (``world = local . parent_world``),
 a bone points down its -Z axis and a child bone starts at its parent's tip, so a bone's world transform is
@@ -19,40 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .capture import CaptureError, resolve_region_path
+from .capture import REGION_SHAPE_NAMES, resolve_region_path
+from .errors import CaptureError, FileFormatError, RigError
+from .xforms import ROTATE_ORDERS, euler_matrix, hermite, srt_matrix
 
-__all__ = ["Bone", "Channel", "Region", "Rig", "euler_matrix", "srt_matrix"]
+__all__ = ["ROTATE_ORDERS", "Bone", "Channel", "Region", "Rig", "euler_matrix", "srt_matrix"]
 
 PARMS = ("tx", "ty", "tz", "rx", "ry", "rz", "length")
 INTERPOLATIONS = ("constant", "linear", "cubic")
-ROTATE_ORDERS = ("xyz", "xzy", "yxz", "yzx", "zxy", "zyx")
-
-
-def _axis_rotation(axis: str, degrees: float) -> np.ndarray:
-    c, s = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
-    matrix = np.eye(4)
-    i, j = {"x": (1, 2), "y": (2, 0), "z": (0, 1)}[axis]
-    # Row vectors: p' = p . M rotates right-handedly about the axis.
-    matrix[i, i], matrix[i, j], matrix[j, i], matrix[j, j] = c, s, -s, c
-    return matrix
-
-
-def euler_matrix(r, rord: str = "xyz") -> np.ndarray:
-    """Row-vector rotation for degrees ``r = (rx, ry, rz)``: the first axis of ``rord`` applies first."""
-    if rord not in ROTATE_ORDERS:
-        raise CaptureError(f"rord: {rord!r} is not one of {', '.join(ROTATE_ORDERS)}")
-    matrix = np.eye(4)
-    for axis in rord:
-        matrix = matrix @ _axis_rotation(axis, float(r["xyz".index(axis)]))
-    return matrix
-
-
-def srt_matrix(t, r, rord: str = "xyz", s=(1.0, 1.0, 1.0)) -> np.ndarray:
-    """Houdini's ``srt`` transform order, row vectors: scale, then rotate, then translate."""
-    scale = np.diag([*map(float, s), 1.0])
-    translate = np.eye(4)
-    translate[3, :3] = np.asarray(t, dtype=np.float64)
-    return scale @ euler_matrix(r, rord) @ translate
 
 
 def _vec3(where: str, value, default) -> np.ndarray:
@@ -60,7 +34,7 @@ def _vec3(where: str, value, default) -> np.ndarray:
         value = default
     array = np.asarray(value, dtype=np.float64).reshape(-1)
     if array.size != 3 or not np.all(np.isfinite(array)):
-        raise CaptureError(f"{where}: expected 3 finite numbers, got {value!r}")
+        raise RigError(f"{where}: expected 3 finite numbers, got {value!r}")
     return array
 
 
@@ -70,9 +44,9 @@ def _number(where: str, value, default: float) -> float:
     try:
         number = float(value)
     except (TypeError, ValueError):
-        raise CaptureError(f"{where}: expected a number, got {value!r}") from None
+        raise RigError(f"{where}: expected a number, got {value!r}") from None
     if not math.isfinite(number):
-        raise CaptureError(f"{where}: expected a finite number, got {value!r}")
+        raise RigError(f"{where}: expected a finite number, got {value!r}")
     return number
 
 
@@ -94,15 +68,15 @@ class Region:
         return srt_matrix(self.center, self.r)
 
     def shape_floats(self) -> np.ndarray:
-        """``pCaptData`` 16..19: top height, bottom height, top/bottom x ratio, top/bottom y ratio."""
-        return np.array(
-            [
-                self.top_height,
-                self.bottom_height,
-                self.top_cap[0] / self.bottom_cap[0],
-                self.top_cap[1] / self.bottom_cap[1],
-            ]
-        )
+        """``pCaptData`` 16..19, in the order of :data:`warp_skin.capture.REGION_SHAPE_NAMES`."""
+        values = {
+            "top_height": self.top_height,
+            "bottom_height": self.bottom_height,
+            "top_bottom_x_ratio": self.top_cap[0] / self.bottom_cap[0],
+            # Houdini's tube runs along Y and calls this ratio z; ours runs along Z, so it is our y.
+            "top_bottom_z_ratio": self.top_cap[1] / self.bottom_cap[1],
+        }
+        return np.array([values[name] for name in REGION_SHAPE_NAMES])
 
     def to_json(self) -> dict:
         return {
@@ -147,9 +121,7 @@ class Channel:
             lo, hi = max(k - 1, 0), min(k + 1, len(frames) - 1)
             return (values[hi] - values[lo]) / (frames[hi] - frames[lo])
 
-        m0, m1 = slope(i) * (f1 - f0), slope(i + 1) * (f1 - f0)
-        u2, u3 = u * u, u * u * u
-        return float((2 * u3 - 3 * u2 + 1) * v0 + (u3 - 2 * u2 + u) * m0 + (-2 * u3 + 3 * u2) * v1 + (u3 - u2) * m1)
+        return float(hermite(v0, slope(i) * (f1 - f0), v1, slope(i + 1) * (f1 - f0), u))
 
 
 @dataclass
@@ -169,7 +141,7 @@ class Bone:
 
 
 class Rig:
-    """Bones with capture regions and animation channels, as a rig file describes them (SPEC 6).
+    """Bones with capture regions and animation channels, as a rig file describes them.
 
     Attributes:
         bones: in parent-before-child order.
@@ -186,43 +158,41 @@ class Rig:
         names = [bone.name for bone in bones]
         duplicates = sorted({n for n in names if names.count(n) > 1})
         if duplicates:
-            raise CaptureError(f"rig: duplicate bone names {duplicates}")
+            raise RigError(f"rig: duplicate bone names {duplicates}")
         by_name = {bone.name: bone for bone in bones}
         for bone in bones:
             if bone.parent is not None and bone.parent not in by_name:
-                raise CaptureError(f"rig: bone {bone.name!r} has unknown parent {bone.parent!r}")
+                raise RigError(f"rig: bone {bone.name!r} has unknown parent {bone.parent!r}")
         self.bones = self._parent_first(bones, by_name)
-        self._index = {bone.name: i for i, bone in enumerate(self.bones)}
         self._file_order = [by_name[n] for n in names]
         self.channels = list(channels or [])
         for channel in self.channels:
             if channel.bone not in by_name:
-                raise CaptureError(f"rig: channel for unknown bone {channel.bone!r}")
+                raise RigError(f"rig: channel for unknown bone {channel.bone!r}")
             if channel.parm not in PARMS:
-                raise CaptureError(
-                    f"rig: channel {channel.bone}.{channel.parm}: unknown parm (one of {' '.join(PARMS)})"
-                )
+                raise RigError(f"rig: channel {channel.bone}.{channel.parm}: unknown parm (one of {' '.join(PARMS)})")
         self._channels = {(c.bone, c.parm): c for c in self.channels}
         self.region_paths = [f"{bone.name}/cregion {i}" for bone in self._file_order for i in range(len(bone.regions))]
         self._region_owner = [(bone.name, region) for bone in self._file_order for region in bone.regions]
 
     @staticmethod
     def _parent_first(bones: list[Bone], by_name: dict[str, Bone]) -> list[Bone]:
-        ordered, state = [], {}
-
-        def visit(bone: Bone, trail: list[str]) -> None:
-            if state.get(bone.name) == "done":
-                return
-            if state.get(bone.name) == "visiting":
-                raise CaptureError(f"rig: parent cycle {' -> '.join([*trail, bone.name])}")
-            state[bone.name] = "visiting"
-            if bone.parent is not None:
-                visit(by_name[bone.parent], [*trail, bone.name])
-            state[bone.name] = "done"
-            ordered.append(bone)
-
+        """The bones with every parent before its children, in file order otherwise; iterative, so a
+        chain of any length (listed child first) needs no recursion. A parent cycle is an error."""
+        ordered, done = [], set()
         for bone in bones:
-            visit(bone, [])
+            trail, seen = [], set()
+            current = bone
+            while current is not None and current.name not in done:
+                if current.name in seen:
+                    cycle = [b.name for b in trail[trail.index(current) :]] + [current.name]
+                    raise RigError(f"rig: parent cycle {' -> '.join(cycle)}")
+                seen.add(current.name)
+                trail.append(current)
+                current = by_name[current.parent] if current.parent is not None else None
+            for member in reversed(trail):
+                done.add(member.name)
+                ordered.append(member)
         return ordered
 
     # --- evaluation -----------------------------------------------------------------------------
@@ -283,11 +253,6 @@ class Rig:
         or at a rest frame (``pCaptFrame``)."""
         return np.linalg.inv(self.region_xforms(frame))
 
-    def tube_capt(self, frame: float | None = None) -> list[dict]:
-        """Per region, what Houdini's ``tubeCapt`` holds: its rest (capture) and animated world transforms."""
-        rest, now = self.region_xforms(None), self.region_xforms(frame if frame is not None else None)
-        return [{"path": p, "rest_xform": rest[i], "xform": now[i]} for i, p in enumerate(self.region_paths)]
-
     def region_full_paths(self) -> list[str]:
         """The region paths resolved against the rig's ``skel_root``: ``"/obj/upper/cregion 0"``."""
         return [resolve_region_path(self.skel_root or "/", path) for path in self.region_paths]
@@ -304,33 +269,33 @@ class Rig:
         if theirs != ours:
             missing = [p for p in theirs if p not in ours]
             detail = f"region {missing[0]!r} is not in the rig" if missing else "regions differ in order or count"
-            raise CaptureError(f"the capture was made for another rig: {detail}")
+            raise RigError(f"the capture was made for another rig: {detail}")
 
     # --- files ----------------------------------------------------------------------------------
     @classmethod
     def load(cls, path) -> Rig:
-        """Read a rig file (SPEC 6); a CaptureError names the file and the field at fault."""
+        """Read a rig file; a RigError (FileFormatError for the file itself) names the file and the field."""
         path = Path(path)
         if not path.is_file():
-            raise CaptureError(f"{path}: no such rig file")
+            raise FileFormatError(f"{path}: no such rig file")
         try:
             document = json.loads(path.read_text(encoding="utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as error:
-            raise CaptureError(f"{path}: not valid JSON: {error}") from None
+            raise FileFormatError(f"{path}: not valid JSON: {error}") from None
         try:
             return cls.from_json(document)
         except CaptureError as error:
-            raise CaptureError(f"{path}: {error}") from None
+            raise type(error)(f"{path}: {error}") from None
 
     @classmethod
     def from_json(cls, document: dict) -> Rig:
         if not isinstance(document, dict) or not isinstance(document.get("bones"), list):
-            raise CaptureError('not a rig file (expected {"bones": [...]})')
+            raise RigError('not a rig file (expected {"bones": [...]})')
         bones = []
         for i, entry in enumerate(document["bones"]):
             where = f"bones[{i}]"
             if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
-                raise CaptureError(f"{where}: a bone needs a name")
+                raise RigError(f"{where}: a bone needs a name")
             where = f"bone {entry['name']!r}"
             t = _vec3(f"{where}.t", entry.get("t"), (0, 0, 0))
             r = _vec3(f"{where}.r", entry.get("r"), (0, 0, 0))
@@ -361,14 +326,12 @@ class Rig:
             where = f"channels[{i}]"
             keys = np.asarray(entry.get("keys", []), dtype=np.float64)
             if keys.ndim != 2 or keys.shape[1] != 2 or len(keys) == 0 or not np.all(np.isfinite(keys)):
-                raise CaptureError(f"{where}: keys must be a list of [frame, value] pairs")
+                raise RigError(f"{where}: keys must be a list of [frame, value] pairs")
             if np.any(np.diff(keys[:, 0]) <= 0):
-                raise CaptureError(f"{where}: key frames must increase")
+                raise RigError(f"{where}: key frames must increase")
             interpolation = entry.get("interpolation", "linear")
             if interpolation not in INTERPOLATIONS:
-                raise CaptureError(
-                    f"{where}: interpolation {interpolation!r} is not one of {', '.join(INTERPOLATIONS)}"
-                )
+                raise RigError(f"{where}: interpolation {interpolation!r} is not one of {', '.join(INTERPOLATIONS)}")
             channels.append(
                 Channel(
                     bone=str(entry.get("bone")),
@@ -385,7 +348,7 @@ class Rig:
     @staticmethod
     def _region(where: str, entry: dict, length: float) -> Region:
         if not isinstance(entry, dict):
-            raise CaptureError(f"{where}: expected an object")
+            raise RigError(f"{where}: expected an object")
         cap = length / 4.0
         region = Region(
             center=_vec3(f"{where}.center", entry.get("center"), (0, 0, -length / 2.0)),
@@ -398,7 +361,7 @@ class Rig:
             min_weight=_number(f"{where}.min_weight", entry.get("min_weight"), 0.0),
         )
         if min(*region.top_cap, *region.bottom_cap) <= 0 or region.top_height < 0 or region.bottom_height < 0:
-            raise CaptureError(f"{where}: cap radii must be positive and heights not negative")
+            raise RigError(f"{where}: cap radii must be positive and heights not negative")
         return region
 
     def to_json(self) -> dict:

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .capture import CaptureError
+from .errors import UsageError
+from .files import atomic_path
 
 __all__ = ["write_usd"]
 
@@ -46,15 +47,12 @@ def write_usd(
     try:
         from pxr import Sdf, Usd, UsdGeom, Vt
     except ImportError:
-        raise CaptureError("USD output needs usd-core: pip install 'warp-skin[usd]'") from None
+        raise UsageError("USD output needs usd-core: pip install 'warp-skin[usd]'") from None
     path = Path(path)
     if path.suffix.lower() not in (".usd", ".usda", ".usdc"):
-        raise CaptureError(f"{path}: USD files are .usd, .usda or .usdc")
-    if not path.parent.is_dir():
-        raise CaptureError(f"{path}: folder {path.parent} does not exist")
-    temporary = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    stage = Usd.Stage.CreateNew(str(temporary))
-    try:
+        raise UsageError(f"{path}: USD files are .usd, .usda or .usdc")
+    with atomic_path(path) as temporary:
+        stage = Usd.Stage.CreateNew(str(temporary))
         UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y if up_axis.upper() == "Y" else UsdGeom.Tokens.z)
         UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
         stage.SetTimeCodesPerSecond(fps)
@@ -77,7 +75,7 @@ def write_usd(
         for time_code, points in frames:
             points = np.asarray(points, dtype=np.float32)
             if points.shape != (len(mesh.points), 3):
-                raise CaptureError(f"frame {time_code:g}: {points.shape[0]} points for a mesh of {len(mesh.points)}")
+                raise UsageError(f"frame {time_code:g}: {points.shape[0]} points for a mesh of {len(mesh.points)}")
             points_attr.Set(Vt.Vec3fArray.FromNumpy(points), time_code)
             extent_attr.Set(Vt.Vec3fArray.FromNumpy(np.stack([points.min(0), points.max(0)])), time_code)
             if normal_iter is not None:
@@ -86,13 +84,9 @@ def write_usd(
             last = time_code if last is None else max(last, time_code)
             count += 1
         if count == 0:
-            raise CaptureError(f"{path}: no frames to write")
+            raise UsageError(f"{path}: no frames to write")
         stage.SetStartTimeCode(first)
         stage.SetEndTimeCode(last)
         stage.GetRootLayer().Save()
         del stage
-        temporary.replace(path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
     return count

@@ -1,0 +1,46 @@
+"""One checked conversion of user numbers to arrays, used by every reader and front door.
+
+The kernels run in float32, so a value finite in float64 but past float32's range (1e39, 1e300) would
+come out of them as inf or NaN; it is refused here, with the name of what holds it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import CaptureError
+
+__all__ = ["FLOAT32_MAX", "finite_array"]
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def finite_array(where: str, value, *, dtype=np.float64, shape=None, float32: bool = True, error=CaptureError):
+    """``value`` as a numpy array of ``dtype``, every element finite (and within float32's range).
+
+    Args:
+        where: what the value is, for the message (``"pCaptData"``, ``"rig.json: bones[3].t"``).
+        value: anything numpy turns into an array of numbers.
+        dtype: the array's dtype.
+        shape: the expected shape, with ``None`` for any length on an axis; None accepts any shape.
+        float32: refuse magnitudes float32 cannot hold.
+        error: the exception class to raise.
+
+    Raises:
+        error: not numbers, the wrong shape, NaN or infinite, or past float32's range.
+    """
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as caught:
+        raise error(f"{where}: expected numbers ({caught})") from None
+    if shape is not None and (
+        array.ndim != len(shape)
+        or any(want is not None and got != want for got, want in zip(array.shape, shape, strict=True))
+    ):
+        expected = "(" + ", ".join("n" if want is None else str(want) for want in shape) + ")"
+        raise error(f"{where}: expected shape {expected}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise error(f"{where}: contains NaN or infinite values")
+    if float32 and array.size and float(np.abs(array).max()) > FLOAT32_MAX:
+        raise error(f"{where}: {float(np.abs(array).max()):.3g} is beyond float32's range (the kernels' precision)")
+    return array.astype(dtype, copy=False)

@@ -1,0 +1,567 @@
+"""The front door: :class:`Deformer`, and the one-shot :func:`deform`, :func:`deform_normals`,
+:func:`deform_vectors`.
+
+A Deformer checks its inputs, converts numpy to Warp and back, and calls the launch functions of
+:mod:`warp_skin.skinning` with every per-call fact as an argument. It keeps no per-call state: a call's
+buffers live in the calling thread's workspace, and each call returns a fresh array unless the caller
+passes ``out=``, so one Deformer can be called from several threads at once.
+
+numpy in gives numpy out; a Warp array in gives a Warp array out, on its device, without a host copy.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from . import _runtime, skinning
+from .capture import Capture
+from .checks import finite_array
+from .errors import RigError, UsageError
+
+__all__ = ["METHODS", "Deformer", "deform", "deform_normals", "deform_vectors"]
+
+METHODS = skinning.METHODS
+
+
+def _single_pose(xforms) -> bool:
+    """Whether xforms hold one pose (results without a pose axis) rather than a (P, R) batch."""
+    if _runtime.is_warp_array(xforms):
+        return xforms.ndim == 1
+    return isinstance(xforms, Mapping) or np.ndim(xforms) == 3
+
+
+def _default_threads() -> int:
+    """The cores this process may run on (its CPU affinity where the platform tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on every platform
+        return os.cpu_count() or 1
+
+
+class Deformer:
+    """Deforms one skin mesh by its capture, many times, with the capture uploaded once.
+
+    Args:
+        capture: the capture of the mesh.
+        rest_points: shape [point_count, 3]; numpy, or a Warp ``vec3`` array (whose device is used and
+            whose gradient, with ``requires_grad``, is filled by ``wp.Tape.backward``).
+        device: Warp device for numpy input; None means Warp's default device.
+        threads: CPU point chunks run concurrently (default: the cores this process may use).
+        requires_grad: make the uploaded weights and rest points differentiable (``deformer.weights.grad``).
+        blend: shape [point_count], 0 = linear ... 1 = dual quaternion, for ``method="blend"``; or the
+            name of a per-point attribute kept in ``capture.extra``.
+
+    Attributes:
+        model: the :class:`~warp_skin.skinning.SkinModel` on the device.
+        staged_matrices: False (default): each thread reads its blend matrices from global memory, one
+            launch per pose. True: linear blending stages each block's matrices in shared memory and
+            deforms up to 8 poses a launch (CUDA; not under a tape, nor past 512 regions; on the CPU it is
+            far slower and there only for tests). Opt-in until it has been measured through the package
+            on a GPU (benchmarks/RESULTS.md).
+
+    A Deformer owns its CPU worker threads: ``close()``, a ``with`` block or garbage collection ends them.
+    """
+
+    def __init__(
+        self,
+        capture: Capture,
+        rest_points,
+        *,
+        device=None,
+        threads: int | None = None,
+        requires_grad: bool = False,
+        blend=None,
+    ):
+        if not isinstance(capture, Capture):
+            raise UsageError(f"capture: expected a warp_skin.Capture, got {type(capture).__name__}")
+        if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+            raise UsageError(f"threads: {threads!r} (a whole number, at least 1)")
+        self.capture = capture
+        self.model = skinning.put_capture(capture, rest_points, device=device, requires_grad=requires_grad)
+        self.device = self.model.device
+        self.requires_grad = bool(requires_grad)
+        self.threads = threads or _default_threads()
+        self.blend = self._upload_blend(blend) if blend is not None else None
+        self.staged_matrices = False
+        self._local = threading.local()
+        self._pool = skinning.CpuPool(self.threads) if self.device.is_cpu and self.threads > 1 else None
+        if self._pool is not None:
+            self._pool.close_with(self)
+        self._warp_points = _runtime.is_warp_array(rest_points)
+
+    # --- the model's arrays -----------------------------------------------------------------------
+    @property
+    def rest_points(self):
+        """shape [point_count], Warp vec3, on the device."""
+        return self.model.rest_points
+
+    @property
+    def weights(self):
+        """shape [point_count, K], Warp float32 (with ``requires_grad``, ``weights.grad`` after a tape)."""
+        return self.model.weights
+
+    @property
+    def indices(self):
+        """shape [point_count, K], Warp int32."""
+        return self.model.indices
+
+    @property
+    def point_count(self) -> int:
+        return self.model.point_count
+
+    @property
+    def region_count(self) -> int:
+        return self.model.region_count
+
+    @property
+    def influence_count(self) -> int:
+        return self.model.influence_count
+
+    # --- lifetime ---------------------------------------------------------------------------------
+    def close(self) -> None:
+        """End the CPU worker threads (a later call starts them again)."""
+        if self._pool is not None:
+            self._pool.close()
+
+    def __enter__(self) -> Deformer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _workspace(self) -> skinning.Workspace:
+        """The calling thread's buffers and recorded launches (never another thread's)."""
+        workspace = getattr(self._local, "workspace", None)
+        if workspace is None:
+            workspace = self._local.workspace = skinning.Workspace()
+        return workspace
+
+    # --- inputs -----------------------------------------------------------------------------------
+    def _upload_blend(self, blend):
+        wp = _runtime.init_warp()
+        if isinstance(blend, str):
+            if blend not in self.capture.extra:
+                raise UsageError(f"blend: the capture has no point attribute {blend!r}")
+            blend = self.capture.extra[blend]
+        if _runtime.is_warp_array(blend):
+            if blend.dtype != wp.float32 or blend.shape != (self.point_count,):
+                raise UsageError(f"blend: a Warp array must be float32 of {self.point_count} points")
+            return blend
+        values = finite_array("blend", blend, dtype=np.float32, error=UsageError).reshape(-1)
+        if values.shape != (self.point_count,):
+            raise UsageError(f"blend: {values.size} values for {self.point_count} points")
+        return wp.array(values, dtype=wp.float32, device=self.device)
+
+    def _upload_group(self, group):
+        """A group as an int32 point mask on the device: a boolean mask or a list of point numbers."""
+        wp = _runtime.init_warp()
+        if group is None:
+            return None
+        if _runtime.is_warp_array(group):
+            if group.dtype != wp.int32 or group.shape != (self.point_count,):
+                raise UsageError(f"group: a Warp mask must be int32 of {self.point_count} points")
+            return group
+        values = np.asarray(group)
+        if values.dtype == bool:
+            if values.shape != (self.point_count,):
+                raise UsageError(f"group: a mask of {values.size} values for {self.point_count} points")
+            mask = values.astype(np.int32)
+        else:
+            if values.size and not np.issubdtype(values.dtype, np.integer):
+                raise UsageError("group: expected a boolean mask or a list of point numbers")
+            numbers = values.astype(np.int64).reshape(-1)
+            if numbers.size and (numbers.min() < 0 or numbers.max() >= self.point_count):
+                bad = numbers[(numbers < 0) | (numbers >= self.point_count)][0]
+                raise UsageError(f"group: point {bad} is out of range for {self.point_count} points")
+            mask = np.zeros(self.point_count, dtype=np.int32)
+            mask[numbers] = 1
+        return wp.array(mask, dtype=wp.int32, device=self.device)
+
+    def _region_xforms(self, xforms, workspace):
+        """Region world transforms as a Warp mat44 array of shape [pose_count, region_count]."""
+        wp = _runtime.init_warp()
+        regions = self.region_count
+        if _runtime.is_warp_array(xforms):
+            if xforms.dtype != wp.mat44 or xforms.ndim not in (1, 2) or xforms.shape[-1] != regions:
+                raise RigError(
+                    f"xforms: a Warp array must be mat44 of shape ({regions},) or (poses, {regions}), got "
+                    f"{xforms.dtype.__name__} {xforms.shape}"
+                )
+            if str(xforms.device) != str(self.device):
+                raise UsageError(f"xforms: on {xforms.device}, but the deformer runs on {self.device}")
+            return xforms.reshape((1, regions)) if xforms.ndim == 1 else xforms
+        array = self.capture.resolve_xforms(xforms).reshape(-1, regions, 4, 4)
+        pose_count = array.shape[0]
+        if workspace is None:  # under a tape: a fresh array
+            return wp.array(array.astype(np.float32), dtype=wp.mat44, device=self.device)
+        # One upload buffer per pose count, refilled each call: no allocation, and launches recorded
+        # against it stay valid.
+        if pose_count not in workspace.upload_buffers:
+            buffer = wp.empty((pose_count, regions), dtype=wp.mat44, device=self.device)
+            host_view = buffer.numpy().reshape(array.shape) if self.device.is_cpu else None
+            workspace.upload_buffers[pose_count] = (buffer, host_view)
+        buffer, host_view = workspace.upload_buffers[pose_count]
+        if host_view is not None:
+            host_view[...] = array
+        else:
+            buffer.assign(array.astype(np.float32))
+        return buffer
+
+    def _object_xforms(self, object_xform, pose_count: int, workspace):
+        """(object transforms, their inverses) as Warp mat44 arrays of length pose_count."""
+        wp = _runtime.init_warp()
+        if object_xform is None:
+            identities = skinning.identity_xforms(self.model, pose_count, workspace)
+            return identities, identities
+        if _runtime.is_warp_array(object_xform):
+            raise UsageError("object_xform: pass a numpy 4x4 (or one per pose); it is uploaded with its inverse")
+        matrices = finite_array("object_xform", object_xform, error=RigError)
+        if matrices.shape == (4, 4):
+            matrices = np.broadcast_to(matrices, (pose_count, 4, 4))
+        if matrices.shape != (pose_count, 4, 4):
+            raise RigError(f"object_xform: shape {matrices.shape}, expected (4, 4) or ({pose_count}, 4, 4)")
+        if np.any(np.abs(np.linalg.det(matrices)) < 1e-12):
+            raise RigError("object_xform: singular matrix")
+        inverses = np.linalg.inv(matrices)
+        return (
+            wp.array(matrices.astype(np.float32), dtype=wp.mat44, device=self.device),
+            wp.array(inverses.astype(np.float32), dtype=wp.mat44, device=self.device),
+        )
+
+    def _differentiable(self, *arrays) -> bool:
+        """Whether a tape may differentiate this call (then: fresh buffers, plain launches, one chunk)."""
+        return (
+            self.requires_grad
+            or bool(self.rest_points.requires_grad)
+            or any(_runtime.is_warp_array(a) and a.requires_grad for a in arrays)
+        )
+
+    def _poses(self, xforms, object_xform, method: str, differentiable: bool):
+        """The call's workspace (None under a tape) and its :class:`~warp_skin.skinning.PoseArrays`."""
+        skinning.method_code(method)  # an unknown method fails before anything is uploaded
+        workspace = None if differentiable else self._workspace()
+        region_xforms = self._region_xforms(xforms, workspace)
+        pose_count = int(region_xforms.shape[0])
+        object_xforms, object_inverses = self._object_xforms(object_xform, pose_count, workspace)
+        poses = skinning.pose_arrays(
+            self.model, region_xforms, object_xforms, object_inverses, method=method, workspace=workspace
+        )
+        return workspace, poses
+
+    def _blend_for(self, method: str, blend):
+        if method != "blend":
+            return None
+        chosen = self._upload_blend(blend) if blend is not None else self.blend
+        if chosen is None:
+            raise UsageError('blend: method="blend" needs a per-point blend array or attribute name')
+        return chosen
+
+    def _output(self, out, pose_count: int, items: int, dtype, warp_out: bool, differentiable: bool, workspace):
+        """(the Warp array the kernel writes, what the call returns after it: a numpy array or None).
+
+        ``out`` given: a Warp array is written in place; a numpy array is written in place on the CPU and
+        filled from a device scratch buffer elsewhere. Otherwise a fresh array per call.
+        """
+        wp = _runtime.init_warp()
+        width = dtype._length_
+        if out is not None:
+            if _runtime.is_warp_array(out):
+                if out.dtype != dtype or out.size != pose_count * items or str(out.device) != str(self.device):
+                    raise UsageError(
+                        f"out: expected a Warp {dtype.__name__} array of {pose_count * items} items on {self.device}, "
+                        f"got {out.dtype.__name__} {out.shape} on {out.device}"
+                    )
+                if not out.is_contiguous:
+                    raise UsageError("out: the Warp array must be contiguous")
+                return out.reshape((pose_count, items)), None
+            if not isinstance(out, np.ndarray) or out.dtype != np.float32 or out.size != pose_count * items * width:
+                raise UsageError(f"out: expected a float32 numpy array of {pose_count * items} x {width} values")
+            if not out.flags.c_contiguous:
+                raise UsageError("out: the numpy array must be C-contiguous")
+            if self.device.is_cpu:
+                return wp.array(out.reshape(pose_count, items, width), dtype=dtype, device="cpu", copy=False), out
+            return self._scratch(workspace, pose_count, items, dtype), out
+        if warp_out or differentiable:
+            array = wp.empty((pose_count, items), dtype=dtype, device=self.device, requires_grad=differentiable)
+            return array, (None if warp_out else "copy")
+        host = np.empty((pose_count, items, width), dtype=np.float32)
+        if self.device.is_cpu:
+            return wp.array(host, dtype=dtype, device="cpu", copy=False), host
+        return self._scratch(workspace, pose_count, items, dtype), host
+
+    def _scratch(self, workspace, pose_count: int, items: int, dtype):
+        """A device buffer the thread reuses for results that go to the host (copied out before return)."""
+        wp = _runtime.init_warp()
+        key = (dtype, pose_count, items)
+        if key not in workspace.scratch:
+            workspace.scratch[key] = wp.empty((pose_count, items), dtype=dtype, device=self.device)
+        return workspace.scratch[key]
+
+    @staticmethod
+    def _result(array, host, single: bool, out):
+        """What a call returns: the Warp array, or the host array (copied from the device where needed)."""
+        if host is None:
+            result = array
+        else:
+            if isinstance(host, str):  # "copy": a fresh device array, to the host
+                host = array.numpy()
+            elif not (array.device.is_cpu and array.ptr == host.ctypes.data):
+                wp = _runtime.init_warp()
+                wp.copy(wp.array(host.reshape(array.shape + (-1,)), dtype=array.dtype, device="cpu", copy=False), array)
+            result = host.reshape(array.shape[0], array.shape[1], -1) if out is None else host
+        if out is not None:
+            return out
+        return result[0] if single else result
+
+    # --- the work ---------------------------------------------------------------------------------
+    def deform(
+        self,
+        xforms,
+        *,
+        object_xform=None,
+        normalize: bool = True,
+        method: str = "linear",
+        blend=None,
+        group=None,
+        out=None,
+    ):
+        """Deform the rest points by region world transforms.
+
+        Args:
+            xforms: region world transforms in ``pCaptPath`` order: shape [region_count, 4, 4], or
+                [pose_count, region_count, 4, 4] for many poses at once; a mapping from ``pCaptPath`` entry
+                to a 4x4; or a Warp ``mat44`` array of shape [region_count] or [pose_count, region_count].
+            object_xform: the skin object's world transform (4x4, or one per pose); None is the identity.
+            normalize: divide weights by their sum (Houdini's "Normalize Weights"); off keeps the residual
+                weight at the rest position.
+            method: ``"linear"``, ``"dual_quaternion"`` or ``"blend"``.
+            blend: shape [point_count] for ``method="blend"`` (overrides the deformer's own), or an
+                attribute name.
+            group: only these points move (a boolean mask of shape [point_count] or point numbers); the
+                others are copied unchanged.
+            out: where to write: a float32 numpy array of shape [point_count, 3] (or with the pose axis),
+                or a Warp vec3 array on the device; reused with no allocation. Needed for CUDA graph
+                capture, whose replays write the same memory.
+
+        Returns:
+            shape [point_count, 3] (or [pose_count, point_count, 3] for a pose axis): ``out`` if given;
+            else a new numpy float32 array for numpy input, or a new Warp ``vec3`` array on the deformer's
+            device for Warp input (shape [point_count] or [pose_count, point_count]).
+        """
+        wp = _runtime.init_warp()
+        differentiable = self._differentiable(xforms)
+        single = _single_pose(xforms)
+        workspace, poses = self._poses(xforms, object_xform, method, differentiable)
+        warp_out = _runtime.is_warp_array(xforms) or self._warp_points
+        array, host = self._output(
+            out, poses.pose_count, self.point_count, wp.vec3, warp_out, differentiable, workspace
+        )
+        skinning.skin_points(
+            self.model,
+            poses,
+            array,
+            method=method,
+            normalize=normalize,
+            point_mask=self._upload_group(group),
+            blend=self._blend_for(method, blend),
+            staged=self.staged_matrices,
+            workspace=workspace,
+            pool=self._pool,
+        )
+        return self._result(array, host, single, out)
+
+    def deform_vectors(
+        self,
+        vectors,
+        xforms,
+        *,
+        kind: str = "normal",
+        vector_points=None,
+        object_xform=None,
+        normalize: bool = True,
+        method: str = "linear",
+        blend=None,
+        group=None,
+        out=None,
+    ):
+        """Deform per-point vectors: normals by the inverse transpose (renormalized), directions by the 3x3.
+
+        Args:
+            vectors: shape [vector_count, 3]: one per point, or per ``vector_points`` entry.
+            xforms: as for :meth:`deform`.
+            kind: ``"normal"`` or ``"vector"``.
+            vector_points: shape [vector_count], the point each vector belongs to (default: vector i to
+                point i), e.g. for an OBJ's ``vn`` list.
+            object_xform, normalize, method, blend, group, out: as for :meth:`deform`.
+
+        Returns:
+            shape [vector_count, 3] (or with a leading pose axis), numpy or Warp as for :meth:`deform`.
+        """
+        wp = _runtime.init_warp()
+        if kind not in ("normal", "vector"):
+            raise UsageError(f"kind: {kind!r} is not 'normal' or 'vector'")
+        warp_in = _runtime.is_warp_array(vectors)
+        if warp_in:
+            if vectors.dtype != wp.vec3 or vectors.ndim != 1:
+                raise UsageError("vectors: a Warp array must be a 1-D vec3 array")
+            vector_array = vectors
+        else:
+            host_vectors = finite_array("vectors", vectors, dtype=np.float32, shape=(None, 3), error=UsageError)
+            vector_array = wp.array(host_vectors, dtype=wp.vec3, device=self.device)
+        vector_count = vector_array.shape[0]
+        if vector_points is None:
+            if vector_count != self.point_count:
+                raise UsageError(
+                    f"vectors: {vector_count} vectors for {self.point_count} points (pass vector_points to map them)"
+                )
+            vector_points = np.arange(vector_count, dtype=np.int32)
+        owners = np.asarray(vector_points, dtype=np.int64).reshape(-1)
+        if owners.shape != (vector_count,) or (owners.size and (owners.min() < 0 or owners.max() >= self.point_count)):
+            raise UsageError("vector_points: one point number per vector, each in range")
+        differentiable = self._differentiable(xforms, vectors)
+        single = _single_pose(xforms)
+        workspace, poses = self._poses(xforms, object_xform, method, differentiable)
+        warp_out = warp_in or _runtime.is_warp_array(xforms)
+        array, host = self._output(out, poses.pose_count, vector_count, wp.vec3, warp_out, differentiable, workspace)
+        skinning.skin_vectors(
+            self.model,
+            poses,
+            vector_array,
+            wp.array(owners.astype(np.int32), dtype=wp.int32, device=self.device),
+            array,
+            kind=kind,
+            method=method,
+            normalize=normalize,
+            point_mask=self._upload_group(group),
+            blend=self._blend_for(method, blend),
+        )
+        return self._result(array, host, single, out)
+
+    def deform_quaternions(
+        self,
+        quaternions,
+        xforms,
+        *,
+        object_xform=None,
+        normalize: bool = True,
+        method: str = "linear",
+        blend=None,
+        group=None,
+        out=None,
+    ):
+        """Rotate per-point quaternion attributes (x, y, z, w; Houdini's ``orient``) by each point's rotation.
+
+        Args:
+            quaternions: shape [point_count, 4], (x, y, z, w).
+            xforms, object_xform, normalize, method, blend, group, out: as for :meth:`deform`.
+
+        Returns:
+            shape [point_count, 4] unit quaternions (or with a leading pose axis), numpy.
+        """
+        wp = _runtime.init_warp()
+        values = finite_array(
+            "quaternions", quaternions, dtype=np.float32, shape=(self.point_count, 4), error=UsageError
+        )
+        single = _single_pose(xforms)
+        workspace, poses = self._poses(xforms, object_xform, method, False)
+        array, host = self._output(out, poses.pose_count, self.point_count, wp.quat, False, False, workspace)
+        skinning.skin_quaternions(
+            self.model,
+            poses,
+            wp.array(values, dtype=wp.quat, device=self.device),
+            array,
+            method=method,
+            normalize=normalize,
+            point_mask=self._upload_group(group),
+            blend=self._blend_for(method, blend),
+        )
+        return self._result(array, host, single, out)
+
+
+def _one_shot(capture: Capture, points, device, *arrays) -> Deformer:
+    if not isinstance(capture, Capture):
+        raise UsageError(f"capture: expected a warp_skin.Capture, got {type(capture).__name__}")
+    return Deformer(capture, points, device=_runtime.resolve_device(device, points, *arrays), threads=None)
+
+
+def deform(
+    points,
+    capture: Capture,
+    xforms,
+    *,
+    object_xform=None,
+    normalize: bool = True,
+    method: str = "linear",
+    blend=None,
+    group=None,
+    device=None,
+    out=None,
+):
+    """Deform points by their capture, once (see :class:`Deformer` to deform the same mesh many times).
+
+    Args:
+        points: shape [point_count, 3], the rest points (numpy, or a Warp vec3 array).
+        capture: their capture.
+        xforms: region world transforms, see :meth:`Deformer.deform`.
+        object_xform, normalize, method, blend, group, out: see :meth:`Deformer.deform`.
+        device: Warp device for numpy input (None: Warp's default device).
+
+    Returns:
+        shape [point_count, 3] (or [pose_count, point_count, 3]); numpy for numpy input, Warp for Warp input.
+    """
+    with _one_shot(capture, points, device, xforms) as deformer:
+        return deformer.deform(
+            xforms, object_xform=object_xform, normalize=normalize, method=method, blend=blend, group=group, out=out
+        )
+
+
+def deform_vectors(vectors, points, capture: Capture, xforms, *, kind: str = "vector", device=None, **options):
+    """Deform per-point vectors (``kind="vector"``: by the 3x3, no translation) or normals; see Deformer."""
+    with _one_shot(capture, points, device, xforms, vectors) as deformer:
+        return deformer.deform_vectors(vectors, xforms, kind=kind, **options)
+
+
+def deform_normals(
+    normals,
+    capture: Capture,
+    xforms,
+    *,
+    method: str = "linear",
+    blend=None,
+    object_xform=None,
+    normalize: bool = True,
+    group=None,
+    vector_points: Sequence[int] | None = None,
+    device=None,
+):
+    """Deform unit normals by the inverse transpose of each point's blended 3x3, renormalized.
+
+    Args:
+        normals: shape [point_count, 3] (or [vector_count, 3] with ``vector_points``).
+        capture, xforms, method, blend, object_xform, normalize, group: see :meth:`Deformer.deform`.
+        vector_points: the point of each normal, when there is not one normal per point.
+        device: Warp device for numpy input.
+
+    Returns:
+        shape [point_count, 3] unit normals (numpy, or Warp for Warp input).
+    """
+    if not isinstance(capture, Capture):
+        raise UsageError(f"capture: expected a warp_skin.Capture, got {type(capture).__name__}")
+    # Normals need no rest positions: the blended 3x3 does not depend on them.
+    placeholder = np.zeros((capture.point_count, 3), dtype=np.float32)
+    with _one_shot(capture, placeholder, device, normals, xforms) as deformer:
+        return deformer.deform_vectors(
+            normals,
+            xforms,
+            kind="normal",
+            vector_points=vector_points,
+            object_xform=object_xform,
+            normalize=normalize,
+            method=method,
+            blend=blend,
+            group=group,
+        )
