@@ -3,29 +3,14 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from helpers import assert_one_line_error, run_cli
 from reference import lbs
 
 import warp_skin as ws
 from warp_skin import demo
-
-
-def run_cli(*args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "warp_skin.cli", *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=300
-    )
-
-
-def assert_one_line_error(result, match):
-    assert result.returncode == 2, result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("warp-skin: error: ") and match in lines[0], lines[0]
-    assert "Traceback" not in result.stderr and "Warp" not in result.stderr
 
 
 @pytest.fixture

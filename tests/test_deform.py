@@ -4,22 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from reference import blended_linear_3x3, lbs, random_affine, random_capture_arrays, to_pcapt
+from helpers import assert_close, random_case
+from reference import blended_linear_3x3, lbs, random_affine
 
 import warp_skin as ws
 from warp_skin import _runtime, kernels
-
-
-def random_case(rng, n, k, r, unnormalized=False, pad_fraction=0.3):
-    indices, weights = random_capture_arrays(rng, n, k, r, pad_fraction=pad_fraction, unnormalized=unnormalized)
-    rest_world = np.stack([random_affine(rng) for _ in range(r)])
-    data = np.concatenate([np.linalg.inv(rest_world).reshape(r, 16), np.ones((r, 4))], axis=1).reshape(-1)
-    cap = ws.Capture.from_attributes(
-        pCapt=to_pcapt(indices, weights), pCaptPath=[f"b{i}/cregion 0" for i in range(r)], pCaptData=data
-    )
-    points = rng.normal(scale=2.0, size=(n, 3))
-    xforms = np.stack([random_affine(rng) for _ in range(r)])
-    return cap, points, xforms, indices, weights
 
 
 def staged_layout(deformer, pose_count):
@@ -27,12 +16,6 @@ def staged_layout(deformer, pose_count):
     if not deformer.staged_matrices:
         return None
     return kernels.staged_layout(deformer.region_count, pose_count, deformer.point_count)
-
-
-def assert_close(actual, expected, rtol=1e-5):
-    # Relative to the points' magnitude: float32 kernels, float64 reference.
-    scale = max(1.0, float(np.abs(expected).max()))
-    np.testing.assert_allclose(actual, expected, rtol=0, atol=rtol * scale)
 
 
 @pytest.mark.parametrize("k, r", [(1, 3), (2, 5), (4, 64), (8, 12), (16, 20)])

@@ -8,18 +8,14 @@ own LINEAR sampler, in float64.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import ROBOT, run_cli
 
 import warp_skin as ws
 
 pygltflib = pytest.importorskip("pygltflib", reason="pygltflib is not installed (the gltf extra)")
-
-ROBOT = Path(__file__).resolve().parents[2] / "shared" / "assets" / "RobotExpressive.glb"  # ../shared beside the repo
 
 
 # --- an independent float64 glTF skinning reference --------------------------------------------------
@@ -363,12 +359,6 @@ def test_write_usd_reads_back_every_frame(tmp_path):
     for frame, points in frames:
         np.testing.assert_allclose(np.asarray(geometry.GetPointsAttr().Get(frame)), points, atol=1e-6)
     assert pxr
-
-
-def run_cli(*args, cwd):
-    return subprocess.run(
-        [sys.executable, "-m", "warp_skin.cli", *map(str, args)], cwd=cwd, capture_output=True, text=True, timeout=300
-    )
 
 
 def test_cli_convert_then_deform_matches_the_asset(tmp_path, robot):

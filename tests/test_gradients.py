@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import random_case
 from reference import lbs
-from test_deform import random_case
 
 import warp_skin as ws
 from warp_skin import _runtime, kernels

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import assert_close, random_case
 from reference import (
     dqs,
     lbs,
@@ -13,7 +14,6 @@ from reference import (
     random_affine,
     random_rigid,
 )
-from test_deform import assert_close, random_case
 
 import warp_skin as ws
 from warp_skin import demo

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import random_case
 from reference import random_rigid
-from test_deform import random_case
 
 import warp_skin as ws
 

@@ -1,0 +1,225 @@
+"""The one pipeline: thread-safe Deformers, out=, no side effects on the host, every animate option for
+every source (glTF included), output folders created, the error classes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+from helpers import ROBOT, assert_close, assert_one_line_error, random_case, run_cli
+from reference import lbs, lbs_vectorized, random_affine
+
+import warp_skin as ws
+from warp_skin import _runtime, demo
+
+
+@pytest.mark.parametrize("point_count", [500, 40_000])  # one chunk, and two CPU chunks
+def test_two_threads_through_one_deformer_get_their_own_poses(device, rng, point_count):
+    cap, points, _, indices, weights = random_case(rng, point_count, 4, 8)
+    poses = [np.stack([random_affine(rng) for _ in range(8)]) for _ in range(6)]
+    deformer = ws.Deformer(cap, points, device=device)
+    sequential = [deformer.deform(p) for p in poses]
+    results = {}
+    barrier = threading.Barrier(2)
+
+    def worker(name, chosen):
+        barrier.wait()
+        # Each thread deforms its poses many times, interleaved with the other thread.
+        results[name] = [[deformer.deform(poses[i]) for i in chosen] for _ in range(5)]
+
+    threads = [threading.Thread(target=worker, args=(n, c)) for n, c in (("a", [0, 2, 4]), ("b", [1, 3, 5]))]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    for name, chosen in (("a", [0, 2, 4]), ("b", [1, 3, 5])):
+        for repeat in results[name]:
+            for got, i in zip(repeat, chosen, strict=True):
+                np.testing.assert_array_equal(got, sequential[i])
+    expected = lbs_vectorized(points, indices, weights, cap.rest_inverse, poses[3])
+    assert_close(sequential[3], expected)
+    deformer.close()
+
+
+def test_out_is_written_in_place_and_fresh_arrays_otherwise(device, rng):
+    wp = _runtime.init_warp()
+    cap, points, xforms, indices, weights = random_case(rng, 300, 4, 6)
+    deformer = ws.Deformer(cap, points, device=device)
+    expected = lbs(points, indices, weights, cap.rest_inverse, xforms)
+    first, second = deformer.deform(xforms), deformer.deform(xforms * 1.0)
+    assert first is not second and not np.shares_memory(first, second)
+    out = np.zeros((300, 3), dtype=np.float32)
+    assert deformer.deform(xforms, out=out) is out
+    assert_close(out, expected)
+    xforms_wp = wp.array(xforms.astype(np.float32), dtype=wp.mat44, device=device)
+    out_wp = wp.zeros(300, dtype=wp.vec3, device=device)
+    assert deformer.deform(xforms_wp, out=out_wp) is out_wp
+    assert_close(out_wp.numpy(), expected)
+    one, two = deformer.deform(xforms_wp), deformer.deform(xforms_wp)
+    assert one.ptr != two.ptr  # a fresh Warp array per call
+    with pytest.raises(ws.UsageError, match="out: expected a float32 numpy array of 300 x 3"):
+        deformer.deform(xforms, out=np.zeros((299, 3), dtype=np.float32))
+
+
+CHILD = """
+import os, sys, threading
+import numpy as np
+import warp as wp
+wp.config.log_level = wp.LOG_ERROR
+wp.config.verbose_warnings = True
+before_fd = os.fstat(2).st_ino
+import warp_skin as ws
+from warp_skin import demo
+threads_before = threading.active_count()
+points = demo.arm_points(rings=1251, segments=32)  # 40,032 points: two CPU chunks on two cores
+capture = demo.arm_capture(points)
+ws.deform(points, capture, demo.arm_region_xforms(60.0), device="cpu")
+with ws.Deformer(capture, points, device="cpu", threads=4) as deformer:
+    deformer.deform(demo.arm_region_xforms(30.0))
+print(wp.config.log_level == wp.LOG_ERROR, wp.config.verbose_warnings, os.fstat(2).st_ino == before_fd,
+      threading.active_count() - threads_before)
+"""
+
+
+def test_the_library_leaves_the_host_as_it_found_it():
+    env = {**os.environ, "PYTHONPATH": str(__import__("helpers").ROOT)}
+    result = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True, env=env, timeout=300)
+    assert result.returncode == 0, result.stderr
+    # wp.config as the host set it, fd 2 never pointed elsewhere, no worker thread left behind.
+    assert result.stdout.split() == ["True", "True", "True", "0"], result.stdout
+
+
+def test_no_function_module_name_clash():
+    import importlib
+
+    module = importlib.import_module("warp_skin.deformer")
+    assert module.Deformer is ws.Deformer and callable(ws.deform) and module.deform is ws.deform
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module("warp_skin.deform")
+
+
+def test_error_classes_keep_matching_capture_error(tmp_path):
+    broken = tmp_path / "broken.obj"
+    broken.write_text("v 0 0 x\n")
+    with pytest.raises(ws.FileFormatError, match="broken.obj:1: bad 'v' line") as caught:
+        ws.load_mesh(broken)
+    assert isinstance(caught.value, ws.CaptureError) and isinstance(caught.value, ws.WarpSkinError)
+    assert isinstance(caught.value, ValueError)
+    with pytest.raises(ws.DeviceError, match="device 'cuda:7' is not available"):
+        ws.Deformer(demo.arm_capture(demo.arm_points(3, 4)), demo.arm_points(3, 4), device="cuda:7")
+    with pytest.raises(ws.UsageError, match="method: 'cubic'"):
+        ws.deform(
+            demo.arm_points(3, 4), demo.arm_capture(demo.arm_points(3, 4)), demo.arm_region_xforms(0), method="cubic"
+        )
+    with pytest.raises(ws.CaptureError, match="beyond float32's range"):
+        ws.Capture.from_attributes(
+            pCapt=[[0, 1e39]], pCaptPath=["a/cregion 0"], pCaptData=[*np.eye(4).ravel(), 1, 1, 1, 1]
+        )
+
+
+@pytest.fixture
+def arm_rig_files(tmp_path):
+    mesh = tmp_path / "arm.obj"
+    mesh.write_text(demo.arm_obj_text(rings=21, segments=8))
+    rig = ws.Rig.load(__import__("helpers").ROOT / "examples" / "arm_rig.json")
+    capture = ws.capture_regions(ws.load_mesh(mesh).points, rig, max_influences=2)
+    ws.save_capture(capture, tmp_path / "cap.npz")
+    rig.save(tmp_path / "rig.json")
+    return tmp_path, rig, capture
+
+
+def test_output_folders_are_created(arm_rig_files):
+    folder, rig, capture = arm_rig_files
+    result = run_cli(
+        "animate", "arm.obj", "--capture", "cap.npz", "--rig", "rig.json", "--frames", "1-3",
+        "-o", "out/deep/skin.$F4.ply", "--device", "cpu", cwd=folder,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert sorted(p.name for p in (folder / "out" / "deep").iterdir()) == [f"skin.000{f}.ply" for f in (1, 2, 3)]
+    mesh = ws.load_mesh(folder / "arm.obj")
+    expected = lbs(mesh.points, capture.indices, capture.weights, capture.rest_inverse, rig.region_xforms(3.0))
+    np.testing.assert_allclose(ws.load_mesh(folder / "out/deep/skin.0003.ply").points, expected, atol=1e-5)
+
+
+def test_output_onto_an_input_is_refused(arm_rig_files):
+    folder, _, _ = arm_rig_files
+    before = (folder / "arm.obj").read_bytes()
+    result = run_cli(
+        "animate", "arm.obj", "--capture", "cap.npz", "--rig", "rig.json", "--frames", "2", "-o", "arm.obj", cwd=folder
+    )
+    assert_one_line_error(result, "-o arm.obj: is an input of this command")
+    assert (folder / "arm.obj").read_bytes() == before
+
+
+@pytest.fixture(scope="module")
+def robot():
+    pytest.importorskip("pygltflib", reason="pygltflib is not installed (the gltf extra)")
+    if not ROBOT.is_file():
+        pytest.skip(f"{ROBOT} is not here (the shared test assets)")
+    return ws.load_gltf(ROBOT)
+
+
+def test_every_animate_option_is_honoured_for_gltf(tmp_path, robot):
+    rest = np.concatenate([m.rest_points for m in robot.meshes])
+    result = run_cli(
+        "animate", ROBOT, "--animation", "Wave", "--fps", "24", "--frames", "1-3", "-o", "robot.$F4.ply",
+        "--color", "--group", "0-5", "--no-normalize", "--batch", "2", "--device", "cpu", cwd=tmp_path,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    frame3 = ws.load_mesh(tmp_path / "robot.0003.ply")
+    expected = np.concatenate(robot.deform("Wave", 2 / 24.0, device="cpu"))
+    # --group 0-5: only those points move; the rest stay at rest. --no-normalize: the asset's weights
+    # sum to 1 (renormalized on load), so the moved points match the normalized reference.
+    np.testing.assert_allclose(frame3.points[:6], expected[:6], atol=1e-5)
+    np.testing.assert_allclose(frame3.points[6:], rest[6:], atol=1e-6)
+    assert frame3.colors is not None and len(np.unique(frame3.colors[:, :3], axis=0)) > 2  # --color
+    assert frame3.normals is not None  # the meshes' normals, deformed
+    dq = run_cli(
+        "animate", ROBOT, "--animation", "Wave", "--frames", "2", "-o", "dq.ply", "--method", "dual_quaternion",
+        "--device", "cpu", cwd=tmp_path,
+    )  # fmt: skip
+    assert dq.returncode == 0, dq.stderr
+    moved = ws.load_mesh(tmp_path / "dq.ply").points
+    linear = np.concatenate(robot.deform("Wave", 1 / 24.0, device="cpu"))
+    assert np.abs(moved - linear).max() < 0.05 * np.ptp(linear)  # DQS near LBS on a rigid-ish robot, not equal
+    blend = run_cli(
+        "animate", ROBOT, "--animation", "Wave", "--frames", "2", "-o", "b.ply", "--method", "blend", cwd=tmp_path
+    )
+    assert_one_line_error(blend, "--blend-attrib dqblend: the glTF RobotExpressive.glb")
+    extra = run_cli("animate", ROBOT, "--animation", "Wave", "--rig", "r.json", "-o", "b.ply", cwd=tmp_path)
+    assert_one_line_error(extra, "--rig: a .glb/.gltf carries its own")
+    assert not list(tmp_path.glob("b.*"))
+
+
+def test_gltf_asset_reuses_its_deformers(robot):
+    first = robot.deform("Wave", 0.5, device="cpu")
+    deformers = robot._deformers["cpu"]
+    second = robot.deform("Wave", 0.5, device="cpu")
+    assert robot._deformers["cpu"] is deformers
+    for a, b in zip(first, second, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_pose_file_sequence_goes_through_the_pipeline(tmp_path):
+    (tmp_path / "arm.obj").write_text(demo.arm_obj_text(rings=11, segments=6))
+    mesh = ws.load_mesh(tmp_path / "arm.obj")
+    capture = demo.arm_capture(mesh.points)
+    ws.save_capture(capture, tmp_path / "arm.json")
+    frames = {f: {"xforms": dict(zip(capture.paths, demo.arm_region_xforms(20.0 * f), strict=True))} for f in (1, 2)}
+    ws.save_pose(tmp_path / "seq.json", {}, frames=frames)
+    mask = "0-9"
+    result = run_cli(
+        "deform", "arm.obj", "--capture", "arm.json", "--pose", "seq.json", "-o", "new/arm.$F.obj",
+        "--group", mask, "--device", "cpu", cwd=tmp_path,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    second = ws.load_mesh(tmp_path / "new" / "arm.2.obj")
+    expected = lbs(mesh.points, capture.indices, capture.weights, capture.rest_inverse, demo.arm_region_xforms(40.0))
+    np.testing.assert_allclose(second.points[:10], expected[:10], atol=1e-5)
+    np.testing.assert_allclose(second.points[10:], mesh.points[10:], atol=1e-7)
+    assert json.loads((tmp_path / "seq.json").read_text())["frames"].keys() == {"1", "2"}
