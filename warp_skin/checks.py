@@ -39,8 +39,10 @@ def finite_array(where: str, value, *, dtype=np.float64, shape=None, float32: bo
     ):
         expected = "(" + ", ".join("n" if want is None else str(want) for want in shape) + ")"
         raise error(f"{where}: expected shape {expected}, got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise error(f"{where}: contains NaN or infinite values")
-    if float32 and array.size and float(np.abs(array).max()) > FLOAT32_MAX:
-        raise error(f"{where}: {float(np.abs(array).max()):.3g} is beyond float32's range (the kernels' precision)")
+    if array.size:
+        largest = float(np.abs(array).max())  # one pass: NaN and inf fail the comparison below too
+        if not largest <= (FLOAT32_MAX if float32 else np.inf):
+            if not np.all(np.isfinite(array)):
+                raise error(f"{where}: contains NaN or infinite values")
+            raise error(f"{where}: {largest:.3g} is beyond float32's range (the kernels' precision)")
     return array.astype(dtype, copy=False)

@@ -34,6 +34,12 @@ def _single_pose(xforms) -> bool:
     return isinstance(xforms, Mapping) or np.ndim(xforms) == 3
 
 
+def _host_view(host: np.ndarray, dtype, pose_count: int, items: int):
+    """A Warp CPU array over a C-contiguous float32 numpy array's memory (the caller keeps ``host`` alive)."""
+    wp = _runtime.init_warp()
+    return wp.array(ptr=host.ctypes.data, dtype=dtype, shape=(pose_count, items), device="cpu", copy=False)
+
+
 def _default_threads() -> int:
     """The cores this process may run on (its CPU affinity where the platform tells it)."""
     try:
@@ -283,14 +289,14 @@ class Deformer:
             if not out.flags.c_contiguous:
                 raise UsageError("out: the numpy array must be C-contiguous")
             if self.device.is_cpu:
-                return wp.array(out.reshape(pose_count, items, width), dtype=dtype, device="cpu", copy=False), out
+                return _host_view(out, dtype, pose_count, items), out
             return self._scratch(workspace, pose_count, items, dtype), out
         if warp_out or differentiable:
             array = wp.empty((pose_count, items), dtype=dtype, device=self.device, requires_grad=differentiable)
             return array, (None if warp_out else "copy")
         host = np.empty((pose_count, items, width), dtype=np.float32)
         if self.device.is_cpu:
-            return wp.array(host, dtype=dtype, device="cpu", copy=False), host
+            return _host_view(host, dtype, pose_count, items), host
         return self._scratch(workspace, pose_count, items, dtype), host
 
     def _scratch(self, workspace, pose_count: int, items: int, dtype):

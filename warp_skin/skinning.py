@@ -64,18 +64,31 @@ _pool_ready: set = set()
 _pool_ready_lock = threading.Lock()
 
 
+# The kernels' METHOD_LINEAR, METHOD_DUAL_QUATERNION, METHOD_BLEND (checked equal in the tests); spelled
+# here so that naming a method imports no Warp.
+_METHOD_CODES = {"linear": 0, "dual_quaternion": 1, "blend": 2}
+METHOD_LINEAR = _METHOD_CODES["linear"]
+
+
 def method_code(method: str) -> int:
     """The kernels' METHOD_* constant of a method name; a UsageError names an unknown one."""
-    from . import kernels
-
-    codes = {
-        "linear": kernels.METHOD_LINEAR,
-        "dual_quaternion": kernels.METHOD_DUAL_QUATERNION,
-        "blend": kernels.METHOD_BLEND,
-    }
-    if method not in codes:
+    code = _METHOD_CODES.get(method) if isinstance(method, str) else None
+    if code is None:
         raise UsageError(f"method: {method!r} is not one of {', '.join(METHODS)}")
-    return codes[method]
+    return code
+
+
+_kernel_module = None
+
+
+def _kernels():
+    """warp_skin.kernels, imported on first use (it imports Warp; ``import warp_skin`` must not)."""
+    global _kernel_module
+    if _kernel_module is None:
+        from . import kernels
+
+        _kernel_module = kernels
+    return _kernel_module
 
 
 # --- the model ------------------------------------------------------------------------------------
@@ -186,6 +199,7 @@ class Workspace:
         self.recorded: dict = {}  # record key -> (recorded launch, its last parameters)
         self.states: dict = {}  # id(pose arrays) -> (key, SkinState)
         self.scratch: dict = {}  # (kind, shape) -> device output for host-bound results
+        self.chunk_plans: dict = {}  # (point count, pose count, chunks) -> [(pose, first point, count)]
 
 
 class CpuPool:
@@ -221,9 +235,9 @@ class CpuPool:
 # --- launches -------------------------------------------------------------------------------------
 def _recorded_launch(kernel, dim, params: list, device, record_key, workspace: Workspace, block_dim=None):
     """The launch recorded under ``record_key`` with ``params`` set (recorded on first use), not launched."""
-    wp = _runtime.init_warp()
     recorded = workspace.recorded.get(record_key)
     if recorded is None:
+        wp = _runtime.init_warp()
         options = {} if block_dim is None else {"block_dim": block_dim}
         launch = wp.launch(kernel, dim=dim, inputs=params, device=device, record_cmd=True, **options)
         workspace.recorded[record_key] = (launch, list(params))
@@ -239,8 +253,8 @@ def _recorded_launch(kernel, dim, params: list, device, record_key, workspace: W
 def _launch(kernel, dim, params: list, device, *, workspace: Workspace | None, record_key, block_dim=None) -> None:
     """Launch ``kernel`` (inputs then outputs in ``params``): replayed from ``workspace`` when given, else a
     plain ``wp.launch`` (under a tape, so the tape records it)."""
-    wp = _runtime.init_warp()
     if workspace is None:
+        wp = _runtime.init_warp()
         options = {} if block_dim is None else {"block_dim": block_dim}
         wp.launch(kernel, dim=dim, inputs=params, device=device, **options)
         return
@@ -271,8 +285,12 @@ def _launch_point_chunks(kernel, model: SkinModel, pose_count: int, inputs: list
     chunks = 1
     if model.device.is_cpu and workspace is not None and pool is not None:
         chunks = max(1, min(pool.threads, point_count // MIN_POINTS_PER_CHUNK))
-    bounds = np.linspace(0, point_count, chunks + 1).astype(int)
-    plan = [(pose, int(bounds[c]), int(bounds[c + 1] - bounds[c])) for pose in range(pose_count) for c in range(chunks)]
+    plan = None if workspace is None else workspace.chunk_plans.get((point_count, pose_count, chunks))
+    if plan is None:
+        bounds = np.linspace(0, point_count, chunks + 1).astype(int)
+        plan = [(p, int(bounds[c]), int(bounds[c + 1] - bounds[c])) for p in range(pose_count) for c in range(chunks)]
+        if workspace is not None:
+            workspace.chunk_plans[(point_count, pose_count, chunks)] = plan
     if chunks == 1:
         for pose, first, count in plan:
             params = [*inputs, pose, first, output]
@@ -327,11 +345,9 @@ class PoseArrays:
 
 def _region_buffers(model: SkinModel, pose_count: int, workspace: Workspace | None) -> dict:
     """Per-region device buffers for ``pose_count`` poses: the workspace's, or fresh differentiable ones."""
-    wp = _runtime.init_warp()
-    from . import kernels
-
     if workspace is not None and pose_count in workspace.pose_buffers:
         return workspace.pose_buffers[pose_count]
+    wp, kernels = _runtime.init_warp(), _kernels()
     shape, fresh = (pose_count, model.region_count), workspace is None
     buffers = {
         name: wp.empty(shape, dtype=dtype, device=model.device, requires_grad=fresh)
@@ -350,9 +366,9 @@ def _region_buffers(model: SkinModel, pose_count: int, workspace: Workspace | No
 
 def identity_xforms(model: SkinModel, pose_count: int, workspace: Workspace | None):
     """shape [pose_count], mat44 identities (kept in the workspace: no upload per call, CUDA-graph safe)."""
-    wp = _runtime.init_warp()
     if workspace is not None and pose_count in workspace.identities:
         return workspace.identities[pose_count]
+    wp = _runtime.init_warp()
     eye = np.ascontiguousarray(np.broadcast_to(np.eye(4, dtype=np.float32), (pose_count, 4, 4)))
     identities = wp.array(eye, dtype=wp.mat44, device=model.device)
     if workspace is not None:
@@ -379,8 +395,7 @@ def pose_arrays(
         workspace: the calling thread's workspace, or None for fresh differentiable buffers and plain
             launches (a ``wp.Tape`` records them).
     """
-    from . import kernels
-
+    kernels = _kernels()
     code = method_code(method)
     pose_count = int(region_xforms.shape[0])
     buffers = _region_buffers(model, pose_count, workspace)
@@ -394,7 +409,7 @@ def pose_arrays(
         workspace=workspace,
         record_key=("combine", pose_count),
     )
-    if code != kernels.METHOD_LINEAR:
+    if code != METHOD_LINEAR:
         _launch(
             kernels.region_dual_quaternions,
             shape,
@@ -416,8 +431,6 @@ def pose_arrays(
 def _skin_state(model: SkinModel, poses: PoseArrays, blend, point_mask, workspace: Workspace | None):
     """The kernels' :class:`~warp_skin.kernels.SkinState`; the same object while its arrays are the same,
     so that a replayed launch need not repack it."""
-    from . import kernels
-
     fields = {
         "indices": model.indices,
         "weights": model.weights,
@@ -436,7 +449,7 @@ def _skin_state(model: SkinModel, poses: PoseArrays, blend, point_mask, workspac
         cached = workspace.states.get(id(poses.skin_xforms))
         if cached is not None and cached[0] == key:
             return cached[1]
-    state = kernels.SkinState()
+    state = _kernels().SkinState()
     for name, value in fields.items():
         setattr(state, name, value)
     if workspace is not None:
@@ -445,9 +458,7 @@ def _skin_state(model: SkinModel, poses: PoseArrays, blend, point_mask, workspac
 
 
 def _blend_array(model: SkinModel, method: str, blend):
-    from . import kernels
-
-    if method_code(method) != kernels.METHOD_BLEND:
+    if method != "blend":
         return None
     if blend is None:
         raise UsageError('blend: method="blend" needs a per-point blend array or attribute name')
@@ -482,13 +493,12 @@ def skin_points(
         workspace: the calling thread's workspace, or None under a tape (plain launches, one chunk).
         pool: CPU worker threads for concurrent point chunks; None runs one chunk in this thread.
     """
-    from . import kernels
-
+    kernels = _kernels()
     code = method_code(method)
     state = _skin_state(model, poses, _blend_array(model, method, blend), point_mask, workspace)
     grouped = point_mask is not None
     layout = None
-    if staged and code == kernels.METHOD_LINEAR and model.padding_cleared and not poses.differentiable:
+    if staged and code == METHOD_LINEAR and model.padding_cleared and not poses.differentiable:
         layout = kernels.staged_layout(model.region_count, poses.pose_count, model.point_count)
     if layout is not None:
         _launch_staged(model, poses.pose_count, layout, bool(normalize), grouped, state, out, workspace)
@@ -503,8 +513,7 @@ def skin_points(
 
 def _launch_staged(model, pose_count, layout, normalize, grouped, state, out, workspace) -> None:
     """One tiled launch of the staged kernel over every pose and point."""
-    from . import kernels
-
+    kernels = _kernels()
     wp = _runtime.init_warp()
     capacity, pose_chunk, points_per_thread = layout
     kernel = kernels.skin_points_staged_kernel(
@@ -546,8 +555,7 @@ def skin_vectors(
         kind: ``"normal"`` or ``"vector"``.
         model, poses, method, normalize, point_mask, blend: as for :func:`skin_points`.
     """
-    from . import kernels
-
+    kernels = _kernels()
     wp = _runtime.init_warp()
     kinds = {"normal": kernels.VECTOR_NORMAL, "vector": kernels.VECTOR_DIRECTION}
     if kind not in kinds:
@@ -581,8 +589,7 @@ def skin_quaternions(
         out: shape [pose_count, point_count], Warp quat.
         model, poses, method, normalize, point_mask, blend: as for :func:`skin_points`.
     """
-    from . import kernels
-
+    kernels = _kernels()
     wp = _runtime.init_warp()
     state = _skin_state(model, poses, _blend_array(model, method, blend), point_mask, None)
     wp.launch(
