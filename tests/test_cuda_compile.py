@@ -4,17 +4,29 @@ Warp's wheel bundles NVRTC, so CUDA code generation and compilation (an sm_90 cu
 checked anywhere: a kernel whose CUDA-only branches (``row_layout``, shared-memory tiles) break fails here
 on the CPU CI, not first on a user's GPU. Whether the compiled kernels compute the right thing is what
 the device-parametrized reference tests check on CUDA.
+
+The cubins go to a folder in Warp's kernel cache, named by each module's content hash: a kernel that
+compiled before (this Warp version, this source) is found there and not compiled again, and a changed
+kernel has a new hash, so it is always compiled anew. The first run takes about 25 s; later ones, 1 s.
 """
 
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import pytest
 
 from warp_skin import _runtime, kernels
 
 ARCH = 90
+
+
+@pytest.fixture(scope="module")
+def cubin_dir(nvrtc):
+    folder = Path(nvrtc.config.kernel_cache_dir) / f"warp_skin_aot_sm{ARCH}"
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
 
 
 @pytest.fixture(scope="module")
@@ -54,13 +66,13 @@ CASES = [
 
 
 @pytest.mark.parametrize("factory, args", [case[1:] for case in CASES], ids=[case[0] for case in CASES])
-def test_kernel_compiles_for_cuda(nvrtc, tmp_path, factory, args):
+def test_kernel_compiles_for_cuda(nvrtc, cubin_dir, factory, args):
     kernel = factory(*args)
-    artifacts = nvrtc.compile_aot_module(kernel.module, arch=ARCH, module_dir=tmp_path, use_ptx=False)
+    artifacts = nvrtc.compile_aot_module(kernel.module, arch=ARCH, module_dir=cubin_dir, use_ptx=False)
     assert [path.name.endswith(f".sm{ARCH}.cubin") and path.stat().st_size > 0 for path in artifacts] == [True]
 
 
-def test_shared_kernels_compile_for_cuda(nvrtc, tmp_path):
+def test_shared_kernels_compile_for_cuda(nvrtc, cubin_dir):
     # The plain @wp.kernel functions (blend matrices, dual quaternions, capture weights, the loss).
-    artifacts = nvrtc.compile_aot_module("warp_skin.kernels", arch=ARCH, module_dir=tmp_path, use_ptx=False)
+    artifacts = nvrtc.compile_aot_module("warp_skin.kernels", arch=ARCH, module_dir=cubin_dir, use_ptx=False)
     assert [path.name.endswith(f".sm{ARCH}.cubin") and path.stat().st_size > 0 for path in artifacts] == [True]

@@ -223,3 +223,23 @@ def test_pose_file_sequence_goes_through_the_pipeline(tmp_path):
     np.testing.assert_allclose(second.points[:10], expected[:10], atol=1e-5)
     np.testing.assert_allclose(second.points[10:], mesh.points[10:], atol=1e-7)
     assert json.loads((tmp_path / "seq.json").read_text())["frames"].keys() == {"1", "2"}
+
+
+def test_method_codes_match_the_kernels():
+    from warp_skin import kernels, skinning
+
+    assert skinning.method_code("linear") == kernels.METHOD_LINEAR
+    assert skinning.method_code("dual_quaternion") == kernels.METHOD_DUAL_QUATERNION
+    assert skinning.method_code("blend") == kernels.METHOD_BLEND
+
+
+def test_region_shape_order_is_one_constant(monkeypatch):
+    # REGION_SHAPE_NAMES says where each shape float sits in pCaptData 16..19; the rig's regions follow it.
+    from warp_skin import capture as capture_module
+
+    rig = ws.Rig.from_json({"bones": [{"name": "b", "regions": [{"top_height": 0.7, "bottom_height": 0.2}]}]})
+    assert rig.regions[0].shape_floats()[:2].tolist() == [0.7, 0.2]
+    swapped = ("bottom_height", "top_height", "top_bottom_x_ratio", "top_bottom_z_ratio")
+    monkeypatch.setattr(capture_module, "REGION_SHAPE_NAMES", swapped)
+    monkeypatch.setattr(sys.modules["warp_skin.rig"], "REGION_SHAPE_NAMES", swapped)
+    assert rig.regions[0].shape_floats()[:2].tolist() == [0.2, 0.7]

@@ -84,6 +84,7 @@ def run_child(folder: Path, run: int) -> subprocess.CompletedProcess:
     return subprocess.run(command, capture_output=True, text=True, env=env, timeout=300)
 
 
+@pytest.mark.slow
 def test_fresh_processes_never_crash_and_match_the_reference(case):
     folder, expected = case
     with ThreadPoolExecutor(2) as pool:

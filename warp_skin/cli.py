@@ -14,6 +14,7 @@ import math
 import os
 import re
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -172,11 +173,24 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
         from tqdm import tqdm
 
         progress = tqdm(total=len(frames), unit="frame", desc="warp-skin", leave=False)
+    # Warp compiles the kernels on a first run (later runs load them from its cache); say so on a
+    # terminal if the first frame is slow to come.
+    notice = threading.Timer(
+        2.0,
+        lambda: print("warp-skin: compiling Warp kernels (first run only; cached afterwards)...", file=sys.stderr),
+    )
+    if sys.stderr.isatty():
+        notice.start()
+
+    def frame_written(frame) -> None:
+        notice.cancel()
+        if progress is not None:
+            progress.update(1)
+
     try:
-        written = write_frames(
-            output, mesh, frame_iter, fps=fps, colors=colors, on_frame=progress.update if progress else None
-        )
+        written = write_frames(output, mesh, frame_iter, fps=fps, colors=colors, on_frame=frame_written)
     finally:
+        notice.cancel()
         if progress is not None:
             progress.close()
     _print_written(written, frames)
