@@ -50,6 +50,7 @@ def needs_robot(text: str, folder) -> None:
             (folder / "RobotExpressive.glb").symlink_to(ROBOT)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("index", range(len(blocks("python"))))
 def test_python_snippet_runs(after_quick_start, index):
     code = blocks("python")[index]
@@ -64,6 +65,7 @@ def command_lines() -> list[str]:
     return [line for block in blocks("bash") for line in block.splitlines() if line.startswith("warp-skin ")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("line", command_lines())
 def test_command_runs(after_quick_start, line):
     needs_robot(line, after_quick_start)
