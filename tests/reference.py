@@ -1,4 +1,4 @@
-"""Independent float64 numpy references for the tests (written apart from the kernels, from SPEC section 3).
+"""Independent float64 numpy references for the tests, written apart from the kernels from the maths in the README.
 
 Row vectors throughout: a point p (x, y, z, 1) maps to p . M.
 """

@@ -1,4 +1,4 @@
-"""Rigs, capture regions and animation, against hand-computed matrices and the SPEC's rules."""
+"""Rigs, capture regions and animation, against hand-computed matrices and the rig file's rules."""
 
 from __future__ import annotations
 

@@ -80,7 +80,7 @@ def case(tmp_path_factory):
 
 def run_child(folder: Path, run: int) -> subprocess.CompletedProcess:
     command = [sys.executable, "-c", CHILD, str(folder / "case.npz"), str(folder / f"out{run}.npy")]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     return subprocess.run(command, capture_output=True, text=True, env=env, timeout=300)
 
 

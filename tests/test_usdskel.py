@@ -49,7 +49,7 @@ def test_dqs_matches_usdskel_on_rigid_poses(device, rng, k):
     # A rig's rest world transforms are rigid, and so are its poses.
     rest_world = np.stack([random_rigid(rng) for _ in range(r)])
     attributes = cap.to_attributes()
-    # UsdSkel's pivot is the heaviest influence, ours the first pair (SPEC 3): sort pairs heaviest first,
+    # UsdSkel's pivot is the heaviest influence, ours the first pair: sort pairs heaviest first,
     # as capture tools write them, so both pick the same pivot.
     pairs = attributes["pCapt"].reshape(len(points), k, 2)
     order = np.argsort(-pairs[:, :, 1], axis=1, kind="stable")

@@ -103,7 +103,7 @@ folder, threads = sys.argv[1], int(sys.argv[2])
 mesh = ws.load_mesh(folder + "/rest.ply")
 capture = ws.load_capture(folder + "/capture.npz")
 poses = np.load(folder + "/poses.npy")
-out = ws.Deformer(capture, mesh.points, device="cpu", threads=threads).deform(poses)
+out = ws.Deformer(capture, mesh.points, device="cpu", threads=threads or None).deform(poses)
 np.save(sys.argv[3], out)
 """
 
@@ -112,7 +112,7 @@ def run_once(path: str, folder: Path, run: int, threads: int) -> tuple[str, obje
     """One fresh process; returns (outcome, detail): ("ok", its points), or ("crash" | "failed", why)."""
     out_dir = folder / path / f"run{run}"
     out_dir.mkdir(parents=True)
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     if path == "api":
         command = [sys.executable, "-c", API_SCRIPT, str(folder), str(threads), str(out_dir / "out.npy")]
     elif path == "deform":

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from .capture import Capture
+from .checks import finite_number
 from .deformer import Deformer
 from .errors import UsageError
 from .rig import Rig
@@ -319,13 +320,7 @@ def _deformed_normals(deformer: Deformer, mesh, xforms: np.ndarray, options: dic
 
 
 def _frame_number(value) -> float:
-    try:
-        frame = float(value)
-    except (TypeError, ValueError):
-        raise UsageError(f"frames: {value!r} is not a frame number") from None
-    if not math.isfinite(frame):
-        raise UsageError(f"frames: {value!r} is not a finite frame number")
-    return frame
+    return finite_number("frames", value, error=UsageError)
 
 
 def write_frames(

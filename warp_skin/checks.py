@@ -6,13 +6,28 @@ come out of them as inf or NaN; it is refused here, with the name of what holds 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .errors import CaptureError
 
-__all__ = ["FLOAT32_MAX", "finite_array"]
+__all__ = ["FLOAT32_MAX", "finite_array", "finite_number"]
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def finite_number(where: str, value, *, error=CaptureError) -> float:
+    """``value`` as a finite float (booleans refused); ``error`` names ``where`` otherwise."""
+    if isinstance(value, bool):
+        raise error(f"{where}: expected a number, got {value!r}")
+    try:
+        number = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise error(f"{where}: expected a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise error(f"{where}: expected a finite number, got {value!r}")
+    return number
 
 
 def finite_array(where: str, value, *, dtype=np.float64, shape=None, float32: bool = True, error=CaptureError):

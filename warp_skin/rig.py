@@ -13,13 +13,13 @@ Capture regions (cregions) sit in their bone: ``region_world = region_local . bo
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .capture import REGION_SHAPE_NAMES, resolve_region_path
+from .checks import finite_number
 from .errors import CaptureError, FileFormatError, RigError
 from .xforms import ROTATE_ORDERS, euler_matrix, hermite, srt_matrix
 
@@ -39,15 +39,7 @@ def _vec3(where: str, value, default) -> np.ndarray:
 
 
 def _number(where: str, value, default: float) -> float:
-    if value is None:
-        return float(default)
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise RigError(f"{where}: expected a number, got {value!r}") from None
-    if not math.isfinite(number):
-        raise RigError(f"{where}: expected a finite number, got {value!r}")
-    return number
+    return float(default) if value is None else finite_number(where, value, error=RigError)
 
 
 @dataclass
