@@ -166,7 +166,7 @@ def test_bad_animation_and_time(robot):
     asset, _ = robot
     with pytest.raises(ws.CaptureError, match="no animation 'Moonwalk'"):
         asset.deform("Moonwalk", 0.0)
-    with pytest.raises(ws.CaptureError, match="time: 'soon' is not a number"):
+    with pytest.raises(ws.CaptureError, match="time: expected a number, got 'soon'"):
         asset.meshes[0].region_xforms("Wave", "soon")
 
 

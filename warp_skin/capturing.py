@@ -17,6 +17,7 @@ import numpy as np
 
 from . import _runtime
 from .capture import Capture, ordered_pairs
+from .checks import finite_array
 from .errors import UsageError
 from .rig import Rig
 
@@ -26,10 +27,7 @@ _CHUNK_POINTS = 1 << 18  # dense weights are computed this many points at a time
 
 
 def _points(points) -> np.ndarray:
-    array = np.asarray(points, dtype=np.float64)
-    if array.ndim != 2 or array.shape[1] != 3 or not np.all(np.isfinite(array)):
-        raise UsageError(f"points: expected finite (points, 3), got shape {array.shape}")
-    return array
+    return finite_array("points", points, shape=(None, 3), error=UsageError)
 
 
 def _keep_largest(dense: np.ndarray, max_influences: int) -> tuple[np.ndarray, np.ndarray]:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import tempfile
 import zipfile
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .capture import Capture
+from .checks import finite_array, finite_number
 from .errors import CaptureError, FileFormatError, RigError
 
 __all__ = [
@@ -191,14 +191,9 @@ class Pose(dict):
 
 
 def _matrix(path, where: str, values) -> np.ndarray:
-    try:
-        array = np.asarray(values, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        raise RigError(f"{path}: {where}: expected 16 numbers") from None
+    array = finite_array(f"{path}: {where}", values, error=RigError).reshape(-1)
     if array.size != 16:
         raise RigError(f"{path}: {where}: expected 16 numbers, got {array.size}")
-    if not np.all(np.isfinite(array)):
-        raise RigError(f"{path}: {where}: contains NaN or infinite values")
     return array.reshape(4, 4)
 
 
@@ -232,12 +227,7 @@ def load_pose_frames(path) -> dict[float, Pose]:
         items = frames.items() if isinstance(frames, dict) else enumerate(frames, start=1)
         poses = {}
         for key, value in items:
-            try:
-                frame = float(key)
-            except ValueError:
-                raise RigError(f"{path}: frames: key {key!r} is not a frame number") from None
-            if not math.isfinite(frame):
-                raise RigError(f"{path}: frames: key {key!r} is not a frame number")
+            frame = finite_number(f"{path}: frames: key {key!r}", key, error=RigError)
             poses[frame] = _pose_from(path, f"frame {key}: ", value)
         if not poses:
             raise RigError(f"{path}: frames: no frames")

@@ -16,13 +16,13 @@ which is exactly the row-vector matrix warp_skin uses, so no element moves.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .capture import Capture, ordered_pairs
+from .checks import finite_number
 from .errors import FileFormatError, UsageError
 from .xforms import hermite, slerp, trs_matrix
 
@@ -293,12 +293,7 @@ class GltfAsset:
             raise UsageError(
                 f"{self.path}: no animation {animation!r} (animations: {', '.join(self._clips) or 'none'})"
             )
-        try:
-            time = float(time)
-        except (TypeError, ValueError):
-            raise UsageError(f"time: {time!r} is not a number") from None
-        if not math.isfinite(time):
-            raise UsageError(f"time: {time!r} is not a finite number")
+        time = finite_number("time", time, error=UsageError)
         samplers = self._clips[animation]["samplers"] if animation is not None else {}
         worlds = np.empty((len(self._rest_trs), 4, 4))
         for i in self._order:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .capture import REGION_SHAPE_NAMES, resolve_region_path
-from .checks import finite_number
+from .checks import finite_array, finite_number
 from .errors import CaptureError, FileFormatError, RigError
 from .xforms import ROTATE_ORDERS, euler_matrix, hermite, srt_matrix
 
@@ -30,10 +30,8 @@ INTERPOLATIONS = ("constant", "linear", "cubic")
 
 
 def _vec3(where: str, value, default) -> np.ndarray:
-    if value is None:
-        value = default
-    array = np.asarray(value, dtype=np.float64).reshape(-1)
-    if array.size != 3 or not np.all(np.isfinite(array)):
+    array = finite_array(where, default if value is None else value, error=RigError).reshape(-1)
+    if array.size != 3:
         raise RigError(f"{where}: expected 3 finite numbers, got {value!r}")
     return array
 
@@ -316,8 +314,8 @@ class Rig:
         channels = []
         for i, entry in enumerate(document.get("channels") or []):
             where = f"channels[{i}]"
-            keys = np.asarray(entry.get("keys", []), dtype=np.float64)
-            if keys.ndim != 2 or keys.shape[1] != 2 or len(keys) == 0 or not np.all(np.isfinite(keys)):
+            keys = finite_array(f"{where}.keys", entry.get("keys", []), error=RigError)
+            if keys.ndim != 2 or keys.shape[1] != 2 or len(keys) == 0:
                 raise RigError(f"{where}: keys must be a list of [frame, value] pairs")
             if np.any(np.diff(keys[:, 0]) <= 0):
                 raise RigError(f"{where}: key frames must increase")
