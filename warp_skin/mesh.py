@@ -22,6 +22,15 @@ from .files import atomic_write
 __all__ = ["Mesh", "load_mesh", "save_mesh"]
 
 MESH_SUFFIXES = (".obj", ".ply")
+"""Suffixes read and written through trimesh or the OBJ reader; Houdini's are in :mod:`warp_skin.houdini`."""
+
+
+def mesh_suffix_ok(path) -> bool:
+    """Whether ``path`` names a mesh format warp_skin reads and writes (OBJ, PLY, Houdini geometry)."""
+    from .houdini import is_houdini_path
+
+    return Path(path).suffix.lower() in MESH_SUFFIXES or is_houdini_path(path)
+
 
 _PLY_POSITION = ("x", "y", "z")
 _PLY_NORMAL = ("nx", "ny", "nz")
@@ -41,6 +50,9 @@ class Mesh:
         point_attributes: further per-point PLY properties, name -> shape [point_count] or [point_count, c].
         colors: shape [point_count, 4] uint8 RGBA, or None.
         source: the file it was read from.
+        capture: the capture a Houdini file carries (``boneCapture``), or None.
+        houdini: a Houdini file's whole tree (:class:`warp_skin.houdini.GeometryFile`), so that saving
+            as Houdini geometry writes back every attribute, group and primitive as read.
     """
 
     points: np.ndarray
@@ -50,6 +62,8 @@ class Mesh:
     point_attributes: dict[str, np.ndarray] = field(default_factory=dict)
     colors: np.ndarray | None = None
     source: Path | None = None
+    capture: object = None
+    houdini: object = field(default=None, repr=False)
     _obj_lines: list | None = field(default=None, repr=False)
 
     @property
@@ -70,28 +84,35 @@ class Mesh:
 
 
 def load_mesh(path) -> Mesh:
-    """Read an OBJ or PLY mesh, its points exactly the file's (count and order)."""
+    """Read an OBJ, PLY or Houdini (``.geo``, ``.bgeo``, ``.bgeo.sc``) mesh, its points exactly the file's
+    (count and order); a Houdini file's capture comes with it as ``mesh.capture``."""
+    from .houdini import is_houdini_path
+
     path = Path(path)
     if not path.is_file():
         raise FileFormatError(f"{path}: no such mesh file")
     suffix = path.suffix.lower()
+    if is_houdini_path(path):
+        return _load_houdini(path)
     if suffix == ".obj":
         return _load_obj(path)
     if suffix == ".ply":
         return _load_ply(path)
-    raise FileFormatError(f"{path}: meshes are .obj or .ply, not {suffix or 'no extension'!r}")
+    raise FileFormatError(f"{path}: meshes are .obj, .ply, .geo, .bgeo or .bgeo.sc, not {suffix or 'no extension'!r}")
 
 
-def save_mesh(path, mesh: Mesh, points=None, *, normals=None, colors=None, point_attributes=None) -> None:
-    """Write a mesh as OBJ or PLY (by extension), atomically.
+def save_mesh(path, mesh: Mesh, points=None, *, normals=None, colors=None, point_attributes=None, capture=None) -> None:
+    """Write a mesh as OBJ, PLY or Houdini geometry (by extension), atomically.
 
     Args:
-        path: the file to write (``.obj`` or ``.ply``).
+        path: the file to write (``.obj``, ``.ply``, ``.geo``, ``.bgeo``, ``.bgeo.sc``).
         mesh: the mesh whose faces, UVs and structure are written.
         points: shape [point_count, 3], the (deformed) points to write; default the mesh's own.
         normals: shape like ``mesh.normals``, (deformed) normals; default the mesh's own.
         colors: shape [point_count, 3 or 4], floats in [0, 1] or uint8, written as PLY vertex colours.
         point_attributes: further per-point PLY properties to write.
+        capture: a capture to write into a Houdini file as ``boneCapture`` (default: the mesh's own,
+            which a Houdini file read in keeps as it was).
     """
     path = Path(path)
     points = mesh.points if points is None else np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -99,7 +120,11 @@ def save_mesh(path, mesh: Mesh, points=None, *, normals=None, colors=None, point
         raise UsageError(f"{path}: {points.shape[0]} points for a mesh of {mesh.point_count}")
     normals = mesh.normals if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     suffix = path.suffix.lower()
-    if suffix == ".obj":
+    from .houdini import is_houdini_path
+
+    if is_houdini_path(path):
+        _save_houdini(path, mesh, points, normals, capture)
+    elif suffix == ".obj":
         text = _obj_text(mesh, points, normals)
         with atomic_write(path, "w") as stream:
             stream.write(text)
@@ -108,7 +133,7 @@ def save_mesh(path, mesh: Mesh, points=None, *, normals=None, colors=None, point
         with atomic_write(path, "wb") as stream:
             stream.write(data)
     else:
-        raise FileFormatError(f"{path}: meshes are written as .obj or .ply, not {suffix or 'no extension'!r}")
+        raise UsageError(f"{path}: meshes are written as .obj, .ply, .geo, .bgeo or .bgeo.sc, not {suffix or 'none'!r}")
 
 
 # --- OBJ ------------------------------------------------------------------------------------------
@@ -265,3 +290,53 @@ def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> b
             raise UsageError(f"point attribute {name!r}: {values.shape[0]} values for {len(points)} points")
         shape.vertex_attributes[name] = values.astype(np.float32) if values.dtype.kind == "f" else values
     return export_ply(shape, encoding="binary", vertex_normal=per_point_normals, include_attributes=True)
+
+
+# --- Houdini geometry -----------------------------------------------------------------------------
+def _load_houdini(path: Path) -> Mesh:
+    from .houdini import _DecodeError, read_geometry
+
+    geometry = read_geometry(path)
+    try:
+        points = geometry.numeric("point", "P")
+        if points is None or points.shape[1] != 3:
+            raise _DecodeError("no point attribute P of 3 floats")
+        faces = geometry.triangles()
+        normals = normal_points = None
+        point_normals = geometry.numeric("point", "N")
+        if point_normals is not None:
+            normals, normal_points = point_normals.astype(np.float64), np.arange(geometry.point_count)
+        else:
+            vertex_normals = geometry.numeric("vertex", "N")
+            if vertex_normals is not None:
+                normals, normal_points = vertex_normals.astype(np.float64), geometry.vertex_points()
+        capture = geometry.capture()
+    except _DecodeError as error:
+        raise FileFormatError(f"{path}: {error}") from None
+    return Mesh(
+        points=points.astype(np.float64),
+        faces=faces,
+        normals=normals,
+        normal_points=normal_points,
+        source=path,
+        capture=capture,
+        houdini=geometry,
+    )
+
+
+def _save_houdini(path: Path, mesh: Mesh, points, normals, capture) -> None:
+    from .houdini import GeometryFile, write_geometry
+
+    # A file read in is written back whole, with only the new values; a mesh from elsewhere starts afresh.
+    geometry = mesh.houdini.copy() if mesh.houdini is not None else GeometryFile.from_mesh(points, mesh.faces)
+    geometry.set_numeric("point", "P", np.asarray(points, dtype=np.float32))
+    if normals is not None and len(normals):
+        klass = "point" if len(normals) == mesh.point_count else "vertex"
+        if klass == "vertex" and len(normals) != geometry.vertex_count:
+            klass = None  # an OBJ's vn list fits neither points nor this file's vertices
+        if klass is not None:
+            geometry.set_numeric(klass, "N", np.asarray(normals, dtype=np.float32), type_info="normal")
+    chosen = capture if capture is not None else (mesh.capture if mesh.houdini is None else None)
+    if chosen is not None:
+        geometry.set_capture(chosen)
+    write_geometry(path, geometry)

@@ -1,0 +1,880 @@
+"""Houdini geometry files in and out: ``.geo`` (ASCII JSON), ``.bgeo`` (binary JSON), ``.bgeo.sc`` (blosc),
+``.gz`` variants, with the capture as Houdini 12+'s ``boneCapture`` index-pair attribute.
+
+The file is read into its JSON tree (:class:`GeometryFile`), kept whole, and decoded where warp_skin needs
+it: ``P``, normals, polygons, the capture, string attributes. Writing re-encodes only what the caller
+changed (``P``, ``N``, the capture) and writes every other attribute, group and primitive back as it was
+read, so Houdini's File SOP sees the file it wrote with new points.
+
+The layout, as read from Houdini 18.5's files (SideFX's ``hgeo.py`` and ``binary_json.py`` describe the
+JSON schema and its binary encoding):
+
+- The top level is a flat list of key, value pairs: ``fileversion``, ``pointcount``, ``vertexcount``,
+  ``primitivecount``, ``info``, ``topology`` (``pointref`` -> ``indices``: the point of each vertex),
+  ``attributes`` (``pointattributes``, ``vertexattributes``, ``primitiveattributes``,
+  ``globalattributes``), ``primitives``, groups, and in binary files an ``index``.
+- An attribute is ``[header, body]``. Numeric bodies hold ``values`` as ``tuples``/``arrays`` (ASCII) or
+  paged ``rawpagedata``: pages of ``pagesize`` elements, each tuple split into subvectors by
+  ``packing``, a constant page (``constantpageflags``) storing one subvector value. Data run page by
+  page, subvector by subvector within a page.
+- ``boneCapture`` (``indexpair``): ``objectsets[0]`` holds the regions (``pCaptPath`` strings and
+  ``pCaptData``, 20 arrays of one component each), ``index`` one paged int array of ``entries`` slots a
+  point, ``value`` one paged float array per slot. Unused slots: index -1.
+- ``.sc``: ``scf1``, one 64-bit offset a chunk, blosc1 chunks of the binary JSON (1 MiB of it each), and a
+  trailer of three big-endian 64-bit numbers (chunk size, total size, 16) and ``1fcs``. Read from the
+  samples; the multi-chunk layout is inferred from the single-chunk sample and our reader and writer
+  agree on it.
+
+Paged arrays decode and encode with numpy (no Python loop per point). The ``houdini`` extra brings blosc
+for ``.bgeo.sc``.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .capture import Capture
+from .errors import FileFormatError, RigError, UsageError
+
+__all__ = [
+    "HOUDINI_SUFFIXES",
+    "GeometryFile",
+    "is_houdini_path",
+    "load_skeleton_pose",
+    "read_geometry",
+    "write_geometry",
+]
+
+HOUDINI_SUFFIXES = (".geo", ".bgeo", ".bgeo.sc", ".geo.gz", ".bgeo.gz", ".geo.sc")
+
+_MAGIC = 0x7F
+_BINARY_MAGIC = b"NSJb"
+_SC_MAGIC, _SC_TAIL = b"scf1", b"1fcs"
+_SC_CHUNK = 1 << 20
+_PAGE = 1024
+
+# Binary JSON token ids (UT_JSON).
+_NULL, _MAP, _MAP_END, _ARRAY, _ARRAY_END = 0x00, 0x7B, 0x7D, 0x5B, 0x5D
+_BOOL, _FALSE, _TRUE, _STRING, _TOKENDEF, _TOKENREF, _TOKENUNDEF, _UNIFORM = (
+    0x10, 0x30, 0x31, 0x27, 0x2B, 0x26, 0x2D, 0x40,
+)  # fmt: skip
+_NUMBERS = {0x11: "<i1", 0x12: "<i2", 0x13: "<i4", 0x14: "<i8", 0x18: "<f2", 0x19: "<f4", 0x1A: "<f8",
+            0x21: "<u1", 0x22: "<u2"}  # fmt: skip
+_NUMBER_IDS = {np.dtype(v): k for k, v in _NUMBERS.items()}
+_STORAGE = {"fpreal16": np.float16, "fpreal32": np.float32, "fpreal64": np.float64, "int8": np.int8,
+            "uint8": np.uint8, "int16": np.int16, "int32": np.int32, "int64": np.int64}  # fmt: skip
+_STORAGE_NAMES = {np.dtype(v): k for k, v in _STORAGE.items()}
+
+
+def is_houdini_path(path) -> bool:
+    """Whether a file name ends in one of Houdini's geometry suffixes."""
+    return str(path).lower().endswith(HOUDINI_SUFFIXES)
+
+
+class BoolArray(np.ndarray):
+    """A uniform bool array (binary JSON stores it as bits), kept apart so it is written back as bits."""
+
+
+class Flat(list):
+    """A JSON list that is a flat key, value list (Houdini's ordered maps)."""
+
+    def get(self, key, default=None):
+        for i in range(0, len(self) - 1, 2):
+            if self[i] == key:
+                return self[i + 1]
+        return default
+
+    def set(self, key, value) -> None:
+        for i in range(0, len(self) - 1, 2):
+            if self[i] == key:
+                self[i + 1] = value
+                return
+        self.extend([key, value])
+
+    def remove(self, key) -> None:  # type: ignore[override]
+        for i in range(0, len(self) - 1, 2):
+            if self[i] == key:
+                del self[i : i + 2]
+                return
+
+
+def _flat(value) -> Flat:
+    if not isinstance(value, list) or len(value) % 2:
+        raise _DecodeError("expected a key/value list")
+    return value if isinstance(value, Flat) else Flat(value)
+
+
+class _DecodeError(Exception):
+    """A structural fault found while decoding, turned into a FileFormatError naming the file."""
+
+
+# --- binary JSON ----------------------------------------------------------------------------------
+class _BinaryReader:
+    """Decodes Houdini's binary JSON into lists, dicts, scalars and numpy arrays (uniform arrays)."""
+
+    def __init__(self, data: bytes, offset: int = 0):
+        self.data, self.pos, self.tokens = memoryview(data), offset, {}
+
+    def fail(self, what: str):
+        raise _DecodeError(f"{what} at byte {self.pos}")
+
+    def byte(self) -> int:
+        if self.pos >= len(self.data):
+            self.fail("truncated")
+        value = self.data[self.pos]
+        self.pos += 1
+        return value
+
+    def length(self) -> int:
+        n = self.byte()
+        if n < 0xF1:
+            return n
+        sizes = {0xF2: "<H", 0xF4: "<I", 0xF8: "<q"}
+        if n not in sizes:
+            self.fail(f"bad length code {n:#x}")
+        fmt = sizes[n]
+        size = struct.calcsize(fmt)
+        if self.pos + size > len(self.data):
+            self.fail("truncated")
+        value = struct.unpack_from(fmt, self.data, self.pos)[0]
+        self.pos += size
+        return value
+
+    def string(self) -> str:
+        n = self.length()
+        if self.pos + n > len(self.data):
+            self.fail("truncated string")
+        value = bytes(self.data[self.pos : self.pos + n]).decode("utf-8", "replace")
+        self.pos += n
+        return value
+
+    def token(self) -> int:
+        token = self.byte()
+        while token in (_TOKENDEF, _TOKENUNDEF):
+            key = self.length()
+            if token == _TOKENDEF:
+                self.tokens[key] = self.string()
+            else:
+                self.tokens.pop(key, None)
+            token = self.byte()
+        return token
+
+    def value(self, token: int | None = None, depth: int = 0):
+        if depth > 512:
+            self.fail("nesting too deep")
+        token = self.token() if token is None else token
+        if token == _MAGIC:
+            if bytes(self.data[self.pos : self.pos + 4]) != _BINARY_MAGIC:
+                self.fail("bad binary JSON magic")
+            self.pos += 4
+            return self.value(depth=depth)
+        if token == _ARRAY:
+            out = Flat()
+            while (token := self.token()) != _ARRAY_END:
+                out.append(self.value(token, depth + 1))
+            return out
+        if token == _MAP:
+            out = {}
+            while (token := self.token()) != _MAP_END:
+                key = self.value(token, depth + 1)
+                out[key] = self.value(depth=depth + 1)
+            return out
+        if token == _STRING:
+            return self.string()
+        if token == _TOKENREF:
+            key = self.length()
+            if key not in self.tokens:
+                self.fail(f"undefined string token {key}")
+            return self.tokens[key]
+        if token in _NUMBERS:
+            dtype = np.dtype(_NUMBERS[token])
+            if self.pos + dtype.itemsize > len(self.data):
+                self.fail("truncated number")
+            value = np.frombuffer(self.data, dtype, 1, self.pos)[0]
+            self.pos += dtype.itemsize
+            return value.item()
+        if token in (_TRUE, _FALSE):
+            return token == _TRUE
+        if token == _BOOL:
+            return self.byte() != 0
+        if token == _NULL:
+            return None
+        if token == _UNIFORM:
+            return self.uniform()
+        self.fail(f"unknown token {token:#x}")
+
+    def uniform(self):
+        kind, n = self.byte(), self.length()
+        if kind == _BOOL:
+            words = (n + 31) // 32
+            if self.pos + 4 * words > len(self.data):
+                self.fail("truncated bool array")
+            bits = np.frombuffer(self.data, "<u4", words, self.pos)
+            self.pos += 4 * words
+            unpacked = np.unpackbits(bits.view(np.uint8), bitorder="little")[:n].astype(bool)
+            return unpacked.view(BoolArray)
+        if kind in (_STRING, _TOKENREF):
+            return Flat(self.string() if kind == _STRING else self.tokens.get(self.length(), "") for _ in range(n))
+        if kind not in _NUMBERS:
+            self.fail(f"unknown uniform array type {kind:#x}")
+        dtype = np.dtype(_NUMBERS[kind])
+        if self.pos + dtype.itemsize * n > len(self.data):
+            self.fail("truncated array")
+        array = np.frombuffer(self.data, dtype, n, self.pos).astype(dtype.newbyteorder("="))
+        self.pos += dtype.itemsize * n
+        return array
+
+
+class _BinaryWriter:
+    """Encodes a tree of lists, dicts, scalars and numpy arrays as Houdini binary JSON."""
+
+    def __init__(self):
+        self.parts: list[bytes] = [bytes([_MAGIC]) + _BINARY_MAGIC]
+        self.tokens: dict[str, int] = {}
+
+    @staticmethod
+    def length(n: int) -> bytes:
+        if n < 0xF1:
+            return bytes([n])
+        if n < 1 << 16:
+            return b"\xf2" + struct.pack("<H", n)
+        if n < 1 << 32:
+            return b"\xf4" + struct.pack("<I", n)
+        return b"\xf8" + struct.pack("<q", n)
+
+    def string(self, value: str) -> None:
+        key = self.tokens.get(value)
+        if key is None:
+            key = self.tokens[value] = len(self.tokens)
+            raw = value.encode("utf-8")
+            self.parts.append(bytes([_TOKENDEF]) + self.length(key) + self.length(len(raw)) + raw)
+        self.parts.append(bytes([_TOKENREF]) + self.length(key))
+
+    def value(self, value) -> None:
+        parts = self.parts
+        if isinstance(value, str):
+            self.string(value)
+        elif isinstance(value, bool | np.bool_):
+            parts.append(bytes([_TRUE if value else _FALSE]))
+        elif value is None:
+            parts.append(bytes([_NULL]))
+        elif isinstance(value, int | np.integer):
+            value = int(value)
+            for code, low, high in (
+                (0x11, -(1 << 7), 1 << 7),
+                (0x12, -(1 << 15), 1 << 15),
+                (0x13, -(1 << 31), 1 << 31),
+            ):
+                if low <= value < high:
+                    parts.append(bytes([code]) + np.array(value, _NUMBERS[code]).tobytes())
+                    return
+            parts.append(b"\x14" + struct.pack("<q", value))
+        elif isinstance(value, float | np.floating):
+            parts.append(b"\x1a" + struct.pack("<d", float(value)))
+        elif isinstance(value, np.ndarray):
+            self.array(value)
+        elif isinstance(value, dict):
+            parts.append(bytes([_MAP]))
+            for key, item in value.items():
+                self.string(str(key))
+                self.value(item)
+            parts.append(bytes([_MAP_END]))
+        elif isinstance(value, list | tuple):
+            parts.append(bytes([_ARRAY]))
+            for item in value:
+                self.value(item)
+            parts.append(bytes([_ARRAY_END]))
+        else:
+            raise UsageError(f"cannot write a {type(value).__name__} into a Houdini file")
+
+    def array(self, array: np.ndarray) -> None:
+        array = np.ascontiguousarray(array).reshape(-1)
+        if isinstance(array, BoolArray) or array.dtype == bool:
+            bits = np.packbits(np.asarray(array, dtype=bool), bitorder="little")
+            bits = np.pad(bits, (0, (-len(bits)) % 4))
+            self.parts.append(bytes([_UNIFORM, _BOOL]) + self.length(len(array)) + bits.tobytes())
+            return
+        dtype = array.dtype.newbyteorder("<")
+        if dtype not in _NUMBER_IDS:
+            dtype = np.dtype("<f4") if array.dtype.kind == "f" else np.dtype("<i4")
+        data = array.astype(dtype, copy=False)
+        self.parts.append(bytes([_UNIFORM, _NUMBER_IDS[dtype]]) + self.length(len(data)) + data.tobytes())
+
+    def bytes(self) -> bytes:
+        return b"".join(self.parts)
+
+
+def _jsonable(value):
+    """The tree as plain JSON values (ASCII ``.geo``)."""
+    if isinstance(value, np.ndarray):
+        return [bool(v) for v in value] if value.dtype == bool else value.tolist()
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _flat_tree(value, depth: int = 0):
+    """A tree from ``json.loads`` with its lists as :class:`Flat` (so key lookups work the same)."""
+    if depth > 512:
+        raise _DecodeError("nesting too deep")
+    if isinstance(value, list):
+        return Flat(_flat_tree(v, depth + 1) for v in value)
+    if isinstance(value, dict):
+        return {k: _flat_tree(v, depth + 1) for k, v in value.items()}
+    return value
+
+
+# --- containers -----------------------------------------------------------------------------------
+def _unblosc(data: bytes) -> bytes:
+    try:
+        import blosc
+    except ImportError:
+        raise UsageError(".bgeo.sc files need blosc: pip install 'warp-skin[houdini]'") from None
+    if len(data) < 32 or data[:4] != _SC_MAGIC or data[-4:] != _SC_TAIL:
+        raise _DecodeError("not a blosc container (no scf1 ... 1fcs)")
+    chunk_size, total, _ = struct.unpack(">QQQ", data[-28:-4])
+    if chunk_size <= 0 or total < 0:
+        raise _DecodeError(f"bad blosc trailer at byte {len(data) - 28}")
+    chunks = max(1, -(-total // chunk_size))
+    position, end, out = 4 + 8 * chunks, len(data) - 28, []
+    for _ in range(chunks):
+        if position + 16 > end:
+            raise _DecodeError(f"truncated blosc chunk at byte {position}")
+        compressed = struct.unpack_from("<I", data, position + 12)[0]
+        if compressed < 16 or position + compressed > end:
+            raise _DecodeError(f"truncated blosc chunk at byte {position}")
+        try:
+            out.append(blosc.decompress(data[position : position + compressed]))
+        except Exception as error:  # blosc raises its own kinds on damaged chunks
+            raise _DecodeError(f"damaged blosc chunk at byte {position}: {error}") from None
+        position += compressed
+    raw = b"".join(out)
+    if len(raw) != total:
+        raise _DecodeError(f"blosc container holds {len(raw)} bytes, its trailer says {total}")
+    return raw
+
+
+def _blosc(raw: bytes) -> bytes:
+    try:
+        import blosc
+    except ImportError:
+        raise UsageError(".bgeo.sc files need blosc: pip install 'warp-skin[houdini]'") from None
+    chunks = [
+        blosc.compress(raw[i : i + _SC_CHUNK], typesize=4, cname="lz4", shuffle=blosc.SHUFFLE)
+        for i in range(0, max(len(raw), 1), _SC_CHUNK)
+    ]
+    offsets, position = [], 0
+    for chunk in chunks:
+        offsets.append(position)
+        position += len(chunk)
+    return b"".join(
+        [
+            _SC_MAGIC,
+            struct.pack(f">{len(offsets)}Q", *offsets),
+            *chunks,
+            struct.pack(">QQQ", _SC_CHUNK, len(raw), 16),
+            _SC_TAIL,
+        ]
+    )
+
+
+# --- paged attribute data -------------------------------------------------------------------------
+def _decode_values(values, count: int, where: str) -> np.ndarray:
+    """A numeric attribute's ``values`` (tuples, arrays or paged raw data) as shape [count, size]."""
+    values = _flat(values)
+    size = int(values.get("size", 1))
+    dtype = _STORAGE.get(values.get("storage", "fpreal32"), np.float32)
+    if values.get("tuples") is not None:
+        array = np.asarray(values.get("tuples"), dtype=dtype).reshape(-1, size)
+    elif values.get("arrays") is not None:
+        array = np.asarray(values.get("arrays"), dtype=dtype).reshape(size, -1).T
+    elif values.get("rawpagedata") is not None:
+        array = _unpage(values, size, count, where)
+    else:
+        raise _DecodeError(f"{where}: no tuples, arrays or rawpagedata")
+    if array.shape[0] != count:
+        raise _DecodeError(f"{where}: {array.shape[0]} elements for {count}")
+    return array
+
+
+def _unpage(values: Flat, size: int, count: int, where: str) -> np.ndarray:
+    raw = np.asarray(values.get("rawpagedata"))
+    page = int(values.get("pagesize", _PAGE))
+    packing = [int(p) for p in np.asarray(values.get("packing", [size])).reshape(-1)]
+    if sum(packing) != size or page <= 0:
+        raise _DecodeError(f"{where}: packing {packing} does not make tuples of {size}")
+    pages = -(-count // page) if count else 0
+    flags = values.get("constantpageflags")
+    constant = np.zeros((len(packing), pages), dtype=bool)
+    if flags is not None:
+        for j, flag in enumerate(list(flags)[: len(packing)]):
+            flag = np.asarray(flag, dtype=bool).reshape(-1)
+            if flag.size not in (0, pages):
+                raise _DecodeError(f"{where}: {flag.size} page flags for {pages} pages")
+            constant[j, : flag.size] = flag
+    page_lengths = np.minimum(page, count - page * np.arange(pages))
+    # Elements each (subvector, page) stores: one tuple part if constant, else the page's.
+    lengths = np.where(constant, 1, page_lengths[None, :]) * np.asarray(packing)[:, None]
+    if int(lengths.sum()) != raw.size:
+        raise _DecodeError(f"{where}: {raw.size} values of paged data, the page layout needs {int(lengths.sum())}")
+    out = np.empty((count, size), dtype=raw.dtype)
+    starts = np.concatenate([[0], np.cumsum(lengths.T.reshape(-1))])  # page-major, then subvector
+    column = np.concatenate([[0], np.cumsum(packing)])
+    for p in range(pages):  # a loop over pages (1024 points each) and subvectors, not points
+        first, n = p * page, int(page_lengths[p])
+        for j, width in enumerate(packing):
+            k = p * len(packing) + j
+            chunk = raw[starts[k] : starts[k + 1]].reshape(-1, width)
+            out[first : first + n, column[j] : column[j + 1]] = chunk  # a constant page broadcasts
+    return out
+
+
+def _paged(array: np.ndarray, storage: str | None = None) -> Flat:
+    """Fresh paged ``values`` for shape [count, size]: one subvector, no constant pages."""
+    array = np.asarray(array)
+    array = array.reshape(len(array), -1)
+    if storage is None:
+        storage = _STORAGE_NAMES.get(array.dtype, "fpreal32" if array.dtype.kind == "f" else "int32")
+    data = np.ascontiguousarray(array.astype(_STORAGE[storage], copy=False))
+    return Flat(["size", array.shape[1], "storage", storage, "pagesize", _PAGE, "rawpagedata", data.reshape(-1)])
+
+
+# --- the file -------------------------------------------------------------------------------------
+_CLASSES = {"point": "pointattributes", "vertex": "vertexattributes", "primitive": "primitiveattributes",
+            "detail": "globalattributes"}  # fmt: skip
+
+
+@dataclass(eq=False)
+class GeometryFile:
+    """A Houdini geometry file's JSON tree, with accessors for what warp_skin reads and writes.
+
+    Attributes:
+        tree: the top-level key/value list, as read (attributes, groups, primitives untouched).
+        source: the file it was read from, or None.
+    """
+
+    tree: Flat
+    source: Path | None = None
+
+    def copy(self) -> GeometryFile:
+        """A copy whose attributes can be replaced without changing this one (arrays are shared)."""
+        return GeometryFile(_copy_structure(self.tree), self.source)
+
+    # --- counts ---
+    def _count(self, key: str) -> int:
+        value = self.tree.get(key, 0)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise _DecodeError(f"{key}: {value!r} is not a count")
+        return value
+
+    @property
+    def point_count(self) -> int:
+        return self._count("pointcount")
+
+    @property
+    def vertex_count(self) -> int:
+        return self._count("vertexcount")
+
+    # --- attributes ---
+    def _attributes(self, klass: str) -> list:
+        attributes = self.tree.get("attributes")
+        if attributes is None:
+            return []
+        return list(_flat(attributes).get(_CLASSES[klass]) or [])
+
+    def attribute(self, klass: str, name: str):
+        """The ``(header, body)`` of an attribute, or None."""
+        for entry in self._attributes(klass):
+            header = _flat(entry[0])
+            if header.get("name") == name:
+                return header, _flat(entry[1])
+        return None
+
+    def attribute_names(self, klass: str) -> list[str]:
+        return [_flat(entry[0]).get("name") for entry in self._attributes(klass)]
+
+    def numeric(self, klass: str, name: str) -> np.ndarray | None:
+        """A numeric attribute as shape [count, size], or None if absent."""
+        found = self.attribute(klass, name)
+        if found is None:
+            return None
+        header, body = found
+        if header.get("type") != "numeric":
+            raise _DecodeError(f"{klass} attribute {name}: type {header.get('type')!r}, expected numeric")
+        count = {"point": self.point_count, "vertex": self.vertex_count, "detail": 1}.get(klass)
+        if klass == "primitive":
+            count = self._count("primitivecount")
+        return _decode_values(body.get("values"), count, f"{klass} attribute {name}")
+
+    def string(self, klass: str, name: str) -> list[str] | None:
+        """A string attribute's value per element (detail: one string), or None if absent."""
+        found = self.attribute(klass, name)
+        if found is None:
+            return None
+        header, body = found
+        table = list(body.get("strings") or [])
+        count = 1 if klass == "detail" else self.point_count
+        indices = _decode_values(body.get("indices"), count, f"{klass} attribute {name}").reshape(-1)
+        if indices.size and int(indices.max()) >= len(table):
+            raise _DecodeError(
+                f"{klass} attribute {name}: string index {int(indices.max())} past its {len(table)} strings"
+            )
+        return ["" if i < 0 else table[i] for i in indices.astype(np.int64)]
+
+    def set_numeric(self, klass: str, name: str, values: np.ndarray, *, type_info: str | None = None) -> None:
+        """Replace (or add) a numeric attribute's values, keeping its header and defaults."""
+        values = np.asarray(values)
+        found = self.attribute(klass, name)
+        if found is not None:
+            header, body = found
+            storage = body.get("storage", "fpreal32")
+            body.set("size", int(values.reshape(len(values), -1).shape[1]))
+            body.set("values", _paged(values, storage))
+            return
+        options = {} if type_info is None else {"type": {"type": "string", "value": type_info}}
+        header = Flat(["scope", "public", "type", "numeric", "name", name, "options", options])
+        width = int(values.reshape(len(values), -1).shape[1])
+        storage = "fpreal32" if values.dtype.kind == "f" else "int32"
+        defaults = Flat(["size", 1, "storage", "fpreal64", "values", np.zeros(1)])
+        body = Flat(["size", width, "storage", storage, "defaults", defaults, "values", _paged(values, storage)])
+        self._attribute_list(klass).append(Flat([header, body]))
+
+    def set_string(self, klass: str, name: str, value: str) -> None:
+        """Set a detail string attribute (``pCaptSkelRoot``)."""
+        self.remove_attribute(klass, name)
+        header = Flat(["scope", "public", "type", "string", "name", name, "options", {}])
+        strings = Flat([value]) if value else Flat()
+        index = np.array([[0 if value else -1]], dtype=np.int32)
+        body = Flat(["size", 1, "storage", "int32", "strings", strings, "indices", _paged(index, "int32")])
+        self._attribute_list(klass).append(Flat([header, body]))
+
+    def remove_attribute(self, klass: str, name: str) -> None:
+        entries = self._attribute_list(klass)
+        entries[:] = [e for e in entries if _flat(e[0]).get("name") != name]
+
+    def _attribute_list(self, klass: str) -> list:
+        attributes = self.tree.get("attributes")
+        if attributes is None:
+            attributes = Flat()
+            self.tree.set("attributes", attributes)
+        attributes = _flat(attributes)
+        entries = attributes.get(_CLASSES[klass])
+        if entries is None:
+            entries = Flat()
+            attributes.set(_CLASSES[klass], entries)
+        return entries
+
+    # --- topology and polygons ---
+    def vertex_points(self) -> np.ndarray:
+        """shape [vertex_count], int64: the point of each vertex."""
+        topology = _flat(self.tree.get("topology") or Flat())
+        pointref = _flat(topology.get("pointref") or Flat())
+        indices = np.asarray(pointref.get("indices", []), dtype=np.int64).reshape(-1)
+        if indices.size != self.vertex_count:
+            raise _DecodeError(f"topology: {indices.size} vertex indices for vertexcount {self.vertex_count}")
+        if indices.size and (indices.min() < 0 or indices.max() >= self.point_count):
+            raise _DecodeError(f"topology: point index {int(indices.max())} past pointcount {self.point_count}")
+        return indices
+
+    def polygons(self) -> tuple[np.ndarray, np.ndarray]:
+        """(first vertex, vertex count) of every polygon, from polygon runs and per-polygon records."""
+        starts, counts = [], []
+        for record in self.tree.get("primitives") or []:
+            if not isinstance(record, list) or len(record) != 2:
+                raise _DecodeError("primitives: a record is not [header, body]")
+            kind = _flat(record[0]).get("type")
+            body = record[1]
+            if kind == "p_r":  # a run of closed polygons over consecutive vertices
+                body = _flat(body)
+                first, runs = int(body.get("s_v", 0)), np.asarray(body.get("r_v", []), dtype=np.int64).reshape(-1, 2)
+                sizes = np.repeat(runs[:, 0], runs[:, 1])
+                if sizes.size != int(body.get("n_p", sizes.size)):
+                    raise _DecodeError("primitives: a polygon run's counts do not add up")
+                counts.append(sizes)
+                starts.append(first + np.concatenate([[0], np.cumsum(sizes)[:-1]]) if sizes.size else sizes)
+            elif kind in ("Poly", "Polygon_run", "poly"):  # ASCII per-polygon records: {"vertex": [...]}
+                vertices = _flat(body).get("vertex") if isinstance(body, list) else (body or {}).get("vertex")
+                vertices = np.asarray(vertices if vertices is not None else [], dtype=np.int64).reshape(-1)
+                starts.append(vertices[:1])
+                counts.append(np.array([vertices.size]))
+                if vertices.size and not np.array_equal(vertices, vertices[0] + np.arange(vertices.size)):
+                    raise _DecodeError("primitives: a polygon's vertices are not consecutive")
+            else:
+                raise _DecodeError(f"primitives: unsupported primitive type {kind!r} (polygons only)")
+        if not counts:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return np.concatenate(starts).astype(np.int64), np.concatenate(counts).astype(np.int64)
+
+    def triangles(self) -> np.ndarray:
+        """shape [triangle_count, 3]: every polygon fan-triangulated, as point numbers."""
+        vertex_points = self.vertex_points()
+        starts, counts = self.polygons()
+        if counts.size and (starts.min() < 0 or (starts + counts).max() > len(vertex_points)):
+            raise _DecodeError("primitives: a polygon's vertices run past vertexcount")
+        fans = np.maximum(counts - 2, 0)
+        polygon = np.repeat(np.arange(len(counts)), fans)
+        step = np.arange(fans.sum()) - np.repeat(np.cumsum(fans) - fans, fans)
+        first = starts[polygon]
+        corners = np.stack([first, first + step + 1, first + step + 2], axis=1)
+        return vertex_points[corners]
+
+    # --- capture ---
+    def capture(self) -> Capture | None:
+        """The capture of ``boneCapture`` (with ``pCaptFrame``, ``pCaptSkelRoot``), or None without one."""
+        found = self.attribute("point", "boneCapture")
+        if found is None:
+            for name in ("boneCapture_index", "boneCapture_data", "pCapt"):
+                if self.attribute("point", name) is not None:
+                    raise _DecodeError(
+                        f"point attribute {name}: the unpacked or Houdini 9 capture form is not read; pack it "
+                        "into boneCapture with Houdini's Capture Attribute Pack SOP"
+                    )
+            return None
+        header, body = found
+        if header.get("type") != "indexpair":
+            raise _DecodeError(f"point attribute boneCapture: type {header.get('type')!r}, expected indexpair")
+        sets = list(body.get("objectsets") or [])
+        if not sets:
+            raise _DecodeError("boneCapture: no objectsets (the region table)")
+        regions = _flat(sets[0])
+        properties = {_flat(p).get("name"): _flat(p) for p in regions.get("properties") or []}
+        region_count = int(regions.get("entries", 0))
+        paths_property, data_property = properties.get("pCaptPath"), properties.get("pCaptData")
+        if paths_property is None or data_property is None:
+            raise _DecodeError("boneCapture: its region table has no pCaptPath or pCaptData")
+        paths = list((paths_property.get("value") or [[]])[0])
+        data = np.asarray(data_property.get("value"), dtype=np.float64)
+        if data.shape != (20, region_count) or len(paths) != region_count:
+            raise _DecodeError(f"boneCapture: pCaptData {data.shape} and {len(paths)} paths for {region_count} regions")
+        slots = int(body.get("entries", 0))
+        points = self.point_count
+        indices = _decode_values(body.get("index"), points, "boneCapture index").astype(np.int64)
+        weight_arrays = list(body.get("value") or [])
+        if indices.shape[1] != slots or len(weight_arrays) != slots:
+            raise _DecodeError(
+                f"boneCapture: {indices.shape[1]} index and {len(weight_arrays)} weight slots for {slots}"
+            )
+        weights = (
+            np.concatenate(
+                [_decode_values(w, points, f"boneCapture value[{i}]") for i, w in enumerate(weight_arrays)], axis=1
+            ).astype(np.float64)
+            if slots
+            else np.zeros((points, 0))
+        )
+        if indices.size and int(indices.max()) >= region_count:
+            point = int(np.nonzero((indices >= region_count).any(axis=1))[0][0])
+            raise _DecodeError(f"boneCapture: point {point} names region {int(indices.max())} of {region_count}")
+        if not np.all(np.isfinite(weights)):
+            point = int(np.nonzero(~np.isfinite(weights).all(axis=1))[0][0])
+            raise _DecodeError(f"boneCapture: point {point} has a NaN or infinite weight")
+        used = indices >= 0
+        # Unused slots after the used ones (a stable partition), as pCapt lays them out.
+        order = np.argsort(~used, axis=1, kind="stable")
+        indices, weights = np.take_along_axis(indices, order, 1), np.take_along_axis(weights, order, 1)
+        used = indices >= 0
+        frame = self.numeric("detail", "pCaptFrame")
+        skel_root = self.string("detail", "pCaptSkelRoot")
+        try:
+            return Capture(
+                indices=np.where(used, indices, -1),
+                weights=np.where(used, weights, -1.0),
+                paths=paths,
+                rest_inverse=data[:16].T.reshape(-1, 4, 4),
+                region_shapes=data[16:].T,
+                skel_root=skel_root[0] if skel_root else "",
+                frame=None if frame is None else float(frame.reshape(-1)[0]),
+            )
+        except Exception as error:
+            raise _DecodeError(f"boneCapture: {error}") from None
+
+    def set_capture(self, capture: Capture) -> None:
+        """Write ``capture`` as ``boneCapture`` (and ``pCaptFrame``, ``pCaptSkelRoot``)."""
+        if capture.point_count != self.point_count:
+            raise UsageError(f"capture: {capture.point_count} points for a file of {self.point_count}")
+        self.remove_attribute("point", "boneCapture")
+        data = np.concatenate([capture.rest_inverse.reshape(-1, 16), capture.region_shapes], axis=1).T
+        regions = Flat([
+            "entries", capture.region_count,
+            "properties", Flat([
+                Flat(["name", "pCaptPath", "storage", "string", "size", 1, "defaults", Flat([""]),
+                      "value", Flat([Flat(capture.paths)])]),
+                Flat(["name", "pCaptData", "storage", "fpreal32", "size", 20,
+                      "defaults", Flat([1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+                                        0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0]),
+                      "value", Flat([np.ascontiguousarray(row, dtype=np.float32) for row in data])]),
+            ]),
+        ])  # fmt: skip
+        slots = capture.max_influences
+        used = capture.indices >= 0
+        weights = np.where(used, capture.weights, -1.0).astype(np.float32)
+        index = _paged(capture.indices.astype(np.int32), "int32")
+        index.set("packing", np.ones(slots, dtype=np.uint8))  # one subvector a slot, as Houdini writes it
+        header = Flat(["scope", "public", "type", "indexpair", "name", "boneCapture",
+                       "options", {"type": {"type": "string", "value": "indexpair"}}])  # fmt: skip
+        body = Flat([
+            "idefault", Flat(["size", 1, "storage", "int64", "values", np.array([-1], dtype=np.int64)]),
+            "vdefault", Flat(["size", 1, "storage", "fpreal64", "values", np.array([-1.0])]),
+            "objectsets", Flat([regions]), "istorage", "int32", "vsize", 1, "vstorage", "fpreal32",
+            "entries", slots, "index", index,
+            "value", Flat([_paged(weights[:, s : s + 1], "fpreal32") for s in range(slots)]),
+        ])  # fmt: skip
+        self._attribute_list("point").append(Flat([header, body]))
+        self.remove_attribute("detail", "pCaptFrame")
+        if capture.frame is not None:
+            self.set_numeric("detail", "pCaptFrame", np.array([[capture.frame]], dtype=np.float32))
+        self.set_string("detail", "pCaptSkelRoot", capture.skel_root)
+
+    # --- building from scratch ---
+    @classmethod
+    def from_mesh(cls, points: np.ndarray, faces: np.ndarray) -> GeometryFile:
+        """A new file of triangles: points, a polygon run of closed triangles, no other attribute."""
+        points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        tree = Flat([
+            "fileversion", "18.5.506", "hasindex", False,
+            "pointcount", len(points), "vertexcount", faces.size, "primitivecount", len(faces),
+            "info", {"software": "warp_skin", "primcount_summary": f"{len(faces):10d} Polygons\n"},
+            "topology", Flat(["pointref", Flat(["indices", faces.reshape(-1).astype(np.int32)])]),
+            "attributes", Flat(["pointattributes", Flat()]),
+            "primitives", Flat([Flat([Flat(["type", "p_r"]), Flat(["s_v", 0, "n_p", len(faces),
+                                                                  "r_v", np.array([3, len(faces)], np.int32)])])])
+            if len(faces) else Flat(),
+        ])  # fmt: skip
+        geometry = cls(tree)
+        geometry.set_numeric("point", "P", points, type_info="point")
+        return geometry
+
+
+def _copy_structure(value):
+    """The tree's lists and dicts copied, its numpy arrays shared: cheap, and safe to edit attribute by
+    attribute without touching the original."""
+    if isinstance(value, dict):
+        return {k: _copy_structure(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return (
+            type(value)(_copy_structure(v) for v in value)
+            if isinstance(value, Flat)
+            else [_copy_structure(v) for v in value]
+        )
+    return value
+
+
+def read_geometry(path) -> GeometryFile:
+    """Read a ``.geo``, ``.bgeo`` or ``.bgeo.sc`` file (``.gz`` too) into its tree.
+
+    Raises:
+        FileFormatError: the file is missing, truncated or damaged (with the byte offset in binary files).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such Houdini geometry file")
+    data = path.read_bytes()
+    name = path.name.lower()
+    try:
+        if name.endswith(".sc"):
+            data = _unblosc(data)
+        elif name.endswith(".gz"):
+            try:
+                data = gzip.decompress(data)
+            except (OSError, EOFError) as error:
+                raise _DecodeError(f"not a readable gzip file: {error}") from None
+        if data[:1] == bytes([_MAGIC]):
+            reader = _BinaryReader(data)
+            tree = reader.value()
+            if reader.pos != len(data):
+                raise _DecodeError(f"trailing data at byte {reader.pos}")
+        else:
+            try:
+                tree = _flat_tree(json.loads(data.decode("utf-8")))
+            except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as error:
+                raise _DecodeError(f"neither binary nor ASCII Houdini JSON: {error}") from None
+        if not isinstance(tree, list) or len(tree) % 2 or "pointcount" not in tree[0::2]:
+            raise _DecodeError("not a Houdini geometry file (no pointcount)")
+        geometry = GeometryFile(_flat(tree), source=path)
+        geometry.point_count  # noqa: B018  (checks the counts once)
+        return geometry
+    except _DecodeError as error:
+        raise FileFormatError(f"{path}: {error}") from None
+
+
+def write_geometry(path, geometry: GeometryFile) -> None:
+    """Write the tree as ``.geo`` (ASCII), ``.bgeo`` (binary) or ``.bgeo.sc`` (blosc), ``.gz`` too; atomic."""
+    from .files import atomic_write
+
+    path = Path(path)
+    name = path.name.lower()
+    tree = Flat(geometry.tree)
+    # Byte positions of an index would no longer hold: the file is written without one.
+    tree.set("hasindex", False)
+    tree.remove("index")
+    tree.remove("indexposition")
+    stem = name[:-3] if name.endswith((".gz", ".sc")) else name
+    if stem.endswith(".bgeo"):
+        writer = _BinaryWriter()
+        writer.value(tree)
+        data = writer.bytes()
+    elif stem.endswith(".geo"):
+        data = json.dumps(_jsonable(tree), separators=(",", ":")).encode("utf-8")
+    else:
+        raise UsageError(f"{path}: Houdini files are .geo, .bgeo or .bgeo.sc")
+    if name.endswith(".sc"):
+        data = _blosc(data)
+    elif name.endswith(".gz"):
+        data = gzip.compress(data, compresslevel=6)
+    with atomic_write(path, "wb") as stream:
+        stream.write(data)
+
+
+def load_skeleton_pose(path, capture: Capture) -> np.ndarray:
+    """Region world transforms from a KineFX skeleton file: one point per joint (``name``, ``transform``
+    3x3, ``P``), joints matched to ``pCaptPath`` entries by name.
+
+    A region matches the joint named as its ``pCaptPath`` entry, or as the entry's last path component
+    without a ``cregion`` suffix (``"arm/upper/cregion 0"`` -> ``upper``).
+
+    Returns:
+        shape [region_count, 4, 4], row vectors.
+
+    Raises:
+        RigError: regions with no joint (named), or a skeleton without the attributes.
+    """
+    geometry = read_geometry(path)
+    try:
+        names = geometry.string("point", "name")
+        rotation = geometry.numeric("point", "transform")
+        positions = geometry.numeric("point", "P")
+    except _DecodeError as error:
+        raise FileFormatError(f"{path}: {error}") from None
+    if names is None or rotation is None or positions is None or rotation.shape[1] != 9:
+        raise RigError(f"{path}: not a KineFX skeleton (needs point attributes name, transform (3x3) and P)")
+    joints = {name: i for i, name in enumerate(names)}
+    xforms, missing = np.zeros((capture.region_count, 4, 4)), []
+    for region, entry in enumerate(capture.paths):
+        candidates = [entry, entry.split(" ")[0]]
+        sop = entry.split(" ")[0].rstrip("/")
+        parts = [p for p in sop.split("/") if p]
+        if parts and parts[-1].startswith("cregion"):
+            parts = parts[:-1]
+        if parts:
+            candidates.append(parts[-1])
+        joint = next((joints[c] for c in candidates if c in joints), None)
+        if joint is None:
+            missing.append(entry)
+            continue
+        xforms[region, :3, :3] = rotation[joint].reshape(3, 3)
+        xforms[region, 3, :3] = positions[joint]
+        xforms[region, 3, 3] = 1.0
+    if missing:
+        shown = ", ".join(repr(m) for m in missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
+        raise RigError(f"{path}: no joint for region {shown}")
+    return xforms
