@@ -73,7 +73,7 @@ def test_bad_mesh_files(tmp_path):
         ws.load_mesh(bad)
     stl = tmp_path / "mesh.stl"
     stl.write_text("solid")
-    with pytest.raises(ws.CaptureError, match="are .obj or .ply"):
+    with pytest.raises(ws.CaptureError, match="meshes are .obj, .ply, .geo, .bgeo or .bgeo.sc"):
         ws.load_mesh(stl)
     broken = tmp_path / "broken.ply"
     broken.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 10\n")

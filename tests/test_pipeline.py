@@ -87,7 +87,10 @@ print(wp.config.log_level == wp.LOG_ERROR, wp.config.verbose_warnings, os.fstat(
 
 
 def test_the_library_leaves_the_host_as_it_found_it():
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(__import__("helpers").ROOT), os.environ.get("PYTHONPATH", "")])}
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(__import__("helpers").ROOT), os.environ.get("PYTHONPATH", "")]),
+    }
     result = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True, env=env, timeout=300)
     assert result.returncode == 0, result.stderr
     # wp.config as the host set it, fd 2 never pointed elsewhere, no worker thread left behind.

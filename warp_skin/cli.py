@@ -128,13 +128,13 @@ _USD_SUFFIXES = (".usd", ".usda", ".usdc")
 
 def _mesh_output(path: str, inputs: list, frame_count: int) -> Path:
     """The output pattern, checked: a known format, a frame token for many frames, not onto an input."""
-    from .mesh import MESH_SUFFIXES
+    from .mesh import mesh_suffix_ok
 
     output = Path(path)
     suffix = output.suffix.lower()
-    if suffix not in MESH_SUFFIXES + _USD_SUFFIXES:
-        raise UsageError(f"-o {path}: the output must end in .obj, .ply or .usd/.usda/.usdc")
-    if suffix in MESH_SUFFIXES and frame_count > 1 and not has_frame_token(path):
+    if not mesh_suffix_ok(output) and suffix not in _USD_SUFFIXES:
+        raise UsageError(f"-o {path}: the output must end in .obj, .ply, .geo, .bgeo, .bgeo.sc or .usd/.usda/.usdc")
+    if suffix not in _USD_SUFFIXES and frame_count > 1 and not has_frame_token(path):
         raise UsageError(f"-o {path}: {frame_count} frames need $F or $F4 in the output name (or a .usd file)")
     for name in inputs:
         if name and Path(name).exists() and not has_frame_token(path) and output.resolve() == Path(name).resolve():
@@ -237,14 +237,42 @@ def _cmd_info(args) -> int:
     return 0
 
 
-def _cmd_deform(args) -> int:
-    from .animation import PoseSequenceSource
-    from .files import load_capture, load_pose_frames
+def _mesh_and_capture(args):
+    """The mesh, and its capture: ``--capture``, else the one a Houdini mesh file carries."""
+    from .files import load_capture
     from .mesh import load_mesh
 
-    capture = load_capture(args.capture)
     mesh = load_mesh(args.mesh)
-    poses = load_pose_frames(args.pose)
+    if args.capture:
+        return mesh, load_capture(args.capture)
+    if mesh.capture is None:
+        raise UsageError(f"--capture: {args.mesh} carries no capture (no boneCapture); say which capture file")
+    return mesh, mesh.capture
+
+
+def _poses(args, capture) -> dict:
+    """``--pose``: a pose file (one pose or a sequence), or KineFX skeleton files (``skel.$F4.bgeo.sc``)."""
+    from .files import Pose, load_pose, load_pose_frames
+    from .houdini import is_houdini_path
+
+    if not is_houdini_path(args.pose):
+        return load_pose_frames(args.pose)
+    if not has_frame_token(args.pose):
+        return {1.0: load_pose(args.pose, capture=capture)}
+    if not args.frames:
+        raise UsageError(f"--pose {args.pose}: a skeleton sequence needs --frames (e.g. --frames 1-48)")
+    poses: dict = {}
+    for frame in parse_frame_range(args.frames):
+        pose = load_pose(expand_frame_tokens(args.pose, frame), capture=capture)
+        poses[frame] = Pose(xforms=pose.xforms, object_xform=None)
+    return poses
+
+
+def _cmd_deform(args) -> int:
+    from .animation import PoseSequenceSource
+
+    mesh, capture = _mesh_and_capture(args)
+    poses = _poses(args, capture)
     if args.frame is not None:
         if args.frame not in poses:
             raise UsageError(f"--frame: {args.pose} has no frame {args.frame:g}")
@@ -252,6 +280,12 @@ def _cmd_deform(args) -> int:
     if len(poses) > 1 and not has_frame_token(args.output) and Path(args.output).suffix.lower() not in _USD_SUFFIXES:
         raise UsageError(f"{args.pose} holds {len(poses)} frames: put $F or $F4 in -o, or pick one with --frame")
     output = _mesh_output(args.output, [args.mesh, args.capture, args.pose], len(poses))
+    if args.frames and not (Path(args.pose).suffix and has_frame_token(args.pose)):
+        wanted = parse_frame_range(args.frames)
+        missing = [f for f in wanted if f not in poses]
+        if missing:
+            raise UsageError(f"--frames: {args.pose} has no frame {missing[0]:g}")
+        poses = {f: poses[f] for f in wanted}
     source = PoseSequenceSource(mesh, capture, poses, name=f"pose file {args.pose}")
     return _run_frames(source, list(poses), output, args, fps=24.0)
 
@@ -324,15 +358,14 @@ def _cmd_animate(args) -> int:
         source = GltfSource(asset, args.animation, _fps(args.fps, 24.0))
         fps = source.fps
     else:
-        from .files import load_capture
-        from .mesh import load_mesh
         from .rig import Rig
 
-        if not args.capture or not args.rig:
-            raise UsageError("animate: a mesh needs --capture and --rig (a .glb/.gltf carries its own)")
+        if not args.rig:
+            raise UsageError("animate: a mesh needs --rig (and --capture, unless the mesh file carries one)")
         if args.animation:
             raise UsageError("--animation: picks a glTF clip; a rig's channels are its animation")
-        mesh, capture, rig = load_mesh(args.mesh), load_capture(args.capture), Rig.load(args.rig)
+        mesh, capture = _mesh_and_capture(args)
+        rig = Rig.load(args.rig)
         source = RigSource(mesh, capture, rig, name=f"rig {args.rig}")
         fps = _fps(args.fps, source.fps)
     frames = parse_frame_range(args.frames) if args.frames else source.default_frames()
@@ -349,7 +382,31 @@ def _print_written(written: list[Path], frames: list[float]) -> None:
         print(f"warp-skin: wrote {len(written)} frames ({frames[0]:g}-{frames[-1]:g}) {written[0]} .. {written[-1]}")
 
 
+def _convert_mesh(args) -> int:
+    from .files import load_capture
+    from .mesh import load_mesh, mesh_suffix_ok, save_mesh
+
+    output = Path(args.output)
+    if not mesh_suffix_ok(output):
+        raise UsageError(f"-o {args.output}: meshes convert to .obj, .ply, .geo, .bgeo or .bgeo.sc")
+    mesh = load_mesh(args.asset)
+    capture = load_capture(args.capture) if args.capture else None
+    if capture is not None:
+        capture.check_point_count(mesh.point_count, what=f"mesh {args.asset}")
+    _mesh_output(args.output, [args.asset, args.capture], 1)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    save_mesh(output, mesh, capture=capture)
+    kept = capture or mesh.capture
+    detail = f" with its capture ({kept.region_count} regions)" if kept is not None and ".geo" in output.name else ""
+    print(f"warp-skin: wrote {output} ({mesh.point_count} points{detail})")
+    return 0
+
+
 def _cmd_convert(args) -> int:
+    if Path(args.asset).suffix.lower() not in _GLTF_SUFFIXES:
+        return _convert_mesh(args)
+    if args.capture:
+        raise UsageError("--capture: a .glb/.gltf carries its own")
     from .animation import GltfSource
     from .files import save_capture, save_pose
     from .gltf import load_gltf
@@ -393,16 +450,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_OneLineParser)
 
-    info = commands.add_parser("info", help="summarize a capture file")
-    info.add_argument("capture", help="capture file (.json or .npz)")
+    info = commands.add_parser("info", help="summarize a capture")
+    info.add_argument("capture", help="capture file (.json, .npz) or Houdini geometry with boneCapture")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
     info.add_argument("--regions", type=int, default=20, help="list at most this many regions")
     info.set_defaults(run=_cmd_info)
 
     deform = commands.add_parser("deform", help="deform a mesh by a pose file")
-    deform.add_argument("mesh", help="rest mesh (.obj or .ply) whose points the capture was made for")
-    deform.add_argument("--capture", required=True, help="capture file (.json or .npz)")
-    deform.add_argument("--pose", required=True, help="pose file (.json): region world transforms")
+    deform.add_argument("mesh", help="rest mesh (.obj, .ply, .geo, .bgeo, .bgeo.sc) the capture was made for")
+    deform.add_argument("--capture", help="capture file (.json, .npz, Houdini); default: the mesh file's own")
+    deform.add_argument(
+        "--pose",
+        required=True,
+        help="pose file (.json), or a KineFX skeleton (.bgeo.sc; skel.$F4.bgeo.sc with --frames for a sequence)",
+    )
+    deform.add_argument("--frames", help="frames to deform, e.g. 1-48 (a skeleton sequence, or part of a pose file)")
     deform.add_argument(
         "-o", "--output", required=True, help="output (.obj, .ply, .usd); $F/$F4 for frames; folders are created"
     )
@@ -428,8 +490,8 @@ def build_parser() -> argparse.ArgumentParser:
     capture.set_defaults(run=_cmd_capture)
 
     animate = commands.add_parser("animate", help="deform a mesh through a rig's animation, one file per frame")
-    animate.add_argument("mesh", help="rest mesh (.obj or .ply), or a skinned .glb/.gltf")
-    animate.add_argument("--capture", help="capture file made for this mesh and rig (not for .glb/.gltf)")
+    animate.add_argument("mesh", help="rest mesh (.obj, .ply, .geo, .bgeo, .bgeo.sc), or a skinned .glb/.gltf")
+    animate.add_argument("--capture", help="capture made for this mesh and rig (default: a Houdini mesh's own)")
     animate.add_argument("--rig", help="rig file (.json) with the animation channels (not for .glb/.gltf)")
     animate.add_argument("--animation", help="glTF clip to play (for .glb/.gltf)")
     animate.add_argument("--fps", type=float, help="frames per second (default: the rig's, 24 for glTF)")
@@ -444,9 +506,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_method_options(animate)
     animate.set_defaults(run=_cmd_animate)
 
-    convert = commands.add_parser("convert", help="glTF skins to meshes, capture files and per-clip pose files")
-    convert.add_argument("asset", help="skinned .glb or .gltf")
-    convert.add_argument("-o", "--output", required=True, help="folder to write into")
+    convert = commands.add_parser(
+        "convert", help="glTF skins to meshes, captures and pose files; or a mesh to another format"
+    )
+    convert.add_argument("asset", help="skinned .glb/.gltf, or a mesh (.obj, .ply, .geo, .bgeo, .bgeo.sc)")
+    convert.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="folder (glTF), or the mesh file to write (a Houdini file keeps its capture)",
+    )
+    convert.add_argument("--capture", help="a capture to write into a Houdini output as boneCapture")
     convert.add_argument("--format", choices=("ply", "obj"), default="ply", help="mesh format")
     convert.add_argument("--capture-format", choices=("npz", "json"), default="json", help="capture file format")
     convert.add_argument("--fps", type=float, default=24.0, help="frames per second of the pose files")

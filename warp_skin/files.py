@@ -20,7 +20,7 @@ import numpy as np
 
 from .capture import Capture
 from .checks import finite_array, finite_number
-from .errors import CaptureError, FileFormatError, RigError
+from .errors import CaptureError, FileFormatError, RigError, UsageError
 
 __all__ = [
     "Pose",
@@ -118,10 +118,20 @@ def _jsonable(attributes: dict) -> dict:
 
 
 def load_capture(path) -> Capture:
-    """Read a ``.json`` or ``.npz`` capture file; a CaptureError names the file and what is wrong."""
+    """Read a capture: a ``.json`` or ``.npz`` capture file, or a Houdini geometry file's ``boneCapture``
+    (``.geo``, ``.bgeo``, ``.bgeo.sc``); a CaptureError names the file and what is wrong."""
+    from .houdini import is_houdini_path
+
     path = Path(path)
     if not path.is_file():
         raise FileFormatError(f"{path}: no such capture file")
+    if is_houdini_path(path):
+        from .mesh import load_mesh
+
+        capture = load_mesh(path).capture
+        if capture is None:
+            raise CaptureError(f"{path}: has no capture (no boneCapture point attribute)")
+        return capture
     suffix = _suffix(path)
     try:
         if suffix == ".json":
@@ -235,8 +245,15 @@ def load_pose_frames(path) -> dict[float, Pose]:
     return {1.0: _pose_from(path, "", document)}
 
 
-def load_pose(path, frame: float | None = None) -> Pose:
-    """One pose from a pose file: the file's only pose, or ``frame`` of a sequence."""
+def load_pose(path, frame: float | None = None, capture: Capture | None = None) -> Pose:
+    """One pose: a pose file's only pose, or ``frame`` of a sequence; or a KineFX skeleton (a Houdini
+    geometry file of joints), whose joints are matched to ``capture``'s regions by name."""
+    from .houdini import is_houdini_path, load_skeleton_pose
+
+    if is_houdini_path(path):
+        if capture is None:
+            raise UsageError(f"{path}: a skeleton pose needs the capture whose regions its joints name")
+        return Pose(xforms=dict(zip(capture.paths, load_skeleton_pose(path, capture), strict=True)), object_xform=None)
     poses = load_pose_frames(path)
     if frame is None:
         if len(poses) > 1:

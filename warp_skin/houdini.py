@@ -105,6 +105,9 @@ class Flat(list):
 
 
 def _flat(value) -> Flat:
+    """A key/value list, as Houdini writes its ordered maps; a JSON object is taken as one too."""
+    if isinstance(value, dict):
+        return Flat(item for pair in value.items() for item in pair)
     if not isinstance(value, list) or len(value) % 2:
         raise _DecodeError("expected a key/value list")
     return value if isinstance(value, Flat) else Flat(value)
@@ -439,14 +442,25 @@ def _unpage(values: Flat, size: int, count: int, where: str) -> np.ndarray:
     return out
 
 
-def _paged(array: np.ndarray, storage: str | None = None) -> Flat:
-    """Fresh paged ``values`` for shape [count, size]: one subvector, no constant pages."""
+def _paged(array: np.ndarray, storage: str | None = None, packing: list[int] | None = None) -> Flat:
+    """Fresh paged ``values`` for shape [count, size], no constant pages; ``packing`` splits each tuple into
+    subvectors (Houdini writes ``boneCapture``'s index one slot a subvector), laid out page by page."""
     array = np.asarray(array)
     array = array.reshape(len(array), -1)
     if storage is None:
         storage = _STORAGE_NAMES.get(array.dtype, "fpreal32" if array.dtype.kind == "f" else "int32")
     data = np.ascontiguousarray(array.astype(_STORAGE[storage], copy=False))
-    return Flat(["size", array.shape[1], "storage", storage, "pagesize", _PAGE, "rawpagedata", data.reshape(-1)])
+    values = Flat(["size", data.shape[1], "storage", storage, "pagesize", _PAGE])
+    if packing is None or len(packing) == 1:
+        return Flat([*values, "rawpagedata", data.reshape(-1)])
+    bounds = np.concatenate([[0], np.cumsum(packing)])
+    pieces = [
+        data[first : first + _PAGE, bounds[j] : bounds[j + 1]].reshape(-1)
+        for first in range(0, len(data), _PAGE)
+        for j in range(len(packing))
+    ]
+    raw = np.concatenate(pieces) if pieces else data.reshape(-1)
+    return Flat([*values, "packing", np.asarray(packing, dtype=np.uint8), "rawpagedata", raw])
 
 
 # --- the file -------------------------------------------------------------------------------------
@@ -523,7 +537,9 @@ class GeometryFile:
             return None
         header, body = found
         table = list(body.get("strings") or [])
-        count = 1 if klass == "detail" else self.point_count
+        count = {"detail": 1, "vertex": self.vertex_count}.get(klass, self.point_count)
+        if klass == "primitive":
+            count = self._count("primitivecount")
         indices = _decode_values(body.get("indices"), count, f"{klass} attribute {name}").reshape(-1)
         if indices.size and int(indices.max()) >= len(table):
             raise _DecodeError(
@@ -549,13 +565,15 @@ class GeometryFile:
         body = Flat(["size", width, "storage", storage, "defaults", defaults, "values", _paged(values, storage)])
         self._attribute_list(klass).append(Flat([header, body]))
 
-    def set_string(self, klass: str, name: str, value: str) -> None:
-        """Set a detail string attribute (``pCaptSkelRoot``)."""
+    def set_string(self, klass: str, name: str, values) -> None:
+        """Set a string attribute: one string for a detail attribute, or one per element."""
         self.remove_attribute(klass, name)
+        values = [values] if isinstance(values, str) else [str(v) for v in values]
+        table = sorted({v for v in values if v})
+        lookup = {v: i for i, v in enumerate(table)}
+        index = np.array([[lookup.get(v, -1)] for v in values], dtype=np.int32).reshape(-1, 1)
         header = Flat(["scope", "public", "type", "string", "name", name, "options", {}])
-        strings = Flat([value]) if value else Flat()
-        index = np.array([[0 if value else -1]], dtype=np.int32)
-        body = Flat(["size", 1, "storage", "int32", "strings", strings, "indices", _paged(index, "int32")])
+        body = Flat(["size", 1, "storage", "int32", "strings", Flat(table), "indices", _paged(index, "int32")])
         self._attribute_list(klass).append(Flat([header, body]))
 
     def remove_attribute(self, klass: str, name: str) -> None:
@@ -717,8 +735,7 @@ class GeometryFile:
         slots = capture.max_influences
         used = capture.indices >= 0
         weights = np.where(used, capture.weights, -1.0).astype(np.float32)
-        index = _paged(capture.indices.astype(np.int32), "int32")
-        index.set("packing", np.ones(slots, dtype=np.uint8))  # one subvector a slot, as Houdini writes it
+        index = _paged(capture.indices.astype(np.int32), "int32", packing=[1] * slots)  # as Houdini writes it
         header = Flat(["scope", "public", "type", "indexpair", "name", "boneCapture",
                        "options", {"type": {"type": "string", "value": "indexpair"}}])  # fmt: skip
         body = Flat([
