@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import os
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -229,7 +230,10 @@ class _BinaryReader:
         dtype = np.dtype(_NUMBERS[kind])
         if self.pos + dtype.itemsize * n > len(self.data):
             self.fail("truncated array")
-        array = np.frombuffer(self.data, dtype, n, self.pos).astype(dtype.newbyteorder("="))
+        # A read-only view of the file's bytes (little-endian, as this machine): nothing copied until used.
+        array = np.frombuffer(self.data, dtype, n, self.pos)
+        if not dtype.isnative:
+            array = array.astype(dtype.newbyteorder("="))
         self.pos += dtype.itemsize * n
         return array
 
@@ -349,22 +353,24 @@ def _unblosc(data: bytes) -> bytes:
     if chunk_size <= 0 or total < 0:
         raise _DecodeError(f"bad blosc trailer at byte {len(data) - 28}")
     chunks = max(1, -(-total // chunk_size))
-    position, end, out = 4 + 8 * chunks, len(data) - 28, []
+    blosc.set_nthreads(min(4, os.cpu_count() or 1))
+    position, end = 4 + 8 * chunks, len(data) - 28
+    raw = np.empty(total, dtype=np.uint8)  # each chunk decompresses straight into its place
+    view, filled = memoryview(data), 0
     for _ in range(chunks):
         if position + 16 > end:
             raise _DecodeError(f"truncated blosc chunk at byte {position}")
-        compressed = struct.unpack_from("<I", data, position + 12)[0]
-        if compressed < 16 or position + compressed > end:
-            raise _DecodeError(f"truncated blosc chunk at byte {position}")
+        size, _, compressed = struct.unpack_from("<III", data, position + 4)
+        if compressed < 16 or position + compressed > end or filled + size > total:
+            raise _DecodeError(f"truncated or oversized blosc chunk at byte {position}")
         try:
-            out.append(blosc.decompress(data[position : position + compressed]))
+            blosc.decompress_ptr(view[position : position + compressed], raw.ctypes.data + filled)
         except Exception as error:  # blosc raises its own kinds on damaged chunks
             raise _DecodeError(f"damaged blosc chunk at byte {position}: {error}") from None
-        position += compressed
-    raw = b"".join(out)
-    if len(raw) != total:
-        raise _DecodeError(f"blosc container holds {len(raw)} bytes, its trailer says {total}")
-    return raw
+        position, filled = position + compressed, filled + size
+    if filled != total:
+        raise _DecodeError(f"blosc container holds {filled} bytes, its trailer says {total}")
+    return raw.data
 
 
 def _blosc(raw: bytes) -> bytes:
@@ -615,9 +621,16 @@ class GeometryFile:
             if kind == "p_r":  # a run of closed polygons over consecutive vertices
                 body = _flat(body)
                 first, runs = int(body.get("s_v", 0)), np.asarray(body.get("r_v", []), dtype=np.int64).reshape(-1, 2)
-                sizes = np.repeat(runs[:, 0], runs[:, 1])
-                if sizes.size != int(body.get("n_p", sizes.size)):
+                if runs.size and np.any(runs < 0):
+                    raise _DecodeError("primitives: a polygon run has negative counts")
+                if int(runs[:, 1].sum()) != int(body.get("n_p", runs[:, 1].sum())):
                     raise _DecodeError("primitives: a polygon run's counts do not add up")
+                if len(runs) == 1:  # one polygon size (Houdini's usual run): no per-polygon cumsum
+                    size, number = int(runs[0, 0]), int(runs[0, 1])
+                    counts.append(np.full(number, size, dtype=np.int64))
+                    starts.append(first + size * np.arange(number, dtype=np.int64))
+                    continue
+                sizes = np.repeat(runs[:, 0], runs[:, 1])
                 counts.append(sizes)
                 starts.append(first + np.concatenate([[0], np.cumsum(sizes)[:-1]]) if sizes.size else sizes)
             elif kind in ("Poly", "Polygon_run", "poly"):  # ASCII per-polygon records: {"vertex": [...]}
@@ -639,6 +652,8 @@ class GeometryFile:
         starts, counts = self.polygons()
         if counts.size and (starts.min() < 0 or (starts + counts).max() > len(vertex_points)):
             raise _DecodeError("primitives: a polygon's vertices run past vertexcount")
+        if counts.size and np.all(counts == 3) and starts[0] == 0 and np.all(np.diff(starts) == 3):
+            return vertex_points[: 3 * len(counts)].reshape(-1, 3)  # a run of triangles: no fan to build
         fans = np.maximum(counts - 2, 0)
         polygon = np.repeat(np.arange(len(counts)), fans)
         step = np.arange(fans.sum()) - np.repeat(np.cumsum(fans) - fans, fans)
@@ -676,36 +691,34 @@ class GeometryFile:
             raise _DecodeError(f"boneCapture: pCaptData {data.shape} and {len(paths)} paths for {region_count} regions")
         slots = int(body.get("entries", 0))
         points = self.point_count
-        indices = _decode_values(body.get("index"), points, "boneCapture index").astype(np.int64)
+        indices = _decode_values(body.get("index"), points, "boneCapture index").astype(np.int32, copy=False)
         weight_arrays = list(body.get("value") or [])
         if indices.shape[1] != slots or len(weight_arrays) != slots:
             raise _DecodeError(
                 f"boneCapture: {indices.shape[1]} index and {len(weight_arrays)} weight slots for {slots}"
             )
-        weights = (
-            np.concatenate(
-                [_decode_values(w, points, f"boneCapture value[{i}]") for i, w in enumerate(weight_arrays)], axis=1
-            ).astype(np.float64)
-            if slots
-            else np.zeros((points, 0))
-        )
+        weights = np.empty((points, slots), dtype=np.float32)
+        for i, values in enumerate(weight_arrays):
+            weights[:, i] = _decode_values(values, points, f"boneCapture value[{i}]")[:, 0]
         if indices.size and int(indices.max()) >= region_count:
             point = int(np.nonzero((indices >= region_count).any(axis=1))[0][0])
             raise _DecodeError(f"boneCapture: point {point} names region {int(indices.max())} of {region_count}")
-        if not np.all(np.isfinite(weights)):
+        if weights.size and not np.isfinite(weights.sum()):  # one pass; the point is looked for only then
             point = int(np.nonzero(~np.isfinite(weights).all(axis=1))[0][0])
             raise _DecodeError(f"boneCapture: point {point} has a NaN or infinite weight")
         used = indices >= 0
-        # Unused slots after the used ones (a stable partition), as pCapt lays them out.
-        order = np.argsort(~used, axis=1, kind="stable")
-        indices, weights = np.take_along_axis(indices, order, 1), np.take_along_axis(weights, order, 1)
-        used = indices >= 0
+        if slots > 1 and np.any(~used[:, :-1] & used[:, 1:]):
+            # Unused slots after the used ones (a stable partition), as pCapt lays them out.
+            order = np.argsort(~used, axis=1, kind="stable")
+            indices, weights = np.take_along_axis(indices, order, 1), np.take_along_axis(weights, order, 1)
+            used = indices >= 0
         frame = self.numeric("detail", "pCaptFrame")
         skel_root = self.string("detail", "pCaptSkelRoot")
         try:
+            # Unused slots: index -1 (Capture refuses anything below); their weights are ignored.
             return Capture(
-                indices=np.where(used, indices, -1),
-                weights=np.where(used, weights, -1.0),
+                indices=indices,
+                weights=weights,
                 paths=paths,
                 rest_inverse=data[:16].T.reshape(-1, 4, 4),
                 region_shapes=data[16:].T,
