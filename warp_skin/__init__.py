@@ -28,6 +28,8 @@ _LAZY = {
     "weight_colors": "animation",
     "load_gltf": "gltf",
     "put_capture": "skinning",
+    "animate_to_files": "cluster",
+    "AnimateJob": "cluster",
     "SkinModel": "skinning",
     "write_usd": "usd",
     "Mesh": "mesh",

@@ -370,7 +370,83 @@ def _cmd_animate(args) -> int:
         fps = _fps(args.fps, source.fps)
     frames = parse_frame_range(args.frames) if args.frames else source.default_frames()
     output = _mesh_output(args.output, [args.mesh, args.capture, args.rig], len(frames))
+    if args.scheduler or args.skip_existing or args.manifest or args.chunk or args.retries is not None:
+        return _animate_chunks(args, frames, output, fps)
     return _run_frames(source, frames, output, args, fps)
+
+
+def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
+    """``animate`` in chunks of frames: over a Dask cluster (``--scheduler``), or here with resumable,
+    manifest-recorded writes."""
+    from .cluster import AnimateJob, animate_to_files, connect
+    from .files import atomic_write
+
+    if output.suffix.lower() in _USD_SUFFIXES:
+        raise UsageError(f"-o {output}: chunked runs write one file per frame ($F4); a USD cache is written in-process")
+    gltf = Path(args.mesh).suffix.lower() in _GLTF_SUFFIXES
+    options = _method_options(args)
+    device = options.pop("device")
+    if device != "cpu" and args.scheduler:
+        device = None  # each worker takes its own default device (one GPU a worker)
+    group = parse_group(args.group, _point_total(args, gltf)) if args.group else None
+    workers = int(args.scheduler.split(":")[1]) if (args.scheduler or "").startswith("local:") else 1
+    job = AnimateJob(
+        mesh=None if gltf else args.mesh,
+        capture=args.capture,
+        rig=args.rig,
+        gltf=args.mesh if gltf else None,
+        clip=args.animation,
+        fps=fps,
+        group=None if group is None else tuple(int(g) for g in group),
+        device=device,
+        threads=max(1, (os.cpu_count() or 1) // workers),
+        color=args.color,
+        **options,
+    )
+    client = connect(args.scheduler) if args.scheduler else None
+    progress = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        progress = tqdm(total=len(frames), unit="frame", desc="warp-skin", leave=False)
+    try:
+        manifest = animate_to_files(
+            job,
+            frames,
+            output,
+            chunk=args.chunk or 16,
+            client=client,
+            retries=2 if args.retries is None else args.retries,
+            skip_existing=args.skip_existing,
+            gpus_per_task=args.gpus_per_task,
+            on_progress=progress.update if progress else None,
+        )
+    finally:
+        if progress is not None:
+            progress.close()
+        if client is not None:
+            cluster = getattr(client, "_warp_skin_cluster", None)
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    if args.manifest:
+        Path(args.manifest).parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(args.manifest, "w") as stream:
+            json.dump(manifest.to_json(), stream, indent=1)
+            stream.write("\n")
+    print(f"warp-skin: {manifest.summary()}")
+    return 1 if manifest.failed else 0
+
+
+def _point_total(args, gltf: bool) -> int:
+    """All the source's points (for --group): a mesh's, or every skinned mesh's of a glTF asset."""
+    if gltf:
+        from .gltf import load_gltf
+
+        return sum(len(m.rest_points) for m in load_gltf(args.mesh).meshes)
+    from .mesh import load_mesh
+
+    return load_mesh(args.mesh).point_count
 
 
 def _print_written(written: list[Path], frames: list[float]) -> None:
@@ -503,6 +579,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="output pattern with $F/$F4, e.g. out/skin.$F4.ply, or one .usd cache; missing folders are created",
     )
     animate.add_argument("--color", action="store_true", help="write the capture weights as PLY vertex colours")
+    cluster = animate.add_argument_group("chunked and cluster runs (pip install 'warp-skin[cluster]' for Dask)")
+    cluster.add_argument("--scheduler", help="a Dask scheduler, tcp://host:8786, or local:N (N worker processes)")
+    cluster.add_argument("--chunk", type=int, help="frames a task (default 16)")
+    cluster.add_argument("--retries", type=int, help="times a chunk's failed frames are tried again (default 2)")
+    cluster.add_argument("--skip-existing", action="store_true", help="write only the frames whose file is missing")
+    cluster.add_argument("--manifest", help="write frame -> path, bytes, sha256, worker, seconds here (JSON)")
+    cluster.add_argument(
+        "--gpus-per-task", type=int, default=0, help="Dask GPU resources a task (workers --resources GPU=1)"
+    )
     _add_method_options(animate)
     animate.set_defaults(run=_cmd_animate)
 

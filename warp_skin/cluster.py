@@ -1,0 +1,386 @@
+"""Frame ranges over a Dask cluster (or in this process), resumable, with nothing half-written.
+
+:func:`animate_to_files` cuts a frame range into chunks. Each chunk is one task: the worker loads the
+job's files once (cached by their content hash), deforms the chunk's frames as batched poses, writes
+each frame atomically under its deterministic name (the ``$F`` pattern) and returns only small manifest
+rows: no mesh data goes through the scheduler. A chunk whose frames fail is retried (only its missing
+frames) up to ``retries`` times; a worker that dies mid-chunk has its chunk rerun elsewhere by Dask; a
+rerun with ``skip_existing`` writes only the missing frames. Two tasks writing the same frame never mix:
+each writes a temporary file and renames it into place.
+
+Dask (``pip install 'warp-skin[cluster]'``) is needed only for a cluster: ``client=None`` runs the same
+chunks in this process, writing each frame on a writer thread while the next one is computed. A farm that
+hands out frame ranges itself (Deadline, OpenCue, PDG) runs ``warp-skin animate --frames A-B`` per task,
+with the same names and the same atomic writes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import socket
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .animation import expand_frame_tokens, has_frame_token
+from .errors import UsageError
+
+__all__ = ["AnimateJob", "Manifest", "animate_to_files", "connect"]
+
+
+@dataclass(frozen=True)
+class AnimateJob:
+    """What to animate, as files (small enough to send to every worker).
+
+    Either ``mesh`` + ``rig`` (+ ``capture``, default the mesh file's own, a Houdini file's ``boneCapture``)
+    or ``gltf`` + ``clip`` (+ ``fps``). The deformation options are those of
+    :func:`warp_skin.animation.animate_frames`.
+    """
+
+    mesh: str | None = None
+    capture: str | None = None
+    rig: str | None = None
+    gltf: str | None = None
+    clip: str | None = None
+    fps: float = 24.0
+    method: str = "linear"
+    normalize: bool = True
+    group: tuple | None = None
+    blend: str | None = None
+    normals: bool = True
+    batch: int = 8
+    device: str | None = "cpu"
+    threads: int | None = None
+    color: bool = False
+
+    def files(self) -> list[str]:
+        return [p for p in (self.mesh, self.capture, self.rig, self.gltf) if p]
+
+    def check(self) -> None:
+        """Refuse an incomplete job before anything is sent anywhere."""
+        if bool(self.gltf) == bool(self.mesh):
+            raise UsageError("job: give either a mesh (with a rig) or a glTF asset (with a clip)")
+        if self.mesh and not self.rig:
+            raise UsageError("job: a mesh needs a rig")
+        if self.gltf and not self.clip:
+            raise UsageError("job: a glTF asset needs a clip")
+        for path in self.files():
+            if not Path(path).is_file():
+                raise UsageError(f"job: no such file {path}")
+
+
+@dataclass
+class Manifest:
+    """What a run wrote: ``frames`` maps a frame to its row (path, bytes, sha256, worker, seconds)."""
+
+    frames: dict = field(default_factory=dict)
+    skipped: list = field(default_factory=list)
+    failed: dict = field(default_factory=dict)  # frame -> error
+    retried: int = 0
+    seconds: float = 0.0
+
+    @property
+    def written(self) -> int:
+        return len(self.frames)
+
+    def failed_ranges(self) -> list[str]:
+        """The failed frames as ranges: ``["5-8", "12"]``."""
+        frames, ranges = sorted(self.failed), []
+        for frame in frames:
+            if ranges and frame - ranges[-1][1] == 1:
+                ranges[-1][1] = frame
+            else:
+                ranges.append([frame, frame])
+        return [f"{a:g}" if a == b else f"{a:g}-{b:g}" for a, b in ranges]
+
+    def summary(self) -> str:
+        rate = self.written / self.seconds if self.seconds > 0 else 0.0
+        line = (
+            f"{self.written} frames written, {len(self.skipped)} skipped, {self.retried} retried, "
+            f"{len(self.failed)} failed in {self.seconds:.1f} s ({rate:.1f} frames/s)"
+        )
+        if self.failed:
+            line += f"; failed frames {', '.join(self.failed_ranges())}: {next(iter(self.failed.values()))}"
+        return line
+
+    def to_json(self) -> dict:
+        return {
+            "frames": {f"{frame:g}": row for frame, row in sorted(self.frames.items())},
+            "skipped": [f"{frame:g}" for frame in sorted(self.skipped)],
+            "failed": {f"{frame:g}": error for frame, error in sorted(self.failed.items())},
+            "retried": self.retried,
+            "seconds": self.seconds,
+        }
+
+
+# --- on a worker ----------------------------------------------------------------------------------
+WRITER_THREADS = 2
+"""Threads a chunk writes its frames on, beside the thread that deforms them."""
+
+_SOURCES: dict = {}
+_SOURCES_LOCK = threading.Lock()
+
+
+def _content_key(job: AnimateJob) -> str:
+    digest = hashlib.sha256(repr(sorted(asdict(job).items())).encode())
+    for path in job.files():
+        with open(path, "rb") as stream:
+            for block in iter(lambda s=stream: s.read(1 << 20), b""):
+                digest.update(block)
+    return digest.hexdigest()
+
+
+def _source(job: AnimateJob):
+    """The job's source, loaded once per worker process and content (files changed: loaded anew)."""
+    from .animation import GltfSource, RigSource
+
+    key = _content_key(job)
+    with _SOURCES_LOCK:
+        if key not in _SOURCES:
+            if job.gltf:
+                from .gltf import load_gltf
+
+                source = GltfSource(load_gltf(job.gltf), job.clip, job.fps)
+            else:
+                from .files import load_capture
+                from .mesh import load_mesh
+                from .rig import Rig
+
+                mesh = load_mesh(job.mesh)
+                capture = load_capture(job.capture) if job.capture else mesh.capture
+                if capture is None:
+                    raise UsageError(f"job: {job.mesh} carries no capture; give one")
+                source = RigSource(mesh, capture, Rig.load(job.rig), name=f"rig {job.rig}")
+            _SOURCES.clear()  # one job at a time a worker: keep memory to one source
+            _SOURCES[key] = source
+        return _SOURCES[key]
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def render_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool = False) -> dict:
+    """Deform and write one chunk of frames; the task a worker runs (also used in-process).
+
+    Returns:
+        {"rows": {frame: row}, "skipped": [frames], "failed": {frame: error}}: small, for the scheduler.
+    """
+    from .animation import animate_frames, combined_mesh
+
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    targets = {frame: Path(expand_frame_tokens(output, frame)) for frame in frames}
+    skipped = [frame for frame in frames if skip_existing and targets[frame].is_file()]
+    todo = [frame for frame in frames if frame not in skipped]
+    result = {"rows": {}, "skipped": skipped, "failed": {}}
+    if not todo:
+        return result
+    source = _source(job)
+    mesh = combined_mesh(source.skins)
+    options = dict(
+        method=job.method,
+        normalize=job.normalize,
+        group=None if job.group is None else list(job.group),
+        blend=job.blend if job.method == "blend" else None,
+        normals=job.normals,
+        batch=job.batch,
+        device=job.device,
+        threads=job.threads,
+    )
+    colors = None
+    if job.color:
+        import numpy as np
+
+        from .animation import weight_colors
+
+        colors = np.concatenate([weight_colors(skin.capture) for skin in source.skins])
+    start = time.perf_counter()
+
+    def write(frame) -> tuple:
+        from .mesh import save_mesh
+
+        target = targets[frame.frame]
+        try:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            save_mesh(target, mesh, frame.points, normals=frame.normals, colors=colors)
+            return (
+                frame.frame,
+                {
+                    "path": str(target),
+                    "bytes": target.stat().st_size,
+                    "sha256": _sha256(target),
+                    "worker": worker,
+                },
+                None,
+            )
+        except (OSError, ValueError) as error:
+            return frame.frame, None, f"{target}: {error}"
+
+    # Writer threads: frames are encoded, written and hashed while the next ones are deformed (Warp, file
+    # writes and hashlib release the GIL). Two, since encoding a frame takes longer than deforming it.
+    with ThreadPoolExecutor(WRITER_THREADS, thread_name_prefix="warp_skin_writer") as writer:
+        pending = [writer.submit(write, frame) for frame in animate_frames(source, todo, **options)]
+        for future in pending:
+            frame, row, error = future.result()
+            if error is None:
+                result["rows"][frame] = row
+            else:
+                result["failed"][frame] = error
+    seconds = (time.perf_counter() - start) / max(len(todo), 1)
+    for row in result["rows"].values():
+        row["seconds"] = round(seconds, 6)
+    return result
+
+
+# --- the driver -----------------------------------------------------------------------------------
+def _quiet_worker() -> None:
+    """Initialize Warp in a worker process this package started, as the command line does its own."""
+    from .cli import _quiet_warp
+
+    _quiet_warp()
+
+
+def connect(scheduler: str):
+    """A Dask client: ``"local:N"`` starts a local cluster of N worker processes on 127.0.0.1 (closed with
+    the client); anything else is a scheduler address (``tcp://host:8786``)."""
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise UsageError("--scheduler needs Dask: pip install 'warp-skin[cluster]'") from None
+    if scheduler.startswith("local:"):
+        count = scheduler.split(":", 1)[1]
+        if not count.isdigit() or int(count) < 1:
+            raise UsageError(f"--scheduler {scheduler}: local:N needs a worker count, e.g. local:4")
+        cluster = LocalCluster(
+            n_workers=int(count),
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=50,
+        )
+        client = Client(cluster)
+        client._warp_skin_cluster = cluster  # closed with the client (see animate_to_files)
+        client.run(_quiet_worker)  # our own worker processes: no Warp banner or driver warning from them
+        return client
+    try:
+        return Client(scheduler, timeout="10s")
+    except OSError as error:
+        raise UsageError(f"--scheduler {scheduler}: cannot reach the scheduler ({error})") from None
+
+
+def animate_to_files(
+    job: AnimateJob,
+    frames,
+    output,
+    *,
+    chunk: int = 16,
+    client=None,
+    retries: int = 2,
+    skip_existing: bool = False,
+    gpus_per_task: int = 0,
+    on_progress=None,
+) -> Manifest:
+    """Write one file per frame of a job, in process or over a Dask cluster.
+
+    Args:
+        job: the files and options (:class:`AnimateJob`).
+        frames: frame numbers.
+        output: a pattern with ``$F``/``$F4`` (``out/skin.$F4.ply``; PLY, OBJ or Houdini geometry).
+        chunk: frames a task.
+        client: None (this process), a ``dask.distributed.Client``, or a scheduler string for
+            :func:`connect` (``"local:4"``, ``"tcp://host:8786"``).
+        retries: times a chunk's failed frames are tried again.
+        skip_existing: leave frames whose file exists (resume a run).
+        gpus_per_task: ask Dask for this many ``GPU`` resources a task (workers started with
+            ``--resources GPU=1``, one per GPU).
+        on_progress: called with the number of frames done after each chunk.
+
+    Returns:
+        the :class:`Manifest`; ``manifest.failed`` is empty when every frame was written.
+    """
+    job.check()
+    output = str(output)
+    frames = [float(f) for f in frames]
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise UsageError(f"chunk: {chunk!r} (at least 1)")
+    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+        raise UsageError(f"retries: {retries!r} (0 or more)")
+    if len(frames) > 1 and not has_frame_token(output):
+        raise UsageError(f"{output}: {len(frames)} frames need $F or $F4 in the name")
+    names = [expand_frame_tokens(output, f) for f in frames]
+    if len(set(names)) != len(names):
+        raise UsageError(f"{output}: two frames map to one file name (fractional frames need $FF)")
+    chunks = [frames[i : i + chunk] for i in range(0, len(frames), chunk)]
+    _source(job)  # every input checked here, before a task is sent or a frame written
+    manifest, start = Manifest(), time.perf_counter()
+    owned = None
+    if isinstance(client, str):
+        client = owned = connect(client)
+    try:
+        attempts = {tuple(c): 0 for c in chunks}
+        todo = list(chunks)
+        while todo:
+            results = _run(job, todo, output, skip_existing, client, gpus_per_task, manifest, on_progress)
+            todo = []
+            for frames_of_chunk, result in results:
+                manifest.frames.update(result["rows"])
+                manifest.skipped.extend(result["skipped"])
+                failed = result["failed"]
+                for frame in failed:
+                    manifest.failed[frame] = failed[frame]
+                key = tuple(frames_of_chunk)
+                if failed and attempts.get(key, 0) < retries:
+                    retry = sorted(failed)
+                    attempts[tuple(retry)] = attempts.get(key, 0) + 1
+                    manifest.retried += 1
+                    for frame in retry:
+                        manifest.failed.pop(frame, None)
+                    todo.append(retry)
+    finally:
+        if owned is not None:
+            cluster = getattr(owned, "_warp_skin_cluster", None)
+            owned.close()
+            if cluster is not None:
+                cluster.close()
+    manifest.seconds = time.perf_counter() - start
+    return manifest
+
+
+def _run(job, chunks, output, skip_existing, client, gpus_per_task, manifest, on_progress):
+    """Run chunks and return ``[(frames, result)]``; a chunk that raised counts all its frames failed."""
+    done = []
+    if client is None:
+        for frames in chunks:
+            try:
+                result = render_chunk(job, frames, output, skip_existing)
+            except Exception as error:  # a bad input fails the chunk, reported with its frames
+                result = {"rows": {}, "skipped": [], "failed": dict.fromkeys(frames, str(error))}
+            done.append((frames, result))
+            if on_progress is not None:
+                on_progress(len(frames))
+        return done
+    from dask.distributed import as_completed
+
+    options = {"resources": {"GPU": gpus_per_task}} if gpus_per_task else {}
+    futures = {
+        client.submit(render_chunk, job, frames, output, skip_existing, pure=False, **options): frames
+        for frames in chunks
+    }
+    for future in as_completed(futures):
+        frames = futures[future]
+        try:
+            result = future.result()
+        except Exception as error:  # the task raised (or its workers kept dying): its frames failed
+            result = {"rows": {}, "skipped": [], "failed": dict.fromkeys(frames, f"{type(error).__name__}: {error}")}
+        done.append((frames, result))
+        if on_progress is not None:
+            on_progress(len(frames))
+    return done
