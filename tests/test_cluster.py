@@ -119,3 +119,23 @@ def test_a_failing_frame_is_reported_and_the_rest_written(job_files, client, tmp
     )  # fmt: skip
     assert failing.returncode == 1
     assert "1 frames written, 8 skipped, 0 retried, 1 failed" in failing.stdout and "failed frames 2" in failing.stdout
+
+
+def test_usd_output_is_value_clips_read_as_one_time_sampled_mesh(job_files, client, tmp_path):
+    pytest.importorskip("pxr", reason="usd-core is not installed")
+    from pxr import Usd, UsdGeom
+
+    folder, job, mesh, capture, rig = job_files
+    manifest = animate_to_files(job, range(1, 21), tmp_path / "wave.usd", chunk=6, client=client)
+    assert manifest.written == 20 and not manifest.failed
+    assert sorted(p.name for p in (tmp_path / "wave.clips").iterdir()) == [
+        "wave.1-6.usdc", "wave.13-18.usdc", "wave.19-20.usdc", "wave.7-12.usdc", "wave.manifest.usda",
+    ]  # fmt: skip
+    stage = Usd.Stage.Open(str(tmp_path / "wave.usd"))
+    points = UsdGeom.Mesh(stage.GetDefaultPrim()).GetPointsAttr()
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (1.0, 20.0)
+    assert len(points.GetTimeSamples()) == 20
+    for frame in (1, 6, 7, 13, 20):  # both sides of every clip boundary
+        np.testing.assert_allclose(np.asarray(points.Get(frame)), expected_points(mesh, capture, rig, frame), atol=2e-5)
+    again = animate_to_files(job, range(1, 21), tmp_path / "wave.usd", chunk=6, skip_existing=True)
+    assert again.written == 0 and len(again.skipped) == 20

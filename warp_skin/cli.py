@@ -381,8 +381,6 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
     from .cluster import AnimateJob, animate_to_files, connect
     from .files import atomic_write
 
-    if output.suffix.lower() in _USD_SUFFIXES:
-        raise UsageError(f"-o {output}: chunked runs write one file per frame ($F4); a USD cache is written in-process")
     gltf = Path(args.mesh).suffix.lower() in _GLTF_SUFFIXES
     options = _method_options(args)
     device = options.pop("device")

@@ -167,24 +167,51 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def render_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool = False) -> dict:
-    """Deform and write one chunk of frames; the task a worker runs (also used in-process).
+_USD_SUFFIXES = (".usd", ".usda", ".usdc")
 
-    Returns:
-        {"rows": {frame: row}, "skipped": [frames], "failed": {frame: error}}: small, for the scheduler.
-    """
+
+def _is_usd(output: str) -> bool:
+    return Path(output).suffix.lower() in _USD_SUFFIXES
+
+
+def clip_path(output, frames: list) -> Path:
+    """The value-clip layer of a chunk of a USD output: ``wave.clips/wave.17-32.usdc`` beside ``wave.usd``."""
+    output = Path(output)
+    return output.parent / f"{output.stem}.clips" / f"{output.stem}.{min(frames):g}-{max(frames):g}.usdc"
+
+
+def _render_usd_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool) -> dict:
+    """A chunk of a USD output: one value-clip layer with the chunk's time samples."""
     from .animation import animate_frames, combined_mesh
+    from .usd import write_usd
 
-    worker = f"{socket.gethostname()}:{os.getpid()}"
-    targets = {frame: Path(expand_frame_tokens(output, frame)) for frame in frames}
-    skipped = [frame for frame in frames if skip_existing and targets[frame].is_file()]
-    todo = [frame for frame in frames if frame not in skipped]
-    result = {"rows": {}, "skipped": skipped, "failed": {}}
-    if not todo:
-        return result
+    target = clip_path(output, frames)
+    if skip_existing and target.is_file():
+        return {"rows": {}, "skipped": list(frames), "failed": {}}
     source = _source(job)
     mesh = combined_mesh(source.skins)
-    options = dict(
+    start = time.perf_counter()
+    deformed = list(animate_frames(source, frames, **_options(job)))
+    per_point = deformed[0].normals is not None and len(deformed[0].normals) == len(deformed[0].points)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        write_usd(
+            target,
+            mesh,
+            [(f.frame, f.points) for f in deformed],
+            fps=job.fps,
+            normals=[f.normals for f in deformed] if per_point else None,
+        )
+    except (OSError, ValueError) as error:
+        return {"rows": {}, "skipped": [], "failed": dict.fromkeys(frames, f"{target}: {error}")}
+    row = {"path": str(target), "bytes": target.stat().st_size, "sha256": _sha256(target),
+           "worker": f"{socket.gethostname()}:{os.getpid()}",
+           "seconds": round((time.perf_counter() - start) / len(frames), 6)}  # fmt: skip
+    return {"rows": {frame: dict(row) for frame in frames}, "skipped": [], "failed": {}}
+
+
+def _options(job: AnimateJob) -> dict:
+    return dict(
         method=job.method,
         normalize=job.normalize,
         group=None if job.group is None else list(job.group),
@@ -194,6 +221,74 @@ def render_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool
         device=job.device,
         threads=job.threads,
     )
+
+
+def write_clip_stage(output, chunks: list[list], fps: float) -> None:
+    """The top-level USD stage of a chunked run: the mesh's topology once, and value clips that take each
+    chunk's layer for its frames, in frame order (value clips, not sublayers: a sublayer's time samples
+    would hide every weaker layer's, so only clips join samples from many layers)."""
+    try:
+        from pxr import Sdf, Usd, UsdGeom
+    except ImportError:
+        raise UsageError("USD output needs usd-core: pip install 'warp-skin[usd]'") from None
+    from .files import atomic_path
+
+    output = Path(output)
+    chunks = sorted(chunks, key=min)
+    clips = [clip_path(output, frames) for frames in chunks]
+    first_layer = Sdf.Layer.FindOrOpen(str(clips[0]))
+    first_stage = Usd.Stage.Open(first_layer)
+    source_mesh = UsdGeom.Mesh(first_stage.GetDefaultPrim())
+    prim_path = source_mesh.GetPath()
+    manifest_path = clips[0].parent / f"{output.stem}.manifest.usda"
+    manifest = Usd.ClipsAPI.GenerateClipManifestFromLayers([Sdf.Layer.FindOrOpen(str(c)) for c in clips], prim_path)
+    with atomic_path(manifest_path) as temporary:
+        manifest.Export(str(temporary))
+    with atomic_path(output) as temporary:
+        stage = Usd.Stage.CreateNew(str(temporary))
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.GetStageUpAxis(first_stage))
+        UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(first_stage))
+        stage.SetTimeCodesPerSecond(fps)
+        stage.SetFramesPerSecond(fps)
+        mesh = UsdGeom.Mesh.Define(stage, prim_path)
+        stage.SetDefaultPrim(mesh.GetPrim())
+        for name in ("faceVertexCounts", "faceVertexIndices", "subdivisionScheme"):
+            value = source_mesh.GetPrim().GetAttribute(name).Get()
+            if value is not None:
+                mesh.GetPrim().CreateAttribute(name, source_mesh.GetPrim().GetAttribute(name).GetTypeName()).Set(value)
+        api = Usd.ClipsAPI(mesh.GetPrim())
+        relative = [Sdf.AssetPath(str(c.relative_to(output.parent))) for c in clips]
+        api.SetClipAssetPaths(relative)
+        api.SetClipPrimPath(str(prim_path))
+        api.SetClipManifestAssetPath(Sdf.AssetPath(str(manifest_path.relative_to(output.parent))))
+        api.SetClipActive([(float(min(frames)), float(i)) for i, frames in enumerate(chunks)])
+        api.SetClipTimes([(float(f), float(f)) for frames in chunks for f in sorted({min(frames), max(frames)})])
+        stage.SetStartTimeCode(float(min(chunks[0])))
+        stage.SetEndTimeCode(float(max(chunks[-1])))
+        stage.GetRootLayer().Save()
+        del stage
+
+
+def render_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool = False) -> dict:
+    """Deform and write one chunk of frames; the task a worker runs (also used in-process).
+
+    Returns:
+        {"rows": {frame: row}, "skipped": [frames], "failed": {frame: error}}: small, for the scheduler.
+    """
+    from .animation import animate_frames, combined_mesh
+
+    if _is_usd(output):
+        return _render_usd_chunk(job, frames, output, skip_existing)
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    targets = {frame: Path(expand_frame_tokens(output, frame)) for frame in frames}
+    skipped = [frame for frame in frames if skip_existing and targets[frame].is_file()]
+    todo = [frame for frame in frames if frame not in skipped]
+    result = {"rows": {}, "skipped": skipped, "failed": {}}
+    if not todo:
+        return result
+    source = _source(job)
+    mesh = combined_mesh(source.skins)
+    options = _options(job)
     colors = None
     if job.color:
         import numpy as np
@@ -313,11 +408,14 @@ def animate_to_files(
         raise UsageError(f"chunk: {chunk!r} (at least 1)")
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
         raise UsageError(f"retries: {retries!r} (0 or more)")
-    if len(frames) > 1 and not has_frame_token(output):
-        raise UsageError(f"{output}: {len(frames)} frames need $F or $F4 in the name")
+    usd = _is_usd(output)
+    if len(frames) > 1 and not usd and not has_frame_token(output):
+        raise UsageError(f"{output}: {len(frames)} frames need $F or $F4 in the name (or a .usd output)")
     names = [expand_frame_tokens(output, f) for f in frames]
-    if len(set(names)) != len(names):
+    if not usd and len(set(names)) != len(names):
         raise UsageError(f"{output}: two frames map to one file name (fractional frames need $FF)")
+    if usd and job.color:
+        raise UsageError("--color writes PLY vertex colours; a USD output has none")
     chunks = [frames[i : i + chunk] for i in range(0, len(frames), chunk)]
     _source(job)  # every input checked here, before a task is sent or a frame written
     manifest, start = Manifest(), time.perf_counter()
@@ -350,6 +448,8 @@ def animate_to_files(
             owned.close()
             if cluster is not None:
                 cluster.close()
+    if usd and not manifest.failed:
+        write_clip_stage(output, chunks, job.fps)
     manifest.seconds = time.perf_counter() - start
     return manifest
 
