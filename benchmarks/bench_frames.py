@@ -1,7 +1,8 @@
 """Frames per second end to end (deform + encode + write): in-process against Dask local:1 and local:2.
 
 A tube arm of ``--points`` points, captured to the example rig, animated over ``--frames`` frames to PLY.
-Rows: compute only (``animate_frames``, no file), write only (``save_mesh`` of ready points), in-process
+Rows: compute only (``animate_frames``, no file), encode only (the PLY bytes, no file), write only
+(``save_mesh`` of ready points: encoding and the file), in-process
 end to end (``animate_to_files``, whose writer thread writes frame n while frame n + 1 is deformed), and
 the same over a local Dask cluster of 1 and 2 worker processes (started before the timing, warmed up by
 one run). "overlap" = end to end / the slower of compute only and write only (1.0 is perfect overlap).
@@ -22,6 +23,7 @@ import warp_skin as ws
 from warp_skin import demo
 from warp_skin.animation import RigSource, animate_frames
 from warp_skin.cluster import AnimateJob, animate_to_files, connect
+from warp_skin.mesh import _ply_bytes as ply_bytes  # the encoder save_mesh uses, timed alone
 
 RIG = Path(__file__).resolve().parents[1] / "examples" / "arm_rig.json"
 
@@ -64,8 +66,16 @@ def main() -> None:
                 for frame in deformed:
                     ws.save_mesh(folder / f"w.{frame.frame:04.0f}.ply", mesh, frame.points, normals=frame.normals)
                 write = time.perf_counter() - start
+                start = time.perf_counter()
+                for frame in deformed:  # the PLY bytes alone: the encoding share of writing
+                    ply_bytes(mesh, frame.points, frame.normals, None, {})
+                encode = time.perf_counter() - start
                 slower = max(compute, write)
-                rows = [("compute only", compute, None), ("write only", write, None)]
+                rows = [
+                    ("compute only", compute, None),
+                    ("encode only (PLY)", encode, None),
+                    ("write only", write, None),
+                ]
                 job = AnimateJob(mesh=str(folder / "arm.ply"), capture=str(folder / "cap.npz"), rig=str(RIG))
                 e2e = timed(lambda: animate_to_files(job, frames, folder / "a" / "s.$F4.ply", chunk=8))
                 rows.append(("in-process end to end", e2e, e2e / slower))

@@ -139,3 +139,17 @@ def test_usd_output_is_value_clips_read_as_one_time_sampled_mesh(job_files, clie
         np.testing.assert_allclose(np.asarray(points.Get(frame)), expected_points(mesh, capture, rig, frame), atol=2e-5)
     again = animate_to_files(job, range(1, 21), tmp_path / "wave.usd", chunk=6, skip_existing=True)
     assert again.written == 0 and len(again.skipped) == 20
+
+
+def test_a_pose_file_job_to_npz_point_caches(job_files, tmp_path):
+    folder, job, mesh, capture, rig = job_files
+    frames = {f: {"xforms": dict(zip(capture.paths, rig.region_xforms(f), strict=True))} for f in (2, 5, 9)}
+    ws.save_pose(tmp_path / "seq.json", {}, frames=frames)
+    pose_job = AnimateJob(mesh=job.mesh, capture=job.capture, poses=str(tmp_path / "seq.json"), threads=1)
+    manifest = animate_to_files(pose_job, [2, 5, 9], tmp_path / "cache" / "arm.$F4.npz", chunk=2)
+    assert manifest.written == 3 and not manifest.failed
+    with np.load(tmp_path / "cache" / "arm.0005.npz") as cache:
+        np.testing.assert_allclose(cache["points"], expected_points(mesh, capture, rig, 5), atol=2e-5)
+        assert float(cache["frame"]) == 5.0 and cache["normals"].shape == (len(mesh.normals), 3)
+    with pytest.raises(ws.UsageError, match="a rig or a pose file"):
+        animate_to_files(AnimateJob(mesh=job.mesh, rig=job.rig, poses=pose_job.poses), [1], tmp_path / "x.$F.ply")

@@ -126,14 +126,16 @@ _GLTF_SUFFIXES = (".glb", ".gltf")
 _USD_SUFFIXES = (".usd", ".usda", ".usdc")
 
 
-def _mesh_output(path: str, inputs: list, frame_count: int) -> Path:
+def _mesh_output(path: str, inputs: list, frame_count: int, chunked: bool = False) -> Path:
     """The output pattern, checked: a known format, a frame token for many frames, not onto an input."""
     from .mesh import mesh_suffix_ok
 
     output = Path(path)
     suffix = output.suffix.lower()
-    if not mesh_suffix_ok(output) and suffix not in _USD_SUFFIXES:
+    if not mesh_suffix_ok(output) and suffix not in _USD_SUFFIXES + (".npz",):
         raise UsageError(f"-o {path}: the output must end in .obj, .ply, .geo, .bgeo, .bgeo.sc or .usd/.usda/.usdc")
+    if suffix == ".npz" and not chunked:
+        raise UsageError(f"-o {path}: .npz point caches are written by chunked runs (add --chunk or --scheduler)")
     if suffix not in _USD_SUFFIXES and frame_count > 1 and not has_frame_token(path):
         raise UsageError(f"-o {path}: {frame_count} frames need $F or $F4 in the output name (or a .usd file)")
     for name in inputs:
@@ -369,8 +371,9 @@ def _cmd_animate(args) -> int:
         source = RigSource(mesh, capture, rig, name=f"rig {args.rig}")
         fps = _fps(args.fps, source.fps)
     frames = parse_frame_range(args.frames) if args.frames else source.default_frames()
-    output = _mesh_output(args.output, [args.mesh, args.capture, args.rig], len(frames))
-    if args.scheduler or args.skip_existing or args.manifest or args.chunk or args.retries is not None:
+    chunked = bool(args.scheduler or args.skip_existing or args.manifest or args.chunk or args.retries is not None)
+    output = _mesh_output(args.output, [args.mesh, args.capture, args.rig], len(frames), chunked)
+    if chunked:
         return _animate_chunks(args, frames, output, fps)
     return _run_frames(source, frames, output, args, fps)
 

@@ -35,14 +35,15 @@ __all__ = ["AnimateJob", "Manifest", "animate_to_files", "connect"]
 class AnimateJob:
     """What to animate, as files (small enough to send to every worker).
 
-    Either ``mesh`` + ``rig`` (+ ``capture``, default the mesh file's own, a Houdini file's ``boneCapture``)
-    or ``gltf`` + ``clip`` (+ ``fps``). The deformation options are those of
-    :func:`warp_skin.animation.animate_frames`.
+    Either ``mesh`` + ``rig`` or ``mesh`` + ``poses`` (a pose file's frames), with ``capture`` (default the
+    mesh file's own, a Houdini file's ``boneCapture``); or ``gltf`` + ``clip`` (+ ``fps``). The
+    deformation options are those of :func:`warp_skin.animation.animate_frames`.
     """
 
     mesh: str | None = None
     capture: str | None = None
     rig: str | None = None
+    poses: str | None = None
     gltf: str | None = None
     clip: str | None = None
     fps: float = 24.0
@@ -57,14 +58,14 @@ class AnimateJob:
     color: bool = False
 
     def files(self) -> list[str]:
-        return [p for p in (self.mesh, self.capture, self.rig, self.gltf) if p]
+        return [p for p in (self.mesh, self.capture, self.rig, self.poses, self.gltf) if p]
 
     def check(self) -> None:
         """Refuse an incomplete job before anything is sent anywhere."""
         if bool(self.gltf) == bool(self.mesh):
             raise UsageError("job: give either a mesh (with a rig) or a glTF asset (with a clip)")
-        if self.mesh and not self.rig:
-            raise UsageError("job: a mesh needs a rig")
+        if self.mesh and bool(self.rig) == bool(self.poses):
+            raise UsageError("job: a mesh needs a rig or a pose file (one of them)")
         if self.gltf and not self.clip:
             raise UsageError("job: a glTF asset needs a clip")
         for path in self.files():
@@ -145,7 +146,8 @@ def _source(job: AnimateJob):
 
                 source = GltfSource(load_gltf(job.gltf), job.clip, job.fps)
             else:
-                from .files import load_capture
+                from .animation import PoseSequenceSource
+                from .files import load_capture, load_pose_frames
                 from .mesh import load_mesh
                 from .rig import Rig
 
@@ -153,10 +155,28 @@ def _source(job: AnimateJob):
                 capture = load_capture(job.capture) if job.capture else mesh.capture
                 if capture is None:
                     raise UsageError(f"job: {job.mesh} carries no capture; give one")
-                source = RigSource(mesh, capture, Rig.load(job.rig), name=f"rig {job.rig}")
+                if job.rig:
+                    source = RigSource(mesh, capture, Rig.load(job.rig), name=f"rig {job.rig}")
+                else:
+                    source = PoseSequenceSource(
+                        mesh, capture, load_pose_frames(job.poses), name=f"pose file {job.poses}"
+                    )
             _SOURCES.clear()  # one job at a time a worker: keep memory to one source
             _SOURCES[key] = source
         return _SOURCES[key]
+
+
+def _save_points(path: Path, frame) -> None:
+    """One frame as ``.npz``: ``points`` (and ``normals``), float32, uncompressed, atomically."""
+    import numpy as np
+
+    from .files import atomic_write
+
+    arrays = {"points": np.asarray(frame.points, dtype=np.float32), "frame": np.float64(frame.frame)}
+    if frame.normals is not None:
+        arrays["normals"] = np.asarray(frame.normals, dtype=np.float32)
+    with atomic_write(path, "wb") as stream:
+        np.savez(stream, **arrays)
 
 
 def _sha256(path: Path) -> str:
@@ -304,7 +324,10 @@ def render_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool
         target = targets[frame.frame]
         try:
             target.parent.mkdir(parents=True, exist_ok=True)
-            save_mesh(target, mesh, frame.points, normals=frame.normals, colors=colors)
+            if target.suffix.lower() == ".npz":  # a bare point cache: points (and normals) of the frame
+                _save_points(target, frame)
+            else:
+                save_mesh(target, mesh, frame.points, normals=frame.normals, colors=colors)
             return (
                 frame.frame,
                 {
