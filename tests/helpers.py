@@ -34,6 +34,16 @@ def assert_close(actual, expected, rtol=1e-5):
     np.testing.assert_allclose(actual, expected, rtol=0, atol=rtol * scale)
 
 
+def shared_asset(path: Path, module: str, extra: str) -> Path:
+    """A file of the shared test assets, or skip the test (naming what is missing): the asset, or ``module``."""
+    import pytest
+
+    pytest.importorskip(module, reason=f"{module} is not installed (the {extra} extra)")
+    if not path.is_file():
+        pytest.skip(f"{path} is not here (the shared test assets beside the checkout)")
+    return path
+
+
 def run_cli(*args, cwd, timeout=300):
     """``warp-skin ARGS`` in a subprocess, as a user runs it."""
     return subprocess.run(

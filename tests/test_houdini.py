@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from helpers import SHARED_ASSETS, assert_one_line_error, run_cli
+from helpers import SHARED_ASSETS, assert_one_line_error, run_cli, shared_asset
 from reference import lbs_vectorized, random_affine
 
 import warp_skin as ws
@@ -19,10 +19,7 @@ FORMATS = ["bgeo.sc", "bgeo", "geo", "geo.gz", "bgeo.gz"]
 
 @pytest.fixture(scope="module")
 def sample():
-    pytest.importorskip("blosc", reason="the houdini extra (blosc) is not installed")
-    if not SAMPLE.is_file():
-        pytest.skip(f"{SAMPLE} is not here (the shared test assets)")
-    return ws.load_mesh(SAMPLE)
+    return ws.load_mesh(shared_asset(SAMPLE, "blosc", "houdini"))
 
 
 def test_the_sample_reads_as_houdini_wrote_it(sample):

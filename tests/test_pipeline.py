@@ -11,7 +11,7 @@ import threading
 
 import numpy as np
 import pytest
-from helpers import ROBOT, assert_close, assert_one_line_error, random_case, run_cli
+from helpers import ROBOT, assert_close, assert_one_line_error, random_case, run_cli, shared_asset
 from reference import lbs, lbs_vectorized, random_affine
 
 import warp_skin as ws
@@ -161,10 +161,7 @@ def test_output_onto_an_input_is_refused(arm_rig_files):
 
 @pytest.fixture(scope="module")
 def robot():
-    pytest.importorskip("pygltflib", reason="pygltflib is not installed (the gltf extra)")
-    if not ROBOT.is_file():
-        pytest.skip(f"{ROBOT} is not here (the shared test assets)")
-    return ws.load_gltf(ROBOT)
+    return ws.load_gltf(shared_asset(ROBOT, "pygltflib", "gltf"))
 
 
 def test_every_animate_option_is_honoured_for_gltf(tmp_path, robot):
