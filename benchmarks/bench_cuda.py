@@ -2,9 +2,9 @@
 
 Warp arrays in and out (no host copies). Each row is the median of CUDA-event timings after warm-up, for
 a plain ``Deformer.deform`` call and for the same call replayed from a captured CUDA graph, with the two
-LBS kernels side by side: ``gather`` (the default: each thread reads its four matrices from global
-memory, one launch per pose) and ``staged`` (``Deformer.staged_matrices = True``: each block stages its
-blend matrices in shared memory, up to 8 poses a launch). Influences are drawn per point at random (the worst
+LBS kernels side by side: ``gather`` (each thread reads its four matrices from global memory, one launch
+per pose) and ``staged`` (each block stages its blend matrices in shared memory, up to 8 poses a launch);
+``*`` marks the one ``Deformer.staged_matrices = None`` (the default) picks for the layout. Influences are drawn per point at random (the worst
 case for the gather) or in mesh order (neighbouring points share regions, as on a real mesh).
 
 "Effective" bandwidth counts the bytes the work must move at least: each point's rest position, K
@@ -79,22 +79,26 @@ def main() -> None:
             )
             poses_wp = wp.array(np.ascontiguousarray(poses, dtype=np.float32), dtype=wp.mat44, device=device)
             results = {}
+            deformer.staged_matrices = None
+            default = "staged" if deformer._staged(pose_count) else "gather"
+            out = wp.empty((pose_count, n), dtype=wp.vec3, device=device)
             for kernel, staged in (("gather", False), ("staged", True)):
                 deformer.staged_matrices = staged
-                plain = cuda_median_ms(wp, lambda d=deformer, x=poses_wp: d.deform(x), device)
-                # Capture one call (its output buffer already exists, so the graph allocates nothing).
-                deformer.deform(poses_wp)
+                plain = cuda_median_ms(wp, lambda d=deformer, x=poses_wp, o=out: d.deform(x, out=o), device)
+                # Capture one call into the caller's buffer (out=): the graph allocates nothing.
+                deformer.deform(poses_wp, out=out)
                 with wp.ScopedCapture(device=device) as capture_scope:
-                    deformer.deform(poses_wp)
+                    deformer.deform(poses_wp, out=out)
                 graph = capture_scope.graph
                 graphed = cuda_median_ms(wp, lambda g=graph: wp.capture_launch(g), device)
-                results[kernel] = (plain, graphed, deformer.deform(poses_wp).numpy())
+                results[kernel] = (plain, graphed, out.numpy().copy())
             np.testing.assert_allclose(results["staged"][2], results["gather"][2], rtol=0, atol=1e-4)
             for kernel, (plain, graphed, _) in results.items():
                 gbs = (input_bytes + 12 * pose_count) * n / graphed / 1e6
                 ratio = results["gather"][1] / graphed
+                mark = "*" if kernel == default else " "
                 print(
-                    f"{n:>10} {pose_count:>5} {'mesh' if mesh_order else 'random':>10} {kernel:>6} | "
+                    f"{n:>10} {pose_count:>5} {'mesh' if mesh_order else 'random':>10} {kernel:>6}{mark}| "
                     f"{plain:9.3f} | {graphed:8.3f} {gbs:6.0f} | {copy_gbs:9.0f} | {gbs / copy_gbs:7.0%} | "
                     f"{n * pose_count / graphed / 1e6:6.1f} | {ratio:12.2f}x"
                 )

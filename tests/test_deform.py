@@ -217,3 +217,32 @@ def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, k, r, po
     out = deformer.deform(poses)
     for p in range(pose_count):
         assert_close(out[p], lbs(points, indices, weights, cap.rest_inverse, poses[p]))
+
+
+def test_the_default_kernel_follows_the_measurements(rng):
+    # On CUDA: staged for many poses or scattered influences, gather for one pose of a mesh-ordered skin;
+    # the CPU always gathers. A capture where point i reads region i % m gives min(m, 32) regions a warp.
+    assert not kernels.prefer_staged(False, 64, True)
+    assert kernels.prefer_staged(True, 2, False) and kernels.prefer_staged(True, 1, True)
+    assert not kernels.prefer_staged(True, 1, False)
+    for m, expected in ((1, 1), (12, 12), (16, 16), (17, 17), (40, 32)):
+        indices = np.stack([np.arange(4096) % m, np.full(4096, -1)], axis=1)
+        assert kernels.regions_per_warp(indices) == expected
+        assert (kernels.regions_per_warp(indices) > kernels.SCATTERED_REGIONS_PER_WARP) == (m > 16)
+    cap, points, _, _, _ = random_case(rng, 5000, 4, 64)
+    assert kernels.regions_per_warp(cap.indices) > 40  # random influences: scattered
+    deformer = ws.Deformer(cap, points, device="cpu")
+    assert deformer.staged_matrices is None and not deformer._staged(8)  # the CPU gathers
+
+
+def test_default_kernel_matches_the_reference_on_every_layout(device, rng):
+    # Whatever the default picks (on CUDA: staged for the scattered capture and for many poses), the
+    # result is the reference's.
+    cap, points, xforms, indices, weights = random_case(rng, 3000, 4, 64)
+    deformer = ws.Deformer(cap, points, device=device)
+    assert deformer.scattered == (device != "cpu")  # measured on CUDA only; random influences scatter
+    poses = np.stack([xforms, np.stack([random_affine(rng) for _ in range(64)])])
+    for p in (xforms, poses):
+        out = deformer.deform(p)
+        for single, pose in zip(out.reshape(-1, 3000, 3), p.reshape(-1, 64, 4, 4), strict=True):
+            assert_close(single, lbs(points, indices, weights, cap.rest_inverse, pose))

@@ -243,3 +243,10 @@ def test_region_shape_order_is_one_constant(monkeypatch):
     monkeypatch.setattr(capture_module, "REGION_SHAPE_NAMES", swapped)
     monkeypatch.setattr(sys.modules["warp_skin.rig"], "REGION_SHAPE_NAMES", swapped)
     assert rig.regions[0].shape_floats()[:2].tolist() == [0.2, 0.7]
+
+
+def test_real_skins_are_mesh_ordered(robot):
+    from warp_skin import kernels
+
+    for mesh in robot.meshes:  # 5-6 regions per 32 consecutive points: the gather kernel's case
+        assert kernels.regions_per_warp(mesh.capture.indices) < kernels.SCATTERED_REGIONS_PER_WARP

@@ -63,11 +63,16 @@ class Deformer:
 
     Attributes:
         model: the :class:`~warp_skin.skinning.SkinModel` on the device.
-        staged_matrices: False (default): each thread reads its blend matrices from global memory, one
-            launch per pose. True: linear blending stages each block's matrices in shared memory and
-            deforms up to 8 poses a launch (CUDA; not under a tape, nor past 512 regions; on the CPU it is
-            far slower and there only for tests). Opt-in until it has been measured through the package
-            on a GPU (benchmarks/RESULTS.md).
+        staged_matrices: None (default): the faster kernel for each call's layout, as measured on an
+            H100 (:func:`warp_skin.kernels.prefer_staged`): on CUDA the staged kernel for many poses and
+            for scattered influences, the gather kernel for one pose of a mesh-ordered skin; always the
+            gather kernel on the CPU. False: the gather kernel (each thread reads its blend matrices from
+            global memory, one launch per pose). True: the staged kernel wherever it can run (linear
+            blending, no tape, up to 512 regions): each block stages its matrices in shared memory and
+            deforms up to 8 poses a launch (on the CPU far slower, there for tests).
+        scattered: whether the capture's influences are scattered (more than
+            :data:`~warp_skin.kernels.SCATTERED_REGIONS_PER_WARP` regions per 32 consecutive points);
+            measured once, on CUDA only.
 
     A Deformer owns its CPU worker threads: ``close()``, a ``with`` block or garbage collection ends them.
     """
@@ -92,7 +97,12 @@ class Deformer:
         self.requires_grad = bool(requires_grad)
         self.threads = threads or _default_threads()
         self.blend = self._upload_blend(blend) if blend is not None else None
-        self.staged_matrices = False
+        self.staged_matrices: bool | None = None
+        self.scattered = False
+        if self.device.is_cuda:
+            from . import kernels
+
+            self.scattered = kernels.regions_per_warp(capture.indices) > kernels.SCATTERED_REGIONS_PER_WARP
         self._local = threading.local()
         self._pool = skinning.CpuPool(self.threads) if self.device.is_cpu and self.threads > 1 else None
         if self._pool is not None:
@@ -323,6 +333,14 @@ class Deformer:
             return out
         return result[0] if single else result
 
+    def _staged(self, pose_count: int) -> bool:
+        """Whether this call may take the staged kernel (``staged_matrices``, or the measured choice)."""
+        if self.staged_matrices is not None:
+            return bool(self.staged_matrices)
+        from . import kernels
+
+        return kernels.prefer_staged(self.device.is_cuda, pose_count, self.scattered)
+
     # --- the work ---------------------------------------------------------------------------------
     def deform(
         self,
@@ -374,7 +392,7 @@ class Deformer:
             normalize=normalize,
             point_mask=self._upload_group(group),
             blend=self._blend_for(method, blend),
-            staged=self.staged_matrices,
+            staged=self._staged(poses.pose_count),
             workspace=workspace,
             pool=self._pool,
         )

@@ -35,6 +35,8 @@ __all__ = [
     "skin_points_staged_kernel",
     "squared_distance_loss",
     "staged_layout",
+    "prefer_staged",
+    "regions_per_warp",
     "STAGED_BLOCK_DIM",
 ]
 
@@ -320,6 +322,32 @@ def staged_layout(region_count: int, pose_count: int, point_count: int) -> tuple
         chunk *= 2
     points_per_thread = 4 if chunk == 1 and point_count >= STAGED_FOUR_POINTS_FROM else 1
     return capacity, chunk, points_per_thread
+
+
+SCATTERED_REGIONS_PER_WARP = 16
+"""Above this many distinct regions read by 32 consecutive points (one CUDA warp), influences count as
+scattered: the gather kernel's reads no longer share cache lines (real skins read 5-6, random ones 56)."""
+
+
+def prefer_staged(on_cuda: bool, pose_count: int, scattered: bool) -> bool:
+    """Whether the staged kernel is the faster on this layout, from the H100 measurements
+    (benchmarks/RESULTS.md): on CUDA, for many poses (2.5-2.8x, mesh-ordered or not) and for one pose of
+    scattered influences (1.1-1.6x); the gather kernel for one pose of a mesh-ordered skin (1.08-1.11x).
+    Never on the CPU, where the staged kernel is far slower."""
+    return on_cuda and (pose_count > 1 or scattered)
+
+
+def regions_per_warp(indices, windows: int = 256) -> float:
+    """The mean number of distinct regions that 32 consecutive points read, over up to ``windows``
+    windows spread through the points (numpy ``indices`` of shape [point_count, K], -1 unused)."""
+    import numpy as np
+
+    count = len(indices) // 32
+    if count == 0:
+        return float(len(np.unique(indices[indices >= 0]))) if len(indices) else 0.0
+    starts = np.linspace(0, count - 1, min(windows, count)).astype(np.int64) * 32
+    sizes = [len(np.unique(block[block >= 0])) for block in (indices[s : s + 32] for s in starts)]
+    return float(np.mean(sizes))
 
 
 @functools.cache
