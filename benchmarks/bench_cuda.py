@@ -4,7 +4,8 @@ Warp arrays in and out (no host copies). Each row is the median of CUDA-event ti
 a plain ``Deformer.deform`` call and for the same call replayed from a captured CUDA graph, with the two
 LBS kernels side by side: ``gather`` (each thread reads its four matrices from global memory, one launch
 per pose) and ``staged`` (each block stages its blend matrices in shared memory, up to 8 poses a launch);
-``*`` marks the one ``Deformer.staged_matrices = None`` (the default) picks for the layout. Influences are drawn per point at random (the worst
+``*`` marks the one ``Deformer.staged_matrices = None`` (the default) picks for the layout. Influences
+are drawn per point at random (the worst
 case for the gather) or in mesh order (neighbouring points share regions, as on a real mesh).
 
 "Effective" bandwidth counts the bytes the work must move at least: each point's rest position, K

@@ -131,3 +131,39 @@ def test_bad_input_is_one_line_exit_2_and_clobbers_nothing(arm_files, args, matc
     assert_one_line_error(run_cli(*args, cwd=folder), match)
     assert (folder / "keep.ply").read_text() == "precious"
     assert sorted(p.name for p in folder.iterdir()) == before
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signal_name", ["SIGTERM", "SIGINT"])
+def test_a_signal_during_animate_leaves_no_temporary_file(tmp_path, signal_name):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    (tmp_path / "arm.obj").write_text(demo.arm_obj_text(rings=401, segments=128))  # ~51k points
+    mesh = ws.load_mesh(tmp_path / "arm.obj")
+    ws.save_capture(demo.arm_capture(mesh.points), tmp_path / "cap.json")
+    frames = {
+        f: {"xforms": dict(zip(demo.ARM_REGION_PATHS, demo.arm_region_xforms(f), strict=True))} for f in range(1, 400)
+    }
+    ws.save_pose(tmp_path / "seq.json", {}, frames=frames)
+    for trial in range(2):  # the signal lands at a different point of a write each time
+        out = tmp_path / f"out{trial}"
+        process = subprocess.Popen(
+            [sys.executable, "-m", "warp_skin.cli", "deform", "arm.obj", "--capture", "cap.json", "--pose",
+             "seq.json", "-o", f"{out.name}/arm.$F4.obj", "--device", "cpu"],
+            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        deadline = time.monotonic() + 120
+        while not (out.is_dir() and len(list(out.iterdir())) > 2 + trial) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        process.send_signal(getattr(signal, signal_name))
+        _, stderr = process.communicate(timeout=120)
+        assert process.returncode in (130, 143), stderr
+        assert stderr.strip().splitlines() == [
+            f"warp-skin: error: {'terminated' if signal_name == 'SIGTERM' else 'interrupted'}"
+        ]
+        assert not [p.name for p in out.iterdir() if p.name.startswith(".")], "a temporary file was left"
+        for written in out.iterdir():  # every frame file that exists is whole
+            assert ws.load_mesh(written).point_count == mesh.point_count

@@ -13,6 +13,7 @@ import json
 import math
 import os
 import re
+import signal
 import sys
 import threading
 from pathlib import Path
@@ -610,12 +611,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every open temporary file is removed on the way out."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the exit status (0, or 2 for bad input)."""
+    """Run the command line; returns the exit status (0, 1 when frames failed, 2 for bad input, 130/143
+    when interrupted or terminated)."""
     parser = build_parser()
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         args = parser.parse_args(argv)
         return args.run(args)
+    except _Terminated:
+        print("warp-skin: error: terminated", file=sys.stderr)
+        return 143
     except WarpSkinError as error:
         print(f"warp-skin: error: {error}", file=sys.stderr)
         return 2
@@ -626,6 +642,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("warp-skin: error: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":
