@@ -250,3 +250,13 @@ def test_real_skins_are_mesh_ordered(robot):
 
     for mesh in robot.meshes:  # 5-6 regions per 32 consecutive points: the gather kernel's case
         assert kernels.regions_per_warp(mesh.capture.indices) < kernels.SCATTERED_REGIONS_PER_WARP
+
+
+def test_two_frames_onto_one_name_are_refused(arm_rig_files):
+    folder, _, _ = arm_rig_files
+    result = run_cli(
+        "animate", "arm.obj", "--capture", "cap.npz", "--rig", "rig.json", "--frames", "1-2:0.5",
+        "-o", "out/skin.$F4.ply", cwd=folder,
+    )  # fmt: skip
+    assert_one_line_error(result, "frames 1.5 and 2 both write out/skin.0002.ply (use $FF)")
+    assert not (folder / "out").exists()

@@ -145,6 +145,19 @@ def _mesh_output(path: str, inputs: list, frame_count: int, chunked: bool = Fals
     return output
 
 
+def _check_frame_names(output: Path, frames: list) -> None:
+    """Refuse a pattern that gives two frames one file (``$F4`` with fractional frames): one would
+    overwrite the other."""
+    if output.suffix.lower() in _USD_SUFFIXES:
+        return
+    seen: dict = {}
+    for frame in frames:
+        name = expand_frame_tokens(str(output), frame)
+        if name in seen:
+            raise UsageError(f"-o {output}: frames {seen[name]:g} and {frame:g} both write {name} (use $FF)")
+        seen[name] = frame
+
+
 def _method_options(args) -> dict:
     """The deformation options every source takes, from the command line."""
     if args.batch < 1:
@@ -283,6 +296,7 @@ def _cmd_deform(args) -> int:
     if len(poses) > 1 and not has_frame_token(args.output) and Path(args.output).suffix.lower() not in _USD_SUFFIXES:
         raise UsageError(f"{args.pose} holds {len(poses)} frames: put $F or $F4 in -o, or pick one with --frame")
     output = _mesh_output(args.output, [args.mesh, args.capture, args.pose], len(poses))
+    _check_frame_names(output, list(poses))
     if args.frames and not (Path(args.pose).suffix and has_frame_token(args.pose)):
         wanted = parse_frame_range(args.frames)
         missing = [f for f in wanted if f not in poses]
@@ -374,6 +388,7 @@ def _cmd_animate(args) -> int:
     frames = parse_frame_range(args.frames) if args.frames else source.default_frames()
     chunked = bool(args.scheduler or args.skip_existing or args.manifest or args.chunk or args.retries is not None)
     output = _mesh_output(args.output, [args.mesh, args.capture, args.rig], len(frames), chunked)
+    _check_frame_names(output, frames)
     if chunked:
         return _animate_chunks(args, frames, output, fps)
     return _run_frames(source, frames, output, args, fps)
