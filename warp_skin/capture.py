@@ -225,6 +225,15 @@ class Capture:
         """
         if isinstance(pCaptPath, str):
             raise CaptureError("pCaptPath: expected a list of strings, got one string")
+        if isinstance(pCaptPath, np.ndarray):
+            pCaptPath = pCaptPath.tolist()
+        if not isinstance(pCaptPath, list | tuple) or not all(isinstance(p, str) for p in pCaptPath):
+            raise CaptureError(f"pCaptPath: expected a list of strings, got {_shown(pCaptPath)}")
+        if not isinstance(pCaptSkelRoot, str | type(None)):
+            raise CaptureError(f"pCaptSkelRoot: expected a path string, got {_shown(pCaptSkelRoot)}")
+        for name, value in extra.items():
+            if value is None or isinstance(value, str | dict | bool):
+                raise CaptureError(f"{name}: expected one number per point, got {_shown(value)}")
         paths = list(pCaptPath)
         pairs = _pcapt_matrix(pCapt)
         indices_float = pairs[:, 0::2]
@@ -342,6 +351,12 @@ class Capture:
         }
 
 
+def _shown(value) -> str:
+    """A value for a message, cut short."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def ordered_pairs(indices, weights) -> tuple[np.ndarray, np.ndarray]:
     """Each point's (region, weight) pairs heaviest first and normalized to sum 1; pairs of weight 0 or
     less become Houdini's unused ``(-1, -1)``, after the used ones.
@@ -368,14 +383,16 @@ def _pcapt_matrix(pCapt) -> np.ndarray:
     """pCapt as a float64 [N, 2K] matrix; a ragged list of per-point lists is padded with (-1, -1)."""
     if isinstance(pCapt, np.ndarray):
         rows = pCapt
-    else:
+    elif isinstance(pCapt, list | tuple):
         rows = list(pCapt)
-        lengths = {len(row) for row in rows if hasattr(row, "__len__")}
-        if len(lengths) > 1 or any(not hasattr(row, "__len__") for row in rows):
-            width = max(lengths, default=0)
-            if any(not hasattr(row, "__len__") for row in rows):
-                raise CaptureError("pCapt: expected one list of (index, weight) pairs per point")
+        if any(not isinstance(row, list | tuple | np.ndarray) for row in rows):
+            raise CaptureError("pCapt: expected one list of (index, weight) pairs per point")
+        lengths = {len(row) for row in rows}
+        if len(lengths) > 1:
+            width = max(lengths)
             rows = [list(row) + [-1.0] * (width - len(row)) for row in rows]
+    else:
+        raise CaptureError(f"pCapt: expected one list of (index, weight) pairs per point, got {_shown(pCapt)}")
     pairs = finite_array("pCapt", rows)
     if pairs.ndim == 1 and pairs.size == 0:
         pairs = pairs.reshape(0, 2)

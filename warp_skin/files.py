@@ -164,6 +164,8 @@ def _read_json(path: Path) -> dict:
             document = json.load(stream)
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise FileFormatError(f"{path}: not valid JSON (truncated or foreign file?): {error}") from None
+    except RecursionError:
+        raise FileFormatError(f"{path}: JSON nested too deeply") from None
     if not isinstance(document, dict):
         raise FileFormatError(f"{path}: not a capture file (expected a JSON object of attributes)")
     pCapt = document.get("pCapt")
@@ -227,6 +229,8 @@ def _read_pose_document(path) -> dict:
             return json.load(stream)
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise FileFormatError(f"{path}: not valid JSON: {error}") from None
+    except RecursionError:
+        raise FileFormatError(f"{path}: JSON nested too deeply") from None
 
 
 def load_pose_frames(path) -> dict[float, Pose]:
@@ -234,6 +238,8 @@ def load_pose_frames(path) -> dict[float, Pose]:
     document = _read_pose_document(path)
     if isinstance(document, dict) and "frames" in document:
         frames = document["frames"]
+        if not isinstance(frames, dict | list):
+            raise RigError(f"{path}: frames: expected {{frame: pose}} or a list of poses, got {frames!r:.60}")
         items = frames.items() if isinstance(frames, dict) else enumerate(frames, start=1)
         poses = {}
         for key, value in items:

@@ -29,6 +29,20 @@ PARMS = ("tx", "ty", "tz", "rx", "ry", "rz", "length")
 INTERPOLATIONS = ("constant", "linear", "cubic")
 
 
+def _object(where: str, value) -> dict:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise RigError(f"{where}: expected an object, got {value!r}")
+    return value
+
+
+def _parent(where: str, value) -> str | None:
+    if value is not None and not isinstance(value, str):
+        raise RigError(f"{where}.parent: expected a bone name or null, got {value!r}")
+    return value
+
+
 def _vec3(where: str, value, default) -> np.ndarray:
     array = finite_array(where, default if value is None else value, error=RigError).reshape(-1)
     if array.size != 3:
@@ -272,6 +286,8 @@ class Rig:
             document = json.loads(path.read_text(encoding="utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as error:
             raise FileFormatError(f"{path}: not valid JSON: {error}") from None
+        except RecursionError:
+            raise FileFormatError(f"{path}: JSON nested too deeply") from None
         try:
             return cls.from_json(document)
         except CaptureError as error:
@@ -279,6 +295,7 @@ class Rig:
 
     @classmethod
     def from_json(cls, document: dict) -> Rig:
+        """A rig from its JSON document; a RigError names the JSON path at fault (``bones[3].t``)."""
         if not isinstance(document, dict) or not isinstance(document.get("bones"), list):
             raise RigError('not a rig file (expected {"bones": [...]})')
         bones = []
@@ -286,21 +303,24 @@ class Rig:
             where = f"bones[{i}]"
             if not isinstance(entry, dict) or not isinstance(entry.get("name"), str):
                 raise RigError(f"{where}: a bone needs a name")
-            where = f"bone {entry['name']!r}"
             t = _vec3(f"{where}.t", entry.get("t"), (0, 0, 0))
             r = _vec3(f"{where}.r", entry.get("r"), (0, 0, 0))
             length = _number(f"{where}.length", entry.get("length"), 1.0)
             rord = entry.get("rord", "xyz")
+            if not isinstance(rord, str):
+                raise RigError(f"{where}.rord: expected a rotate order such as 'xyz', got {rord!r}")
             euler_matrix((0, 0, 0), rord)
-            capture = entry.get("capture") or {}
+            capture = _object(f"{where}.capture", entry.get("capture"))
             regions_json = entry.get("regions")
             if regions_json is None:
                 regions_json = [{}]
+            if not isinstance(regions_json, list):
+                raise RigError(f"{where}.regions: expected a list of regions, got {regions_json!r}")
             regions = [cls._region(f"{where}.regions[{j}]", reg, length) for j, reg in enumerate(regions_json)]
             bones.append(
                 Bone(
                     name=entry["name"],
-                    parent=entry.get("parent"),
+                    parent=_parent(where, entry.get("parent")),
                     t=t,
                     r=r,
                     rord=rord,
@@ -311,29 +331,40 @@ class Rig:
                     regions=regions,
                 )
             )
+        channels_json = document.get("channels") or []
+        if not isinstance(channels_json, list):
+            raise RigError(f"channels: expected a list of channels, got {channels_json!r}")
         channels = []
-        for i, entry in enumerate(document.get("channels") or []):
+        for i, entry in enumerate(channels_json):
             where = f"channels[{i}]"
+            entry = _object(where, entry)
             keys = finite_array(f"{where}.keys", entry.get("keys", []), error=RigError)
             if keys.ndim != 2 or keys.shape[1] != 2 or len(keys) == 0:
                 raise RigError(f"{where}: keys must be a list of [frame, value] pairs")
             if np.any(np.diff(keys[:, 0]) <= 0):
                 raise RigError(f"{where}: key frames must increase")
             interpolation = entry.get("interpolation", "linear")
-            if interpolation not in INTERPOLATIONS:
+            if not isinstance(interpolation, str) or interpolation not in INTERPOLATIONS:
                 raise RigError(f"{where}: interpolation {interpolation!r} is not one of {', '.join(INTERPOLATIONS)}")
+            for field_name in ("bone", "parm"):
+                if not isinstance(entry.get(field_name), str):
+                    raise RigError(f"{where}.{field_name}: expected a string, got {entry.get(field_name)!r}")
             channels.append(
                 Channel(
-                    bone=str(entry.get("bone")),
-                    parm=str(entry.get("parm")),
+                    bone=entry["bone"],
+                    parm=entry["parm"],
                     frames=keys[:, 0],
                     values=keys[:, 1],
                     interpolation=interpolation,
                 )
             )
-        return cls(
-            bones, channels, skel_root=document.get("skel_root", "/obj"), fps=_number("fps", document.get("fps"), 24.0)
-        )
+        skel_root = document.get("skel_root", "/obj")
+        if not isinstance(skel_root, str):
+            raise RigError(f"skel_root: expected a path, got {skel_root!r}")
+        fps = _number("fps", document.get("fps"), 24.0)
+        if not fps > 0:
+            raise RigError(f"fps: {fps:g} (a positive number)")
+        return cls(bones, channels, skel_root=skel_root, fps=fps)
 
     @staticmethod
     def _region(where: str, entry: dict, length: float) -> Region:
