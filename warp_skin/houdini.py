@@ -354,22 +354,31 @@ def _unblosc(data: bytes) -> bytes:
         raise _DecodeError(f"bad blosc trailer at byte {len(data) - 28}")
     chunks = max(1, -(-total // chunk_size))
     blosc.set_nthreads(min(4, os.cpu_count() or 1))
-    position, end = 4 + 8 * chunks, len(data) - 28
-    raw = np.empty(total, dtype=np.uint8)  # each chunk decompresses straight into its place
-    view, filled = memoryview(data), 0
+    end = len(data) - 28
+    if chunks > (end - 4) // 24:  # a chunk needs at least its 8-byte offset and 16-byte header
+        raise _DecodeError(f"blosc trailer at byte {end} claims {total} bytes: more than the file can hold")
+    # The chunk headers first (sizes only): a damaged trailer or header is refused before any allocation.
+    spans, position = [], 4 + 8 * chunks
     for _ in range(chunks):
         if position + 16 > end:
             raise _DecodeError(f"truncated blosc chunk at byte {position}")
         size, _, compressed = struct.unpack_from("<III", data, position + 4)
-        if compressed < 16 or position + compressed > end or filled + size > total:
+        if compressed < 16 or position + compressed > end or size > chunk_size:
             raise _DecodeError(f"truncated or oversized blosc chunk at byte {position}")
+        spans.append((position, compressed, size))
+        position += compressed
+    if sum(size for _, _, size in spans) != total:
+        raise _DecodeError(f"blosc chunks hold {sum(s for _, _, s in spans)} bytes, the trailer says {total}")
+    raw = np.empty(total, dtype=np.uint8)  # each chunk decompresses straight into its place
+    view, filled = memoryview(data), 0
+    for position, compressed, size in spans:
         try:
-            blosc.decompress_ptr(view[position : position + compressed], raw.ctypes.data + filled)
+            written = blosc.decompress_ptr(view[position : position + compressed], raw.ctypes.data + filled)
         except Exception as error:  # blosc raises its own kinds on damaged chunks
             raise _DecodeError(f"damaged blosc chunk at byte {position}: {error}") from None
-        position, filled = position + compressed, filled + size
-    if filled != total:
-        raise _DecodeError(f"blosc container holds {filled} bytes, its trailer says {total}")
+        if written != size:
+            raise _DecodeError(f"blosc chunk at byte {position} decompressed to {written} bytes, not {size}")
+        filled += size
     return raw.data
 
 
@@ -835,6 +844,8 @@ def read_geometry(path) -> GeometryFile:
         return geometry
     except _DecodeError as error:
         raise FileFormatError(f"{path}: {error}") from None
+    except (ValueError, TypeError, IndexError, KeyError, AttributeError, OverflowError, struct.error) as error:
+        raise FileFormatError(f"{path}: damaged Houdini geometry ({type(error).__name__}: {error})") from None
 
 
 def write_geometry(path, geometry: GeometryFile) -> None:

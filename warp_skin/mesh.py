@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FileFormatError, UsageError
+from .checks import finite_array
+from .errors import FileFormatError, UsageError, WarpSkinError
 from .files import atomic_write
 
 __all__ = ["Mesh", "load_mesh", "save_mesh"]
@@ -240,10 +241,22 @@ def _load_ply(path: Path) -> Mesh:
         loaded = trimesh.load(path, file_type="ply", process=False)
     except Exception as error:  # trimesh raises many kinds on a broken file
         raise FileFormatError(f"{path}: not a readable PLY mesh: {error}") from None
+    if not hasattr(loaded, "vertices"):
+        raise FileFormatError(f"{path}: not a PLY mesh (no vertex element that trimesh could read)")
+    try:
+        return _ply_mesh(path, loaded)
+    except (ValueError, KeyError, IndexError, TypeError, AttributeError) as error:  # a damaged element list
+        raise FileFormatError(f"{path}: not a readable PLY mesh: {error}") from None
+
+
+def _ply_mesh(path: Path, loaded) -> Mesh:
     raw = loaded.metadata.get("_ply_raw", {}) if hasattr(loaded, "metadata") else {}
     vertex_data = raw.get("vertex", {}).get("data")
-    points = np.asarray(loaded.vertices, dtype=np.float64)
+    points = finite_array(f"{path}: vertex", np.asarray(loaded.vertices, dtype=np.float64), shape=(None, 3),
+                          error=FileFormatError)  # fmt: skip
     faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    if faces.size and (faces.min() < 0 or faces.max() >= len(points)):
+        raise FileFormatError(f"{path}: a face names vertex {int(faces.max())} of {len(points)}")
     normals, colors, attributes = None, None, {}
     if vertex_data is not None and vertex_data.dtype.names:
         names = vertex_data.dtype.names
@@ -311,8 +324,14 @@ def _load_houdini(path: Path) -> Mesh:
             if vertex_normals is not None:
                 normals, normal_points = vertex_normals.astype(np.float64), geometry.vertex_points()
         capture = geometry.capture()
+        points = finite_array("point attribute P", points, error=_DecodeError)
     except _DecodeError as error:
         raise FileFormatError(f"{path}: {error}") from None
+    except WarpSkinError as error:
+        raise type(error)(f"{path}: {error}") from None
+    except (ValueError, TypeError, IndexError, KeyError, AttributeError, OverflowError) as error:
+        # The tree is JSON of any shape: a damaged file can put a string where numbers go, and so on.
+        raise FileFormatError(f"{path}: damaged Houdini geometry ({type(error).__name__}: {error})") from None
     return Mesh(
         points=points.astype(np.float64),
         faces=faces,
