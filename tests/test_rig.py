@@ -101,7 +101,7 @@ def test_rest_inverse_at_capture_pose_and_rest_frame():
         ({"bones": [{"name": "a"}], "channels": [{"bone": "a", "parm": "sx", "keys": [[1, 0]]}]}, "unknown parm"),
         ({"bones": [{"name": "a"}], "channels": [{"bone": "z", "parm": "rx", "keys": [[1, 0]]}]}, "unknown bone 'z'"),
         ({"bones": [{"name": "a", "rord": "xxy"}]}, "rord: 'xxy'"),
-        ({"bones": [{"name": "a", "t": [0, 0]}]}, r"bone 'a'.t: expected 3"),
+        ({"bones": [{"name": "a", "t": [0, 0]}]}, r"bones\[0\]\.t: expected 3"),
         ({"bones": [{"name": "a"}], "channels": [{"bone": "a", "parm": "rx", "keys": [[2, 0], [1, 1]]}]}, "increase"),
         ({"nothing": 1}, "not a rig file"),
     ],
