@@ -65,6 +65,10 @@ def _quiet_warp():
         return _runtime.init_warp()
 
 
+MAX_FRAMES = 10_000_000
+"""Frames one command may take (a farm splits longer shots into --frames ranges)."""
+
+
 def parse_frame_range(text: str) -> list[float]:
     """``"1-48"``, ``"1-48:2"`` (a step), ``"5"`` or ``"1,5,9"``: the frames, in order."""
     frames: list[float] = []
@@ -78,6 +82,8 @@ def parse_frame_range(text: str) -> list[float]:
         if step <= 0 or end < start:
             raise UsageError(f"--frames: {part.strip()!r} must run forwards with a positive step")
         count = int(np.floor((end - start) / step + 1e-9)) + 1
+        if count + len(frames) > MAX_FRAMES:
+            raise UsageError(f"--frames: {text!r} is {count + len(frames):,} frames; at most {MAX_FRAMES:,} a run")
         frames.extend(start + i * step for i in range(count))
     return frames
 
@@ -107,6 +113,8 @@ def parse_group(text: str, point_count: int) -> np.ndarray:
         last = int(match.group(2)) if match.group(2) else first
         if last < first:
             raise UsageError(f"--group: range {token!r} runs backwards")
+        if last >= point_count:  # before the range is built: 0-100000000000 must not fill the memory
+            raise UsageError(f"--group: point {last} is out of range for {point_count} points")
         numbers.extend(range(first, last + 1))
     array = np.asarray(numbers, dtype=np.int64)
     if array.size and array.max() >= point_count:

@@ -216,6 +216,8 @@ class GltfAsset:
         self._parents = np.full(len(nodes), -1, dtype=np.int64)
         for i, node in enumerate(nodes):
             for child in node.children or []:
+                if not isinstance(child, int) or not 0 <= child < len(nodes):
+                    raise FileFormatError(f"{path}: nodes[{i}].children: node {child!r} does not exist")
                 self._parents[child] = i
         self._order = self._topological_order()
         self._rest_trs = [self._node_trs(node) for node in nodes]
@@ -273,6 +275,8 @@ class GltfAsset:
             target = channel.target
             if target.node is None or target.path not in ("translation", "rotation", "scale"):
                 continue  # morph weights and pointer targets are not applied
+            if not isinstance(channel.sampler, int) or not 0 <= channel.sampler < len(animation.samplers or []):
+                raise FileFormatError(f"{self.path}: animation {name!r}: sampler {channel.sampler!r} does not exist")
             sampler = animation.samplers[channel.sampler]
             interpolation = sampler.interpolation or "LINEAR"
             if interpolation not in ("LINEAR", "STEP", "CUBICSPLINE"):
@@ -280,6 +284,14 @@ class GltfAsset:
             times = np.asarray(self._reader.accessor(sampler.input, ("SCALAR",), f"animation {name!r} input"), float)
             values = np.asarray(self._reader.accessor(sampler.output, None, f"animation {name!r} output"), float)
             width = 4 if target.path == "rotation" else 3
+            if not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0):
+                raise FileFormatError(f"{self.path}: animation {name!r}: key times are not finite and increasing")
+            keys = len(times) * (3 if interpolation == "CUBICSPLINE" else 1)
+            if values.size != keys * width or len(times) == 0:
+                raise FileFormatError(
+                    f"{self.path}: animation {name!r}: a {target.path} sampler has {len(times)} key times but "
+                    f"{values.size // max(width, 1)} values (needs {keys})"
+                )
             values = (
                 values.reshape(len(times), 3, width) if interpolation == "CUBICSPLINE" else values.reshape(-1, width)
             )
@@ -317,8 +329,18 @@ class GltfAsset:
         for node in gltf.nodes or []:
             if node.mesh is None or node.skin is None:
                 continue
-            skin = gltf.skins[node.skin]
-            joints = list(skin.joints)
+            skins, mesh_list = gltf.skins or [], gltf.meshes or []
+            name = node.name or "node"
+            if not isinstance(node.skin, int) or not 0 <= node.skin < len(skins):
+                raise FileFormatError(f"{self.path}: node {name!r}: skin {node.skin!r} of {len(skins)} does not exist")
+            if not isinstance(node.mesh, int) or not 0 <= node.mesh < len(mesh_list):
+                raise FileFormatError(
+                    f"{self.path}: node {name!r}: mesh {node.mesh!r} of {len(mesh_list)} does not exist"
+                )
+            skin = skins[node.skin]
+            joints = list(skin.joints or [])
+            if any(not isinstance(j, int) or not 0 <= j < len(self.node_names) for j in joints):
+                raise FileFormatError(f"{self.path}: skin {node.skin}: a joint is not a node of the file")
             if skin.inverseBindMatrices is None:
                 inverse_bind = np.tile(np.eye(4), (len(joints), 1, 1))
             else:

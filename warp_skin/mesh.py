@@ -258,8 +258,13 @@ def _ply_mesh(path: Path, loaded) -> Mesh:
     if faces.size and (faces.min() < 0 or faces.max() >= len(points)):
         raise FileFormatError(f"{path}: a face names vertex {int(faces.max())} of {len(points)}")
     normals, colors, attributes = None, None, {}
-    if vertex_data is not None and vertex_data.dtype.names:
+    if isinstance(vertex_data, dict):  # trimesh gives an ASCII PLY's properties as a dict of arrays
+        names = tuple(vertex_data)
+    elif vertex_data is not None and vertex_data.dtype.names:
         names = vertex_data.dtype.names
+    else:
+        names = ()
+    if names:
         if all(n in names for n in _PLY_NORMAL):
             normals = np.stack([vertex_data[n] for n in _PLY_NORMAL], axis=1).astype(np.float64)
         if all(n in names for n in _PLY_COLOR[:3]):
