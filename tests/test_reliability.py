@@ -14,6 +14,7 @@ import warp_skin as ws
 from warp_skin import demo
 
 RIG = json.loads((ROOT / "examples" / "arm_rig.json").read_text())
+pytestmark = pytest.mark.slow  # a subprocess a case
 
 
 @pytest.fixture
