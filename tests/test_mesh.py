@@ -79,3 +79,46 @@ def test_bad_mesh_files(tmp_path):
     broken.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 10\n")
     with pytest.raises(ws.CaptureError, match="broken.ply: not a readable PLY"):
         ws.load_mesh(broken)
+
+
+def test_the_fast_obj_reader_agrees_with_the_line_reader(tmp_path):
+    # Random OBJ files of every corner form, with UVs, normals, groups, comments and odd spacing: the
+    # numpy reader gives what the line-by-line reader gives, or steps aside (None) for the line reader.
+    from warp_skin import mesh as mesh_module
+
+    rng = np.random.default_rng(5)
+    forms = ["{p}", "{p}/{t}", "{p}/{t}/{n}", "{p}//{n}"]
+    taken = 0
+    for trial in range(60):
+        count = int(rng.integers(3, 40))
+        lines = ["# a comment", "o thing"]
+        lines += [f"v {x:.6g} {y:.6g} {z:.6g}" for x, y, z in rng.normal(size=(count, 3))]
+        lines += [f"vt {u:.4g} {v:.4g}" for u, v in rng.random((count, 2))]
+        lines += [f"vn {x:.4g} {y:.4g} {z:.4g}" for x, y, z in rng.normal(size=(count, 3))]
+        form = forms[trial % 4]
+        for face in range(int(rng.integers(1, 30))):
+            corners = rng.choice(count, size=int(rng.integers(3, min(count, 5) + 1)), replace=False) + 1
+            texts = [
+                form.format(p=c, t=int(rng.integers(1, count + 1)), n=int(rng.integers(1, count + 1))) for c in corners
+            ]
+            if face % 7 == 3:
+                lines.append("g part" if trial % 2 else "usemtl skin")
+            lines.append("f " + ("  " if trial % 9 == 8 else " ").join(texts))  # double blanks now and then
+        if trial % 10 == 9:
+            lines.append("  v 0 0 0")  # leading blanks: the line reader's case
+        if trial % 11 == 10:
+            lines[3] += " 0.5 0.5 0.5"  # a vertex colour tail: the line reader's case
+        path = tmp_path / f"m{trial}.obj"
+        text = "\n".join(lines) + "\n"
+        path.write_text(text)
+        fast = mesh_module._load_obj_fast(path, text)
+        slow = mesh_module._load_obj_lines(path, text)
+        if fast is None:
+            continue
+        taken += 1
+        np.testing.assert_array_equal(fast.points, slow.points)
+        np.testing.assert_array_equal(fast.faces, slow.faces)
+        np.testing.assert_array_equal(fast.normals, slow.normals)
+        np.testing.assert_array_equal(fast.normal_points, slow.normal_points)
+        assert fast._obj_lines == slow._obj_lines
+    assert taken > 40  # the usual files take the fast path

@@ -11,6 +11,7 @@ line for line. ``Mesh.to_trimesh()`` gives a trimesh object for anything else.
 from __future__ import annotations
 
 import io
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -150,13 +151,111 @@ def _obj_index(token: str, count: int, path: Path, line_number: int) -> int:
 
 
 def _load_obj(path: Path) -> Mesh:
-    points, normals, triangles = [], [], []
-    normal_points: dict[int, int] = {}
-    lines: list = []  # text lines kept verbatim, or ("v", i, tail) / ("vn", i) markers
     try:
         text = path.read_text(encoding="utf-8", errors="strict")
     except UnicodeDecodeError:
         raise FileFormatError(f"{path}: not a text OBJ file") from None
+    return _load_obj_fast(path, text) or _load_obj_lines(path, text)
+
+
+def _fan(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """shape [triangles, 3]: corner positions of every polygon (first corner ``starts``, ``counts`` corners)
+    fan-triangulated."""
+    fans = np.maximum(counts - 2, 0)
+    polygon = np.repeat(np.arange(len(counts)), fans)
+    step = np.arange(fans.sum()) - np.repeat(np.cumsum(fans) - fans, fans)
+    first = starts[polygon]
+    return np.stack([first, first + step + 1, first + step + 2], axis=1)
+
+
+def _load_obj_fast(path: Path, text: str) -> Mesh | None:
+    """The usual OBJ (``v x y z``, ``vn``, faces of one corner format, positive indices, no leading
+    blanks) parsed with numpy; None for anything else, which the line-by-line reader takes."""
+    lines = text.splitlines()
+    v_lines, vn_lines, f_lines = [], [], []
+    for i, line in enumerate(lines):  # one pass: the line kinds the fast path reads, or give up
+        head = line[:2]
+        if head == "v ":
+            v_lines.append(i)
+        elif head == "f ":
+            f_lines.append(i)
+        elif head == "vn":
+            vn_lines.append(i)
+        elif head[:1] in (" ", "\t"):
+            return None  # leading blanks: the line reader's split() handles them
+    if not v_lines or any(lines[i][2:3] != " " for i in vn_lines):
+        return None
+
+    def numbers(indices, dtype, skip, expected):
+        """The lines' numbers, parsed in C; None unless there are exactly ``expected`` of them."""
+        blob = " ".join(lines[i][skip:] for i in indices)
+        if not expected:
+            return np.zeros(0, dtype)
+        try:
+            with warnings.catch_warnings():  # numpy warns (or raises) where it stops early
+                warnings.simplefilter("ignore")
+                values = np.fromstring(blob, dtype=dtype, sep=" ")
+        except ValueError:
+            return None
+        return values if values.size == expected else None
+
+    points = numbers(v_lines, np.float64, 2, 3 * len(v_lines))
+    normals = numbers(vn_lines, np.float64, 3, 3 * len(vn_lines))
+    if points is None or normals is None:
+        return None  # colours or other tails after x y z, or a bad number: the line reader says which
+    triangles = np.zeros((0, 3), dtype=np.int64)
+    owners = None if not vn_lines else np.full(len(vn_lines), -1, dtype=np.int64)
+    if f_lines:
+        # Corners a face: its spaces (one between corners; extra blanks make the total disagree below).
+        corners_per_face = np.array([lines[i].count(" ") for i in f_lines], dtype=np.int64)
+        first = lines[f_lines[0]].split()[1]
+        width = 3 if "//" in first else first.count("/") + 1
+        blob = " ".join(lines[i][2:] for i in f_lines).replace("//", "/0/").replace("/", " ")
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                values = np.fromstring(blob, dtype=np.int64, sep=" ")
+        except ValueError:
+            return None
+        if values.size != width * corners_per_face.sum() or np.any(corners_per_face < 3):
+            return None
+        values = values.reshape(-1, width)
+        point_index = values[:, 0]
+        # A face may only name the vertices defined above it (as the line reader checks).
+        defined = np.searchsorted(np.asarray(v_lines), np.asarray(f_lines))
+        face_of_corner = np.repeat(np.arange(len(f_lines)), corners_per_face)
+        if point_index.min() < 1 or np.any(point_index > defined[face_of_corner]):
+            return None
+        corner_points = point_index - 1
+        if width == 3:
+            normal_index = values[:, 2]
+            normals_defined = np.searchsorted(np.asarray(vn_lines or [len(lines)]), np.asarray(f_lines))
+            if normal_index.min() < 1 or np.any(normal_index > normals_defined[face_of_corner]):
+                return None
+            unique, first_use = np.unique(normal_index - 1, return_index=True)
+            owners[unique] = corner_points[first_use]
+        starts = np.concatenate([[0], np.cumsum(corners_per_face)[:-1]])
+        triangles = corner_points[_fan(starts, corners_per_face)]
+    kept: list = list(lines)  # text lines kept verbatim, or ("v", i, tail) / ("vn", i) markers
+    for k, i in enumerate(v_lines):
+        kept[i] = ("v", k, "")
+    for k, i in enumerate(vn_lines):
+        kept[i] = ("vn", k)
+    return Mesh(
+        points=points.reshape(-1, 3),
+        faces=triangles.astype(np.int64).reshape(-1, 3),
+        normals=normals.reshape(-1, 3) if vn_lines else None,
+        normal_points=owners,
+        source=path,
+        _obj_lines=kept,
+    )
+
+
+def _load_obj_lines(path: Path, text: str) -> Mesh:
+    """The OBJ reader of last resort: line by line, every record form the format allows."""
+    points, normals, triangles = [], [], []
+    normal_points: dict[int, int] = {}
+    lines: list = []  # text lines kept verbatim, or ("v", i, tail) / ("vn", i) markers
     for line_number, line in enumerate(text.splitlines(), start=1):
         fields = line.split()
         kind = fields[0] if fields else ""
