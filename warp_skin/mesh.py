@@ -10,7 +10,6 @@ line for line. ``Mesh.to_trimesh()`` gives a trimesh object for anything else.
 
 from __future__ import annotations
 
-import io
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -303,33 +302,36 @@ def _load_obj_lines(path: Path, text: str) -> Mesh:
     )
 
 
-def _format_xyz(values) -> str:
-    return " ".join(f"{value:.9g}" for value in values)
+def _records(kind: str, values: np.ndarray) -> list[str]:
+    """``"v x y z"`` (or ``vn``) lines of shape [count, 3] values, %.9g each (the shortest text that reads
+    back to the same float32)."""
+    template = kind + " %.9g %.9g %.9g"
+    return [template % row for row in map(tuple, np.asarray(values, dtype=np.float64).tolist())]
 
 
 def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> str:
-    out = io.StringIO()
+    v_lines = _records("v", points)
     if mesh._obj_lines is None:
         # A mesh from a PLY (or built in code): plain v / vn / f records, one normal per point.
-        for point in points:
-            out.write(f"v {_format_xyz(point)}\n")
         per_point_normals = normals is not None and len(normals) == len(points)
-        if per_point_normals:
-            for normal in normals:
-                out.write(f"vn {_format_xyz(normal)}\n")
-        for face in mesh.faces + 1:
-            corners = [f"{i}//{i}" if per_point_normals else f"{i}" for i in face]
-            out.write("f " + " ".join(corners) + "\n")
-        return out.getvalue()
+        corner = "%d//%d" if per_point_normals else "%d"
+        face_template = "f " + " ".join([corner] * 3)
+        faces = (mesh.faces + 1).tolist()
+        face_lines = [
+            face_template % (tuple(x for i in f for x in (i, i)) if per_point_normals else tuple(f)) for f in faces
+        ]
+        blocks = v_lines + (_records("vn", normals) if per_point_normals else []) + face_lines
+        return "\n".join(blocks) + "\n"
+    vn_lines = _records("vn", normals) if normals is not None and len(normals) else []
+    out = []
     for line in mesh._obj_lines:
         if isinstance(line, str):
-            out.write(line + "\n")
+            out.append(line)
         elif line[0] == "v":
-            tail = f" {line[2]}" if line[2] else ""
-            out.write(f"v {_format_xyz(points[line[1]])}{tail}\n")
+            out.append(f"{v_lines[line[1]]} {line[2]}" if line[2] else v_lines[line[1]])
         else:
-            out.write(f"vn {_format_xyz(normals[line[1]])}\n")
-    return out.getvalue()
+            out.append(vn_lines[line[1]])
+    return "\n".join(out) + "\n"
 
 
 # --- PLY ------------------------------------------------------------------------------------------
