@@ -186,3 +186,20 @@ def test_bad_gltf_files(tmp_path, mutate, match):
     result = run_cli("animate", "bad.glb", "--animation", gltf.animations[0].name, "-o", "o.$F4.ply", cwd=tmp_path)
     assert_one_line_error(result, match)
     assert not list(tmp_path.glob("o.*"))
+
+
+def test_a_nan_key_stops_a_sequence_before_its_first_frame(tmp_path):
+    pygltflib = pytest.importorskip("pygltflib", reason="the gltf extra")
+    gltf = pygltflib.GLTF2().load(str(shared_asset(ROBOT, "pygltflib", "gltf")))
+    animation = gltf.animations[0]
+    channel = next(c for c in animation.channels if c.target.path == "translation")
+    accessor = gltf.accessors[animation.samplers[channel.sampler].output]
+    view = gltf.bufferViews[accessor.bufferView]
+    blob = bytearray(gltf.binary_blob())
+    last = (view.byteOffset or 0) + (accessor.byteOffset or 0) + 12 * (accessor.count - 1)
+    blob[last : last + 4] = np.float32(np.nan).tobytes()  # the clip's last translation key
+    gltf.set_binary_blob(bytes(blob))
+    gltf.save(str(tmp_path / "nan.glb"))
+    result = run_cli("animate", "nan.glb", "--animation", animation.name, "-o", "o.$F4.ply", cwd=tmp_path)
+    assert_one_line_error(result, "contains NaN")
+    assert "frame " in result.stderr and not list(tmp_path.glob("o.*"))  # no frame written, not even the first

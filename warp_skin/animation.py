@@ -271,6 +271,7 @@ def animate_frames(
     if method != "blend" and blend is not None:
         raise UsageError(f"blend: given, but method is {method!r} (it is for method='blend')")
     deform_normals = normals and all(skin.mesh.has_point_normals for skin in skins)
+    _check_poses(source, frame_list)
     deformers = [
         Deformer(skin.capture, skin.mesh.points, device=device, threads=threads, blend=blends[i])
         for i, skin in enumerate(skins)
@@ -306,6 +307,22 @@ def animate_frames(
     finally:
         for deformer in deformers:
             deformer.close()
+
+
+def _check_poses(source, frames: list) -> None:
+    """Every frame's poses evaluated and checked before the first frame is deformed, so that a sequence
+    never stops half-way with frames written (a glTF clip with a NaN key, a channel that overflows)."""
+    from .checks import finite_array
+    from .errors import RigError, WarpSkinError
+
+    for frame in frames:
+        try:
+            for skin, (xforms, object_xform) in zip(source.skins, source.poses(frame), strict=True):
+                skin.capture.resolve_xforms(xforms)
+                if object_xform is not None:
+                    finite_array("object_xform", object_xform, error=RigError)
+        except WarpSkinError as error:
+            raise type(error)(f"frame {frame:g}: {error}") from None
 
 
 def _deformed_normals(deformer: Deformer, mesh, xforms: np.ndarray, options: dict) -> np.ndarray:
