@@ -22,7 +22,7 @@ from pathlib import Path
 import warp_skin as ws
 from warp_skin import demo
 from warp_skin.animation import RigSource, animate_frames
-from warp_skin.cluster import AnimateJob, animate_to_files, connect
+from warp_skin.cluster import AnimateJob, animate_to_files, connect, disconnect
 from warp_skin.mesh import _ply_bytes as ply_bytes  # the encoder save_mesh uses, timed alone
 
 RIG = Path(__file__).resolve().parents[1] / "examples" / "arm_rig.json"
@@ -95,10 +95,7 @@ def main() -> None:
                     print(f"{mesh.point_count:>9} | {name:>24} | {seconds:8.2f} | {rate:8.1f} | {ratio:>7}")
     finally:
         for client in clients.values():
-            cluster = getattr(client, "_warp_skin_cluster", None)
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            disconnect(client)
 
 
 if __name__ == "__main__":

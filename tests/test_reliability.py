@@ -122,7 +122,6 @@ def test_values_beyond_float32_in_a_mesh(arm):
 def test_limits_and_options(arm, options, match):
     folder, _, _ = arm
     write_json(folder, "rig.json", RIG)
-    (folder / "cap.npz").write_bytes(b"")
     capture = ws.capture_regions(ws.load_mesh(folder / "arm.obj").points, ws.Rig.load(folder / "rig.json"))
     ws.save_capture(capture, folder / "rigcap.json")
     result = run_cli(

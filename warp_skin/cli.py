@@ -405,7 +405,7 @@ def _cmd_animate(args) -> int:
 def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
     """``animate`` in chunks of frames: over a Dask cluster (``--scheduler``), or here with resumable,
     manifest-recorded writes."""
-    from .cluster import AnimateJob, animate_to_files, connect
+    from .cluster import AnimateJob, animate_to_files, connect, disconnect
     from .files import atomic_write
 
     gltf = Path(args.mesh).suffix.lower() in _GLTF_SUFFIXES
@@ -450,10 +450,7 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
         if progress is not None:
             progress.close()
         if client is not None:
-            cluster = getattr(client, "_warp_skin_cluster", None)
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            disconnect(client)
     if args.manifest:
         Path(args.manifest).parent.mkdir(parents=True, exist_ok=True)
         with atomic_write(args.manifest, "w") as stream:

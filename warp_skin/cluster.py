@@ -28,7 +28,7 @@ from pathlib import Path
 from .animation import expand_frame_tokens, has_frame_token
 from .errors import UsageError
 
-__all__ = ["AnimateJob", "Manifest", "animate_to_files", "connect"]
+__all__ = ["AnimateJob", "Manifest", "animate_to_files", "connect", "disconnect"]
 
 
 @dataclass(frozen=True)
@@ -385,13 +385,21 @@ def connect(scheduler: str):
             silence_logs=50,
         )
         client = Client(cluster)
-        client._warp_skin_cluster = cluster  # closed with the client (see animate_to_files)
+        client._warp_skin_cluster = cluster  # closed with the client by disconnect()
         client.run(_quiet_worker)  # our own worker processes: no Warp banner or driver warning from them
         return client
     try:
         return Client(scheduler, timeout="10s")
     except OSError as error:
         raise UsageError(f"--scheduler {scheduler}: cannot reach the scheduler ({error})") from None
+
+
+def disconnect(client) -> None:
+    """Close a client from :func:`connect`, and the local cluster it started, if any."""
+    cluster = getattr(client, "_warp_skin_cluster", None)
+    client.close()
+    if cluster is not None:
+        cluster.close()
 
 
 def animate_to_files(
@@ -467,10 +475,7 @@ def animate_to_files(
                     todo.append(retry)
     finally:
         if owned is not None:
-            cluster = getattr(owned, "_warp_skin_cluster", None)
-            owned.close()
-            if cluster is not None:
-                cluster.close()
+            disconnect(owned)
     if usd and not manifest.failed:
         write_clip_stage(output, chunks, job.fps)
     manifest.seconds = time.perf_counter() - start

@@ -514,6 +514,12 @@ class GeometryFile:
     def vertex_count(self) -> int:
         return self._count("vertexcount")
 
+    def _element_count(self, klass: str) -> int:
+        """Elements of an attribute class: points, vertices, primitives, or the one detail."""
+        if klass == "detail":
+            return 1
+        return self._count({"point": "pointcount", "vertex": "vertexcount", "primitive": "primitivecount"}[klass])
+
     # --- attributes ---
     def _attributes(self, klass: str) -> list:
         attributes = self.tree.get("attributes")
@@ -540,10 +546,7 @@ class GeometryFile:
         header, body = found
         if header.get("type") != "numeric":
             raise _DecodeError(f"{klass} attribute {name}: type {header.get('type')!r}, expected numeric")
-        count = {"point": self.point_count, "vertex": self.vertex_count, "detail": 1}.get(klass)
-        if klass == "primitive":
-            count = self._count("primitivecount")
-        return _decode_values(body.get("values"), count, f"{klass} attribute {name}")
+        return _decode_values(body.get("values"), self._element_count(klass), f"{klass} attribute {name}")
 
     def string(self, klass: str, name: str) -> list[str] | None:
         """A string attribute's value per element (detail: one string), or None if absent."""
@@ -552,10 +555,8 @@ class GeometryFile:
             return None
         header, body = found
         table = list(body.get("strings") or [])
-        count = {"detail": 1, "vertex": self.vertex_count}.get(klass, self.point_count)
-        if klass == "primitive":
-            count = self._count("primitivecount")
-        indices = _decode_values(body.get("indices"), count, f"{klass} attribute {name}").reshape(-1)
+        indices = _decode_values(body.get("indices"), self._element_count(klass), f"{klass} attribute {name}")
+        indices = indices.reshape(-1)
         if indices.size and int(indices.max()) >= len(table):
             raise _DecodeError(
                 f"{klass} attribute {name}: string index {int(indices.max())} past its {len(table)} strings"
