@@ -8,10 +8,15 @@ per pose) and ``staged`` (each block stages its blend matrices in shared memory,
 are drawn per point at random (the worst
 case for the gather) or in mesh order (neighbouring points share regions, as on a real mesh).
 
+Each layout runs with the capture in three storages (``Deformer(storage=...)``): ``full`` (int32
+indices, float32 weights), ``auto`` (the default: uint8 indices up to 256 regions, float32 weights,
+lossless) and ``unorm16`` (uint8 indices, 16-bit weights).
+
 "Effective" bandwidth counts the bytes the work must move at least: each point's rest position, K
-indices and K weights read once, and its deformed position written once per pose (56 bytes at K = 4 and
-one pose). The copy column is ``wp.copy`` of a buffer as big as 56 bytes a point and pose (read + write),
-measured in the same run.
+indices and K weights read once (in the storage's types), and its deformed position written once per
+pose (56 bytes at K = 4, one pose and full storage; 40 for auto, 32 for unorm16). The copy column is
+``wp.copy`` of a buffer as big as 56 bytes a point and pose (read + write), measured in the same run;
+"of copy" is effective bandwidth over copy bandwidth.
 
     python benchmarks/bench_cuda.py --sizes 1000000 4000000 16000000 --poses 64
 """
@@ -57,9 +62,12 @@ def main() -> None:
     device = wp.get_device(args.device)
     print(f"device: {device.name} ({device}), warp {wp.config.version}; K={args.influences}, R={args.regions}")
     input_bytes = 12 + 8 * args.influences
+    k = args.influences
+    storage_bytes = {"full": 12 + 8 * k, "auto": 12 + 5 * k, "unorm16": 12 + 3 * k}  # read a point
     header = (
-        f"{'points':>10} {'poses':>5} {'influences':>10} {'kernel':>6} | {'deform ms':>9} | {'graph ms':>8} "
-        f"{'GB/s':>6} | {'copy GB/s':>9} | {'of copy':>7} | {'Gpt/s':>6} | {'gather/staged':>13}"
+        f"{'points':>10} {'poses':>5} {'influences':>10} {'storage':>7} {'kernel':>6} | {'deform ms':>9} | "
+        f"{'graph ms':>8} {'GB/s':>6} | {'copy GB/s':>9} | {'of copy':>7} | {'Gpt/s':>6} | {'gather/staged':>13} | "
+        f"{'full/this':>9}"
     )
     print(header)
     print("-" * len(header))
@@ -73,42 +81,58 @@ def main() -> None:
         del source, target
         for mesh_order in (False, True):
             capture, points, xforms = make_rig(n, args.influences, args.regions, mesh_order=mesh_order)
-            deformer = ws.Deformer(capture, points, device=device)
             rng = np.random.default_rng(2)
             poses = np.broadcast_to(xforms, (pose_count, *xforms.shape)) * rng.uniform(
                 0.95, 1.05, (pose_count, 1, 1, 1)
             )
             poses_wp = wp.array(np.ascontiguousarray(poses, dtype=np.float32), dtype=wp.mat44, device=device)
-            results = {}
-            deformer.staged_matrices = None
-            default = "staged" if deformer._staged(pose_count) else "gather"
-            out = wp.empty((pose_count, n), dtype=wp.vec3, device=device)
-            for kernel, staged in (("gather", False), ("staged", True)):
-                deformer.staged_matrices = staged
-                plain = cuda_median_ms(wp, lambda d=deformer, x=poses_wp, o=out: d.deform(x, out=o), device)
-                # Capture one call into the caller's buffer (out=): the graph allocates nothing.
-                deformer.deform(poses_wp, out=out)
-                with wp.ScopedCapture(device=device) as capture_scope:
-                    deformer.deform(poses_wp, out=out)
-                graph = capture_scope.graph
-                graphed = cuda_median_ms(wp, lambda g=graph: wp.capture_launch(g), device)
-                results[kernel] = (plain, graphed, out.numpy().copy())
-            np.testing.assert_allclose(results["staged"][2], results["gather"][2], rtol=0, atol=1e-4)
-            for kernel, (plain, graphed, _) in results.items():
-                gbs = (input_bytes + 12 * pose_count) * n / graphed / 1e6
-                ratio = results["gather"][1] / graphed
-                mark = "*" if kernel == default else " "
-                print(
-                    f"{n:>10} {pose_count:>5} {'mesh' if mesh_order else 'random':>10} {kernel:>6}{mark}| "
-                    f"{plain:9.3f} | {graphed:8.3f} {gbs:6.0f} | {copy_gbs:9.0f} | {gbs / copy_gbs:7.0%} | "
-                    f"{n * pose_count / graphed / 1e6:6.1f} | {ratio:12.2f}x"
+            full_best = None
+            for storage in ("full", "auto", "unorm16"):
+                deformer = ws.Deformer(capture, points, device=device, storage=storage)
+                layout = (n, pose_count, mesh_order, storage)
+                full_best = print_rows(
+                    wp, device, deformer, poses_wp, layout, storage_bytes[storage], copy_gbs, full_best
                 )
-            del deformer, poses_wp, results
+                del deformer
+            del poses_wp
     # Correctness on the device against the CPU path, same inputs.
     capture, points, xforms = make_rig(100_000, args.influences, args.regions)
     gpu = ws.deform(points, capture, xforms, device=device)
     cpu = ws.deform(points, capture, xforms, device="cpu")
     print(f"\nmax |cuda - cpu| on 100k points: {np.abs(gpu - cpu).max():.2e}")
+
+
+def print_rows(wp, device, deformer, poses_wp, layout, input_bytes, copy_gbs, full_best):
+    """Time the gather and staged kernels for one layout and storage and print their rows; returns the
+    full storage's best graphed time (the last column's base)."""
+    n, pose_count, mesh_order, storage = layout
+    results = {}
+    deformer.staged_matrices = None
+    default = "staged" if deformer._staged(pose_count) else "gather"
+    out = wp.empty((pose_count, n), dtype=wp.vec3, device=device)
+    for kernel, staged in (("gather", False), ("staged", True)):
+        deformer.staged_matrices = staged
+        plain = cuda_median_ms(wp, lambda d=deformer, x=poses_wp, o=out: d.deform(x, out=o), device)
+        # Capture one call into the caller's buffer (out=): the graph allocates nothing.
+        deformer.deform(poses_wp, out=out)
+        with wp.ScopedCapture(device=device) as capture_scope:
+            deformer.deform(poses_wp, out=out)
+        graph = capture_scope.graph
+        graphed = cuda_median_ms(wp, lambda g=graph: wp.capture_launch(g), device)
+        results[kernel] = (plain, graphed, out.numpy().copy())
+    np.testing.assert_allclose(results["staged"][2], results["gather"][2], rtol=0, atol=1e-4)
+    if full_best is None:
+        full_best = min(graphed for _, graphed, _ in results.values())
+    for kernel, (plain, graphed, _) in results.items():
+        gbs = (input_bytes + 12 * pose_count) * n / graphed / 1e6
+        mark = "*" if kernel == default else " "
+        print(
+            f"{n:>10} {pose_count:>5} {'mesh' if mesh_order else 'random':>10} {storage:>7} {kernel:>6}{mark}| "
+            f"{plain:9.3f} | {graphed:8.3f} {gbs:6.0f} | {copy_gbs:9.0f} | {gbs / copy_gbs:7.0%} | "
+            f"{n * pose_count / graphed / 1e6:6.1f} | {results['gather'][1] / graphed:12.2f}x | "
+            f"{full_best / graphed:8.2f}x"
+        )
+    return full_best
 
 
 if __name__ == "__main__":

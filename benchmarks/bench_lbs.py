@@ -225,10 +225,52 @@ def main() -> None:
             f"{batched * 1e3:.1f} ms ({args.poses * n / batched / 1e6:.1f} Mpts/s), a loop of single calls "
             f"{looped * 1e3:.1f} ms ({looped / batched:.2f}x)"
         )
+    print_floor(args)
     if args.scaling:
         print_scaling(args)
     if notes:
         print("\nnotes: " + "; ".join(notes))
+
+
+def print_floor(args) -> None:
+    """The largest size against the memory floor: each storage, 1 and all threads, into a reused output
+    (``out=``), as a ratio to ``numpy.copyto`` of 28 bytes a point (28 read + 28 written: the 56 bytes a
+    point float32 skinning moves at K = 4) and to UsdSkel."""
+    n = args.sizes[-1]
+    capture, points, xforms = make_rig(n, args.influences, args.regions)
+    source = np.ones(n * 7, dtype=np.float32)  # 28 bytes a point
+    target = np.empty_like(source)
+    copy = median_seconds(lambda: np.copyto(target, source), args.warmup, args.repeats * 2)
+    usdskel = None
+    try:
+        skin = capture.rest_inverse @ xforms
+        usdskel = median_seconds(
+            usdskel_contender(points, capture, skin, args.warmup + args.repeats), args.warmup, args.repeats
+        )
+    except ImportError:
+        pass
+    print(
+        f"\nthe memory floor, {n} points, K={args.influences}, R={args.regions}: numpy.copyto of 28 B/pt "
+        f"{copy * 1e3:.2f} ms" + (f"; UsdSkel {usdskel * 1e3:.2f} ms" if usdskel else "")
+    )
+    print(f"{'storage':>8} {'B/pt':>5} | {'1 thread ms':>11} {'x copy':>6} | {f'{args.threads} threads ms':>11} "
+          f"{'x copy':>6} | {'UsdSkel/this':>12}")  # fmt: skip
+    out = np.empty((n, 3), dtype=np.float32)
+    for storage in ("full", "auto", "unorm16", "float16"):
+        cells = []
+        for threads in (1, args.threads):
+            deformer = ws.Deformer(capture, points, device="cpu", threads=threads, storage=storage)
+            seconds = median_seconds(lambda d=deformer: d.deform(xforms, out=out), args.warmup, args.repeats)
+            cells.append(seconds)
+            deformer.close()
+        index_bytes = {"int32": 4, "uint16": 2, "uint8": 1}[deformer.storage[0]]
+        weight_bytes = 4 if deformer.storage[1] == "float32" else 2
+        point_bytes = 24 + args.influences * (index_bytes + weight_bytes)
+        versus = f"{usdskel / cells[1]:11.1f}x" if usdskel else f"{'-':>12}"
+        print(
+            f"{storage:>8} {point_bytes:>5} | {cells[0] * 1e3:11.2f} {cells[0] / copy:5.2f}x | "
+            f"{cells[1] * 1e3:11.2f} {cells[1] / copy:5.2f}x | {versus}"
+        )
 
 
 def print_scaling(args) -> None:

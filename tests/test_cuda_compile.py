@@ -48,18 +48,11 @@ def staged_variants():
 
 
 CASES = [
-    ("gather, linear", kernels.skin_points_kernel, (4, kernels.METHOD_LINEAR, True, False, True, True)),
-    (
-        "gather, linear, grouped, taped",
-        kernels.skin_points_kernel,
-        (8, kernels.METHOD_LINEAR, False, True, False, True),
-    ),
-    (
-        "gather, dual quaternion",
-        kernels.skin_points_kernel,
-        (4, kernels.METHOD_DUAL_QUATERNION, True, False, True, True),
-    ),
-    ("gather, blend", kernels.skin_points_kernel, (4, kernels.METHOD_BLEND, True, True, True, True)),
+    ("gather, linear", kernels.skin_points_linear_kernel, (4, True, False, True, True, ("uint8", "float32"))),
+    ("gather, linear, grouped, taped", kernels.skin_points_linear_kernel, (8, False, True, False, True)),
+    ("gather, linear, unorm16", kernels.skin_points_linear_kernel, (4, True, False, True, True, ("uint16", "unorm16"))),
+    ("gather, dual quaternion", kernels.skin_points_kernel, (4, kernels.METHOD_DUAL_QUATERNION, True, False)),
+    ("gather, blend", kernels.skin_points_kernel, (4, kernels.METHOD_BLEND, True, True, ("uint8", "float16"))),
     ("vectors", kernels.deform_vectors_kernel, (4, kernels.METHOD_DUAL_QUATERNION, True)),
     ("quaternions", kernels.deform_quaternions_kernel, (4, kernels.METHOD_LINEAR, True)),
 ] + [(f"staged {args}", kernels.skin_points_staged_kernel, args) for args in staged_variants()]

@@ -60,6 +60,10 @@ class Deformer:
         requires_grad: make the uploaded weights and rest points differentiable (``deformer.weights.grad``).
         blend: shape [point_count], 0 = linear ... 1 = dual quaternion, for ``method="blend"``; or the
             name of a per-point attribute kept in ``capture.extra``.
+        storage: how indices and weights are kept on the device (:func:`warp_skin.skinning.capture_storage`):
+            ``"auto"`` (default, lossless: uint8/uint16 indices, float32 weights), ``"full"`` (int32 and
+            float32), or the compact lossy ``"unorm16"`` / ``"float16"`` weights, with a stated bound.
+            ``requires_grad`` always keeps ``"full"``.
 
     Attributes:
         model: the :class:`~warp_skin.skinning.SkinModel` on the device.
@@ -86,13 +90,16 @@ class Deformer:
         threads: int | None = None,
         requires_grad: bool = False,
         blend=None,
+        storage: str = "auto",
     ):
         if not isinstance(capture, Capture):
             raise UsageError(f"capture: expected a warp_skin.Capture, got {type(capture).__name__}")
         if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
             raise UsageError(f"threads: {threads!r} (a whole number, at least 1)")
         self.capture = capture
-        self.model = skinning.put_capture(capture, rest_points, device=device, requires_grad=requires_grad)
+        self.model = skinning.put_capture(
+            capture, rest_points, device=device, requires_grad=requires_grad, storage=storage
+        )
         self.device = self.model.device
         self.requires_grad = bool(requires_grad)
         self.threads = threads or _default_threads()
@@ -117,13 +124,19 @@ class Deformer:
 
     @property
     def weights(self):
-        """shape [point_count, K], Warp float32 (with ``requires_grad``, ``weights.grad`` after a tape)."""
+        """shape [point_count, K], Warp, in the storage's weight type (float32 with ``requires_grad``:
+        ``weights.grad`` after a tape)."""
         return self.model.weights
 
     @property
     def indices(self):
-        """shape [point_count, K], Warp int32."""
+        """shape [point_count, K], Warp, in the storage's index type (int32, uint16 or uint8)."""
         return self.model.indices
+
+    @property
+    def storage(self) -> tuple[str, str]:
+        """(index type, weight type) of the capture on the device."""
+        return self.model.storage
 
     @property
     def point_count(self) -> int:

@@ -14,11 +14,17 @@ the staged kernel's layout. The launchers are in :mod:`warp_skin.skinning`.
 from __future__ import annotations
 
 import functools
+from typing import Any  # annotations a specialization replaces (see _with_state)
 
 import warp as wp
 
 __all__ = [
-    "SkinState",
+    "FULL_STORAGE",
+    "INDEX_TYPES",
+    "WEIGHT_TYPES",
+    "skin_state_struct",
+    "stored_index",
+    "stored_weight",
     "mat34",
     "METHOD_BLEND",
     "METHOD_DUAL_QUATERNION",
@@ -32,6 +38,7 @@ __all__ = [
     "deform_vectors_kernel",
     "region_dual_quaternions",
     "skin_points_kernel",
+    "skin_points_linear_kernel",
     "skin_points_staged_kernel",
     "squared_distance_loss",
     "staged_layout",
@@ -138,53 +145,138 @@ def _blend_scales_func(normalize: bool):
     return blend_scales
 
 
-@wp.struct
-class SkinState:
-    """What every per-point kernel reads: the capture on the device and the per-pose region data."""
+INDEX_TYPES = {"int32": wp.int32, "uint16": wp.uint16, "uint8": wp.uint8}
+"""How a capture's region indices may be stored on the device (see :func:`skin_state_struct`)."""
 
-    indices: wp.array2d(dtype=wp.int32)  # [point_count, K] region of each influence
-    weights: wp.array2d(dtype=wp.float32)  # [point_count, K], 0 where unused
-    skin_xforms: wp.array2d(dtype=wp.mat44)  # [pose_count, region_count] O . C . X . O^-1
-    skin_rows: wp.array2d(dtype=mat34)  # [pose_count, region_count] the same, columns 0-2 as rows
-    dq_real: wp.array2d(dtype=wp.quat)  # [pose_count, region_count] rotation of C . X
-    dq_dual: wp.array2d(dtype=wp.quat)  # [pose_count, region_count] translation part of the dual quaternion
-    stretch: wp.array2d(dtype=wp.mat33)  # [pose_count, region_count] symmetric stretch of C . X
-    object_xforms: wp.array(dtype=wp.mat44)  # [pose_count] the skin object's transform O
-    object_inverses: wp.array(dtype=wp.mat44)  # [pose_count] O^-1
-    blend: wp.array(dtype=wp.float32)  # [point_count] 0 = linear ... 1 = dual quaternion, or empty
-    point_mask: wp.array(dtype=wp.int32)  # [point_count] 1 = deform, 0 = copy; or empty (all)
+WEIGHT_TYPES = {"float32": wp.float32, "unorm16": wp.uint16, "float16": wp.float16}
+"""How its weights may be stored: float32; unorm16 (w = q / 65535, for 0 <= w <= 1); IEEE half."""
+
+UNORM16_SCALE = 1.0 / 65535.0
+
+FULL_STORAGE = ("int32", "float32")
+"""int32 indices (-1 allowed), float32 weights: what a tape needs."""
 
 
 @functools.cache
-def _point_transform_func(influence_count: int, method: int, normalize: bool):
-    """The blended per-point transform for K = influence_count, a METHOD_* constant and the normalize mode."""
-    blend_scales = _blend_scales_func(normalize)
+def skin_state_struct(influence_count: int, index_type: str = "int32", weight_type: str = "float32"):
+    """What every per-point kernel reads: the capture on the device and the per-pose region data.
 
-    @wp.func
-    def linear_transform(state: SkinState, pose: int, point: int):
+    A struct per K and storage: each point's K indices and K weights are one vector each
+    (``index_type`` / ``weight_type``, keys of :data:`INDEX_TYPES` / :data:`WEIGHT_TYPES`), read in one
+    load (on the CPU 1.2x faster than K scalar loads of a 2-D array, 1.8x with uint8 indices). The
+    kernels read them through :func:`stored_index` and :func:`stored_weight`, so the arithmetic stays
+    float32 whatever the storage. Unsigned indices cannot hold -1: compact captures are uploaded with
+    cleared padding (region 0, weight 0).
+
+    Fields:
+        indices: [point_count] vector(K, index type), the region of each influence.
+        weights: [point_count] vector(K, weight type), 0 where unused.
+        skin_xforms: [pose_count, region_count] mat44, O . C . X . O^-1.
+        skin_rows: [pose_count, region_count] mat34, the same, columns 0-2 as rows.
+        dq_real, dq_dual: [pose_count, region_count] quat, C . X as a unit dual quaternion.
+        stretch: [pose_count, region_count] mat33, the symmetric stretch of C . X.
+        object_xforms, object_inverses: [pose_count] mat44, the skin object's transform O and O^-1.
+        blend: [point_count] float32, 0 = linear ... 1 = dual quaternion; or empty.
+        point_mask: [point_count] int32, 1 = deform, 0 = copy; or empty (all).
+    """
+    annotations = {
+        "indices": wp.array(dtype=wp.types.vector(influence_count, INDEX_TYPES[index_type])),
+        "weights": wp.array(dtype=wp.types.vector(influence_count, WEIGHT_TYPES[weight_type])),
+        "skin_xforms": wp.array2d(dtype=wp.mat44),
+        "skin_rows": wp.array2d(dtype=mat34),
+        "dq_real": wp.array2d(dtype=wp.quat),
+        "dq_dual": wp.array2d(dtype=wp.quat),
+        "stretch": wp.array2d(dtype=wp.mat33),
+        "object_xforms": wp.array(dtype=wp.mat44),
+        "object_inverses": wp.array(dtype=wp.mat44),
+        "blend": wp.array(dtype=wp.float32),
+        "point_mask": wp.array(dtype=wp.int32),
+    }
+    name = f"SkinState_{influence_count}_{index_type}_{weight_type}"
+    namespace = {"__annotations__": annotations, "__module__": __name__, "__qualname__": name, "__doc__": name}
+    return wp.struct(type(name, (), namespace))
+
+
+@wp.func
+def stored_index(raw: wp.int32):
+    """A stored region index as int32."""
+    return raw
+
+
+@wp.func
+def stored_index(raw: wp.uint16):  # noqa: F811 (a Warp overload)
+    """A stored region index as int32."""
+    return wp.int32(raw)
+
+
+@wp.func
+def stored_index(raw: wp.uint8):  # noqa: F811 (a Warp overload)
+    """A stored region index as int32."""
+    return wp.int32(raw)
+
+
+@wp.func
+def stored_weight(raw: wp.float32):
+    """A stored weight as float32."""
+    return raw
+
+
+@wp.func
+def stored_weight(raw: wp.uint16):  # noqa: F811 (a Warp overload)
+    """A unorm16 weight as float32."""
+    return wp.float32(raw) * UNORM16_SCALE
+
+
+@wp.func
+def stored_weight(raw: wp.float16):  # noqa: F811 (a Warp overload)
+    """A half-precision weight as float32."""
+    return wp.float32(raw)
+
+
+def _with_state(function, state_type):
+    """``function`` with its ``state`` parameter typed as ``state_type`` (a storage's struct), which a
+    string annotation cannot name from inside a factory."""
+    function.__annotations__["state"] = state_type
+    return function
+
+
+@functools.cache
+def _point_transform_func(influence_count: int, method: int, normalize: bool, storage: tuple = FULL_STORAGE):
+    """The blended per-point transform for K = influence_count, a METHOD_* constant, the normalize mode and
+    the capture's storage (index type, weight type)."""
+    blend_scales = _blend_scales_func(normalize)
+    state_type = skin_state_struct(influence_count, *storage)
+
+    def linear_transform(state: Any, pose: int, point: int):
         """The point's linear-blend matrix sum_k w_k (O C X O^-1)_k, normalized or with the residual at rest."""
         blended = wp.mat44(0.0)
         weight_sum = 0.0
+        regions = state.indices[point]
+        weights = state.weights[point]
         for k in range(wp.static(influence_count)):
-            region = state.indices[point, k]
-            weight = wp.where(region >= 0, state.weights[point, k], 0.0)
+            region = stored_index(regions[k])
+            weight = wp.where(region >= 0, stored_weight(weights[k]), 0.0)
             blended += weight * state.skin_xforms[pose, wp.max(region, 0)]
             weight_sum += weight
         scale, residual = blend_scales(weight_sum)
         return scale * blended + residual * wp.identity(n=4, dtype=float)
 
-    @wp.func
-    def dual_quaternion_transform(state: SkinState, pose: int, point: int):
+    linear_transform = wp.func(_with_state(linear_transform, state_type))
+
+    def dual_quaternion_transform(state: Any, pose: int, point: int):
         """The point's dual-quaternion-blend matrix O . S_blend . DQ_blend . O^-1 (row vectors)."""
         # Unused pairs come after the used ones, so the first pair is the point's first influence.
-        pivot = state.dq_real[pose, wp.max(state.indices[point, 0], 0)]
+        regions = state.indices[point]
+        weights = state.weights[point]
+        pivot = state.dq_real[pose, wp.max(stored_index(regions[0]), 0)]
         real = wp.quat(0.0, 0.0, 0.0, 0.0)
         dual = wp.quat(0.0, 0.0, 0.0, 0.0)
         blended_stretch = wp.mat33(0.0)
         weight_sum = 0.0
         for k in range(wp.static(influence_count)):
-            region = wp.max(state.indices[point, k], 0)
-            weight = wp.where(state.indices[point, k] >= 0, state.weights[point, k], 0.0)
+            raw_region = stored_index(regions[k])
+            region = wp.max(raw_region, 0)
+            weight = wp.where(raw_region >= 0, stored_weight(weights[k]), 0.0)
             rotation = state.dq_real[pose, region]
             signed = wp.where(wp.dot(rotation, pivot) < 0.0, -weight, weight)
             real += signed * rotation
@@ -208,8 +300,9 @@ def _point_transform_func(influence_count: int, method: int, normalize: bool):
         linear = blended_stretch @ wp.transpose(wp.quat_to_matrix(real))
         return state.object_xforms[pose] @ affine_from(linear, translation) @ state.object_inverses[pose]
 
-    @wp.func
-    def point_transform(state: SkinState, pose: int, point: int):
+    dual_quaternion_transform = wp.func(_with_state(dual_quaternion_transform, state_type))
+
+    def point_transform(state: Any, pose: int, point: int):
         """The point's deformation matrix under the method: linear, dual quaternion, or their blend."""
         if wp.static(method == METHOD_LINEAR):
             return linear_transform(state, pose, point)
@@ -219,7 +312,7 @@ def _point_transform_func(influence_count: int, method: int, normalize: bool):
         amount = state.blend[point]
         return (1.0 - amount) * linear_transform(state, pose, point) + amount * dual_quaternion
 
-    return point_transform
+    return wp.func(_with_state(point_transform, state_type))
 
 
 def _specialized(kernel_function, backward: bool = True):
@@ -234,27 +327,22 @@ def _specialized(kernel_function, backward: bool = True):
 @functools.cache
 def skin_points_kernel(
     influence_count: int,
-    method: int = METHOD_LINEAR,
+    method: int = METHOD_DUAL_QUATERNION,
     normalize: bool = True,
     grouped: bool = False,
-    padding_cleared: bool = False,
-    row_layout: bool = False,
+    storage: tuple = FULL_STORAGE,
 ):
-    """The point-deforming kernel for K = influence_count, a METHOD_* constant, normalize mode and grouping.
+    """The point-deforming kernel of the dual quaternion and blend methods (METHOD_*; linear blending has
+    :func:`skin_points_linear_kernel`) for K, normalize mode, grouping and storage.
 
     Launch: ``dim = count`` (1-D), one pose (``pose``) over the points ``point_offset .. point_offset +
-    count``; on the CPU with ``block_dim=1``, one launch per chunk of points, chunks run concurrently. A
-    1-D launch keeps the CPU loop lean (a 2-D launch, a per-point group test or a runtime normalize flag
-    each cost 5-15%). ``padding_cleared``: unused pairs were uploaded as (region 0, weight 0), so the
-    linear path skips the per-influence index test; right only where no weight gradient is wanted for
-    them. ``row_layout``: read the blend matrices as ``skin_rows`` (the faster form on CUDA).
+    count``; on the CPU with ``block_dim=1``, one launch per chunk of points, chunks run concurrently.
     """
-    point_transform = _point_transform_func(influence_count, method, normalize)
-    blend_scales = _blend_scales_func(normalize)
+    point_transform = _point_transform_func(influence_count, method, normalize, storage)
 
     def skin_points(
         rest_points: wp.array(dtype=wp.vec3),
-        state: SkinState,
+        state: Any,
         pose: int,
         point_offset: int,
         # outputs
@@ -267,31 +355,81 @@ def skin_points_kernel(
             if state.point_mask[point] == 0:
                 deformed[pose, point] = rest
                 return
-        rest_h = wp.vec4(rest[0], rest[1], rest[2], 1.0)
-        if wp.static(method == METHOD_LINEAR):
-            # Transform the point by each influence and blend the results: fewer flops than blending the
-            # 4x4s first, and the same sum.
-            moved = wp.vec3(0.0)
-            weight_sum = 0.0
-            for k in range(wp.static(influence_count)):
-                region = state.indices[point, k]
-                weight = state.weights[point, k]
-                if wp.static(not padding_cleared):
-                    weight = wp.where(region >= 0, weight, 0.0)
-                    region = wp.max(region, 0)
-                if wp.static(row_layout):
-                    moved += weight * (state.skin_rows[pose, region] @ rest_h)
-                else:
-                    q = rest_h @ state.skin_xforms[pose, region]
-                    moved += weight * wp.vec3(q[0], q[1], q[2])
-                weight_sum += weight
-            scale, residual = blend_scales(weight_sum)
-            deformed[pose, point] = scale * moved + residual * rest
-        else:
-            q = rest_h @ point_transform(state, pose, point)
-            deformed[pose, point] = wp.vec3(q[0], q[1], q[2])
+        q = wp.vec4(rest[0], rest[1], rest[2], 1.0) @ point_transform(state, pose, point)
+        deformed[pose, point] = wp.vec3(q[0], q[1], q[2])
 
-    return _specialized(skin_points)
+    return _specialized(_with_state(skin_points, skin_state_struct(influence_count, *storage)))
+
+
+@functools.cache
+def skin_points_linear_kernel(
+    influence_count: int,
+    normalize: bool = True,
+    grouped: bool = False,
+    padding_cleared: bool = False,
+    row_layout: bool = False,
+    storage: tuple = FULL_STORAGE,
+):
+    """Linear blend skinning of points, the hot path, for K, normalize mode, grouping and storage.
+
+    Its arguments are 1-D views of one pose and one chunk of points, not a struct of 2-D arrays with
+    offsets: on the CPU a struct argument costs 1.2x, 2-D indexing 1.5x and index offsets 1.1-1.3x
+    (1M points, K = 4, one thread: 7.2 ms as here against 12.4 ms).
+
+    Launch: ``dim = count`` (1-D), the chunk's points: ``rest_points``, ``indices``, ``weights``,
+    ``point_mask`` (or empty) and ``deformed`` are views of those points (``deformed`` of one pose's
+    row), ``blend_matrices`` the pose's row of region matrices. On the CPU with ``block_dim=1``, one
+    launch per chunk, chunks run concurrently. ``padding_cleared``: unused pairs were uploaded as (region
+    0, weight 0), so no per-influence index test; right only where no weight gradient is wanted for them.
+    ``row_layout``: the matrices are ``mat34`` rows (the faster form on CUDA), else row-vector ``mat44``.
+    """
+    blend_scales = _blend_scales_func(normalize)
+    index_type, weight_type = storage
+
+    def skin_points_linear(
+        rest_points: wp.array(dtype=wp.vec3),
+        indices: Any,
+        weights: Any,
+        blend_matrices: Any,
+        point_mask: wp.array(dtype=wp.int32),
+        # outputs
+        deformed: wp.array(dtype=wp.vec3),
+    ):
+        """Deform one pose's points; with a group, points outside it are copied unchanged."""
+        point = wp.tid()
+        rest = rest_points[point]
+        if wp.static(grouped):
+            if point_mask[point] == 0:
+                deformed[point] = rest
+                return
+        rest_h = wp.vec4(rest[0], rest[1], rest[2], 1.0)
+        # Transform the point by each influence and blend the results: fewer flops than blending the 4x4s
+        # first, and the same sum.
+        moved = wp.vec3(0.0)
+        weight_sum = 0.0
+        regions = indices[point]
+        point_weights = weights[point]
+        for k in range(wp.static(influence_count)):
+            region = stored_index(regions[k])
+            weight = stored_weight(point_weights[k])
+            if wp.static(not padding_cleared):
+                weight = wp.where(region >= 0, weight, 0.0)
+                region = wp.max(region, 0)
+            if wp.static(row_layout):
+                moved += weight * (blend_matrices[region] @ rest_h)
+            else:
+                q = rest_h @ blend_matrices[region]
+                moved += weight * wp.vec3(q[0], q[1], q[2])
+            weight_sum += weight
+        scale, residual = blend_scales(weight_sum)
+        deformed[point] = scale * moved + residual * rest
+
+    skin_points_linear.__annotations__.update(
+        indices=wp.array(dtype=wp.types.vector(influence_count, INDEX_TYPES[index_type])),
+        weights=wp.array(dtype=wp.types.vector(influence_count, WEIGHT_TYPES[weight_type])),
+        blend_matrices=wp.array(dtype=mat34 if row_layout else wp.mat44),
+    )
+    return _specialized(skin_points_linear)
 
 
 STAGED_BLOCK_DIM = 256
@@ -358,6 +496,7 @@ def skin_points_staged_kernel(
     region_capacity: int,
     pose_chunk: int,
     points_per_thread: int,
+    storage: tuple = FULL_STORAGE,
 ):
     """LBS for CUDA with each block's blend matrices staged in shared memory (launched tiled).
 
@@ -377,7 +516,7 @@ def skin_points_staged_kernel(
 
     def skin_points_staged(
         rest_points: wp.array(dtype=wp.vec3),
-        state: SkinState,
+        state: Any,
         # outputs
         deformed: wp.array2d(dtype=wp.vec3),
     ):
@@ -395,12 +534,14 @@ def skin_points_staged_kernel(
                 moves = True
                 if wp.static(grouped):
                     moves = state.point_mask[point] != 0
+                stored_regions = state.indices[point]
+                stored_weights = state.weights[point]
                 regions = index_vector()
                 weights = weight_vector()
                 weight_sum = 0.0
                 for k in range(wp.static(influence_count)):
-                    regions[k] = state.indices[point, k]
-                    weights[k] = state.weights[point, k]
+                    regions[k] = stored_index(stored_regions[k])
+                    weights[k] = stored_weight(stored_weights[k])
                     weight_sum += weights[k]
                 scale, residual = blend_scales(weight_sum)
                 rest_h = wp.vec4(rest[0], rest[1], rest[2], 1.0)
@@ -414,21 +555,24 @@ def skin_points_staged_kernel(
 
     # Never under a tape (the gather kernel runs there), so no adjoint: it compiles far faster without
     # (K = 16 at 8 poses for sm_90: 6 s against 76 s).
-    return _specialized(skin_points_staged, backward=False)
+    return _specialized(_with_state(skin_points_staged, skin_state_struct(influence_count, *storage)), backward=False)
 
 
 @functools.cache
-def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True):
-    """The vector-deforming kernel (normals by the inverse transpose, directions by the 3x3) for K and method.
+def deform_vectors_kernel(
+    influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True, storage: tuple = FULL_STORAGE
+):
+    """The vector-deforming kernel (normals by the inverse transpose, directions by the 3x3) for K, method
+    and storage.
 
     Launch: ``dim = (pose_count, vector_count)``.
     """
-    point_transform = _point_transform_func(influence_count, method, normalize)
+    point_transform = _point_transform_func(influence_count, method, normalize, storage)
 
     def deform_vectors(
         vectors: wp.array(dtype=wp.vec3),
         vector_points: wp.array(dtype=wp.int32),
-        state: SkinState,
+        state: Any,
         vector_kind: int,
         # outputs
         deformed: wp.array2d(dtype=wp.vec3),
@@ -456,20 +600,23 @@ def deform_vectors_kernel(influence_count: int, method: int = METHOD_LINEAR, nor
         else:
             deformed[pose, item] = vector @ linear
 
-    return _specialized(deform_vectors)
+    return _specialized(_with_state(deform_vectors, skin_state_struct(influence_count, *storage)))
 
 
 @functools.cache
-def deform_quaternions_kernel(influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True):
-    """The quaternion-attribute kernel (each rotated by its point's blended rotation) for K and method.
+def deform_quaternions_kernel(
+    influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True, storage: tuple = FULL_STORAGE
+):
+    """The quaternion-attribute kernel (each rotated by its point's blended rotation) for K, method and
+    storage.
 
     Launch: ``dim = (pose_count, point_count)``.
     """
-    point_transform = _point_transform_func(influence_count, method, normalize)
+    point_transform = _point_transform_func(influence_count, method, normalize, storage)
 
     def deform_quaternions(
         quaternions: wp.array(dtype=wp.quat),
-        state: SkinState,
+        state: Any,
         # outputs
         deformed: wp.array2d(dtype=wp.quat),
     ):
@@ -483,7 +630,7 @@ def deform_quaternions_kernel(influence_count: int, method: int = METHOD_LINEAR,
         u, sigma, v = wp.svd3(wp.transpose(upper3(point_transform(state, pose, point))))
         deformed[pose, point] = wp.normalize(wp.quat_from_matrix(u @ wp.transpose(v)) * orient)
 
-    return _specialized(deform_quaternions)
+    return _specialized(_with_state(deform_quaternions, skin_state_struct(influence_count, *storage)))
 
 
 @wp.kernel

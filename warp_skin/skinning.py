@@ -41,6 +41,8 @@ from .errors import CaptureError, UsageError
 
 __all__ = [
     "METHODS",
+    "STORAGES",
+    "capture_storage",
     "CpuPool",
     "PoseArrays",
     "SkinModel",
@@ -55,6 +57,12 @@ __all__ = [
 
 METHODS = ("linear", "dual_quaternion", "blend")
 """The skinning methods: linear blend, dual quaternion, and a per-point blend of the two."""
+
+STORAGES = ("auto", "full", "unorm16", "float16")
+"""How a capture is kept on the device (see :func:`capture_storage`)."""
+
+UNORM16_STEP = 1.0 / 65535.0
+"""The spacing of unorm16 weights: each stored weight is within half of it of the capture's."""
 
 MIN_POINTS_PER_CHUNK = 16384
 """Below this many points a CPU chunk is not worth a thread: a launch costs microseconds, a point ~20 ns."""
@@ -92,18 +100,70 @@ def _kernels():
 
 
 # --- the model ------------------------------------------------------------------------------------
+def capture_storage(capture: Capture, storage: str = "auto", *, requires_grad: bool = False) -> tuple[str, str]:
+    """(index type, weight type) for keeping ``capture`` on a device, from a :data:`STORAGES` name.
+
+    - ``"full"``: int32 indices, float32 weights (16 + 16 bytes a point at K = 4). A tape always gets this.
+    - ``"auto"``: the smallest index type that holds every region (uint8 up to 256 regions, uint16 up to
+      65,536), float32 weights. Lossless: the same results as ``"full"``, bit for bit.
+    - ``"unorm16"``: those indices and 16-bit unsigned normalized weights (q / 65535; 4 + 8 bytes a point
+      at K = 4 and R <= 256). Each weight moves by at most half a step (7.6e-6); a normalized point moves
+      by at most ``2 K (0.5 / 65535) max_k |x_k - p| / sum(w)``, where x_k is the point under influence k
+      (the bound the tests check). Needs every weight in [0, 1].
+    - ``"float16"``: those indices and IEEE half weights (a relative error up to 2^-11 a weight: 64x
+      coarser than unorm16 near 1), for weights outside [0, 1] (up to 65504).
+
+    Raises:
+        UsageError: an unknown name, a compact storage with ``requires_grad``, or weights the format
+            cannot hold (naming the first point at fault).
+    """
+    if storage not in STORAGES:
+        raise UsageError(f"storage: {storage!r} is not one of {', '.join(STORAGES)}")
+    if requires_grad or storage == "full":
+        if requires_grad and storage in ("unorm16", "float16"):
+            raise UsageError(f"storage: {storage!r} cannot be differentiated; gradients need storage='full'")
+        return ("int32", "float32")
+    regions = capture.region_count
+    index_type = "uint8" if regions <= 256 else "uint16" if regions <= 65536 else "int32"
+    if storage == "auto":
+        return (index_type, "float32")
+    used = np.where(capture.indices >= 0, capture.weights, 0.0)
+    if storage == "unorm16":
+        bad = np.flatnonzero(((used < 0.0) | (used > 1.0)).any(axis=1))
+        if bad.size:
+            raise UsageError(
+                f"storage: 'unorm16' holds weights in [0, 1]; point {bad[0]} has {used[bad[0]].max():g} "
+                f"(min {used[bad[0]].min():g}); use storage='float16' or 'auto'"
+            )
+    else:
+        bad = np.flatnonzero((np.abs(used) > 65504.0).any(axis=1))
+        if bad.size:
+            raise UsageError(f"storage: 'float16' holds weights up to 65504; point {bad[0]} has more")
+    return (index_type, storage)
+
+
+def _stored_weights(weights: np.ndarray, weight_type: str) -> np.ndarray:
+    """The weights in their storage type (unused pairs already 0)."""
+    if weight_type == "unorm16":
+        return np.rint(np.clip(weights, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    return weights.astype(np.float16 if weight_type == "float16" else np.float32)
+
+
 @dataclass(frozen=True, eq=False)
 class SkinModel:
     """A capture and its rest points on one device, uploaded once (see :func:`put_capture`).
 
     Attributes:
         device: the Warp device every array lives on.
-        indices: shape [point_count, K], int32; unused pairs as region 0 when ``padding_cleared``, else -1.
-        weights: shape [point_count, K], float32; 0 where unused.
+        indices: shape [point_count], vector(K) of the storage's index type (``.numpy()`` is [point_count, K]);
+            unused pairs as region 0 when ``padding_cleared``, else -1.
+        weights: shape [point_count], vector(K) of the storage's weight type; 0 where unused.
         rest_inverse: shape [region_count], mat44; the world-to-rest matrices (``pCaptData`` 0..15).
         rest_points: shape [point_count], vec3.
         padding_cleared: unused pairs are (region 0, weight 0), which the linear kernel reads without an
             index test; False keeps -1 so that a tape gives the padding no weight gradient.
+        storage: (index type, weight type), from :func:`capture_storage`; the kernels read any of them
+            into float32 arithmetic.
         no_floats, no_ints: empty arrays standing for "no blend" and "no group" in the kernels' state.
     """
 
@@ -113,6 +173,7 @@ class SkinModel:
     rest_inverse: object
     rest_points: object
     padding_cleared: bool
+    storage: tuple
     no_floats: object
     no_ints: object
 
@@ -122,14 +183,16 @@ class SkinModel:
 
     @property
     def influence_count(self) -> int:
-        return int(self.indices.shape[1])
+        return int(self.indices.dtype._length_)
 
     @property
     def region_count(self) -> int:
         return int(self.rest_inverse.shape[0])
 
 
-def put_capture(capture: Capture, rest_points, *, device=None, requires_grad: bool = False) -> SkinModel:
+def put_capture(
+    capture: Capture, rest_points, *, device=None, requires_grad: bool = False, storage: str = "auto"
+) -> SkinModel:
     """Upload a capture and its rest points to a device.
 
     Args:
@@ -138,6 +201,7 @@ def put_capture(capture: Capture, rest_points, *, device=None, requires_grad: bo
             point count), or a Warp ``vec3`` array, used as is (its device wins).
         device: Warp device for numpy input; None is Warp's default device.
         requires_grad: make the weights (and numpy rest points) differentiable; the padding keeps -1.
+        storage: how indices and weights are kept, one of :data:`STORAGES` (see :func:`capture_storage`).
 
     Raises:
         CaptureError: the points do not fit the capture.
@@ -156,20 +220,27 @@ def put_capture(capture: Capture, rest_points, *, device=None, requires_grad: bo
     else:
         host = rest_point_array("rest_points", rest_points, point_count)
         points = wp.array(host.astype(np.float32), dtype=wp.vec3, device=device, requires_grad=requires_grad)
+    index_type, weight_type = capture_storage(capture, storage, requires_grad=requires_grad)
+    kernels = _kernels()
     used = capture.indices >= 0
     indices = capture.indices if requires_grad else np.where(used, capture.indices, 0)
+    # One vector of K a point (see kernels.skin_state_struct).
+    k = capture.max_influences
+    index_dtype = wp.types.vector(k, kernels.INDEX_TYPES[index_type])
+    weight_dtype = wp.types.vector(k, kernels.WEIGHT_TYPES[weight_type])
     return SkinModel(
         device=device,
-        indices=wp.array(indices, dtype=wp.int32, device=device),
+        indices=wp.array(indices.astype(index_type), dtype=index_dtype, device=device),  # numpy's names
         weights=wp.array(
-            np.where(used, capture.weights, 0.0).astype(np.float32),
-            dtype=wp.float32,
+            _stored_weights(np.where(used, capture.weights, 0.0), weight_type),
+            dtype=weight_dtype,
             device=device,
             requires_grad=requires_grad,
         ),
         rest_inverse=wp.array(capture.rest_inverse.astype(np.float32), dtype=wp.mat44, device=device),
         rest_points=points,
         padding_cleared=not requires_grad,
+        storage=(index_type, weight_type),
         no_floats=wp.zeros(0, dtype=wp.float32, device=device),
         no_ints=wp.zeros(0, dtype=wp.int32, device=device),
     )
@@ -199,6 +270,7 @@ class Workspace:
         self.recorded: dict = {}  # record key -> (recorded launch, its last parameters)
         self.states: dict = {}  # id(pose arrays) -> (key, SkinState)
         self.scratch: dict = {}  # (kind, shape) -> device output for host-bound results
+        self.views: dict = {}  # (id(array), row, first, count) -> (array, its view), of long-lived arrays
         self.chunk_plans: dict = {}  # (point count, pose count, chunks) -> [(pose, first point, count)]
 
 
@@ -276,10 +348,10 @@ def _ready_for_pool(kernel, device, launch) -> None:
             _pool_ready.add(key)
 
 
-def _launch_point_chunks(kernel, model: SkinModel, pose_count: int, inputs: list, output, *, workspace, pool):
-    """The gather kernel over every pose, in concurrent point chunks on the CPU (see the module docstring).
+def _launch_point_chunks(kernel, model: SkinModel, pose_count: int, params_for, *, workspace, pool):
+    """A per-point kernel over every pose, in concurrent point chunks on the CPU (see the module docstring).
 
-    ``inputs`` are the kernel's leading arguments; the pose number and the chunk's first point follow.
+    ``params_for(pose, first_point, count)`` gives the kernel's arguments for one chunk.
     """
     point_count = model.point_count
     chunks = 1
@@ -293,14 +365,14 @@ def _launch_point_chunks(kernel, model: SkinModel, pose_count: int, inputs: list
             workspace.chunk_plans[(point_count, pose_count, chunks)] = plan
     if chunks == 1:
         for pose, first, count in plan:
-            params = [*inputs, pose, first, output]
+            params = params_for(pose, first, count)
             _launch(kernel, count, params, model.device, workspace=workspace, record_key=(kernel, pose, first, count))
         return
     # In this thread: record every launch of the variant that runs (CPU, one thread a block), which loads
     # it and packs the arguments; then make the kernel safe for the pool. Workers only replay.
     recorded = [
         _recorded_launch(
-            kernel, count, [*inputs, pose, first, output], model.device, (kernel, pose, first, count), workspace, 1
+            kernel, count, params_for(pose, first, count), model.device, (kernel, pose, first, count), workspace, 1
         )
         for pose, first, count in plan
     ]
@@ -449,7 +521,7 @@ def _skin_state(model: SkinModel, poses: PoseArrays, blend, point_mask, workspac
         cached = workspace.states.get(id(poses.skin_xforms))
         if cached is not None and cached[0] == key:
             return cached[1]
-    state = _kernels().SkinState()
+    state = _kernels().skin_state_struct(model.influence_count, *model.storage)()
     for name, value in fields.items():
         setattr(state, name, value)
     if workspace is not None:
@@ -495,20 +567,55 @@ def skin_points(
     """
     kernels = _kernels()
     code = method_code(method)
-    state = _skin_state(model, poses, _blend_array(model, method, blend), point_mask, workspace)
     grouped = point_mask is not None
     layout = None
     if staged and code == METHOD_LINEAR and model.padding_cleared and not poses.differentiable:
         layout = kernels.staged_layout(model.region_count, poses.pose_count, model.point_count)
     if layout is not None:
+        state = _skin_state(model, poses, None, point_mask, workspace)
         _launch_staged(model, poses.pose_count, layout, bool(normalize), grouped, state, out, workspace)
         return
-    kernel = kernels.skin_points_kernel(
-        model.influence_count, code, bool(normalize), grouped, model.padding_cleared, model.device.is_cuda
-    )
-    _launch_point_chunks(
-        kernel, model, poses.pose_count, [model.rest_points, state], out, workspace=workspace, pool=pool
-    )
+    if code == METHOD_LINEAR:
+        row_layout = model.device.is_cuda
+        kernel = kernels.skin_points_linear_kernel(
+            model.influence_count, bool(normalize), grouped, model.padding_cleared, row_layout, model.storage
+        )
+        matrices = poses.skin_rows if row_layout else poses.skin_xforms
+        stable = (model.rest_points, model.indices, model.weights)
+
+        def params_for(pose, first, count):
+            mask = model.no_ints if point_mask is None else _view(point_mask, None, first, count, None)
+            return [
+                *(_view(array, None, first, count, workspace) for array in stable),
+                _view(matrices, pose, 0, model.region_count, workspace),
+                mask,
+                _view(out, pose, first, count, None),
+            ]
+
+    else:
+        state = _skin_state(model, poses, _blend_array(model, method, blend), point_mask, workspace)
+        kernel = kernels.skin_points_kernel(model.influence_count, code, bool(normalize), grouped, model.storage)
+
+        def params_for(pose, first, count):
+            return [model.rest_points, state, pose, first, out]
+
+    _launch_point_chunks(kernel, model, poses.pose_count, params_for, workspace=workspace, pool=pool)
+
+
+def _view(array, row: int | None, first: int, count: int, workspace: Workspace | None):
+    """``array[first:first + count]`` (of row ``row`` of a 2-D array), sharing its memory and gradient;
+    with a workspace, the same view object while the array is the same, so that a replayed launch need
+    not repack it (pass None for arrays that change every call)."""
+    key = (id(array), row, first, count)
+    if workspace is not None:
+        cached = workspace.views.get(key)
+        if cached is not None and cached[0] is array:
+            return cached[1]
+    whole = array if row is None else array[row]
+    view = whole if first == 0 and count == whole.shape[0] else whole[first : first + count]
+    if workspace is not None:
+        workspace.views[key] = (array, view)
+    return view
 
 
 def _launch_staged(model, pose_count, layout, normalize, grouped, state, out, workspace) -> None:
@@ -517,7 +624,7 @@ def _launch_staged(model, pose_count, layout, normalize, grouped, state, out, wo
     wp = _runtime.init_warp()
     capacity, pose_chunk, points_per_thread = layout
     kernel = kernels.skin_points_staged_kernel(
-        model.influence_count, normalize, grouped, capacity, pose_chunk, points_per_thread
+        model.influence_count, normalize, grouped, capacity, pose_chunk, points_per_thread, model.storage
     )
     # CPU launches run one thread a block unless Warp's CPU blocks are on.
     block_dim = kernels.STAGED_BLOCK_DIM if model.device.is_cuda or wp.config.enable_cpu_blocks else 1
@@ -563,7 +670,7 @@ def skin_vectors(
     code = method_code(method)
     state = _skin_state(model, poses, _blend_array(model, method, blend), point_mask, None)
     wp.launch(
-        kernels.deform_vectors_kernel(model.influence_count, code, bool(normalize)),
+        kernels.deform_vectors_kernel(model.influence_count, code, bool(normalize), model.storage),
         dim=(poses.pose_count, int(vectors.shape[0])),
         inputs=[vectors, vector_points, state, kinds[kind]],
         outputs=[out],
@@ -593,7 +700,7 @@ def skin_quaternions(
     wp = _runtime.init_warp()
     state = _skin_state(model, poses, _blend_array(model, method, blend), point_mask, None)
     wp.launch(
-        kernels.deform_quaternions_kernel(model.influence_count, method_code(method), bool(normalize)),
+        kernels.deform_quaternions_kernel(model.influence_count, method_code(method), bool(normalize), model.storage),
         dim=(poses.pose_count, model.point_count),
         inputs=[quaternions, state],
         outputs=[out],
