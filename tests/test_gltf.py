@@ -12,6 +12,7 @@ import json
 import numpy as np
 import pytest
 from helpers import ROBOT, run_cli
+from reference import lbs_vectorized
 
 import warp_skin as ws
 
@@ -218,7 +219,10 @@ def two_joint_file(
     interpolation="LINEAR",
     skin=True,
     name="two.glb",
+    morph=None,
 ):
+    """A two-joint strip; ``morph``: with two morph targets (POSITION; NORMAL on the first), default
+    weights (0.25, 0) and a weights channel with ``morph`` interpolation (keys MORPH_KEYS)."""
     b = Builder()
     points = np.array([[10, 0, 0], [10, 1, 0], [10, 2, 0], [11, 2, 0]], dtype=np.float32)  # bound under the root
     position = b.accessor(points, 5126, "VEC3")
@@ -237,9 +241,17 @@ def two_joint_file(
     if joints_1:
         attributes.JOINTS_1 = b.accessor(np.array([[1, 0, 0, 0]] * 4, np.uint8), 5121, "VEC4")
         attributes.WEIGHTS_1 = b.accessor(np.array([[0.25, 0, 0, 0]] * 4), 5126, "VEC4")
-    b.gltf.meshes = [
-        pygltflib.Mesh(name="strip", primitives=[pygltflib.Primitive(attributes=attributes, indices=indices)])
-    ]
+    primitive = pygltflib.Primitive(attributes=attributes, indices=indices)
+    mesh = pygltflib.Mesh(name="strip", primitives=[primitive])
+    if morph:
+        attributes.NORMAL = b.accessor(np.tile([[0, 0, 1.0]], (4, 1)), 5126, "VEC3")
+        primitive.targets = [
+            {"POSITION": b.accessor(MORPH_DELTAS[0], 5126, "VEC3"), "NORMAL": b.accessor(MORPH_NORMALS, 5126, "VEC3")},
+            {"POSITION": b.accessor(MORPH_DELTAS[1], 5126, "VEC3")},
+        ]
+        mesh.weights = [0.25, 0.0]
+        mesh.extras = {"targetNames": ["puff", "twist"]}
+    b.gltf.meshes = [mesh]
     # Nodes: 0 a matrix root (translate x by 10), 1 joint "root", 2 joint "tip" (child, at y = 1), 3 the skin.
     root_matrix = np.eye(4)
     root_matrix[3, :3] = [10, 0, 0]  # column-major storage: translation in elements 12-14
@@ -267,16 +279,86 @@ def two_joint_file(
         tangents[0] = [0, 0, 0.5, 0.0]
         quats = np.stack([tangents, quats, tangents], axis=1).reshape(-1, 4)
     rotation = b.accessor(quats, 5126, "VEC4")
-    b.gltf.animations = [
-        pygltflib.Animation(
-            name="bend",
-            samplers=[pygltflib.AnimationSampler(input=times, output=rotation, interpolation=interpolation)],
-            channels=[
-                pygltflib.AnimationChannel(sampler=0, target=pygltflib.AnimationChannelTarget(node=2, path="rotation"))
-            ],
+    samplers = [pygltflib.AnimationSampler(input=times, output=rotation, interpolation=interpolation)]
+    channels = [pygltflib.AnimationChannel(sampler=0, target=pygltflib.AnimationChannelTarget(node=2, path="rotation"))]
+    if morph:
+        keys = MORPH_KEYS if morph != "CUBICSPLINE" else np.stack([MORPH_TANGENTS, MORPH_KEYS, MORPH_TANGENTS], 1)
+        output = b.accessor(keys.reshape(-1, 1), 5126, "SCALAR")
+        samplers.append(pygltflib.AnimationSampler(input=times, output=output, interpolation=morph))
+        channels.append(
+            pygltflib.AnimationChannel(sampler=1, target=pygltflib.AnimationChannelTarget(node=3, path="weights"))
         )
-    ]
+    b.gltf.animations = [pygltflib.Animation(name="bend", samplers=samplers, channels=channels)]
     return b.save(tmp_path / name)
+
+
+MORPH_DELTAS = np.array(
+    [[[0, 0, 1], [0, 0, 2], [0, 0, 0], [0.5, 0, 0]], [[0, 1, 0], [0, 0, 0], [1, 0, 0], [0, 0, -1]]], np.float32
+)
+MORPH_NORMALS = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 0], [0, 0, 0]], np.float32)
+MORPH_KEYS = np.array([[0.0, 1.0], [1.0, 0.5], [0.2, 0.0]])  # two weights at t = 0, 1, 2
+MORPH_TANGENTS = np.array([[0.3, -0.2], [0.1, 0.1], [-0.4, 0.0]])
+
+
+def morph_weights_at(interpolation: str, time: float) -> np.ndarray:
+    """The weights channel evaluated as the glTF spec writes it (keys at t = 0, 1, 2; clamped)."""
+    if time <= 0:
+        return MORPH_KEYS[0]
+    if time >= 2:
+        return MORPH_KEYS[2]
+    i, u = int(time), time - int(time)
+    if interpolation == "STEP":
+        return MORPH_KEYS[i]
+    if interpolation == "LINEAR":
+        return (1 - u) * MORPH_KEYS[i] + u * MORPH_KEYS[i + 1]
+    h00, h10, h01, h11 = 2 * u**3 - 3 * u**2 + 1, u**3 - 2 * u**2 + u, -2 * u**3 + 3 * u**2, u**3 - u**2
+    # CUBICSPLINE: out-tangent of key i, in-tangent of key i + 1, both scaled by the key interval (1 s).
+    return h00 * MORPH_KEYS[i] + h10 * MORPH_TANGENTS[i] + h01 * MORPH_KEYS[i + 1] + h11 * MORPH_TANGENTS[i + 1]
+
+
+@pytest.mark.parametrize("interpolation", ["LINEAR", "STEP", "CUBICSPLINE"])
+@pytest.mark.parametrize("time", [None, 0.0, 0.4, 1.0, 1.7, 3.0])
+def test_morph_targets_apply_before_skinning(tmp_path, interpolation, time):
+    asset = ws.load_gltf(two_joint_file(tmp_path, byte_weights=False, morph=interpolation))
+    mesh = asset.meshes[0]
+    assert mesh.shapes.names == ["puff", "twist"] and mesh.morph_targets == 2
+    animation = None if time is None else "bend"
+    weights = np.array([0.25, 0.0]) if time is None else morph_weights_at(interpolation, time)
+    np.testing.assert_allclose(mesh.shape_weights(animation, time or 0.0), weights, atol=1e-6)
+    shaped = mesh.rest_points + np.einsum("s,sij->ij", weights, MORPH_DELTAS)
+    xforms = mesh.region_xforms(animation, time or 0.0)
+    expected = lbs_vectorized(shaped, mesh.capture.indices, mesh.capture.weights, mesh.capture.rest_inverse, xforms)
+    np.testing.assert_allclose(asset.deform(animation, time or 0.0)[0], expected, atol=1e-5)
+
+
+def test_morph_normals_and_animate_cli(tmp_path):
+    path = two_joint_file(tmp_path, byte_weights=False, morph="LINEAR")
+    mesh = ws.load_gltf(path).meshes[0]
+    deformer = ws.Deformer(mesh.capture, mesh.rest_points, shapes=mesh.shapes)
+    xforms = mesh.region_xforms("bend", 0.5)
+    out = deformer.deform_vectors(mesh.normals, xforms, shape_weights=[0.5, 0.75])
+    morphed = mesh.normals + 0.5 * MORPH_NORMALS
+    np.testing.assert_allclose(
+        out, ws.Deformer(mesh.capture, mesh.rest_points).deform_vectors(morphed, xforms), atol=1e-6
+    )
+    result = run_cli("animate", path, "--animation", "bend", "--fps", "2", "-o", "m.$F.ply", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    frame2 = ws.load_mesh(tmp_path / "m.2.ply").points  # frame 2 = t 0.5 s
+    np.testing.assert_allclose(frame2, ws.load_gltf(path).deform("bend", 0.5)[0], atol=1e-5)
+
+
+def test_bad_morph_targets(tmp_path):
+    path = two_joint_file(tmp_path, byte_weights=False, morph="LINEAR")
+    gltf = pygltflib.GLTF2().load(str(path))
+    gltf.meshes[0].weights = [0.5]
+    gltf.save_binary(str(tmp_path / "w.glb"))
+    with pytest.raises(ws.FileFormatError, match=r"default weights \[0.5\] for 2 morph targets"):
+        ws.load_gltf(tmp_path / "w.glb")
+    gltf = pygltflib.GLTF2().load(str(path))
+    gltf.accessors[gltf.meshes[0].primitives[0].targets[1]["POSITION"]].count = 3
+    gltf.save_binary(str(tmp_path / "c.glb"))
+    with pytest.raises(ws.FileFormatError, match="target 1 POSITION: 3 deltas for 4 points"):
+        ws.load_gltf(tmp_path / "c.glb")
 
 
 def test_synthetic_skin_decodes_weights_names_and_matrices(tmp_path):

@@ -76,11 +76,13 @@ class Skin:
         name: for messages (``"arm.obj"``, ``"Hand/0"``).
         mesh: its rest mesh (:class:`warp_skin.Mesh`): points, faces, normals, point attributes.
         capture: its capture, made for the mesh's points.
+        shapes: its blend shapes (:class:`~warp_skin.BlendShapes`), applied before skinning, or None.
     """
 
     name: str
     mesh: object
     capture: Capture
+    shapes: object = None
 
 
 @dataclass(eq=False)
@@ -130,7 +132,7 @@ class GltfSource:
         self.asset = asset
         self.clip = clip
         self.fps = float(fps)
-        self.skins = [Skin(m.name, m.to_mesh(), m.capture) for m in asset.meshes]
+        self.skins = [Skin(m.name, m.to_mesh(), m.capture, m.shapes) for m in asset.meshes]
 
     def default_frames(self) -> list[float]:
         last = 1 + int(np.ceil(self.asset.durations[self.clip] * self.fps - 1e-9))
@@ -139,6 +141,10 @@ class GltfSource:
     def poses(self, frame: float) -> list[tuple[np.ndarray, np.ndarray | None]]:
         worlds = self.asset.node_worlds(self.clip, (frame - 1.0) / self.fps)
         return [(worlds[m.joint_nodes], None) for m in self.asset.meshes]
+
+    def shape_weights(self, frame: float) -> list[np.ndarray | None]:
+        """Each skin's morph weights at the frame (None for a skin without morph targets)."""
+        return [m.shape_weights(self.clip, (frame - 1.0) / self.fps) for m in self.asset.meshes]
 
 
 class PoseSequenceSource:
@@ -273,13 +279,14 @@ def animate_frames(
     deform_normals = normals and all(skin.mesh.has_point_normals for skin in skins)
     _check_poses(source, frame_list)
     deformers = [
-        Deformer(skin.capture, skin.mesh.points, device=device, threads=threads, blend=blends[i])
+        Deformer(skin.capture, skin.mesh.points, device=device, threads=threads, blend=blends[i], shapes=skin.shapes)
         for i, skin in enumerate(skins)
     ]
     try:
         for start in range(0, len(frame_list), batch):
             chunk = frame_list[start : start + batch]
             per_frame = [source.poses(frame) for frame in chunk]
+            per_frame_shapes = [_source_shape_weights(source, frame) for frame in chunk]
             points, normal_parts = [], []
             for i, (skin, deformer) in enumerate(zip(skins, deformers, strict=True)):
                 xforms = np.stack([skin.capture.resolve_xforms(poses[i][0]) for poses in per_frame])
@@ -295,6 +302,8 @@ def animate_frames(
                     method=method,
                     group=None if masks is None else masks[i],
                 )
+                if skin.shapes is not None:
+                    options["shape_weights"] = np.stack([weights[i] for weights in per_frame_shapes])
                 points.append(deformer.deform(xforms, **options))
                 if deform_normals:
                     normal_parts.append(_deformed_normals(deformer, skin.mesh, xforms, options))
@@ -317,12 +326,22 @@ def _check_poses(source, frames: list) -> None:
 
     for frame in frames:
         try:
-            for skin, (xforms, object_xform) in zip(source.skins, source.poses(frame), strict=True):
+            shape_weights = _source_shape_weights(source, frame)
+            for i, (skin, (xforms, object_xform)) in enumerate(zip(source.skins, source.poses(frame), strict=True)):
                 skin.capture.resolve_xforms(xforms)
                 if object_xform is not None:
                     finite_array("object_xform", object_xform, error=RigError)
+                if skin.shapes is not None:
+                    skin.shapes.resolve_weights(shape_weights[i])
         except WarpSkinError as error:
             raise type(error)(f"frame {frame:g}: {error}") from None
+
+
+def _source_shape_weights(source, frame: float) -> list:
+    """Each skin's blend shape weights at a frame, from sources that animate them (else all None)."""
+    if hasattr(source, "shape_weights"):
+        return source.shape_weights(frame)
+    return [None] * len(source.skins)
 
 
 def _deformed_normals(deformer: Deformer, mesh, xforms: np.ndarray, options: dict) -> np.ndarray:

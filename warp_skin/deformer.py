@@ -64,6 +64,8 @@ class Deformer:
             ``"auto"`` (default, lossless: uint8/uint16 indices, float32 weights), ``"full"`` (int32 and
             float32), or the compact lossy ``"unorm16"`` / ``"float16"`` weights, with a stated bound.
             ``requires_grad`` always keeps ``"full"``.
+        shapes: a :class:`~warp_skin.shapes.BlendShapes` of this mesh, applied before skinning when a call
+            passes ``shape_weights``.
 
     Attributes:
         model: the :class:`~warp_skin.skinning.SkinModel` on the device.
@@ -91,6 +93,7 @@ class Deformer:
         requires_grad: bool = False,
         blend=None,
         storage: str = "auto",
+        shapes=None,
     ):
         if not isinstance(capture, Capture):
             raise UsageError(f"capture: expected a warp_skin.Capture, got {type(capture).__name__}")
@@ -104,6 +107,7 @@ class Deformer:
         self.requires_grad = bool(requires_grad)
         self.threads = threads or _default_threads()
         self.blend = self._upload_blend(blend) if blend is not None else None
+        self.shapes = self._check_shapes(shapes)
         self.staged_matrices: bool | None = None
         self.scattered = False
         if self.device.is_cuda:
@@ -170,6 +174,60 @@ class Deformer:
         return workspace
 
     # --- inputs -----------------------------------------------------------------------------------
+    def _check_shapes(self, shapes):
+        from .shapes import BlendShapes
+
+        if shapes is None:
+            return None
+        if not isinstance(shapes, BlendShapes):
+            raise UsageError(f"shapes: expected warp_skin.BlendShapes, got {type(shapes).__name__}")
+        if shapes.point_count != self.point_count:
+            raise RigError(
+                f"shapes: blend shapes for {shapes.point_count} points, but the capture has {self.point_count}"
+            )
+        return shapes
+
+    def _shaped(self, shape_weights, pose_count: int, workspace, normals=None):
+        """Each pose's rest points (or normals, given a Warp vec3 array of them) with the blend shapes
+        applied: shape [pose_count, point_count] Warp vec3; None without ``shape_weights``."""
+        if shape_weights is None:
+            return None
+        if self.shapes is None:
+            raise UsageError("shape_weights: the deformer has no blend shapes (Deformer(..., shapes=...))")
+        wp = _runtime.init_warp()
+        tables = self.shapes.device_tables(self.device)
+        if _runtime.is_warp_array(shape_weights):
+            weights = shape_weights.reshape((1, -1)) if shape_weights.ndim == 1 else shape_weights
+            if (
+                weights.dtype != wp.float32
+                or weights.shape[1] != self.shapes.shape_count
+                or weights.shape[0]
+                not in (
+                    1,
+                    pose_count,
+                )
+            ):
+                raise RigError(
+                    f"shape_weights: a Warp array must be float32 of shape ({self.shapes.shape_count},) or "
+                    f"({pose_count}, {self.shapes.shape_count}), got {weights.dtype.__name__} {shape_weights.shape}"
+                )
+            if weights.shape[0] != pose_count:
+                raise RigError(f"shape_weights: one row of weights for {pose_count} poses (pass one a pose)")
+        else:
+            host = self.shapes.resolve_weights(shape_weights, pose_count)
+            weights = wp.array(host, dtype=wp.float32, device=self.device)
+        base = self.model.rest_points if normals is None else normals
+        shape = (pose_count, int(base.shape[0]))
+        if workspace is None:
+            shaped = wp.empty(shape, dtype=wp.vec3, device=self.device, requires_grad=True)
+        else:
+            key = ("shaped", normals is not None, shape)
+            if key not in workspace.scratch:
+                workspace.scratch[key] = wp.empty(shape, dtype=wp.vec3, device=self.device)
+            shaped = workspace.scratch[key]
+        skinning.apply_shapes(tables, weights, base, shaped, normals=normals is not None, workspace=workspace)
+        return shaped
+
     def _upload_blend(self, blend):
         wp = _runtime.init_warp()
         if isinstance(blend, str):
@@ -365,6 +423,7 @@ class Deformer:
         blend=None,
         group=None,
         out=None,
+        shape_weights=None,
     ):
         """Deform the rest points by region world transforms.
 
@@ -383,6 +442,9 @@ class Deformer:
             out: where to write: a float32 numpy array of shape [point_count, 3] (or with the pose axis),
                 or a Warp vec3 array on the device; reused with no allocation. Needed for CUDA graph
                 capture, whose replays write the same memory.
+            shape_weights: blend shape weights, applied before skinning (the deformer's ``shapes``):
+                shape [shape_count] or [pose_count, shape_count], a mapping name -> weight (others 0),
+                or a Warp float32 array (``requires_grad``: a tape reaches them).
 
         Returns:
             shape [point_count, 3] (or [pose_count, point_count, 3] for a pose axis): ``out`` if given;
@@ -390,9 +452,10 @@ class Deformer:
             device for Warp input (shape [point_count] or [pose_count, point_count]).
         """
         wp = _runtime.init_warp()
-        differentiable = self._differentiable(xforms)
+        differentiable = self._differentiable(xforms, shape_weights)
         single = _single_pose(xforms)
         workspace, poses = self._poses(xforms, object_xform, method, differentiable)
+        shaped = self._shaped(shape_weights, poses.pose_count, workspace)
         warp_out = _runtime.is_warp_array(xforms) or self._warp_points
         array, host = self._output(
             out, poses.pose_count, self.point_count, wp.vec3, warp_out, differentiable, workspace
@@ -406,6 +469,7 @@ class Deformer:
             point_mask=self._upload_group(group),
             blend=self._blend_for(method, blend),
             staged=self._staged(poses.pose_count),
+            rest_points=shaped,
             workspace=workspace,
             pool=self._pool,
         )
@@ -424,6 +488,7 @@ class Deformer:
         blend=None,
         group=None,
         out=None,
+        shape_weights=None,
     ):
         """Deform per-point vectors: normals by the inverse transpose (renormalized), directions by the 3x3.
 
@@ -434,6 +499,8 @@ class Deformer:
             vector_points: shape [vector_count], the point each vector belongs to (default: vector i to
                 point i), e.g. for an OBJ's ``vn`` list.
             object_xform, normalize, method, blend, group, out: as for :meth:`deform`.
+            shape_weights: as for :meth:`deform`; normals (one a point) get the shapes' normal offsets,
+                renormalized, before they are deformed.
 
         Returns:
             shape [vector_count, 3] (or with a leading pose axis), numpy or Warp as for :meth:`deform`.
@@ -459,9 +526,14 @@ class Deformer:
         owners = np.asarray(vector_points, dtype=np.int64).reshape(-1)
         if owners.shape != (vector_count,) or (owners.size and (owners.min() < 0 or owners.max() >= self.point_count)):
             raise UsageError("vector_points: one point number per vector, each in range")
-        differentiable = self._differentiable(xforms, vectors)
+        differentiable = self._differentiable(xforms, vectors, shape_weights)
         single = _single_pose(xforms)
         workspace, poses = self._poses(xforms, object_xform, method, differentiable)
+        with_normal_offsets = self.shapes is not None and self.shapes.has_normal_offsets
+        if shape_weights is not None and kind == "normal" and with_normal_offsets:
+            if vector_count != self.point_count or not np.array_equal(owners, np.arange(self.point_count)):
+                raise UsageError("shape_weights: normal offsets need one normal a point, in point order")
+            vector_array = self._shaped(shape_weights, poses.pose_count, workspace, normals=vector_array)
         warp_out = warp_in or _runtime.is_warp_array(xforms)
         array, host = self._output(out, poses.pose_count, vector_count, wp.vec3, warp_out, differentiable, workspace)
         skinning.skin_vectors(

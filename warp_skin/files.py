@@ -158,14 +158,22 @@ def load_capture(path) -> Capture:
         raise type(error)(message if message.startswith(str(path)) else f"{path}: {message}") from None
 
 
-def _read_json(path: Path) -> dict:
+def read_json_document(path) -> object:
+    """A JSON file's document; a FileFormatError names the file when it is missing, not JSON or nested
+    too deeply."""
     try:
         with open(path, encoding="utf-8") as stream:
-            document = json.load(stream)
+            return json.load(stream)
+    except FileNotFoundError:
+        raise FileFormatError(f"{path}: no such file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise FileFormatError(f"{path}: not valid JSON (truncated or foreign file?): {error}") from None
     except RecursionError:
         raise FileFormatError(f"{path}: JSON nested too deeply") from None
+
+
+def _read_json(path: Path) -> dict:
+    document = read_json_document(path)
     if not isinstance(document, dict):
         raise FileFormatError(f"{path}: not a capture file (expected a JSON object of attributes)")
     pCapt = document.get("pCapt")

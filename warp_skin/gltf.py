@@ -10,8 +10,10 @@ which is exactly the row-vector matrix warp_skin uses, so no element moves.
   spec says; the joints' world transforms place it in the world, as a glTF viewer shows it.
 - Node transforms are TRS (column vectors: ``T . R . S``; row vectors: ``S . R . T``) or a matrix.
 - Animations: LINEAR (slerp on the short path for rotations), STEP and CUBICSPLINE samplers, clamped
-  outside each sampler's keys. Morph-target weights are not applied (the skinned meshes of the test asset
-  have none; a skinned primitive with targets is reported in ``GltfMesh.morph_targets``).
+  outside each sampler's keys, for translation, rotation, scale and morph-target ``weights``.
+- Morph targets (POSITION and NORMAL deltas) become the primitive's :class:`~warp_skin.BlendShapes`
+  (names from the mesh's ``extras.targetNames`` where given), applied before skinning as the glTF spec
+  requires, with the node's (or else the mesh's) default ``weights`` and any animated ``weights``.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import numpy as np
 
 from .capture import Capture, ordered_pairs
 from .checks import finite_number
-from .errors import FileFormatError, UsageError
+from .errors import FileFormatError, RigError, UsageError
 from .xforms import hermite, slerp, trs_matrix
 
 __all__ = ["GltfAsset", "GltfMesh", "load_gltf"]
@@ -170,7 +172,10 @@ class GltfMesh:
         normals: shape [point_count, 3] or None; uvs: shape [point_count, 2] or None.
         capture: the skin as Houdini capture attributes (regions = the skin's joints).
         renormalized_points: how many points' weights did not sum to 1 and were renormalized.
-        morph_targets: how many morph targets the primitive has (not applied).
+        morph_targets: how many morph targets the primitive has.
+        shapes: its morph targets as :class:`~warp_skin.BlendShapes`, or None.
+        node: the skinned mesh node (whose ``weights`` channels animate the targets).
+        default_shape_weights: shape [morph_targets], the node's (or mesh's) default weights.
     """
 
     name: str
@@ -182,7 +187,16 @@ class GltfMesh:
     joint_nodes: list[int]
     renormalized_points: int = 0
     morph_targets: int = 0
+    shapes: object = None
+    node: int = -1
+    default_shape_weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
     _asset: GltfAsset | None = field(default=None, repr=False)
+
+    def shape_weights(self, animation: str | None = None, time: float = 0.0) -> np.ndarray | None:
+        """shape [morph_targets]: the morph weights at ``time`` of a clip; None without morph targets."""
+        if self.shapes is None:
+            return None
+        return self._asset.shape_weights(self.node, self.default_shape_weights, animation, time)
 
     def region_xforms(self, animation: str | None = None, time: float = 0.0) -> np.ndarray:
         """shape [joint_count, 4, 4]: the joints' world transforms (row vectors) at ``time`` seconds of a clip.
@@ -273,8 +287,8 @@ class GltfAsset:
         duration = 0.0
         for channel in animation.channels:
             target = channel.target
-            if target.node is None or target.path not in ("translation", "rotation", "scale"):
-                continue  # morph weights and pointer targets are not applied
+            if target.node is None or target.path not in ("translation", "rotation", "scale", "weights"):
+                continue  # pointer targets are not applied
             if not isinstance(channel.sampler, int) or not 0 <= channel.sampler < len(animation.samplers or []):
                 raise FileFormatError(f"{self.path}: animation {name!r}: sampler {channel.sampler!r} does not exist")
             sampler = animation.samplers[channel.sampler]
@@ -283,7 +297,14 @@ class GltfAsset:
                 raise FileFormatError(f"{self.path}: animation {name!r}: unknown interpolation {interpolation!r}")
             times = np.asarray(self._reader.accessor(sampler.input, ("SCALAR",), f"animation {name!r} input"), float)
             values = np.asarray(self._reader.accessor(sampler.output, None, f"animation {name!r} output"), float)
-            width = 4 if target.path == "rotation" else 3
+            width = {"rotation": 4, "weights": None}.get(target.path, 3)
+            if width is None:
+                width = self._morph_target_count(target.node)
+                if width == 0:
+                    raise FileFormatError(
+                        f"{self.path}: animation {name!r}: a weights channel on node {target.node}, which has no "
+                        "morph targets"
+                    )
             if not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0):
                 raise FileFormatError(f"{self.path}: animation {name!r}: key times are not finite and increasing")
             keys = len(times) * (3 if interpolation == "CUBICSPLINE" else 1)
@@ -298,6 +319,23 @@ class GltfAsset:
             samplers[(target.node, target.path)] = _Sampler(times, values, interpolation, target.path)
             duration = max(duration, float(times[-1]) if len(times) else 0.0)
         return {"samplers": samplers, "duration": duration}
+
+    def _morph_target_count(self, node: int) -> int:
+        """How many morph targets the mesh of node ``node`` has (0 for none or no mesh)."""
+        nodes, meshes = self._gltf.nodes or [], self._gltf.meshes or []
+        if not isinstance(node, int) or not 0 <= node < len(nodes):
+            raise FileFormatError(f"{self.path}: an animation channel targets node {node!r}, which does not exist")
+        mesh = nodes[node].mesh
+        if not isinstance(mesh, int) or not 0 <= mesh < len(meshes) or not meshes[mesh].primitives:
+            return 0
+        return len(meshes[mesh].primitives[0].targets or [])
+
+    def shape_weights(self, node: int, defaults: np.ndarray, animation: str | None, time: float) -> np.ndarray:
+        """shape [target_count]: node ``node``'s morph weights at ``time`` of a clip (its defaults unanimated)."""
+        samplers = self._clips[animation]["samplers"] if animation is not None else {}
+        if (node, "weights") not in samplers:
+            return defaults
+        return samplers[(node, "weights")].evaluate(finite_number("time", time, error=UsageError))
 
     def node_worlds(self, animation: str | None = None, time: float = 0.0) -> np.ndarray:
         """shape [node_count, 4, 4]: every node's world transform (row vectors) at ``time`` of a clip."""
@@ -326,7 +364,7 @@ class GltfAsset:
     def _read_meshes(self) -> list[GltfMesh]:
         gltf, reader = self._gltf, self._reader
         meshes = []
-        for node in gltf.nodes or []:
+        for node_index, node in enumerate(gltf.nodes or []):
             if node.mesh is None or node.skin is None:
                 continue
             skins, mesh_list = gltf.skins or [], gltf.meshes or []
@@ -353,10 +391,10 @@ class GltfAsset:
             paths = [self.node_names[j] for j in joints]
             mesh = gltf.meshes[node.mesh]
             for p, primitive in enumerate(mesh.primitives):
-                meshes.append(self._read_primitive(mesh, p, primitive, joints, paths, inverse_bind))
+                meshes.append(self._read_primitive(mesh, p, primitive, joints, paths, inverse_bind, node_index))
         return meshes
 
-    def _read_primitive(self, mesh, p, primitive, joints, paths, inverse_bind) -> GltfMesh:
+    def _read_primitive(self, mesh, p, primitive, joints, paths, inverse_bind, node_index) -> GltfMesh:
         reader = self._reader
         attributes = primitive.attributes
         name = (mesh.name or "mesh") + (f"/{p}" if len(mesh.primitives) > 1 else "")
@@ -406,6 +444,7 @@ class GltfAsset:
             normals = np.asarray(reader.accessor(attributes.NORMAL, ("VEC3",), "NORMAL"), np.float64)
         if attributes.TEXCOORD_0 is not None:
             uvs = np.asarray(reader.accessor(attributes.TEXCOORD_0, ("VEC2",), "TEXCOORD_0"), np.float64)
+        shapes, defaults = self._read_morph_targets(mesh, name, primitive, len(points), node_index)
         return GltfMesh(
             name=name,
             rest_points=points,
@@ -416,8 +455,50 @@ class GltfAsset:
             joint_nodes=list(joints),
             renormalized_points=int(off.sum()),
             morph_targets=len(primitive.targets or []),
+            shapes=shapes,
+            node=node_index,
+            default_shape_weights=defaults,
             _asset=self,
         )
+
+    def _read_morph_targets(self, mesh, name: str, primitive, point_count: int, node_index: int):
+        """(BlendShapes or None, default weights [target_count]) of a primitive's morph targets."""
+        from .shapes import BlendShapes
+
+        targets = list(primitive.targets or [])
+        if not targets:
+            return None, np.zeros(0)
+        names = (mesh.extras or {}).get("targetNames") if isinstance(mesh.extras, dict) else None
+        if not (isinstance(names, list) and len(names) == len(targets) and all(isinstance(n, str) for n in names)):
+            names = [f"target{i}" for i in range(len(targets))]
+        shapes = []
+        for i, target in enumerate(targets):
+            fields = target if isinstance(target, dict) else vars(target)
+            where = f"mesh {name!r} target {i}"
+            spec = {}
+            for key, field_name in (("POSITION", "offsets"), ("NORMAL", "normal_offsets")):
+                if fields.get(key) is not None:
+                    values = np.asarray(self._reader.accessor(fields[key], ("VEC3",), f"{where} {key}"), np.float64)
+                    if len(values) != point_count:
+                        raise FileFormatError(
+                            f"{self.path}: {where} {key}: {len(values)} deltas for {point_count} points"
+                        )
+                    spec[field_name] = values
+            spec.setdefault("offsets", np.zeros((point_count, 3)))
+            shapes.append((names[i], spec))
+        try:
+            blend_shapes = BlendShapes.from_offsets(point_count, _unique_pairs(shapes), where=f"{self.path}: {name}")
+        except RigError as error:  # a bad file, not a bad argument
+            raise FileFormatError(str(error)) from None
+        node = self._gltf.nodes[node_index]
+        node_weights = getattr(node, "weights", None)  # pygltflib's Node may not carry glTF's node.weights
+        defaults = node_weights if node_weights is not None else mesh.weights
+        defaults = np.zeros(len(targets)) if defaults is None else np.asarray(defaults, dtype=np.float64)
+        if defaults.shape != (len(targets),) or not np.all(np.isfinite(defaults)):
+            raise FileFormatError(
+                f"{self.path}: mesh {name!r}: default weights {defaults.tolist()} for {len(targets)} morph targets"
+            )
+        return blend_shapes, defaults
 
     # --- deformation ---
     def deform(self, animation: str | None = None, time: float = 0.0, *, device=None) -> list[np.ndarray]:
@@ -430,9 +511,20 @@ class GltfAsset:
 
         key = str(_runtime.resolve_device(device))
         if key not in self._deformers:
-            self._deformers[key] = [Deformer(m.capture, m.rest_points, device=key) for m in self.meshes]
+            self._deformers[key] = [
+                Deformer(m.capture, m.rest_points, device=key, shapes=m.shapes) for m in self.meshes
+            ]
         worlds = self.node_worlds(animation, time)
-        return [d.deform(worlds[m.joint_nodes]) for d, m in zip(self._deformers[key], self.meshes, strict=True)]
+        return [
+            d.deform(worlds[m.joint_nodes], shape_weights=m.shape_weights(animation, time))
+            for d, m in zip(self._deformers[key], self.meshes, strict=True)
+        ]
+
+
+def _unique_pairs(pairs: list) -> list:
+    """(name, spec) pairs with repeated names made unique (``_1``, ``_2``...)."""
+    names = _unique_names([name for name, _ in pairs])
+    return [(name, spec) for name, (_, spec) in zip(names, pairs, strict=True)]
 
 
 def load_gltf(path) -> GltfAsset:

@@ -26,11 +26,14 @@ __all__ = [
     "stored_index",
     "stored_weight",
     "mat34",
+    "normalize_vectors",
     "METHOD_BLEND",
     "METHOD_DUAL_QUATERNION",
     "METHOD_LINEAR",
     "VECTOR_NORMAL",
     "VECTOR_DIRECTION",
+    "apply_blend_shapes",
+    "blend_shape_target_weights",
     "capture_proximity_weights",
     "capture_region_weights",
     "combine_region_xforms",
@@ -565,12 +568,12 @@ def deform_vectors_kernel(
     """The vector-deforming kernel (normals by the inverse transpose, directions by the 3x3) for K, method
     and storage.
 
-    Launch: ``dim = (pose_count, vector_count)``.
+    Launch: ``dim = (pose_count, vector_count)``; ``vectors`` has one row for all poses or one a pose.
     """
     point_transform = _point_transform_func(influence_count, method, normalize, storage)
 
     def deform_vectors(
-        vectors: wp.array(dtype=wp.vec3),
+        vectors: wp.array2d(dtype=wp.vec3),
         vector_points: wp.array(dtype=wp.int32),
         state: Any,
         vector_kind: int,
@@ -580,7 +583,7 @@ def deform_vectors_kernel(
         """Deform each (pose, vector) by its point's 3x3: VECTOR_NORMAL renormalizes the inverse transpose."""
         pose, item = wp.tid()
         point = vector_points[item]
-        vector = vectors[item]
+        vector = vectors[wp.min(pose, vectors.shape[0] - 1), item]  # one row for every pose, or a row a pose
         if state.point_mask.shape[0] > 0:
             if state.point_mask[point] == 0:
                 deformed[pose, item] = vector
@@ -631,6 +634,73 @@ def deform_quaternions_kernel(
         deformed[pose, point] = wp.normalize(wp.quat_from_matrix(u @ wp.transpose(v)) * orient)
 
     return _specialized(_with_state(deform_quaternions, skin_state_struct(influence_count, *storage)))
+
+
+@wp.kernel
+def blend_shape_target_weights(
+    shape_weights: wp.array2d(dtype=wp.float32),
+    target_shape: wp.array(dtype=wp.int32),
+    target_lower: wp.array(dtype=wp.float32),
+    target_position: wp.array(dtype=wp.float32),
+    target_upper: wp.array(dtype=wp.float32),
+    target_flags: wp.array(dtype=wp.int32),
+    # outputs
+    target_weights: wp.array2d(dtype=wp.float32),
+):
+    """Each target's weight from its shape's weight: UsdSkel's piecewise-linear in-betweens, extrapolated.
+
+    Launch: ``dim = (pose_count, target_count)``. A target at ``position`` rises from its previous
+    neighbour (``lower``; the rest shape at 0 for the first) and falls to the next (``upper``); below 0
+    the first segment and past 1 the last one continue linearly (flags: 1 first, 2 last, 4 next is last).
+    """
+    pose, target = wp.tid()
+    w = shape_weights[pose, target_shape[target]]
+    lower = target_lower[target]
+    position = target_position[target]
+    upper = target_upper[target]
+    flags = target_flags[target]
+    first = (flags & 1) != 0
+    last = (flags & 2) != 0
+    next_is_last = (flags & 4) != 0
+    rising = (w - lower) / (position - lower)
+    falling = (upper - w) / wp.max(upper - position, 1e-12)
+    below = wp.where(first or w >= lower, rising, 0.0)
+    above = wp.where(last, rising, wp.where(w <= upper or next_is_last, falling, 0.0))
+    target_weights[pose, target] = wp.where(w <= position, below, above)
+
+
+@wp.kernel
+def apply_blend_shapes(
+    rest: wp.array(dtype=wp.vec3),
+    entry_starts: wp.array(dtype=wp.int32),
+    entry_targets: wp.array(dtype=wp.int32),
+    entry_deltas: wp.array(dtype=wp.vec3),
+    target_weights: wp.array2d(dtype=wp.float32),
+    # outputs
+    shaped: wp.array2d(dtype=wp.vec3),
+):
+    """shaped[pose, i] = rest[i] + sum of target_weights[pose, t] * delta over point i's (t, delta) entries.
+
+    Launch: ``dim = (pose_count, point_count)``. The sum goes into the output array rather than a local
+    (Warp's adjoint does not replay a dynamic loop's local updates), so a tape reaches the weights.
+    """
+    pose, point = wp.tid()
+    shaped[pose, point] = rest[point]
+    for entry in range(entry_starts[point], entry_starts[point + 1]):
+        wp.atomic_add(shaped, pose, point, target_weights[pose, entry_targets[entry]] * entry_deltas[entry])
+
+
+@wp.kernel
+def normalize_vectors(
+    vectors: wp.array2d(dtype=wp.vec3),
+    # outputs
+    normalized: wp.array2d(dtype=wp.vec3),
+):
+    """Each vector scaled to unit length (a zero vector stays zero). Launch: ``dim = vectors.shape``."""
+    i, j = wp.tid()
+    v = vectors[i, j]
+    length = wp.length(v)
+    normalized[i, j] = wp.where(length > 0.0, v / wp.where(length > 0.0, length, 1.0), v)
 
 
 @wp.kernel

@@ -41,6 +41,7 @@ from .errors import CaptureError, UsageError
 
 __all__ = [
     "METHODS",
+    "apply_shapes",
     "STORAGES",
     "capture_storage",
     "CpuPool",
@@ -547,6 +548,7 @@ def skin_points(
     point_mask=None,
     blend=None,
     staged: bool = False,
+    rest_points=None,
     workspace: Workspace | None = None,
     pool: CpuPool | None = None,
 ) -> None:
@@ -562,6 +564,8 @@ def skin_points(
         blend: shape [point_count], Warp float32, 0 = linear ... 1 = dual quaternion (``method="blend"``).
         staged: linear blending with each block's matrices staged in shared memory (CUDA; see
             :func:`~warp_skin.kernels.skin_points_staged_kernel`), where the layout fits and no tape runs.
+        rest_points: shape [pose_count, point_count], Warp vec3: each pose's own rest points (blend
+            shapes applied, :func:`apply_shapes`); None: the model's, for every pose.
         workspace: the calling thread's workspace, or None under a tape (plain launches, one chunk).
         pool: CPU worker threads for concurrent point chunks; None runs one chunk in this thread.
     """
@@ -569,7 +573,7 @@ def skin_points(
     code = method_code(method)
     grouped = point_mask is not None
     layout = None
-    if staged and code == METHOD_LINEAR and model.padding_cleared and not poses.differentiable:
+    if staged and code == METHOD_LINEAR and model.padding_cleared and not poses.differentiable and rest_points is None:
         layout = kernels.staged_layout(model.region_count, poses.pose_count, model.point_count)
     if layout is not None:
         state = _skin_state(model, poses, None, point_mask, workspace)
@@ -581,11 +585,16 @@ def skin_points(
             model.influence_count, bool(normalize), grouped, model.padding_cleared, row_layout, model.storage
         )
         matrices = poses.skin_rows if row_layout else poses.skin_xforms
-        stable = (model.rest_points, model.indices, model.weights)
+        stable = (model.indices, model.weights)
 
         def params_for(pose, first, count):
             mask = model.no_ints if point_mask is None else _view(point_mask, None, first, count, None)
+            if rest_points is None:
+                rest = _view(model.rest_points, None, first, count, workspace)
+            else:
+                rest = _view(rest_points, pose, first, count, workspace)
             return [
+                rest,
                 *(_view(array, None, first, count, workspace) for array in stable),
                 _view(matrices, pose, 0, model.region_count, workspace),
                 mask,
@@ -597,7 +606,9 @@ def skin_points(
         kernel = kernels.skin_points_kernel(model.influence_count, code, bool(normalize), grouped, model.storage)
 
         def params_for(pose, first, count):
-            return [model.rest_points, state, pose, first, out]
+            if rest_points is None:
+                return [model.rest_points, state, pose, first, out]
+            return [_view(rest_points, pose, 0, model.point_count, workspace), state, pose, first, out]
 
     _launch_point_chunks(kernel, model, poses.pose_count, params_for, workspace=workspace, pool=pool)
 
@@ -616,6 +627,47 @@ def _view(array, row: int | None, first: int, count: int, workspace: Workspace |
     if workspace is not None:
         workspace.views[key] = (array, view)
     return view
+
+
+def apply_shapes(tables: dict, shape_weights, base, out, *, normals: bool = False, workspace=None) -> None:
+    """Blend shapes into ``out``: each pose's ``base`` plus its weighted offsets (normals: renormalized).
+
+    Args:
+        tables: :meth:`warp_skin.shapes.BlendShapes.device_tables` on the device.
+        shape_weights: shape [pose_count, shape_count], Warp float32 (with ``requires_grad`` under a tape).
+        base: shape [point_count], Warp vec3: the rest points (or normals).
+        out: shape [pose_count, point_count], Warp vec3.
+        normals: use the normal offsets and renormalize.
+        workspace: the calling thread's workspace (its target-weight buffer), or None for fresh arrays.
+    """
+    wp, kernels = _runtime.init_warp(), _kernels()
+    pose_count = int(shape_weights.shape[0])
+    shape = (pose_count, tables["target_count"])
+    key = ("target_weights", shape)
+    if workspace is None:
+        target_weights = wp.empty(shape, dtype=wp.float32, device=out.device, requires_grad=shape_weights.requires_grad)
+    else:
+        if key not in workspace.scratch:
+            workspace.scratch[key] = wp.empty(shape, dtype=wp.float32, device=out.device)
+        target_weights = workspace.scratch[key]
+    if tables["target_count"]:
+        wp.launch(
+            kernels.blend_shape_target_weights,
+            dim=shape,
+            inputs=[shape_weights, *(tables[name] for name in ("shape", "lower", "position", "upper", "flags"))],
+            outputs=[target_weights],
+            device=out.device,
+        )
+    kind = "normals" if normals else "points"
+    wp.launch(
+        kernels.apply_blend_shapes,
+        dim=(pose_count, int(base.shape[0])),
+        inputs=[base, tables[f"{kind}_starts"], tables[f"{kind}_targets"], tables[f"{kind}_deltas"], target_weights],
+        outputs=[out],
+        device=out.device,
+    )
+    if normals:
+        wp.launch(kernels.normalize_vectors, dim=out.shape, inputs=[out], outputs=[out], device=out.device)
 
 
 def _launch_staged(model, pose_count, layout, normalize, grouped, state, out, workspace) -> None:
@@ -656,7 +708,8 @@ def skin_vectors(
     by the 3x3.
 
     Args:
-        vectors: shape [vector_count], Warp vec3.
+        vectors: shape [vector_count] or [1 or pose_count, vector_count], Warp vec3: the same vectors for
+            every pose, or each pose's own (normals with blend shapes applied).
         vector_points: shape [vector_count], Warp int32: the point each vector belongs to.
         out: shape [pose_count, vector_count], Warp vec3.
         kind: ``"normal"`` or ``"vector"``.
@@ -669,9 +722,11 @@ def skin_vectors(
         raise UsageError(f"kind: {kind!r} is not 'normal' or 'vector'")
     code = method_code(method)
     state = _skin_state(model, poses, _blend_array(model, method, blend), point_mask, None)
+    if vectors.ndim == 1:
+        vectors = vectors.reshape((1, vectors.shape[0]))
     wp.launch(
         kernels.deform_vectors_kernel(model.influence_count, code, bool(normalize), model.storage),
-        dim=(poses.pose_count, int(vectors.shape[0])),
+        dim=(poses.pose_count, int(vectors.shape[1])),
         inputs=[vectors, vector_points, state, kinds[kind]],
         outputs=[out],
         device=model.device,

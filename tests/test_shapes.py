@@ -1,0 +1,236 @@
+"""Blend shapes before skinning: against a float64 reference, UsdSkel's BlendShapeQuery, and a tape."""
+
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+import pytest
+from helpers import assert_close, random_case
+from reference import dqs, lbs_vectorized
+from test_methods import rigid_case
+
+import warp_skin as ws
+from warp_skin import _runtime
+
+
+def dense_offsets(point_count, spec) -> np.ndarray:
+    """A target's offsets as one delta a point (float64)."""
+    offsets = np.zeros((point_count, 3))
+    if spec.get("indices") is None:
+        offsets[:] = spec["offsets"]
+    else:
+        offsets[np.asarray(spec["indices"])] = spec["offsets"]
+    return offsets
+
+
+def shaped_reference(points, shapes: dict, weights) -> np.ndarray:
+    """float64: the points plus each shape's offsets at its weight, interpolated piecewise linearly
+    between the rest (0), the in-betweens and the primary (1), the end segments extrapolated."""
+    result = np.array(points, dtype=np.float64)
+    for weight, spec in zip(weights, shapes.values(), strict=True):
+        spec = spec if isinstance(spec, dict) else {"offsets": spec}
+        knots = [(0.0, np.zeros_like(result))]
+        knots += sorted((ib["weight"], dense_offsets(len(result), ib)) for ib in spec.get("inbetweens", []))
+        knots += [(1.0, dense_offsets(len(result), spec))]
+        segment = 0
+        while segment + 2 < len(knots) and weight > knots[segment + 1][0]:
+            segment += 1
+        (w0, d0), (w1, d1) = knots[segment], knots[segment + 1]
+        u = (weight - w0) / (w1 - w0)
+        result += (1.0 - u) * d0 + u * d1
+    return result
+
+
+def random_shapes(rng, point_count, inbetweens=True) -> dict:
+    """A dense shape, a sparse one and a sparse one with two in-betweens (sharing its points)."""
+    sparse = rng.choice(point_count, size=point_count // 3, replace=False)
+    moved = rng.choice(point_count, size=point_count // 4, replace=False)
+    shapes = {
+        "dense": rng.normal(scale=0.3, size=(point_count, 3)),
+        "sparse": {"indices": sparse, "offsets": rng.normal(scale=0.5, size=(len(sparse), 3))},
+        "tiered": {"indices": moved, "offsets": rng.normal(size=(len(moved), 3))},
+    }
+    if inbetweens:
+        shapes["tiered"]["inbetweens"] = [
+            {"weight": 0.7, "indices": moved, "offsets": rng.normal(size=(len(moved), 3))},
+            {"weight": 0.3, "indices": moved, "offsets": rng.normal(size=(len(moved), 3))},
+        ]
+    return shapes
+
+
+SHAPE_WEIGHTS = np.array([[0.0, 0.0, 0.0], [0.4, 1.0, 0.5], [1.3, -0.6, 0.2], [-0.5, 0.25, 1.7], [0.9, 0.1, -0.4]])
+
+
+@pytest.mark.parametrize("method", ["linear", "dual_quaternion"])
+@pytest.mark.parametrize("storage", ["auto", "full"])
+def test_shapes_then_skinning_match_the_reference(device, rng, method, storage):
+    n = 900
+    cap, points, xforms, indices, weights = rigid_case(rng, n, 4, 7)
+    spec = random_shapes(rng, n)
+    shapes = ws.BlendShapes.from_offsets(n, spec)
+    deformer = ws.Deformer(cap, points, device=device, shapes=shapes, storage=storage)
+    poses = np.stack([xforms] * len(SHAPE_WEIGHTS))
+    out = deformer.deform(poses, shape_weights=SHAPE_WEIGHTS, method=method)
+    skin = lbs_vectorized if method == "linear" else dqs
+    for pose, shape_weights in enumerate(SHAPE_WEIGHTS):
+        shaped = shaped_reference(points, spec, shape_weights)
+        assert_close(out[pose], skin(shaped, indices, weights, cap.rest_inverse, xforms), rtol=2e-5)
+    # One pose, by name (shapes left out weigh 0), equals the same row given in full.
+    one = deformer.deform(xforms, shape_weights={"sparse": -0.6, "dense": 1.3, "tiered": 0.2}, method=method)
+    np.testing.assert_allclose(one, out[2], atol=1e-5)
+
+
+def test_shapes_on_many_threads_and_chunks(rng):
+    n = 70_000  # several CPU chunks
+    cap, points, xforms, indices, weights = random_case(rng, n, 4, 9)
+    spec = random_shapes(rng, n, inbetweens=False)
+    deformer = ws.Deformer(cap, points, device="cpu", threads=4, shapes=ws.BlendShapes.from_offsets(n, spec))
+    out = deformer.deform(np.stack([xforms, xforms]), shape_weights=SHAPE_WEIGHTS[1:3])
+    for pose in range(2):
+        shaped = shaped_reference(points, spec, SHAPE_WEIGHTS[1 + pose])
+        assert_close(out[pose], lbs_vectorized(shaped, indices, weights, cap.rest_inverse, xforms))
+
+
+def usdskel_shaped(points, spec: dict, weights) -> np.ndarray:
+    """UsdSkel.BlendShapeQuery's deformed points for the same shapes (in-betweens share the shape's
+    points, as UsdSkel requires)."""
+    from pxr import Usd, UsdGeom, UsdSkel, Vt
+
+    stage = Usd.Stage.CreateInMemory()
+    mesh = UsdGeom.Mesh.Define(stage, "/Root/Mesh")
+    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
+    targets = binding.CreateBlendShapeTargetsRel()
+    for name, shape in spec.items():
+        shape = shape if isinstance(shape, dict) else {"offsets": shape}
+        prim = UsdSkel.BlendShape.Define(stage, f"/Root/Mesh/{name}")
+        prim.CreateOffsetsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(shape["offsets"], np.float32)))
+        if shape.get("indices") is not None:
+            prim.CreatePointIndicesAttr(Vt.IntArray.FromNumpy(np.asarray(shape["indices"], np.int32)))
+        for j, inbetween in enumerate(shape.get("inbetweens", [])):
+            created = prim.CreateInbetween(f"ib{j}")
+            created.SetWeight(inbetween["weight"])
+            created.SetOffsets(Vt.Vec3fArray.FromNumpy(np.asarray(inbetween["offsets"], np.float32)))
+        targets.AddTarget(prim.GetPath())
+    binding.CreateBlendShapesAttr(Vt.TokenArray(list(spec)))
+    query = UsdSkel.BlendShapeQuery(binding)
+    sub_weights, shape_indices, sub_indices = query.ComputeSubShapeWeights(Vt.FloatArray(list(map(float, weights))))
+    result = Vt.Vec3fArray.FromNumpy(np.asarray(points, np.float32))
+    assert query.ComputeDeformedPoints(
+        sub_weights,
+        shape_indices,
+        sub_indices,
+        query.ComputeBlendShapePointIndices(),
+        query.ComputeSubShapePointOffsets(),
+        result,
+    )
+    return np.array(result)
+
+
+def test_shapes_match_usdskel_blend_shape_query(device, rng):
+    pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
+    n = 300
+    cap, points, *_ = random_case(rng, n, 2, 3)
+    spec = random_shapes(rng, n)
+    deformer = ws.Deformer(cap, points, device=device, shapes=ws.BlendShapes.from_offsets(n, spec))
+    rest_pose = np.linalg.inv(cap.rest_inverse)  # every region at rest: the shapes alone move points
+    for shape_weights in SHAPE_WEIGHTS:
+        ours = deformer.deform(rest_pose, shape_weights=shape_weights)
+        np.testing.assert_allclose(ours, usdskel_shaped(points, spec, shape_weights), atol=2e-5)
+
+
+def test_normal_offsets_are_added_and_renormalized(device, rng):
+    n = 200
+    cap, points, xforms, indices, weights = random_case(rng, n, 3, 5)
+    normals = rng.normal(size=(n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    normal_offsets = rng.normal(scale=0.4, size=(n, 3))
+    spec = {"bulge": {"offsets": rng.normal(size=(n, 3)), "normal_offsets": normal_offsets}}
+    deformer = ws.Deformer(cap, points, device=device, shapes=ws.BlendShapes.from_offsets(n, spec))
+    out = deformer.deform_vectors(normals, xforms, shape_weights=[0.6])
+    morphed = normals + 0.6 * normal_offsets
+    plain = ws.Deformer(cap, points, device=device).deform_vectors(morphed, xforms)  # renormalizes anyway
+    np.testing.assert_allclose(out, plain, atol=1e-5)
+    assert np.abs(out - deformer.deform_vectors(normals, xforms)).max() > 1e-2
+
+
+def test_gradients_reach_the_shape_weights():
+    wp = _runtime.init_warp()
+    rng = np.random.default_rng(4)
+    n = 120
+    cap, points, xforms, *_ = random_case(rng, n, 3, 4)
+    spec = random_shapes(rng, n)
+    deformer = ws.Deformer(cap, points, device="cpu", shapes=ws.BlendShapes.from_offsets(n, spec), requires_grad=True)
+    target = rng.normal(size=(n, 3)).astype(np.float32)
+    targets = wp.array(target, dtype=wp.vec3)
+    xforms_wp = wp.array(xforms.astype(np.float32), dtype=wp.mat44)
+    start = np.array([[0.4, 0.6, 0.45]], dtype=np.float32)  # inside segments: the loss is smooth there
+
+    def loss_at(values, tape=None):
+        shape_weights = wp.array(values, dtype=wp.float32, requires_grad=tape is not None)
+        loss = wp.zeros(1, dtype=wp.float32, requires_grad=True)
+        with tape or contextlib.nullcontext():
+            out = deformer.deform(xforms_wp, shape_weights=shape_weights)
+            wp.launch(ws.skinning._kernels().squared_distance_loss, dim=n, inputs=[out, targets], outputs=[loss])
+        return loss, shape_weights
+
+    tape = wp.Tape()
+    loss, shape_weights = loss_at(start, tape)
+    tape.backward(loss)
+    gradient = shape_weights.grad.numpy()[0]
+    eps = 1e-2
+    for s in range(3):
+        up, down = start.copy(), start.copy()
+        up[0, s] += eps
+        down[0, s] -= eps
+        numeric = (loss_at(up)[0].numpy()[0] - loss_at(down)[0].numpy()[0]) / (2 * eps)
+        assert abs(gradient[s] - numeric) <= 1e-2 * max(1.0, abs(numeric)), (s, gradient[s], numeric)
+    assert np.abs(gradient).min() > 1e-3
+
+
+def test_shape_files_round_trip(tmp_path, rng):
+    n = 50
+    spec = random_shapes(rng, n)
+    spec["sparse"]["normal_offsets"] = rng.normal(size=(len(spec["sparse"]["indices"]), 3))
+    shapes = ws.BlendShapes.from_offsets(n, spec)
+    cap, points, xforms, *_ = random_case(rng, n, 2, 3)
+    expected = ws.Deformer(cap, points, shapes=shapes).deform(xforms, shape_weights=SHAPE_WEIGHTS[2])
+    for suffix in ("json", "npz"):
+        path = ws.save_shapes(tmp_path / f"shapes.{suffix}", shapes)
+        loaded = ws.load_shapes(path, point_count=n)
+        assert loaded.names == ["dense", "sparse", "tiered"] and loaded.has_normal_offsets
+        got = ws.Deformer(cap, points, shapes=loaded).deform(xforms, shape_weights=SHAPE_WEIGHTS[2])
+        np.testing.assert_allclose(got, expected, atol=1e-6)
+
+
+def test_bad_shapes_are_one_clear_error(tmp_path, rng):
+    n = 10
+    cap, points, xforms, *_ = random_case(rng, n, 2, 3)
+    with pytest.raises(ws.RigError, match=r"shape 'a'.offsets: 9 offsets for 10 points"):
+        ws.BlendShapes.from_offsets(n, {"a": np.zeros((9, 3))})
+    with pytest.raises(ws.RigError, match=r"shape 'a'.offsets: contains NaN"):
+        ws.BlendShapes.from_offsets(n, {"a": np.full((10, 3), np.nan)})
+    with pytest.raises(ws.RigError, match=r"shape 'a'.indices: point 12 is past the mesh's 10 points"):
+        ws.BlendShapes.from_offsets(n, {"a": {"indices": [1, 12], "offsets": np.zeros((2, 3))}})
+    with pytest.raises(ws.RigError, match=r"inbetweens\[0\].weight: 1.5 is not strictly between 0 and 1"):
+        ws.BlendShapes.from_offsets(
+            n, {"a": {"offsets": np.zeros((10, 3)), "inbetweens": [{"weight": 1.5, "offsets": np.zeros((10, 3))}]}}
+        )
+    shapes = ws.BlendShapes.from_offsets(n, {"smile": np.zeros((n, 3))})
+    deformer = ws.Deformer(cap, points, shapes=shapes)
+    with pytest.raises(ws.RigError, match="no blend shape 'frown' \\(shapes: smile\\)"):
+        deformer.deform(xforms, shape_weights={"frown": 1.0})
+    with pytest.raises(ws.RigError, match="shape_weights: contains NaN"):
+        deformer.deform(xforms, shape_weights=[np.nan])
+    with pytest.raises(ws.RigError, match="expected 1 weights a pose"):
+        deformer.deform(xforms, shape_weights=[0.1, 0.2])
+    with pytest.raises(ws.RigError, match="blend shapes for 11 points, but the capture has 10"):
+        ws.Deformer(cap, points, shapes=ws.BlendShapes.from_offsets(11, {"a": np.zeros((11, 3))}))
+    with pytest.raises(ws.UsageError, match="the deformer has no blend shapes"):
+        ws.Deformer(cap, points).deform(xforms, shape_weights=[1.0])
+    path = ws.save_shapes(tmp_path / "s.json", shapes)
+    with pytest.raises(ws.RigError, match="s.json: shapes for 10 points, but the mesh has 12"):
+        ws.load_shapes(path, point_count=12)
+    (tmp_path / "broken.json").write_text('{"point_count": 10, "shapes": [{"name": "a", "offsets": [[0, 0, "x"]]}]}')
+    with pytest.raises(ws.RigError, match="broken.json: shape 'a'.offsets: expected numbers"):
+        ws.load_shapes(tmp_path / "broken.json")

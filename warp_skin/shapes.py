@@ -1,0 +1,389 @@
+"""Blend shapes (morph targets) applied before skinning: ``P' = P + sum_s w_s d_s``, then LBS or DQS.
+
+A :class:`BlendShapes` holds S named shapes of one mesh. Each shape has a primary target (its offsets at
+weight 1) and, optionally, in-between targets at weights strictly between 0 and 1, as UsdSkel defines
+them: for a shape weight w the offsets are interpolated piecewise linearly between neighbouring targets
+(the rest shape, with zero offsets, at weight 0), and outside [0, 1] extrapolated from the first or the
+last segment. With no in-betweens that is ``w * d``, for any w.
+
+Offsets are sparse (point numbers + deltas) or dense (one delta a point); optional normal offsets are
+added to the normals, which are then renormalized (glTF's morphed NORMAL). On the device everything is
+one point-major table (for each point, the (target, delta) entries that move it), so the kernel sums
+each point's entries with no atomics and differentiates to the shape weights under ``wp.Tape``.
+
+Files: :func:`load_shapes` reads JSON (``{"point_count": N, "shapes": [{"name": ..., "indices": [...],
+"offsets": [[x, y, z], ...], "normal_offsets": ..., "inbetweens": [{"weight": 0.5, "offsets": ...}]}]}``,
+``indices`` left out for dense offsets) and NPZ with the same keys flattened (``shape_names``;
+``<s>/offsets``, ``<s>/indices``, ``<s>/normal_offsets``, ``<s>/inbetween<j>/weight`` and so on, ``<s>``
+the shape's position); :func:`save_shapes` writes either.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .checks import finite_array, finite_number
+from .errors import FileFormatError, RigError
+
+__all__ = ["BlendShapes", "Shape", "ShapeTarget", "load_shapes", "save_shapes"]
+
+
+@dataclass(frozen=True)
+class ShapeTarget:
+    """One target of a shape: its offsets at ``weight`` (1 for the primary target).
+
+    Attributes:
+        weight: where the target applies; 1.0 for the primary, strictly between 0 and 1 for an in-between.
+        offsets: shape [count, 3], the point deltas (model units).
+        indices: shape [count], the points they move; None: dense, one delta for every point.
+        normal_offsets: shape [count, 3] or None, deltas of the normals at the same points.
+    """
+
+    weight: float
+    offsets: np.ndarray
+    indices: np.ndarray | None = None
+    normal_offsets: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Shape:
+    """A named blend shape: the primary target and its in-betweens, sorted by weight."""
+
+    name: str
+    targets: tuple[ShapeTarget, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class BlendShapes:
+    """The blend shapes of one mesh of ``point_count`` points (build with :meth:`from_offsets`).
+
+    Attributes:
+        point_count: the mesh's points.
+        shapes: the shapes, in weight order: ``shape_weights[..., s]`` drives ``shapes[s]``.
+    """
+
+    point_count: int
+    shapes: tuple[Shape, ...]
+    _device_tables: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def names(self) -> list[str]:
+        return [shape.name for shape in self.shapes]
+
+    @property
+    def shape_count(self) -> int:
+        return len(self.shapes)
+
+    @property
+    def has_normal_offsets(self) -> bool:
+        return any(t.normal_offsets is not None for s in self.shapes for t in s.targets)
+
+    @classmethod
+    def from_offsets(
+        cls,
+        point_count: int,
+        shapes: Mapping[str, object] | Sequence[tuple[str, object]],
+        *,
+        where: str = "shapes",
+    ) -> BlendShapes:
+        """Blend shapes from plain arrays, checked.
+
+        Args:
+            point_count: the mesh's points.
+            shapes: name -> a dense [point_count, 3] array of offsets; or a mapping with ``offsets``,
+                optional ``indices`` (sparse), ``normal_offsets`` and ``inbetweens`` (a list of mappings
+                with ``weight``, ``offsets`` and optional ``indices``, ``normal_offsets``).
+            where: what holds them, for messages (a file name).
+
+        Raises:
+            RigError: naming the shape and field at fault: shapes, point numbers past the mesh, NaN,
+                an in-between weight outside (0, 1) or repeated, a name used twice.
+        """
+        if isinstance(point_count, bool) or not isinstance(point_count, (int, np.integer)) or point_count < 0:
+            raise RigError(f"{where}: point_count: expected a whole number, got {point_count!r}")
+        items = list(shapes.items()) if isinstance(shapes, Mapping) else list(shapes)
+        built, seen = [], set()
+        for position, item in enumerate(items):
+            if not isinstance(item, (tuple, list)) or len(item) != 2 or not isinstance(item[0], str) or not item[0]:
+                raise RigError(f"{where}[{position}]: expected a (name, offsets) pair with a non-empty name")
+            name, spec = item
+            if name in seen:
+                raise RigError(f"{where}: shape {name!r} appears twice")
+            seen.add(name)
+            built.append(_shape(name, spec, int(point_count), f"{where}: shape {name!r}"))
+        return cls(point_count=int(point_count), shapes=tuple(built))
+
+    def resolve_weights(self, weights, pose_count: int | None = None) -> np.ndarray:
+        """shape [pose_count, S] float32 shape weights from [S], [P, S] or a mapping name -> weight (or
+        -> P weights); shapes left out of a mapping weigh 0.
+
+        Raises:
+            RigError: an unknown shape name, the wrong count, NaN.
+        """
+        if isinstance(weights, Mapping):
+            unknown = [name for name in weights if name not in self.names]
+            if unknown:
+                raise RigError(
+                    f"shape_weights: no blend shape {unknown[0]!r} (shapes: {', '.join(self.names) or 'none'})"
+                )
+            rows = 1 if pose_count is None else pose_count
+            table = np.zeros((rows, self.shape_count))
+            for name, value in weights.items():
+                column = finite_array(f"shape_weights[{name!r}]", value, error=RigError).reshape(-1)
+                if column.size not in (1, rows):
+                    raise RigError(f"shape_weights[{name!r}]: {column.size} values for {rows} poses")
+                table[:, self.names.index(name)] = column
+            return table.astype(np.float32)
+        array = finite_array("shape_weights", weights, error=RigError)
+        if array.ndim == 1:
+            array = array[None]
+        if array.ndim != 2 or array.shape[1] != self.shape_count:
+            raise RigError(
+                f"shape_weights: expected {self.shape_count} weights a pose (shapes: "
+                f"{', '.join(self.names) or 'none'}), got shape {np.shape(weights)}"
+            )
+        if pose_count is not None and array.shape[0] not in (1, pose_count):
+            raise RigError(f"shape_weights: {array.shape[0]} rows of weights for {pose_count} poses")
+        if pose_count is not None and array.shape[0] == 1 and pose_count > 1:
+            array = np.repeat(array, pose_count, axis=0)
+        return array.astype(np.float32)
+
+    # --- the device tables ------------------------------------------------------------------------
+    def target_table(self) -> dict[str, np.ndarray]:
+        """Per target (all shapes' targets in order): its shape, its weight and its neighbours' weights
+        along the shape (``lower``: the previous target's, 0 for the first; ``upper``: the next one's, or
+        the target's own for the last), and whether the next target is the shape's last (extrapolation
+        past 1 continues the last segment)."""
+        shape_of, lower, position, upper, first, last, next_last = [], [], [], [], [], [], []
+        for s, shape in enumerate(self.shapes):
+            weights = [t.weight for t in shape.targets]
+            for j, weight in enumerate(weights):
+                shape_of.append(s)
+                position.append(weight)
+                lower.append(weights[j - 1] if j else 0.0)
+                upper.append(weights[j + 1] if j + 1 < len(weights) else weight)
+                first.append(j == 0)
+                last.append(j + 1 == len(weights))
+                next_last.append(j + 2 == len(weights))
+        flags = np.asarray(first, np.int32) | (np.asarray(last, np.int32) << 1) | (np.asarray(next_last, np.int32) << 2)
+        return {
+            "shape": np.asarray(shape_of, np.int32),
+            "lower": np.asarray(lower, np.float32),
+            "position": np.asarray(position, np.float32),
+            "upper": np.asarray(upper, np.float32),
+            "flags": flags.astype(np.int32),
+        }
+
+    def point_table(self, normals: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(starts [point_count + 1], targets [E], deltas [E, 3]): for each point, the targets that move
+        it and by how much (point-major, so a kernel sums a point's entries without atomics)."""
+        points, targets, deltas = [], [], []
+        t = 0
+        for shape in self.shapes:
+            for target in shape.targets:
+                offsets = target.normal_offsets if normals else target.offsets
+                if offsets is not None:
+                    where = np.arange(self.point_count) if target.indices is None else target.indices
+                    moving = np.any(offsets != 0.0, axis=1)
+                    points.append(where[moving])
+                    targets.append(np.full(int(moving.sum()), t, np.int32))
+                    deltas.append(offsets[moving])
+                t += 1
+        if points:
+            points_all = np.concatenate(points).astype(np.int64)
+            order = np.argsort(points_all, kind="stable")
+            targets_all = np.concatenate(targets)[order]
+            deltas_all = np.concatenate(deltas)[order].astype(np.float32)
+            counts = np.bincount(points_all, minlength=self.point_count)
+        else:
+            targets_all = np.zeros(0, np.int32)
+            deltas_all = np.zeros((0, 3), np.float32)
+            counts = np.zeros(self.point_count, np.int64)
+        starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        return starts, targets_all, deltas_all
+
+    def device_tables(self, device):
+        """The tables as Warp arrays on ``device``, uploaded once a device."""
+        key = str(device)
+        if key not in self._device_tables:
+            from . import _runtime
+
+            wp = _runtime.init_warp()
+            table = self.target_table()
+            arrays = {name: wp.array(values, device=device) for name, values in table.items()}
+            for kind, normals in (("points", False), ("normals", True)):
+                starts, targets, deltas = self.point_table(normals)
+                arrays[f"{kind}_starts"] = wp.array(starts, dtype=wp.int32, device=device)
+                arrays[f"{kind}_targets"] = wp.array(targets, dtype=wp.int32, device=device)
+                arrays[f"{kind}_deltas"] = wp.array(deltas, dtype=wp.vec3, device=device)
+            arrays["target_count"] = len(table["shape"])
+            self._device_tables[key] = arrays
+        return self._device_tables[key]
+
+
+def _shape(name: str, spec, point_count: int, where: str) -> Shape:
+    """One checked shape from a dense array or a mapping (see :meth:`BlendShapes.from_offsets`)."""
+    if not isinstance(spec, Mapping):
+        spec = {"offsets": spec}
+    unknown = set(spec) - {"offsets", "indices", "normal_offsets", "inbetweens"}
+    if unknown:
+        raise RigError(f"{where}: unknown field {sorted(unknown)[0]!r}")
+    if "offsets" not in spec:
+        raise RigError(f"{where}: no offsets")
+    targets = [_target(1.0, spec, point_count, where)]
+    inbetweens = spec.get("inbetweens") or []
+    if not isinstance(inbetweens, (list, tuple)):
+        raise RigError(f"{where}: inbetweens: expected a list")
+    for j, inbetween in enumerate(inbetweens):
+        here = f"{where}: inbetweens[{j}]"
+        if not isinstance(inbetween, Mapping) or "weight" not in inbetween or "offsets" not in inbetween:
+            raise RigError(f"{here}: expected an object with weight and offsets")
+        weight = finite_number(f"{here}.weight", inbetween["weight"], error=RigError)
+        if not 0.0 < weight < 1.0:
+            raise RigError(f"{here}.weight: {weight:g} is not strictly between 0 and 1")
+        targets.append(_target(weight, inbetween, point_count, here))
+    targets.sort(key=lambda t: t.weight)
+    weights = [t.weight for t in targets]
+    if len(set(weights)) != len(weights):
+        raise RigError(f"{where}: two in-betweens at weight {weights[int(np.argmin(np.diff(weights)))]:g}")
+    return Shape(name=name, targets=tuple(targets))
+
+
+def _target(weight: float, spec: Mapping, point_count: int, where: str) -> ShapeTarget:
+    offsets = finite_array(f"{where}.offsets", spec["offsets"], shape=(None, 3), error=RigError)
+    indices = None
+    if spec.get("indices") is not None:
+        raw = np.asarray(spec["indices"])
+        if raw.ndim != 1 or (raw.size and not np.issubdtype(raw.dtype, np.integer)):
+            raise RigError(f"{where}.indices: expected a list of point numbers")
+        indices = raw.astype(np.int64)
+        if indices.size != len(offsets):
+            raise RigError(f"{where}: {indices.size} indices for {len(offsets)} offsets")
+        if indices.size and (indices.min() < 0 or indices.max() >= point_count):
+            bad = indices[(indices < 0) | (indices >= point_count)][0]
+            raise RigError(f"{where}.indices: point {bad} is past the mesh's {point_count} points")
+        if len(np.unique(indices)) != indices.size:
+            raise RigError(f"{where}.indices: a point appears twice")
+    elif len(offsets) != point_count:
+        raise RigError(
+            f"{where}.offsets: {len(offsets)} offsets for {point_count} points (dense offsets need one a point; "
+            "give indices for sparse ones)"
+        )
+    normal_offsets = None
+    if spec.get("normal_offsets") is not None:
+        normal_offsets = finite_array(
+            f"{where}.normal_offsets", spec["normal_offsets"], shape=(len(offsets), 3), error=RigError
+        )
+    return ShapeTarget(weight=weight, offsets=offsets, indices=indices, normal_offsets=normal_offsets)
+
+
+# --- files ----------------------------------------------------------------------------------------
+def load_shapes(path, point_count: int | None = None) -> BlendShapes:
+    """Read a blend shapes file (``.json`` or ``.npz``, layout in the module docstring).
+
+    Args:
+        path: the file.
+        point_count: the mesh's point count; the file's own must match (a mismatch is an error).
+
+    Raises:
+        FileFormatError: unreadable, or not the layout.
+        RigError: bad shapes, naming the file, the shape and the field.
+    """
+    from .files import read_json_document
+
+    path = Path(path)
+    if path.suffix.lower() == ".npz":
+        document = _npz_document(path)
+    elif path.suffix.lower() == ".json":
+        document = read_json_document(path)
+    else:
+        raise FileFormatError(f"{path}: blend shape files are .json or .npz")
+    if not isinstance(document, Mapping) or "point_count" not in document or "shapes" not in document:
+        raise FileFormatError(f"{path}: expected an object with point_count and shapes")
+    shapes = document["shapes"]
+    if not isinstance(shapes, list):
+        raise FileFormatError(f"{path}: shapes: expected a list")
+    pairs = []
+    for s, shape in enumerate(shapes):
+        if not isinstance(shape, Mapping) or not isinstance(shape.get("name"), str):
+            raise RigError(f"{path}: shapes[{s}]: expected an object with a name")
+        pairs.append((shape["name"], {key: value for key, value in shape.items() if key != "name"}))
+    result = BlendShapes.from_offsets(document["point_count"], pairs, where=str(path))
+    if point_count is not None and result.point_count != point_count:
+        raise RigError(f"{path}: shapes for {result.point_count} points, but the mesh has {point_count}")
+    return result
+
+
+def _npz_document(path: Path) -> dict:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {key: data[key] for key in data.files}
+    except Exception as error:  # numpy raises several kinds on a damaged archive
+        raise FileFormatError(f"{path}: not a readable .npz file: {error}") from None
+    if "shape_names" not in arrays or "point_count" not in arrays:
+        raise FileFormatError(f"{path}: expected arrays shape_names and point_count")
+    shapes = []
+    for s, name in enumerate(arrays["shape_names"].tolist()):
+        shape = {"name": str(name)}
+        for key in ("offsets", "indices", "normal_offsets"):
+            if f"{s}/{key}" in arrays:
+                shape[key] = arrays[f"{s}/{key}"]
+        j, inbetweens = 0, []
+        while f"{s}/inbetween{j}/weight" in arrays:
+            inbetween = {"weight": float(arrays[f"{s}/inbetween{j}/weight"])}
+            for key in ("offsets", "indices", "normal_offsets"):
+                if f"{s}/inbetween{j}/{key}" in arrays:
+                    inbetween[key] = arrays[f"{s}/inbetween{j}/{key}"]
+            inbetweens.append(inbetween)
+            j += 1
+        shape["inbetweens"] = inbetweens
+        shapes.append(shape)
+    return {"point_count": int(arrays["point_count"]), "shapes": shapes}
+
+
+def save_shapes(path, shapes: BlendShapes) -> Path:
+    """Write blend shapes as ``.json`` or ``.npz`` (atomically); the file :func:`load_shapes` reads."""
+    from .files import atomic_write
+
+    path = Path(path)
+
+    def target_fields(target: ShapeTarget) -> dict:
+        fields = {"offsets": target.offsets}
+        if target.indices is not None:
+            fields["indices"] = target.indices
+        if target.normal_offsets is not None:
+            fields["normal_offsets"] = target.normal_offsets
+        return fields
+
+    if path.suffix.lower() == ".npz":
+        arrays = {"shape_names": np.asarray(shapes.names), "point_count": np.asarray(shapes.point_count)}
+        for s, shape in enumerate(shapes.shapes):
+            inbetweens = [t for t in shape.targets if t.weight != 1.0]
+            primary = next(t for t in shape.targets if t.weight == 1.0)
+            arrays.update({f"{s}/{key}": value for key, value in target_fields(primary).items()})
+            for j, target in enumerate(inbetweens):
+                arrays[f"{s}/inbetween{j}/weight"] = np.asarray(target.weight)
+                arrays.update({f"{s}/inbetween{j}/{key}": value for key, value in target_fields(target).items()})
+        with atomic_write(path) as stream:
+            np.savez(stream, **arrays)
+        return path
+    if path.suffix.lower() != ".json":
+        raise FileFormatError(f"{path}: blend shape files are .json or .npz")
+    document = {"point_count": shapes.point_count, "shapes": []}
+    for shape in shapes.shapes:
+        primary = next(t for t in shape.targets if t.weight == 1.0)
+        entry = {"name": shape.name, **{k: v.tolist() for k, v in target_fields(primary).items()}}
+        entry["inbetweens"] = [
+            {"weight": t.weight, **{k: v.tolist() for k, v in target_fields(t).items()}}
+            for t in shape.targets
+            if t.weight != 1.0
+        ]
+        document["shapes"].append(entry)
+    with atomic_write(path, "w") as stream:
+        json.dump(document, stream)
+    return path
