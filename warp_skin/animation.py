@@ -94,11 +94,13 @@ class Frame:
         points: shape [point_count, 3], float32.
         normals: shape like the combined mesh's normals, or None when the mesh has none or normals
             were not asked for.
+        velocities: shape [point_count, 3], units per second, or None (see :func:`with_velocities`).
     """
 
     frame: float
     points: np.ndarray
     normals: np.ndarray | None
+    velocities: np.ndarray | None = None
 
 
 class RigSource:
@@ -355,6 +357,37 @@ def _deformed_normals(deformer: Deformer, mesh, xforms: np.ndarray, options: dic
     return out
 
 
+def with_velocities(frames: Iterable[Frame], fps: float) -> Iterator[Frame]:
+    """The frames with point velocities, in model units per second at ``fps`` frames per second.
+
+    Central differences of the deformed points over the frames themselves, ``(P[i+1] - P[i-1]) /
+    (t[i+1] - t[i-1])``, one-sided at the first and last frame: what a motion-blurred render of this
+    cache sees (a frame's velocity is the motion through it, blend shapes, DQS and all), and the same for
+    every method, rather than the analytic derivative of one blend. Holds one frame back.
+
+    Raises:
+        UsageError: fewer than two frames, or frame numbers that do not increase.
+    """
+    if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
+        raise UsageError(f"fps: {fps!r} (a positive number)")
+
+    def finished(before: Frame, frame: Frame, after: Frame) -> Frame:
+        seconds = (after.frame - before.frame) / fps
+        velocities = (after.points.astype(np.float64) - before.points) / seconds
+        return Frame(frame.frame, frame.points, frame.normals, velocities.astype(np.float32))
+
+    previous = current = None
+    for frame in frames:
+        if current is not None and frame.frame <= current.frame:
+            raise UsageError(f"--velocities: frame {frame.frame:g} after {current.frame:g}: frames must increase")
+        if current is not None:
+            yield finished(current if previous is None else previous, current, frame)  # the first: one-sided
+        previous, current = current, frame
+    if previous is None:
+        raise UsageError("--velocities: needs at least two frames")
+    yield finished(previous, current, current)
+
+
 def _frame_number(value) -> float:
     return finite_number("frames", value, error=UsageError)
 
@@ -395,26 +428,21 @@ def write_frames(
             raise UsageError(f"{output}: no frames to write")
         # USD vertex normals are one per point: an OBJ's vn list (per face corner) is not written.
         with_normals = first.normals is not None and len(first.normals) == len(first.points)
-        pending: list = []
 
         def points_of():
             for frame in itertools.chain([first], frames):
-                pending.append(frame.normals)
-                yield frame.frame, frame.points
+                extras = {"normals": frame.normals if with_normals else None, "velocities": frame.velocities}
+                yield frame.frame, frame.points, extras
                 if on_frame is not None:
                     on_frame(frame)
 
-        def normals_of():
-            while pending:
-                yield pending.pop(0)
-
-        write_usd(output, mesh, points_of(), fps=fps, normals=normals_of() if with_normals else None)
+        write_usd(output, mesh, points_of(), fps=fps)
         return [output]
     written = []
     for frame in frames:
         target = Path(expand_frame_tokens(str(output), frame.frame))
         target.parent.mkdir(parents=True, exist_ok=True)
-        save_mesh(target, mesh, frame.points, normals=frame.normals, colors=colors)
+        save_mesh(target, mesh, frame.points, normals=frame.normals, colors=colors, velocities=frame.velocities)
         written.append(target)
         if on_frame is not None:
             on_frame(frame)

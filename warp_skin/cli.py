@@ -192,6 +192,10 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
         colors = np.concatenate([weight_colors(skin.capture) for skin in source.skins])
     group = parse_group(args.group, mesh.point_count) if args.group else None
     frame_iter = animate_frames(source, frames, group=group, **_method_options(args))
+    if getattr(args, "velocities", False):
+        from .animation import with_velocities
+
+        frame_iter = with_velocities(frame_iter, fps)
     progress = None
     if sys.stderr.isatty() and len(frames) > 1:
         from tqdm import tqdm
@@ -397,9 +401,26 @@ def _cmd_animate(args) -> int:
     chunked = bool(args.scheduler or args.skip_existing or args.manifest or args.chunk or args.retries is not None)
     output = _mesh_output(args.output, [args.mesh, args.capture, args.rig], len(frames), chunked)
     _check_frame_names(output, frames)
+    if args.velocities:
+        _check_velocity_output(output, frames, chunked)
     if chunked:
         return _animate_chunks(args, frames, output, fps)
     return _run_frames(source, frames, output, args, fps)
+
+
+def _check_velocity_output(output: Path, frames: list, chunked: bool) -> None:
+    """--velocities: refused before anything is written where it cannot be done."""
+    if output.suffix.lower() == ".obj":
+        raise UsageError(
+            f"--velocities: OBJ files cannot hold velocities (-o {output}); write .ply, .usd or a Houdini file"
+        )
+    if chunked:
+        raise UsageError(
+            "--velocities: not in chunked runs (--scheduler, --chunk, --skip-existing, --manifest, --retries): "
+            "a chunk's first and last frames need their neighbours in other chunks"
+        )
+    if len(frames) < 2 or any(b <= a for a, b in zip(frames, frames[1:], strict=False)):
+        raise UsageError("--velocities: needs two or more frames, in increasing order")
 
 
 def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
@@ -601,6 +622,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="output pattern with $F/$F4, e.g. out/skin.$F4.ply, or one .usd cache; missing folders are created",
     )
     animate.add_argument("--color", action="store_true", help="write the capture weights as PLY vertex colours")
+    animate.add_argument(
+        "--velocities",
+        action="store_true",
+        help="write point velocities (units per second; central differences of the frames): PLY vx vy vz, "
+        "USD velocities, Houdini v",
+    )
     cluster = animate.add_argument_group("chunked and cluster runs (pip install 'warp-skin[cluster]' for Dask)")
     cluster.add_argument("--scheduler", help="a Dask scheduler, tcp://host:8786, or local:N (N worker processes)")
     cluster.add_argument("--chunk", type=int, help="frames a task (default 16)")

@@ -489,13 +489,18 @@ class Deformer:
         group=None,
         out=None,
         shape_weights=None,
+        normals=None,
     ):
-        """Deform per-point vectors: normals by the inverse transpose (renormalized), directions by the 3x3.
+        """Deform per-point vectors: normals by the inverse transpose (renormalized), directions by the
+        3x3, tangents by the 3x3 then made orthogonal to the deformed normal and unit (glTF's TANGENT).
 
         Args:
-            vectors: shape [vector_count, 3]: one per point, or per ``vector_points`` entry.
+            vectors: shape [vector_count, 3]: one per point, or per ``vector_points`` entry. Tangents may
+                be [vector_count, 4], glTF's xyz + w (the bitangent's handedness, kept as it is).
             xforms: as for :meth:`deform`.
-            kind: ``"normal"`` or ``"vector"``.
+            kind: ``"normal"``, ``"vector"`` or ``"tangent"``.
+            normals: for ``kind="tangent"``: shape [vector_count, 3], the same items' rest normals (with
+                ``shape_weights``, their normal offsets apply too). Tangents are numpy in and out.
             vector_points: shape [vector_count], the point each vector belongs to (default: vector i to
                 point i), e.g. for an OBJ's ``vn`` list.
             object_xform, normalize, method, blend, group, out: as for :meth:`deform`.
@@ -503,11 +508,17 @@ class Deformer:
                 renormalized, before they are deformed.
 
         Returns:
-            shape [vector_count, 3] (or with a leading pose axis), numpy or Warp as for :meth:`deform`.
+            shape [vector_count, 3] (or with a leading pose axis; [..., 4] for 4-wide tangents), numpy or
+            Warp as for :meth:`deform`.
         """
         wp = _runtime.init_warp()
-        if kind not in ("normal", "vector"):
-            raise UsageError(f"kind: {kind!r} is not 'normal' or 'vector'")
+        if kind not in ("normal", "vector", "tangent"):
+            raise UsageError(f"kind: {kind!r} is not 'normal', 'vector' or 'tangent'")
+        if kind == "tangent":
+            return self._deform_tangents(
+                vectors, xforms, normals, vector_points=vector_points, object_xform=object_xform,
+                normalize=normalize, method=method, blend=blend, group=group, shape_weights=shape_weights,
+            )  # fmt: skip
         warp_in = _runtime.is_warp_array(vectors)
         if warp_in:
             if vectors.dtype != wp.vec3 or vectors.ndim != 1:
@@ -549,6 +560,48 @@ class Deformer:
             blend=self._blend_for(method, blend),
         )
         return self._result(array, host, single, out)
+
+    def _deform_tangents(self, tangents, xforms, normals, *, shape_weights, **options):
+        """Tangents (numpy [n, 3] or [n, 4]) through the vector kernel's tangent mode; w kept."""
+        wp = _runtime.init_warp()
+        if _runtime.is_warp_array(tangents) or _runtime.is_warp_array(normals):
+            raise UsageError('kind="tangent": pass tangents and normals as numpy arrays')
+        if normals is None:
+            raise UsageError('kind="tangent": needs normals= (tangents are made orthogonal to the deformed normals)')
+        values = finite_array("vectors", tangents, error=UsageError)
+        if values.ndim != 2 or values.shape[1] not in (3, 4):
+            raise UsageError(f"vectors: tangents of shape (n, 3) or (n, 4), got {values.shape}")
+        rest_normals = finite_array("normals", normals, dtype=np.float32, shape=(len(values), 3), error=UsageError)
+        single = _single_pose(xforms)
+        # The normals as the tangents will meet them: deformed by the caller's shapes first, if any.
+        vector_points = options.pop("vector_points")
+        workspace, poses = self._poses(xforms, options["object_xform"], options["method"], False)
+        normal_array = wp.array(rest_normals, dtype=wp.vec3, device=self.device)
+        if shape_weights is not None and self.shapes is not None and self.shapes.has_normal_offsets:
+            if len(values) != self.point_count or vector_points is not None:
+                raise UsageError("shape_weights: normal offsets need one normal a point, in point order")
+            normal_array = self._shaped(shape_weights, poses.pose_count, workspace, normals=normal_array)
+        owners = np.arange(len(values)) if vector_points is None else np.asarray(vector_points, np.int64).reshape(-1)
+        if owners.shape != (len(values),) or (owners.size and (owners.min() < 0 or owners.max() >= self.point_count)):
+            raise UsageError("vector_points: one point number per vector, each in range")
+        out = wp.empty((poses.pose_count, len(values)), dtype=wp.vec3, device=self.device)
+        skinning.skin_vectors(
+            self.model,
+            poses,
+            wp.array(values[:, :3].astype(np.float32), dtype=wp.vec3, device=self.device),
+            wp.array(owners.astype(np.int32), dtype=wp.int32, device=self.device),
+            out,
+            kind="tangent",
+            method=options["method"],
+            normalize=options["normalize"],
+            point_mask=self._upload_group(options["group"]),
+            blend=self._blend_for(options["method"], options["blend"]),
+            normals=normal_array,
+        )
+        moved = out.numpy()
+        if values.shape[1] == 4:
+            moved = np.concatenate([moved, np.broadcast_to(values[:, 3:], (*moved.shape[:2], 1))], axis=2)
+        return moved[0].astype(np.float32) if single else moved.astype(np.float32)
 
     def deform_quaternions(
         self,

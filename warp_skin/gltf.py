@@ -170,6 +170,8 @@ class GltfMesh:
         rest_points: shape [point_count, 3], the primitive's POSITION accessor, in order.
         faces: shape [triangle_count, 3].
         normals: shape [point_count, 3] or None; uvs: shape [point_count, 2] or None.
+        tangents: shape [point_count, 4] (xyz + handedness w) or None: ``Deformer.deform_vectors(tangents,
+            xforms, kind="tangent", normals=normals)`` deforms them.
         capture: the skin as Houdini capture attributes (regions = the skin's joints).
         renormalized_points: how many points' weights did not sum to 1 and were renormalized.
         morph_targets: how many morph targets the primitive has.
@@ -187,6 +189,7 @@ class GltfMesh:
     joint_nodes: list[int]
     renormalized_points: int = 0
     morph_targets: int = 0
+    tangents: np.ndarray | None = None
     shapes: object = None
     node: int = -1
     default_shape_weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -442,6 +445,11 @@ class GltfAsset:
         normals = uvs = None
         if attributes.NORMAL is not None:
             normals = np.asarray(reader.accessor(attributes.NORMAL, ("VEC3",), "NORMAL"), np.float64)
+        tangents = None
+        if attributes.TANGENT is not None:
+            tangents = np.asarray(reader.accessor(attributes.TANGENT, ("VEC4",), "TANGENT"), np.float64)
+            if len(tangents) != len(points):
+                raise FileFormatError(f"{self.path}: mesh {name!r}: {len(tangents)} TANGENTs for {len(points)} points")
         if attributes.TEXCOORD_0 is not None:
             uvs = np.asarray(reader.accessor(attributes.TEXCOORD_0, ("VEC2",), "TEXCOORD_0"), np.float64)
         shapes, defaults = self._read_morph_targets(mesh, name, primitive, len(points), node_index)
@@ -453,6 +461,7 @@ class GltfAsset:
             uvs=uvs,
             capture=capture,
             joint_nodes=list(joints),
+            tangents=tangents,
             renormalized_points=int(off.sum()),
             morph_targets=len(primitive.targets or []),
             shapes=shapes,

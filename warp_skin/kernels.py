@@ -32,6 +32,7 @@ __all__ = [
     "METHOD_LINEAR",
     "VECTOR_NORMAL",
     "VECTOR_DIRECTION",
+    "VECTOR_TANGENT",
     "apply_blend_shapes",
     "blend_shape_target_weights",
     "capture_proximity_weights",
@@ -56,6 +57,7 @@ METHOD_BLEND = 2
 
 VECTOR_NORMAL = 0
 VECTOR_DIRECTION = 1
+VECTOR_TANGENT = 2
 
 mat34 = wp.types.matrix(shape=(3, 4), dtype=wp.float32)
 """The first three columns of a row-vector 4x4, as rows: ``rows @ (p, 1)`` is ``(p, 1) @ M`` without w."""
@@ -561,14 +563,31 @@ def skin_points_staged_kernel(
     return _specialized(_with_state(skin_points_staged, skin_state_struct(influence_count, *storage)), backward=False)
 
 
+@wp.func
+def deformed_normal(linear: wp.mat33, normal: wp.vec3):
+    """A unit normal moved by a point's 3x3 (row vectors): the renormalized inverse transpose; unchanged
+    where the 3x3 collapses it."""
+    # n' = n . (A^-1)^T = n . cofactor(A) / det(A); the rows of the cofactor matrix are cross products of
+    # A's rows. Only det's sign matters after renormalizing, and a degenerate A stays finite this way.
+    cofactor = wp.matrix_from_rows(
+        wp.cross(linear[1], linear[2]), wp.cross(linear[2], linear[0]), wp.cross(linear[0], linear[1])
+    )
+    moved = wp.where(wp.determinant(linear) < 0.0, -1.0, 1.0) * (normal @ cofactor)
+    moved_length = wp.length(moved)
+    safe_length = wp.where(moved_length > 0.0, moved_length, 1.0)
+    return wp.where(moved_length > 0.0, moved / safe_length, normal)
+
+
 @functools.cache
 def deform_vectors_kernel(
     influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True, storage: tuple = FULL_STORAGE
 ):
-    """The vector-deforming kernel (normals by the inverse transpose, directions by the 3x3) for K, method
-    and storage.
+    """The vector-deforming kernel for K, method and storage: normals by the inverse transpose,
+    directions by the 3x3, tangents by the 3x3 and then made orthogonal to the deformed normal
+    (Gram-Schmidt) and unit.
 
-    Launch: ``dim = (pose_count, vector_count)``; ``vectors`` has one row for all poses or one a pose.
+    Launch: ``dim = (pose_count, vector_count)``; ``vectors`` (and, for tangents, ``normals``: the same
+    items' rest normals) have one row for all poses or one a pose.
     """
     point_transform = _point_transform_func(influence_count, method, normalize, storage)
 
@@ -577,10 +596,11 @@ def deform_vectors_kernel(
         vector_points: wp.array(dtype=wp.int32),
         state: Any,
         vector_kind: int,
+        normals: wp.array2d(dtype=wp.vec3),
         # outputs
         deformed: wp.array2d(dtype=wp.vec3),
     ):
-        """Deform each (pose, vector) by its point's 3x3: VECTOR_NORMAL renormalizes the inverse transpose."""
+        """Deform each (pose, vector) by its point's 3x3 as a VECTOR_NORMAL, _DIRECTION or _TANGENT."""
         pose, item = wp.tid()
         point = vector_points[item]
         vector = vectors[wp.min(pose, vectors.shape[0] - 1), item]  # one row for every pose, or a row a pose
@@ -590,16 +610,15 @@ def deform_vectors_kernel(
                 return
         linear = upper3(point_transform(state, pose, point))
         if vector_kind == VECTOR_NORMAL:
-            # Row vectors: n' = n . (A^-1)^T = n . cofactor(A) / det(A); the rows of the cofactor matrix are
-            # cross products of A's rows. Only det's sign matters after renormalizing, and a degenerate A
-            # stays finite this way.
-            cofactor = wp.matrix_from_rows(
-                wp.cross(linear[1], linear[2]), wp.cross(linear[2], linear[0]), wp.cross(linear[0], linear[1])
-            )
-            moved = wp.where(wp.determinant(linear) < 0.0, -1.0, 1.0) * (vector @ cofactor)
+            deformed[pose, item] = deformed_normal(linear, vector)
+        elif vector_kind == VECTOR_TANGENT:
+            normal = deformed_normal(linear, normals[wp.min(pose, normals.shape[0] - 1), item])
+            moved = vector @ linear
+            moved = moved - wp.dot(moved, normal) * normal
             moved_length = wp.length(moved)
-            safe_length = wp.where(moved_length > 0.0, moved_length, 1.0)
-            deformed[pose, item] = wp.where(moved_length > 0.0, moved / safe_length, vector)
+            deformed[pose, item] = wp.where(
+                moved_length > 0.0, moved / wp.where(moved_length > 0.0, moved_length, 1.0), vector
+            )
         else:
             deformed[pose, item] = vector @ linear
 

@@ -102,7 +102,9 @@ def load_mesh(path) -> Mesh:
     raise FileFormatError(f"{path}: meshes are .obj, .ply, .geo, .bgeo or .bgeo.sc, not {suffix or 'no extension'!r}")
 
 
-def save_mesh(path, mesh: Mesh, points=None, *, normals=None, colors=None, point_attributes=None, capture=None) -> None:
+def save_mesh(
+    path, mesh: Mesh, points=None, *, normals=None, colors=None, point_attributes=None, capture=None, velocities=None
+) -> None:
     """Write a mesh as OBJ, PLY or Houdini geometry (by extension), atomically.
 
     Args:
@@ -114,6 +116,8 @@ def save_mesh(path, mesh: Mesh, points=None, *, normals=None, colors=None, point
         point_attributes: further per-point PLY properties to write.
         capture: a capture to write into a Houdini file as ``boneCapture`` (default: the mesh's own,
             which a Houdini file read in keeps as it was).
+        velocities: shape [point_count, 3], units per second: PLY ``vx vy vz`` properties, Houdini's
+            point ``v``; OBJ cannot hold them (an error).
     """
     path = Path(path)
     points = mesh.points if points is None else np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -123,8 +127,14 @@ def save_mesh(path, mesh: Mesh, points=None, *, normals=None, colors=None, point
     suffix = path.suffix.lower()
     from .houdini import is_houdini_path
 
+    if velocities is not None:
+        velocities = finite_array("velocities", velocities, shape=(mesh.point_count, 3), error=UsageError)
+        if suffix == ".obj":
+            raise UsageError(f"{path}: OBJ files cannot hold velocities (write .ply, .usd or a Houdini file)")
+        per_axis = {f"v{axis}": velocities[:, i] for i, axis in enumerate("xyz")}
+        point_attributes = {**(point_attributes or {}), **per_axis}
     if is_houdini_path(path):
-        _save_houdini(path, mesh, points, normals, capture)
+        _save_houdini(path, mesh, points, normals, capture, velocities)
     elif suffix == ".obj":
         text = _obj_text(mesh, points, normals)
         with atomic_write(path, "w") as stream:
@@ -449,7 +459,7 @@ def _load_houdini(path: Path) -> Mesh:
     )
 
 
-def _save_houdini(path: Path, mesh: Mesh, points, normals, capture) -> None:
+def _save_houdini(path: Path, mesh: Mesh, points, normals, capture, velocities=None) -> None:
     from .houdini import GeometryFile, write_geometry
 
     # A file read in is written back whole, with only the new values; a mesh from elsewhere starts afresh.
@@ -461,6 +471,8 @@ def _save_houdini(path: Path, mesh: Mesh, points, normals, capture) -> None:
             klass = None  # an OBJ's vn list fits neither points nor this file's vertices
         if klass is not None:
             geometry.set_numeric(klass, "N", np.asarray(normals, dtype=np.float32), type_info="normal")
+    if velocities is not None:
+        geometry.set_numeric("point", "v", np.asarray(velocities, dtype=np.float32), type_info="vector")
     chosen = capture if capture is not None else (mesh.capture if mesh.houdini is None else None)
     if chosen is not None:
         geometry.set_capture(chosen)

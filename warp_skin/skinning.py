@@ -703,31 +703,39 @@ def skin_vectors(
     normalize: bool = True,
     point_mask=None,
     blend=None,
+    normals=None,
 ) -> None:
     """Deform per-point vectors into ``out``: normals by the inverse transpose (renormalized), directions
-    by the 3x3.
+    by the 3x3, tangents by the 3x3 then orthogonalized against the deformed ``normals`` and made unit.
 
     Args:
         vectors: shape [vector_count] or [1 or pose_count, vector_count], Warp vec3: the same vectors for
             every pose, or each pose's own (normals with blend shapes applied).
         vector_points: shape [vector_count], Warp int32: the point each vector belongs to.
         out: shape [pose_count, vector_count], Warp vec3.
-        kind: ``"normal"`` or ``"vector"``.
+        kind: ``"normal"``, ``"vector"`` or ``"tangent"``.
+        normals: for tangents: shape like ``vectors``, Warp vec3, the same items' rest normals.
         model, poses, method, normalize, point_mask, blend: as for :func:`skin_points`.
     """
     kernels = _kernels()
     wp = _runtime.init_warp()
-    kinds = {"normal": kernels.VECTOR_NORMAL, "vector": kernels.VECTOR_DIRECTION}
+    kinds = {"normal": kernels.VECTOR_NORMAL, "vector": kernels.VECTOR_DIRECTION, "tangent": kernels.VECTOR_TANGENT}
     if kind not in kinds:
-        raise UsageError(f"kind: {kind!r} is not 'normal' or 'vector'")
+        raise UsageError(f"kind: {kind!r} is not 'normal', 'vector' or 'tangent'")
+    if kind == "tangent" and normals is None:
+        raise UsageError('kind="tangent" needs the normals (re-orthogonalized against their deformed selves)')
     code = method_code(method)
     state = _skin_state(model, poses, _blend_array(model, method, blend), point_mask, None)
     if vectors.ndim == 1:
         vectors = vectors.reshape((1, vectors.shape[0]))
+    if normals is None:
+        normals = wp.zeros((1, 0), dtype=wp.vec3, device=model.device)
+    elif normals.ndim == 1:
+        normals = normals.reshape((1, normals.shape[0]))
     wp.launch(
         kernels.deform_vectors_kernel(model.influence_count, code, bool(normalize), model.storage),
         dim=(poses.pose_count, int(vectors.shape[1])),
-        inputs=[vectors, vector_points, state, kinds[kind]],
+        inputs=[vectors, vector_points, state, kinds[kind], normals],
         outputs=[out],
         device=model.device,
     )

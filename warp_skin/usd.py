@@ -29,14 +29,15 @@ def write_usd(
     meters_per_unit: float = 1.0,
     prim_path: str = "/Skin",
 ) -> int:
-    """Write a point cache: ``frames`` yields ``(frame number, points [point_count, 3])``.
+    """Write a point cache: ``frames`` yields ``(frame number, points [point_count, 3])``, or with a
+    third item, a dict of that frame's ``normals`` and ``velocities`` (each [point_count, 3] or None).
 
     Args:
         path: ``.usd``, ``.usda`` or ``.usdc`` file, written atomically.
         mesh: a :class:`warp_skin.Mesh` (its ``faces`` are the topology).
         frames: ``(time code, points)`` pairs; time codes are frames at ``fps``.
         fps: time codes per second.
-        normals: per frame, shape [point_count, 3] vertex normals (optional).
+        normals: per frame, shape [point_count, 3] vertex normals (optional; or in ``frames``' dicts).
         up_axis: ``"Y"`` (glTF, Houdini, Maya) or ``"Z"``.
         meters_per_unit: the stage's linear unit.
         prim_path: where the mesh prim goes.
@@ -70,16 +71,26 @@ def write_usd(
             normals_attr = geometry.CreateNormalsAttr()
             geometry.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
         extent_attr = geometry.CreateExtentAttr()
+        velocities_attr = None
         first = last = None
         count = 0
-        for time_code, points in frames:
+        for item in frames:
+            time_code, points, extras = item if len(item) == 3 else (*item, {})
             points = np.asarray(points, dtype=np.float32)
             if points.shape != (len(mesh.points), 3):
                 raise UsageError(f"frame {time_code:g}: {points.shape[0]} points for a mesh of {len(mesh.points)}")
             points_attr.Set(Vt.Vec3fArray.FromNumpy(points), time_code)
             extent_attr.Set(Vt.Vec3fArray.FromNumpy(np.stack([points.min(0), points.max(0)])), time_code)
-            if normal_iter is not None:
-                normals_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(next(normal_iter), dtype=np.float32)), time_code)
+            frame_normals = next(normal_iter) if normal_iter is not None else extras.get("normals")
+            if frame_normals is not None:
+                if normals_attr is None:
+                    normals_attr = geometry.CreateNormalsAttr()
+                    geometry.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+                normals_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(frame_normals, dtype=np.float32)), time_code)
+            if extras.get("velocities") is not None:
+                if velocities_attr is None:
+                    velocities_attr = geometry.CreateVelocitiesAttr()  # units per second, UsdGeomPointBased
+                velocities_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(extras["velocities"], np.float32)), time_code)
             first = time_code if first is None else min(first, time_code)
             last = time_code if last is None else max(last, time_code)
             count += 1
