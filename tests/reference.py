@@ -208,3 +208,63 @@ def dqs(points, indices, weights, rest_inverse, xforms, object_xform=None, norma
             moved = (np.append(moved, 1.0) @ inverse_object)[:3]
         out[i] = moved
     return out
+
+
+# --- Delta Mush -------------------------------------------------------------------------------------
+def delta_mush(rest, skinned, faces, iterations, step, pinned=None):
+    """float64 Delta Mush as warp_skin.mush defines it: Laplacian smoothing over edge neighbours
+    (pinned points and points with none held), rest offsets in the smoothed frame (area-weighted face
+    normal; tangent toward the lowest-numbered neighbour, else the world x axis, or y where the normal is
+    mostly along x), added back in the posed smoothed frame; pinned points keep ``skinned``."""
+    rest = np.asarray(rest, dtype=np.float64)
+    skinned = np.asarray(skinned, dtype=np.float64)
+    n = len(rest)
+    pinned = np.zeros(n, dtype=bool) if pinned is None else np.asarray(pinned, dtype=bool)
+    neighbours = [set() for _ in range(n)]
+    for a, b, c in np.asarray(faces):
+        for p, q in ((a, b), (b, c), (c, a)):
+            if p != q:
+                neighbours[p].add(int(q))
+                neighbours[q].add(int(p))
+    neighbours = [sorted(s) for s in neighbours]
+
+    def smooth(points):
+        points = points.copy()
+        for _ in range(iterations):
+            moved = points.copy()
+            for i in range(n):
+                if neighbours[i] and not pinned[i]:
+                    moved[i] = points[i] + step * (points[neighbours[i]].mean(axis=0) - points[i])
+            points = moved
+        return points
+
+    def normals(points):
+        result = np.zeros_like(points)
+        for a, b, c in np.asarray(faces):
+            face_normal = np.cross(points[b] - points[a], points[c] - points[a])
+            result[[a, b, c]] += face_normal
+        return result
+
+    def frame(points, normal, i):
+        length = np.linalg.norm(normal)
+        if length <= 0:
+            return np.eye(3)
+        unit = normal / length
+        axis = np.array([0.0, 1.0, 0.0]) if abs(unit[0]) > 0.57 else np.array([1.0, 0.0, 0.0])
+        if neighbours[i]:
+            edge = points[neighbours[i][0]] - points[i]
+            projected = edge - edge @ unit * unit
+            if np.linalg.norm(projected) > 1e-6 * np.linalg.norm(edge):
+                axis = projected
+        tangent = axis - axis @ unit * unit
+        tangent /= np.linalg.norm(tangent)
+        return np.stack([tangent, np.cross(unit, tangent), unit])
+
+    smoothed_rest = smooth(rest)
+    rest_normals = normals(smoothed_rest)
+    deltas = np.stack([frame(smoothed_rest, rest_normals[i], i) @ (rest[i] - smoothed_rest[i]) for i in range(n)])
+    smoothed = smooth(skinned)
+    posed_normals = normals(smoothed)
+    out = np.stack([smoothed[i] + frame(smoothed, posed_normals[i], i).T @ deltas[i] for i in range(n)])
+    out[pinned] = skinned[pinned]
+    return out

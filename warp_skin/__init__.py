@@ -29,6 +29,7 @@ _LAZY = {
     "load_gltf": "gltf",
     "put_capture": "skinning",
     "BlendShapes": "shapes",
+    "Crowd": "crowd",
     "load_shapes": "shapes",
     "save_shapes": "shapes",
     "animate_to_files": "cluster",

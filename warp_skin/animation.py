@@ -251,13 +251,17 @@ def animate_frames(
     batch: int = 8,
     device=None,
     threads: int | None = None,
+    smooth_iterations: int = 10,
+    smooth_step: float = 0.5,
+    pinned=None,
 ) -> Iterator[Frame]:
     """Deform a source's frames, ``batch`` at a time, one Deformer per skin made once and reused.
 
     Args:
         source: a :class:`RigSource`, :class:`GltfSource` or :class:`PoseSequenceSource`.
         frames: frame numbers (fractional allowed); None is the source's own range.
-        method: ``"linear"``, ``"dual_quaternion"`` or ``"blend"``.
+        method: ``"linear"``, ``"dual_quaternion"``, ``"blend"`` or ``"delta_mush"`` (normals then come
+            from the deformed surface: area-weighted point normals of its triangles).
         normalize: divide weights by their sum; off keeps the residual at rest.
         group: point numbers over all skins' points (in the source's skin order), or a boolean mask;
             only these move.
@@ -266,6 +270,8 @@ def animate_frames(
         normals: deform the meshes' normals (when every skin has them).
         batch: frames deformed per call (a pose axis): the fixed cost of a call is paid once a batch.
         device: Warp device; threads: CPU chunks (see :class:`~warp_skin.Deformer`).
+        smooth_iterations, smooth_step, pinned: Delta Mush's settings (see :meth:`Deformer.deform`);
+            ``pinned`` like ``group``, over all skins' points.
 
     Yields:
         a :class:`Frame` per frame, in order.
@@ -275,13 +281,29 @@ def animate_frames(
     frame_list = source.default_frames() if frames is None else [_frame_number(f) for f in frames]
     skins = source.skins
     masks = _group_masks(group, skins, source.name)
+    mush = method == "delta_mush"
+    pins = _group_masks(pinned, skins, source.name) if mush else None
+    if pinned is not None and not mush:
+        raise UsageError(f"pinned: given, but method is {method!r} (it is for method='delta_mush')")
+    if mush:
+        from .mush import check_settings
+
+        check_settings(smooth_iterations, smooth_step)
     blends = _blend_values(blend, skins, source.name) if method == "blend" else [None] * len(skins)
     if method != "blend" and blend is not None:
         raise UsageError(f"blend: given, but method is {method!r} (it is for method='blend')")
     deform_normals = normals and all(skin.mesh.has_point_normals for skin in skins)
     _check_poses(source, frame_list)
     deformers = [
-        Deformer(skin.capture, skin.mesh.points, device=device, threads=threads, blend=blends[i], shapes=skin.shapes)
+        Deformer(
+            skin.capture,
+            skin.mesh.points,
+            device=device,
+            threads=threads,
+            blend=blends[i],
+            shapes=skin.shapes,
+            faces=skin.mesh.faces if mush else None,
+        )
         for i, skin in enumerate(skins)
     ]
     try:
@@ -304,8 +326,18 @@ def animate_frames(
                     method=method,
                     group=None if masks is None else masks[i],
                 )
-                if skin.shapes is not None:
+                if skin.shapes is not None and not mush:
                     options["shape_weights"] = np.stack([weights[i] for weights in per_frame_shapes])
+                if mush:
+                    mush_options = dict(
+                        smooth_iterations=smooth_iterations,
+                        smooth_step=smooth_step,
+                        pinned=None if pins is None else pins[i],
+                    )
+                    points.append(deformer.deform(xforms, **options, **mush_options))
+                    if deform_normals:
+                        normal_parts.append(_surface_normals(skin.mesh, points[-1]))
+                    continue
                 points.append(deformer.deform(xforms, **options))
                 if deform_normals:
                     normal_parts.append(_deformed_normals(deformer, skin.mesh, xforms, options))
@@ -344,6 +376,18 @@ def _source_shape_weights(source, frame: float) -> list:
     if hasattr(source, "shape_weights"):
         return source.shape_weights(frame)
     return [None] * len(source.skins)
+
+
+def _surface_normals(mesh, points: np.ndarray) -> np.ndarray:
+    """shape [batch, normal_count, 3]: normals of the deformed surface (Delta Mush's), per point, taken
+    through the mesh's normal-to-point map (an OBJ's ``vn`` lines get their point's)."""
+    from .mush import surface_normals
+
+    normals = surface_normals(points, mesh.faces).astype(np.float32)
+    used = mesh.normal_points >= 0
+    out = np.broadcast_to(mesh.normals, (len(points), *mesh.normals.shape)).astype(np.float32)
+    out[:, used] = normals[:, mesh.normal_points[used]]
+    return out
 
 
 def _deformed_normals(deformer: Deformer, mesh, xforms: np.ndarray, options: dict) -> np.ndarray:

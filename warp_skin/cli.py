@@ -170,7 +170,7 @@ def _method_options(args) -> dict:
     """The deformation options every source takes, from the command line."""
     if args.batch < 1:
         raise UsageError(f"--batch: {args.batch} (at least 1)")
-    return dict(
+    options = dict(
         method=args.method,
         normalize=not args.no_normalize,
         blend=args.blend_attrib if args.method == "blend" else None,
@@ -178,6 +178,11 @@ def _method_options(args) -> dict:
         batch=args.batch,
         device=_device_name(args.device),
     )
+    if args.method == "delta_mush":
+        options.update(smooth_iterations=args.smooth_iterations, smooth_step=args.smooth_step)
+    elif args.pin:
+        raise UsageError(f"--pin: for --method delta_mush, not {args.method}")
+    return options
 
 
 def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
@@ -191,7 +196,10 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
             raise UsageError(f"--color writes PLY vertex colours: -o {output} is not a .ply")
         colors = np.concatenate([weight_colors(skin.capture) for skin in source.skins])
     group = parse_group(args.group, mesh.point_count) if args.group else None
-    frame_iter = animate_frames(source, frames, group=group, **_method_options(args))
+    options = _method_options(args)
+    if args.pin:
+        options["pinned"] = parse_group(args.pin, mesh.point_count)
+    frame_iter = animate_frames(source, frames, group=group, **options)
     if getattr(args, "velocities", False):
         from .animation import with_velocities
 
@@ -229,8 +237,14 @@ def _add_method_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", help="cpu, cuda, cuda:N, or auto (CUDA when present)")
     parser.add_argument("--no-normalize", action="store_true", help="keep weights as given (residual at rest)")
     parser.add_argument(
-        "--method", choices=("linear", "dual_quaternion", "blend"), default="linear", help="skinning method"
+        "--method",
+        choices=("linear", "dual_quaternion", "blend", "delta_mush"),
+        default="linear",
+        help="skinning method (delta_mush: linear blending, then Delta Mush)",
     )
+    parser.add_argument("--smooth-iterations", type=int, default=10, help="Delta Mush smoothing steps (default 10)")
+    parser.add_argument("--smooth-step", type=float, default=0.5, help="Delta Mush step size, 0 < s <= 1 (default 0.5)")
+    parser.add_argument("--pin", help="Delta Mush: points held fixed (their linear-blend position), as --group")
     parser.add_argument("--blend-attrib", default="dqblend", help="per-point blend attribute for --method blend")
     parser.add_argument("--group", help="deform only these points: a file of point numbers or ranges like 0-99")
     parser.add_argument("--no-normals", action="store_true", help="copy normals instead of deforming them")
@@ -435,6 +449,8 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
     if device != "cpu" and args.scheduler:
         device = None  # each worker takes its own default device (one GPU a worker)
     group = parse_group(args.group, _point_total(args, gltf)) if args.group else None
+    if args.pin:
+        options["pinned"] = tuple(int(p) for p in parse_group(args.pin, _point_total(args, gltf)))
     workers = int(args.scheduler.split(":")[1]) if (args.scheduler or "").startswith("local:") else 1
     job = AnimateJob(
         mesh=None if gltf else args.mesh,

@@ -56,6 +56,9 @@ class AnimateJob:
     device: str | None = "cpu"
     threads: int | None = None
     color: bool = False
+    smooth_iterations: int = 10
+    smooth_step: float = 0.5
+    pinned: tuple | None = None
 
     def files(self) -> list[str]:
         return [p for p in (self.mesh, self.capture, self.rig, self.poses, self.gltf) if p]
@@ -240,6 +243,9 @@ def _options(job: AnimateJob) -> dict:
         batch=job.batch,
         device=job.device,
         threads=job.threads,
+        smooth_iterations=job.smooth_iterations,
+        smooth_step=job.smooth_step,
+        pinned=None if job.pinned is None else list(job.pinned),
     )
 
 

@@ -24,7 +24,7 @@ from .errors import RigError, UsageError
 
 __all__ = ["METHODS", "Deformer", "deform", "deform_normals", "deform_vectors"]
 
-METHODS = skinning.METHODS
+METHODS = (*skinning.METHODS, "delta_mush")
 
 
 def _single_pose(xforms) -> bool:
@@ -66,6 +66,7 @@ class Deformer:
             ``requires_grad`` always keeps ``"full"``.
         shapes: a :class:`~warp_skin.shapes.BlendShapes` of this mesh, applied before skinning when a call
             passes ``shape_weights``.
+        faces: shape [face_count, 3], the mesh's triangles: needed by ``method="delta_mush"``.
 
     Attributes:
         model: the :class:`~warp_skin.skinning.SkinModel` on the device.
@@ -94,6 +95,7 @@ class Deformer:
         blend=None,
         storage: str = "auto",
         shapes=None,
+        faces=None,
     ):
         if not isinstance(capture, Capture):
             raise UsageError(f"capture: expected a warp_skin.Capture, got {type(capture).__name__}")
@@ -108,6 +110,8 @@ class Deformer:
         self.threads = threads or _default_threads()
         self.blend = self._upload_blend(blend) if blend is not None else None
         self.shapes = self._check_shapes(shapes)
+        self.faces = None if faces is None else np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        self._mush = None
         self.staged_matrices: bool | None = None
         self.scattered = False
         if self.device.is_cuda:
@@ -424,6 +428,9 @@ class Deformer:
         group=None,
         out=None,
         shape_weights=None,
+        smooth_iterations: int = 10,
+        smooth_step: float = 0.5,
+        pinned=None,
     ):
         """Deform the rest points by region world transforms.
 
@@ -434,7 +441,8 @@ class Deformer:
             object_xform: the skin object's world transform (4x4, or one per pose); None is the identity.
             normalize: divide weights by their sum (Houdini's "Normalize Weights"); off keeps the residual
                 weight at the rest position.
-            method: ``"linear"``, ``"dual_quaternion"`` or ``"blend"``.
+            method: ``"linear"``, ``"dual_quaternion"``, ``"blend"`` or ``"delta_mush"`` (linear blending,
+                then Delta Mush: :mod:`warp_skin.mush`; needs the deformer's ``faces``).
             blend: shape [point_count] for ``method="blend"`` (overrides the deformer's own), or an
                 attribute name.
             group: only these points move (a boolean mask of shape [point_count] or point numbers); the
@@ -445,6 +453,9 @@ class Deformer:
             shape_weights: blend shape weights, applied before skinning (the deformer's ``shapes``):
                 shape [shape_count] or [pose_count, shape_count], a mapping name -> weight (others 0),
                 or a Warp float32 array (``requires_grad``: a tape reaches them).
+            smooth_iterations, smooth_step: Delta Mush's smoothing: steps (0..10000) and step size (0, 1].
+            pinned: Delta Mush: points held during smoothing that keep their linear-blend position (a
+                boolean mask or point numbers).
 
         Returns:
             shape [point_count, 3] (or [pose_count, point_count, 3] for a pose axis): ``out`` if given;
@@ -452,6 +463,10 @@ class Deformer:
             device for Warp input (shape [point_count] or [pose_count, point_count]).
         """
         wp = _runtime.init_warp()
+        if method == "delta_mush":
+            return self._deform_mush(
+                xforms, object_xform, normalize, group, out, shape_weights, smooth_iterations, smooth_step, pinned
+            )
         differentiable = self._differentiable(xforms, shape_weights)
         single = _single_pose(xforms)
         workspace, poses = self._poses(xforms, object_xform, method, differentiable)
@@ -473,6 +488,49 @@ class Deformer:
             workspace=workspace,
             pool=self._pool,
         )
+        return self._result(array, host, single, out)
+
+    def _deform_mush(self, xforms, object_xform, normalize, group, out, shape_weights, iterations, step, pinned):
+        """Linear blending, then Delta Mush (see :meth:`deform`)."""
+        from .mush import DeltaMush, check_settings
+
+        wp = _runtime.init_warp()
+        if self.faces is None:
+            raise UsageError('method="delta_mush" needs the mesh\'s faces: Deformer(..., faces=mesh.faces)')
+        if self._differentiable(xforms, shape_weights):
+            raise UsageError('method="delta_mush" is not differentiable (no tape through its smoothing)')
+        if shape_weights is not None:
+            raise UsageError('method="delta_mush" does not take shape_weights (its rest offsets are of the rest mesh)')
+        iterations, step = check_settings(iterations, step)
+        if self._mush is None:
+            self._mush = DeltaMush(self.model.rest_points, self.faces)
+        single = _single_pose(xforms)
+        workspace, poses = self._poses(xforms, object_xform, "linear", False)
+        mask = self._upload_group(group)
+        key = ("delta mush skinned", poses.pose_count, self.point_count)  # apart from _scratch's output buffers
+        if key not in workspace.scratch:
+            workspace.scratch[key] = wp.empty(key[1:], dtype=wp.vec3, device=self.device)
+        skinned = workspace.scratch[key]
+        skinning.skin_points(
+            self.model,
+            poses,
+            skinned,
+            normalize=normalize,
+            point_mask=mask,
+            staged=self._staged(poses.pose_count),
+            workspace=workspace,
+            pool=self._pool,
+        )
+        held = np.zeros(self.point_count, dtype=bool)
+        if pinned is not None:
+            held |= self._upload_group(pinned).numpy() != 0
+        if mask is not None:
+            held |= mask.numpy() == 0  # points outside the group stay at rest
+        pins = wp.array(held.astype(np.int32), dtype=wp.int32, device=self.device) if held.any() else None
+        pins_key = hash(np.packbits(held).tobytes()) if held.any() else None
+        warp_out = _runtime.is_warp_array(xforms) or self._warp_points
+        array, host = self._output(out, poses.pose_count, self.point_count, wp.vec3, warp_out, False, workspace)
+        self._mush.apply(skinned, array, iterations, step, pins, pins_key)
         return self._result(array, host, single, out)
 
     def deform_vectors(

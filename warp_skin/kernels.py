@@ -35,7 +35,12 @@ __all__ = [
     "VECTOR_TANGENT",
     "apply_blend_shapes",
     "blend_shape_target_weights",
+    "accumulate_face_normals",
     "capture_proximity_weights",
+    "mush_apply_deltas",
+    "mush_frame",
+    "mush_rest_deltas",
+    "smooth_points",
     "capture_region_weights",
     "combine_region_xforms",
     "deform_quaternions_kernel",
@@ -720,6 +725,122 @@ def normalize_vectors(
     v = vectors[i, j]
     length = wp.length(v)
     normalized[i, j] = wp.where(length > 0.0, v / wp.where(length > 0.0, length, 1.0), v)
+
+
+# --- Delta Mush -------------------------------------------------------------------------------------
+@wp.kernel
+def smooth_points(
+    points: wp.array2d(dtype=wp.vec3),
+    neighbour_starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+    pinned: wp.array(dtype=wp.int32),
+    step: float,
+    # outputs
+    smoothed: wp.array2d(dtype=wp.vec3),
+):
+    """One Laplacian step, p + step (mean of the neighbours - p); pinned points and points with no
+    neighbour stay. Launch: ``dim = (pose_count, point_count)``; ``pinned`` is [point_count] or empty."""
+    pose, point = wp.tid()
+    p = points[pose, point]
+    start = neighbour_starts[point]
+    end = neighbour_starts[point + 1]
+    held = end == start
+    if pinned.shape[0] > 0:
+        held = held or pinned[point] != 0
+    if held:
+        smoothed[pose, point] = p
+        return
+    total = wp.vec3(0.0)
+    for entry in range(start, end):
+        total += points[pose, neighbours[entry]]
+    smoothed[pose, point] = p + step * (total / float(end - start) - p)
+
+
+@wp.kernel
+def accumulate_face_normals(
+    points: wp.array2d(dtype=wp.vec3),
+    faces: wp.array(dtype=wp.vec3i),
+    # outputs
+    normals: wp.array2d(dtype=wp.vec3),
+):
+    """Each triangle's area-weighted normal added to its three corners (``normals`` zeroed first).
+    Launch: ``dim = (pose_count, face_count)``."""
+    pose, face = wp.tid()
+    corners = faces[face]
+    a = points[pose, corners[0]]
+    normal = wp.cross(points[pose, corners[1]] - a, points[pose, corners[2]] - a)
+    for k in range(3):
+        wp.atomic_add(normals, pose, corners[k], normal)
+
+
+@wp.func
+def mush_frame(
+    points: wp.array2d(dtype=wp.vec3),
+    pose: int,
+    point: int,
+    normal: wp.vec3,
+    neighbour_starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+):
+    """A point's orthonormal frame on the smoothed surface, as rows (tangent, bitangent, normal): the
+    normal is the area-weighted face normal, the tangent points to the first neighbour (projected off
+    the normal); a point with no faces gets the identity, one with no usable neighbour the world axis
+    least along its normal."""
+    length = wp.length(normal)
+    if length <= 0.0:
+        return wp.identity(n=3, dtype=float)
+    n = normal / length
+    axis = wp.vec3(1.0, 0.0, 0.0)
+    if wp.abs(n[0]) > 0.57:
+        axis = wp.vec3(0.0, 1.0, 0.0)
+    start = neighbour_starts[point]
+    if neighbour_starts[point + 1] > start:
+        edge = points[pose, neighbours[start]] - points[pose, point]
+        projected = edge - wp.dot(edge, n) * n
+        if wp.length(projected) > 1e-6 * wp.length(edge):
+            axis = projected
+    tangent = wp.normalize(axis - wp.dot(axis, n) * n)
+    return wp.matrix_from_rows(tangent, wp.cross(n, tangent), n)
+
+
+@wp.kernel
+def mush_rest_deltas(
+    rest_points: wp.array(dtype=wp.vec3),
+    smoothed: wp.array2d(dtype=wp.vec3),
+    normals: wp.array2d(dtype=wp.vec3),
+    neighbour_starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+    # outputs
+    deltas: wp.array(dtype=wp.vec3),
+):
+    """Each rest point's offset from its smoothed self, in the smoothed point's frame (row 0 of
+    ``smoothed`` and ``normals``). Launch: ``dim = point_count``."""
+    point = wp.tid()
+    frame = mush_frame(smoothed, 0, point, normals[0, point], neighbour_starts, neighbours)
+    deltas[point] = frame @ (rest_points[point] - smoothed[0, point])
+
+
+@wp.kernel
+def mush_apply_deltas(
+    skinned: wp.array2d(dtype=wp.vec3),
+    smoothed: wp.array2d(dtype=wp.vec3),
+    normals: wp.array2d(dtype=wp.vec3),
+    neighbour_starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+    deltas: wp.array(dtype=wp.vec3),
+    pinned: wp.array(dtype=wp.int32),
+    # outputs
+    deformed: wp.array2d(dtype=wp.vec3),
+):
+    """Delta Mush's result: the smoothed posed point plus its rest delta in the posed frame; pinned
+    points keep the skinned position. Launch: ``dim = (pose_count, point_count)``."""
+    pose, point = wp.tid()
+    if pinned.shape[0] > 0:
+        if pinned[point] != 0:
+            deformed[pose, point] = skinned[pose, point]
+            return
+    frame = mush_frame(smoothed, pose, point, normals[pose, point], neighbour_starts, neighbours)
+    deformed[pose, point] = smoothed[pose, point] + wp.transpose(frame) @ deltas[point]
 
 
 @wp.kernel

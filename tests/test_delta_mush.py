@@ -1,0 +1,144 @@
+"""Delta Mush: against a float64 reference, volume kept on the elbow and candy-wrapper cases, the rest
+pose reproduced, islands and boundaries."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import assert_one_line_error, run_cli
+from reference import delta_mush, lbs_vectorized
+
+import warp_skin as ws
+
+
+def tube(rings=25, segments=12, length=2.0, radius=0.25, offset=(0.0, 0.0, 0.0)):
+    """An open tube along x (boundary rings at both ends): points ring by ring, triangles between rings."""
+    x = np.linspace(0.0, length, rings)
+    angles = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    points = np.array([[xi, radius * np.cos(a), radius * np.sin(a)] for xi in x for a in angles]) + offset
+    faces = []
+    for r in range(rings - 1):
+        for s in range(segments):
+            a, b = r * segments + s, r * segments + (s + 1) % segments
+            c, d = a + segments, b + segments
+            faces += [(a, b, d), (a, d, c)]
+    return points, np.array(faces)
+
+
+def elbow_capture(points, blend_width=0.3):
+    """Two regions, upper (rest at x = 0) and lower (rest at x = 1, the elbow), blended across the elbow."""
+    t = np.clip((points[:, 0] - (1.0 - blend_width)) / (2 * blend_width), 0.0, 1.0)
+    pairs = np.stack([np.zeros(len(points)), 1.0 - t, np.ones(len(points)), t], axis=1)
+    rest_world = np.stack([np.eye(4), np.eye(4)])
+    rest_world[1, 3, 0] = 1.0
+    data = np.concatenate([np.linalg.inv(rest_world).reshape(2, 16), np.ones((2, 4))], axis=1).ravel()
+    capture = ws.Capture.from_attributes(pCapt=pairs, pCaptPath=["upper/cregion 0", "lower/cregion 0"], pCaptData=data)
+    return capture, rest_world
+
+
+def rotation_about(axis: str, degrees: float, pivot) -> np.ndarray:
+    """Row-vector 4x4: rotate about an axis through ``pivot``."""
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    r = {"x": [[1, 0, 0], [0, c, s], [0, -s, c]], "z": [[c, s, 0], [-s, c, 0], [0, 0, 1]]}[axis]
+    to, back, m = np.eye(4), np.eye(4), np.eye(4)
+    to[3, :3], back[3, :3], m[:3, :3] = -np.asarray(pivot), pivot, r
+    return to @ m @ back
+
+
+def posed(rest_world, axis, degrees):
+    lower = rest_world[1] @ rotation_about(axis, degrees, [1.0, 0.0, 0.0])
+    return np.stack([rest_world[0], lower])
+
+
+def ring_area(points, ring, segments=12) -> float:
+    """The area of ring ``ring``'s polygon, in its best-fit plane."""
+    loop = points[ring * segments : (ring + 1) * segments]
+    centred = loop - loop.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred)
+    u, v = centred @ vt[0], centred @ vt[1]
+    return 0.5 * abs(np.dot(u, np.roll(v, -1)) - np.dot(v, np.roll(u, -1)))
+
+
+@pytest.mark.parametrize("iterations, step", [(0, 0.5), (3, 0.5), (10, 0.8)])
+def test_delta_mush_matches_the_reference(device, rng, iterations, step):
+    points, faces = tube(rings=9, segments=6)
+    capture, rest_world = elbow_capture(points)
+    xforms = posed(rest_world, "z", 70.0) @ np.diag([1.0, 1.2, 0.9, 1.0])
+    pinned = np.zeros(len(points), dtype=bool)
+    pinned[rng.choice(len(points), 5, replace=False)] = True
+    deformer = ws.Deformer(capture, points, device=device, faces=faces)
+    out = deformer.deform(xforms, method="delta_mush", smooth_iterations=iterations, smooth_step=step, pinned=pinned)
+    skinned = lbs_vectorized(points, capture.indices, capture.weights, capture.rest_inverse, xforms)
+    np.testing.assert_allclose(out, delta_mush(points, skinned, faces, iterations, step, pinned), atol=1e-4)
+    np.testing.assert_allclose(out[pinned], skinned[pinned], atol=1e-5)
+
+
+@pytest.mark.parametrize("axis, degrees", [("z", 90.0), ("x", 150.0), ("x", 180.0)])  # elbow; candy wrappers
+def test_delta_mush_keeps_volume_where_linear_blending_loses_it(axis, degrees):
+    points, faces = tube()
+    capture, rest_world = elbow_capture(points)
+    deformer = ws.Deformer(capture, points, device="cpu", faces=faces)
+    xforms = posed(rest_world, axis, degrees)
+    elbow_ring = 12  # at x = 1, weights 0.5 / 0.5
+    rest_area = ring_area(points, elbow_ring)
+    lbs = deformer.deform(xforms)
+    # 40 steps spread the smoothing over the blend (about 7 rings); kept area here, elbow / 150 / 180 degrees:
+    # LBS 0.71 / 0.07 / 0.0, Delta Mush with 10 steps 0.82 / 0.15 / 0.26, 40 steps 0.95 / 0.83 / 0.92.
+    mush = deformer.deform(xforms, method="delta_mush", smooth_iterations=40, smooth_step=0.5)
+    lbs_kept, mush_kept = ring_area(lbs, elbow_ring) / rest_area, ring_area(mush, elbow_ring) / rest_area
+    assert lbs_kept < 0.8  # linear blending collapses the cross-section
+    assert abs(1.0 - mush_kept) < 0.5 * abs(1.0 - lbs_kept), (lbs_kept, mush_kept)
+
+
+def test_rest_pose_islands_and_boundaries():
+    first, first_faces = tube(rings=11, segments=8)
+    second, second_faces = tube(rings=6, segments=5, offset=(0.0, 3.0, 0.0))
+    points = np.concatenate([first, second])
+    faces = np.concatenate([first_faces, second_faces + len(first)])
+    loose = np.array([[5.0, 5.0, 5.0]])  # a point on no face
+    points = np.concatenate([points, loose])
+    capture, rest_world = elbow_capture(points)
+    weights = capture.to_attributes()
+    pairs = np.asarray(weights["pCapt"]).copy()
+    pairs[len(first) :] = [0, 1.0, 1, 0.0]  # the second island and the loose point: only the upper region
+    capture = ws.Capture.from_attributes(**{**weights, "pCapt": pairs})
+    deformer = ws.Deformer(capture, points, device="cpu", faces=faces)
+    rest = deformer.deform(rest_world, method="delta_mush", smooth_iterations=15)
+    np.testing.assert_allclose(rest, points, atol=1e-5)  # the rest pose comes back
+    bent = deformer.deform(posed(rest_world, "z", 80.0), method="delta_mush", smooth_iterations=15)
+    assert np.all(np.isfinite(bent))
+    # The upper region does not move: the second island and the loose point stay exactly where they were,
+    # whatever the first island does.
+    np.testing.assert_allclose(bent[len(first) :], points[len(first) :], atol=1e-5)
+
+
+def test_delta_mush_errors(rng):
+    points, faces = tube(rings=4, segments=4)
+    capture, rest_world = elbow_capture(points)
+    with pytest.raises(ws.UsageError, match="needs the mesh's faces"):
+        ws.Deformer(capture, points).deform(rest_world, method="delta_mush")
+    deformer = ws.Deformer(capture, points, faces=faces)
+    with pytest.raises(ws.UsageError, match="smooth_iterations: -1"):
+        deformer.deform(rest_world, method="delta_mush", smooth_iterations=-1)
+    with pytest.raises(ws.UsageError, match="smooth_step: 1.5"):
+        deformer.deform(rest_world, method="delta_mush", smooth_step=1.5)
+
+
+def test_cli_delta_mush(tmp_path):
+    points, faces = tube(rings=9, segments=6)
+    capture, rest_world = elbow_capture(points)
+    mesh = ws.Mesh(points=points, faces=faces)
+    ws.save_mesh(tmp_path / "tube.ply", mesh)
+    ws.save_capture(capture, tmp_path / "cap.json")
+    xforms = posed(rest_world, "z", 60.0)
+    ws.save_pose(tmp_path / "pose.json", dict(zip(capture.paths, xforms, strict=True)))
+    base = ["deform", "tube.ply", "--capture", "cap.json", "--pose", "pose.json", "--device", "cpu"]
+    result = run_cli(*base, "--method", "delta_mush", "--smooth-iterations", "6", "--smooth-step", "0.4",
+                     "-o", "out.ply", cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    skinned = lbs_vectorized(points, capture.indices, capture.weights, capture.rest_inverse, xforms)
+    expected = delta_mush(points, skinned, faces, 6, 0.4)
+    np.testing.assert_allclose(ws.load_mesh(tmp_path / "out.ply").points, expected, atol=1e-4)
+    bad = run_cli(*base, "--method", "delta_mush", "--smooth-step", "0", "-o", "bad.ply", cwd=tmp_path)
+    assert_one_line_error(bad, "smooth_step: 0")
+    assert not (tmp_path / "bad.ply").exists()

@@ -1,0 +1,158 @@
+"""Delta Mush (Mancewicz et al. 2014; Houdini's Delta Mush SOP, Maya's deltaMush) over linear blending.
+
+At rest, the mesh is smoothed (``iterations`` Laplacian steps of size ``step``: each point moves toward
+the mean of its edge neighbours) and each point's offset from its smoothed self is stored in the smoothed
+point's frame (normal: area-weighted face normal; tangent: toward its lowest-numbered neighbour,
+projected off the normal). At each pose the linear-blend result is smoothed the same way and the stored
+offsets are added back in the posed frames. The smoothing takes LBS's collapsing elbows and candy
+wrappers out; the offsets put the rest surface's detail back. At the rest pose the rest mesh comes back.
+
+Pinned points are held during smoothing and keep their skinned position. Points on no face (or on
+degenerate faces only) keep a world-axis frame; boundary points smooth over the neighbours they have;
+islands smooth on their own. The adjacency is CSR arrays on the device, built once from the faces; the
+rest offsets are computed once for each (iterations, step, pinned points).
+
+Not differentiable (no tape through the smoothing); the smoothing kernels run one launch a step over
+every pose and point (on the CPU one thread, the skinning before them in chunks on every core).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import _runtime
+from .checks import finite_number
+from .errors import UsageError
+from .skinning import _kernels
+
+__all__ = ["DeltaMush", "mesh_neighbours", "surface_normals"]
+
+MAX_ITERATIONS = 10_000
+
+
+def mesh_neighbours(faces: np.ndarray, point_count: int) -> tuple[np.ndarray, np.ndarray]:
+    """(starts [point_count + 1], neighbours [E]): each point's edge neighbours over the triangles,
+    ascending, as CSR arrays."""
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if faces.size and (faces.min() < 0 or faces.max() >= point_count):
+        raise UsageError(f"faces: a corner is past the mesh's {point_count} points")
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges = np.concatenate([edges, edges[:, ::-1]])
+    edges = edges[edges[:, 0] != edges[:, 1]]
+    keys = np.unique(edges[:, 0] * point_count + edges[:, 1]) if len(edges) else np.zeros(0, np.int64)
+    sources, targets = keys // max(point_count, 1), keys % max(point_count, 1)
+    starts = np.concatenate([[0], np.cumsum(np.bincount(sources, minlength=point_count))])
+    return starts.astype(np.int32), targets.astype(np.int32)
+
+
+def surface_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """shape like ``points`` ([..., point_count, 3]): unit area-weighted point normals of the triangles
+    (a point on no face gets (0, 0, 1))."""
+    points = np.asarray(points, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    normals = np.zeros_like(points)
+    for pose_points, pose_normals in zip(
+        points.reshape(-1, *points.shape[-2:]), normals.reshape(-1, *points.shape[-2:]), strict=True
+    ):
+        a, b, c = (pose_points[faces[:, k]] for k in range(3))
+        face_normals = np.cross(b - a, c - a)
+        for k in range(3):
+            np.add.at(pose_normals, faces[:, k], face_normals)
+    lengths = np.linalg.norm(normals, axis=-1, keepdims=True)
+    fallback = np.broadcast_to([0.0, 0.0, 1.0], normals.shape)
+    return np.where(lengths > 0, normals / np.where(lengths > 0, lengths, 1.0), fallback)
+
+
+def check_settings(iterations, step) -> tuple[int, float]:
+    """(iterations, step), checked: a whole number 0..10000 and a finite step in (0, 1]."""
+    whole = isinstance(iterations, (int, np.integer)) and not isinstance(iterations, bool)
+    if not whole or not 0 <= iterations <= MAX_ITERATIONS:
+        raise UsageError(f"smooth_iterations: {iterations!r} (a whole number, 0 to {MAX_ITERATIONS})")
+    step = finite_number("smooth_step", step, error=UsageError)
+    if not 0.0 < step <= 1.0:
+        raise UsageError(f"smooth_step: {step:g} (greater than 0, at most 1)")
+    return int(iterations), step
+
+
+class DeltaMush:
+    """Delta Mush for one mesh on one device (see the module docstring).
+
+    Args:
+        rest_points: shape [point_count], Warp vec3, on the device.
+        faces: shape [face_count, 3], the triangles.
+    """
+
+    def __init__(self, rest_points, faces):
+        wp = _runtime.init_warp()
+        self.device = rest_points.device
+        self.point_count = int(rest_points.shape[0])
+        self.rest_points = rest_points
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        starts, neighbours = mesh_neighbours(faces, self.point_count)
+        self.faces = wp.array(faces.astype(np.int32), dtype=wp.vec3i, device=self.device)
+        self.starts = wp.array(starts, dtype=wp.int32, device=self.device)
+        self.neighbours = wp.array(neighbours, dtype=wp.int32, device=self.device)
+        self.no_pins = wp.zeros(0, dtype=wp.int32, device=self.device)
+        self._deltas: dict = {}
+
+    def _smoothed(self, points, iterations: int, step: float, pinned):
+        """``points`` ([P, N] vec3) after the smoothing steps, and the smoothed surface's normals."""
+        wp, kernels = _runtime.init_warp(), _kernels()
+        current, spare = points, wp.empty_like(points)
+        if iterations:
+            current = wp.clone(points)
+        for _ in range(iterations):
+            wp.launch(
+                kernels.smooth_points,
+                dim=points.shape,
+                inputs=[current, self.starts, self.neighbours, pinned, step],
+                outputs=[spare],
+                device=self.device,
+            )
+            current, spare = spare, current
+        normals = wp.zeros_like(points)
+        if self.faces.shape[0]:
+            wp.launch(
+                kernels.accumulate_face_normals,
+                dim=(points.shape[0], self.faces.shape[0]),
+                inputs=[current, self.faces],
+                outputs=[normals],
+                device=self.device,
+            )
+        return current, normals
+
+    def rest_deltas(self, iterations: int, step: float, pinned, pinned_key):
+        """shape [point_count] vec3: each rest point's offset in its smoothed frame (computed once)."""
+        key = (iterations, step, pinned_key)
+        if key not in self._deltas:
+            wp, kernels = _runtime.init_warp(), _kernels()
+            rest = self.rest_points.reshape((1, self.point_count))
+            smoothed, normals = self._smoothed(rest, iterations, step, pinned)
+            deltas = wp.empty(self.point_count, dtype=wp.vec3, device=self.device)
+            wp.launch(
+                kernels.mush_rest_deltas,
+                dim=self.point_count,
+                inputs=[self.rest_points, smoothed, normals, self.starts, self.neighbours],
+                outputs=[deltas],
+                device=self.device,
+            )
+            self._deltas[key] = deltas
+        return self._deltas[key]
+
+    def apply(self, skinned, out, iterations: int, step: float, pinned=None, pinned_key=None) -> None:
+        """Delta Mush of the skinned points ([P, N] vec3) into ``out`` ([P, N] vec3).
+
+        ``pinned``: [point_count] Warp int32, 1 = pinned, or None; ``pinned_key`` identifies it (the
+        rest offsets are cached per key).
+        """
+        wp, kernels = _runtime.init_warp(), _kernels()
+        pins = self.no_pins if pinned is None else pinned
+        deltas = self.rest_deltas(iterations, step, pins, pinned_key)
+        smoothed, normals = self._smoothed(skinned, iterations, step, pins)
+        wp.launch(
+            kernels.mush_apply_deltas,
+            dim=skinned.shape,
+            inputs=[skinned, smoothed, normals, self.starts, self.neighbours, deltas, pins],
+            outputs=[out],
+            device=self.device,
+        )
