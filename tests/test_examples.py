@@ -61,3 +61,28 @@ def test_torch_interop_is_zero_copy(tmp_path):
     pytest.importorskip("torch")
     result = run_example("torch_interop.py", "--num-frames", "3", "--output-dir", tmp_path / "torch", cwd=tmp_path)
     assert "zero-copy" in result.stdout and (tmp_path / "torch" / "last_pose.ply").is_file()
+
+
+def test_delta_mush_elbow_keeps_more_of_the_cross_section(tmp_path):
+    result = run_example(
+        "delta_mush_elbow.py",
+        "--num-frames",
+        "2",
+        "--smooth-iterations",
+        "20",
+        "--output-dir",
+        tmp_path / "e",
+        cwd=tmp_path,
+    )
+    last = [line for line in result.stdout.splitlines() if line.strip().startswith("120°")][0]
+    linear, dual, mush = (float(cell) for cell in last.split("|")[1:])
+    assert linear < 0.6 and dual > 0.95 and linear + 0.15 < mush < 1.05
+    assert len(list((tmp_path / "e").glob("elbow_*.ply"))) == 6
+
+
+def test_blend_shapes_example_grows_the_bulge(tmp_path):
+    result = run_example("blend_shapes.py", "--num-frames", "3", "--output-dir", tmp_path / "s", cwd=tmp_path)
+    radii = [float(line.split("|")[2]) for line in result.stdout.splitlines() if "°" in line]
+    # Weight 0, 0.5 (the in-between: 0.05 at its own centre, less at z = -0.5), 1 (0.08 at z = -0.5).
+    assert radii[0] == 0.15 and 0.15 < radii[1] < 0.2 and abs(radii[2] - 0.23) < 1e-3
+    assert ws.load_shapes(tmp_path / "s" / "shapes.json").names == ["biceps"]
