@@ -46,19 +46,43 @@ def rig_with(change):
 @pytest.mark.parametrize(
     "make, match",
     [
-        (lambda d: {**d, "pCaptPath": None}, "pCaptPath: expected a list of strings, got None"),
+        (lambda d: {**d, "pCaptPath": None}, "pCaptPath: expected a list of strings, got null"),
         (lambda d: {**d, "pCaptPath": 5}, "pCaptPath: expected a list of strings, got 5"),
-        (lambda d: {**d, "pCaptFrame": []}, "pCaptFrame: expected one number, got 0"),
-        (lambda d: {**d, "pCapt": [[0, 1e39]] * len(d["pCapt"])}, "pCapt: 1e+39 is beyond float32's range"),
-        (lambda d: {**d, "pCaptData": [1e300] + d["pCaptData"][1:]}, "pCaptData: 1e+300 is beyond float32's range"),
+        (lambda d: {**d, "pCaptFrame": []}, "pCaptFrame: expected a number, got []"),
+        (
+            lambda d: {**d, "pCapt": [[0, 1e39]] * len(d["pCapt"])},
+            "pCapt[0][1]: 1e+39 is not a finite number within float32's range",
+        ),
+        (
+            lambda d: {**d, "pCaptData": [1e300] + d["pCaptData"][1:]},
+            "pCaptData[0]: 1e+300 is not a finite number within float32's range",
+        ),
+        (lambda d: {**d, "pCapt": [*d["pCapt"][:-1], [0, "a"]]}, 'pCapt[{last}][1]: expected a number, got "a"'),
+        (lambda d: {**d, "pCapt": [*d["pCapt"][:-1], [0]]}, "pCapt[{last}]: 1 values; expected a multiple of 2"),
+        (lambda d: {**d, "pCapt": [*d["pCapt"][:-1], [0.5, 1]]}, "pCapt[{last}][0]: region 0.5 is not a region"),
+        (lambda d: {**d, "pCaptPath": [*d["pCaptPath"][:-1], 7]}, "pCaptPath[{regions}]: expected a string, got 7"),
+        (lambda d: {**d, "pCaptData": d["pCaptData"][:-1] + [True]}, "pCaptData[{data}]: expected a number, got true"),
     ],
-    ids=["paths null", "paths 5", "frame []", "weight 1e39", "rest matrix 1e300"],
+    ids=[
+        "paths null",
+        "paths 5",
+        "frame []",
+        "weight 1e39",
+        "rest matrix 1e300",
+        "a string weight",
+        "half a pair",
+        "fractional region",
+        "a number path",
+        "a boolean in pCaptData",
+    ],  # fmt: skip
 )
 def test_bad_capture_files(arm, make, match):
     folder, _, _ = arm
-    name = write_json(folder, "bad.json", make(capture_document(folder)))
+    document = capture_document(folder)
+    name = write_json(folder, "bad.json", make(document))
     result = run_cli("deform", "arm.obj", "--capture", name, "--pose", "pose.json", "-o", "keep.ply", cwd=folder)
-    assert_one_line_error(result, match)
+    where = {"last": len(document["pCapt"]) - 1, "regions": len(document["pCaptPath"]) - 1}
+    assert_one_line_error(result, match.format(**where, data=len(document["pCaptData"]) - 1))
     assert (folder / "keep.ply").read_text() == "precious"
 
 

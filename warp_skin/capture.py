@@ -68,11 +68,11 @@ def resolve_region_path(skel_root: str, entry: str, skin_path: str | None = None
 def _check_region_index_range(name: str, indices: np.ndarray, region_count: int) -> None:
     if indices.size == 0:
         return
-    low, high = int(indices.min()), int(indices.max())
+    low, high = indices.min(), indices.max()
     if low < -1:
-        raise CaptureError(f"{name}: region index {low} is below -1 (-1 marks an unused pair)")
+        raise CaptureError(f"{name}: region index {low:.0f} is below -1 (-1 marks an unused pair)")
     if high >= region_count:
-        raise CaptureError(f"{name}: region index {high} is out of range for {region_count} regions in pCaptPath")
+        raise CaptureError(f"{name}: region index {high:.0f} is out of range for {region_count} regions in pCaptPath")
 
 
 def _check_rest_inverse(rest_inverse: np.ndarray, paths: Sequence[str]) -> None:
@@ -245,6 +245,7 @@ class Capture:
                 f"pCaptData: {data.size} floats, expected {CAPTURE_DATA_STRIDE} x {len(paths)} pCaptPath entries"
             )
         blocks = data.reshape(len(paths), CAPTURE_DATA_STRIDE)
+        _check_region_index_range("pCapt", indices_float, len(paths))  # before an int32 cast can wrap
         return cls(
             indices=indices_float.astype(np.int32),
             weights=pairs[:, 1::2].astype(np.float32),

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
+import re
 import tempfile
 import zipfile
 from pathlib import Path
@@ -19,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .capture import Capture
-from .checks import finite_array, finite_number
+from .checks import FLOAT32_MAX, finite_array, finite_number
 from .errors import CaptureError, FileFormatError, RigError, UsageError
 
 __all__ = [
@@ -133,6 +135,7 @@ def load_capture(path) -> Capture:
             raise CaptureError(f"{path}: has no capture (no boneCapture point attribute)")
         return capture
     suffix = _suffix(path)
+    attributes = None
     try:
         if suffix == ".json":
             attributes = _read_json(path)
@@ -154,16 +157,101 @@ def load_capture(path) -> Capture:
             **extra,
         )
     except CaptureError as error:
+        complete = attributes is not None and all(key in attributes for key in ("pCapt", "pCaptPath", "pCaptData"))
+        fault = json_capture_fault(attributes) if suffix == ".json" and complete else None
+        if fault is not None:  # the JSON path of the first value at fault says more than numpy's message
+            raise CaptureError(f"{path}: {fault}") from None
         message = str(error)
         raise type(error)(message if message.startswith(str(path)) else f"{path}: {message}") from None
 
 
-def read_json_document(path) -> object:
+def _number_fault(where: str, value) -> str | None:
+    """Why ``value`` is not a JSON number warp_skin can use (float32's range), or None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"{where}: expected a number, got {json.dumps(value)[:40]}"
+    if not (math.isfinite(value) and abs(value) <= FLOAT32_MAX):
+        return f"{where}: {value!r} is not a finite number within float32's range"
+    return None
+
+
+def _numbers_fault(where: str, values, width: int | None = None) -> str | None:
+    """The first fault in a JSON list of numbers (``where[i]``), or None."""
+    if not isinstance(values, list):
+        return f"{where}: expected a list of numbers, got {json.dumps(values)[:40]}"
+    if width is not None and len(values) % width:
+        return f"{where}: {len(values)} values; expected a multiple of {width}"
+    for i, value in enumerate(values):
+        fault = _number_fault(f"{where}[{i}]", value)
+        if fault:
+            return fault
+    return None
+
+
+def json_capture_fault(document: dict) -> str | None:
+    """The first value of a capture JSON document that is not what its attribute holds, named by its JSON
+    path (``pCapt[3][1]: expected a number, got "a"``); None when the types are right.
+
+    Walked only after a document failed to convert (so a good file pays nothing for it): the layout is
+    ``pCapt``, a list of per-point lists of (region, weight) pairs; ``pCaptPath``, strings; ``pCaptData``,
+    20 numbers a region (flat, or a list a region); ``pCaptAlpha``, a number a point; ``pCaptFrame``, a
+    number; ``pCaptSkelRoot``, a string.
+    """
+    rows = document.get("pCapt")
+    if not isinstance(rows, list):
+        return f"pCapt: expected a list of per-point lists, got {json.dumps(rows)[:40]}"
+    for i, row in enumerate(rows):
+        if not isinstance(row, list):
+            return f"pCapt[{i}]: expected a list of (region, weight) pairs, got {json.dumps(row)[:40]}"
+        fault = _numbers_fault(f"pCapt[{i}]", row, width=2)
+        if fault:
+            return fault
+        for j in range(0, len(row), 2):
+            if row[j] != int(row[j]) or row[j] < -1:
+                return f"pCapt[{i}][{j}]: region {row[j]!r} is not a region number (or -1)"
+    paths = document.get("pCaptPath")
+    if not isinstance(paths, list):
+        return f"pCaptPath: expected a list of strings, got {json.dumps(paths)[:40]}"
+    for i, entry in enumerate(paths):
+        if not isinstance(entry, str):
+            return f"pCaptPath[{i}]: expected a string, got {json.dumps(entry)[:40]}"
+    data = document.get("pCaptData")
+    if isinstance(data, list) and data and all(isinstance(block, list) for block in data):
+        for r, block in enumerate(data):
+            fault = _numbers_fault(f"pCaptData[{r}]", block) or (
+                None if len(block) == 20 else f"pCaptData[{r}]: {len(block)} values; a region has 20"
+            )
+            if fault:
+                return fault
+    else:
+        fault = _numbers_fault("pCaptData", data, width=20)
+        if fault:
+            return fault
+    if document.get("pCaptAlpha") is not None:
+        fault = _numbers_fault("pCaptAlpha", document["pCaptAlpha"])
+        if fault:
+            return fault
+    if document.get("pCaptFrame") is not None:
+        fault = _number_fault("pCaptFrame", document["pCaptFrame"])
+        if fault:
+            return fault
+    if not isinstance(document.get("pCaptSkelRoot", ""), str):
+        return f"pCaptSkelRoot: expected a string, got {json.dumps(document['pCaptSkelRoot'])[:40]}"
+    return None
+
+
+_JSON_LITERAL = re.compile(rb"\b(?:true|false|null)\b")
+
+
+def read_json_document(path, *, literals: list | None = None) -> object:
     """A JSON file's document; a FileFormatError names the file when it is missing, not JSON or nested
-    too deeply."""
+    too deeply. ``literals``: a list that gets True appended when the text holds a ``true``, ``false``
+    or ``null`` token (numpy would read a boolean among numbers as 0 or 1 without a word)."""
     try:
-        with open(path, encoding="utf-8") as stream:
-            return json.load(stream)
+        with open(path, "rb") as stream:
+            data = stream.read()
+        if literals is not None:
+            literals.append(_JSON_LITERAL.search(data) is not None)  # one pass over the bytes, ~1 ms a MB
+        return json.loads(data.decode("utf-8"))
     except FileNotFoundError:
         raise FileFormatError(f"{path}: no such file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
@@ -173,9 +261,14 @@ def read_json_document(path) -> object:
 
 
 def _read_json(path: Path) -> dict:
-    document = read_json_document(path)
+    literals: list = []
+    document = read_json_document(path, literals=literals)
     if not isinstance(document, dict):
         raise FileFormatError(f"{path}: not a capture file (expected a JSON object of attributes)")
+    if literals[0]:  # a true/false/null somewhere: find it by its JSON path before numpy reads it as a number
+        fault = json_capture_fault(document)
+        if fault is not None:
+            raise CaptureError(fault)
     pCapt = document.get("pCapt")
     if pCapt is not None and not isinstance(pCapt, list):
         raise CaptureError(f"{path}: pCapt must be a list of per-point lists")
