@@ -454,7 +454,11 @@ def animate_to_files(
     if usd and job.color:
         raise UsageError("--color writes PLY vertex colours; a USD output has none")
     chunks = [frames[i : i + chunk] for i in range(0, len(frames), chunk)]
-    _source(job)  # every input checked here, before a task is sent or a frame written
+    from .animation import _check_poses
+
+    # Every input and every frame's pose checked here, before a task is sent or a frame written: a NaN
+    # key at frame 900 fails the run now, not after 56 chunks have been written.
+    _check_poses(_source(job), frames)
     manifest, start = Manifest(), time.perf_counter()
     owned = None
     if isinstance(client, str):
