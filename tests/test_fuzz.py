@@ -83,10 +83,25 @@ def documents(tmp_path_factory):
     frames = {f: {"xforms": dict(zip(capture.paths, demo.arm_region_xforms(10.0 * f), strict=True))} for f in (1, 2)}
     ws.save_pose(folder / "pose.json", {}, frames=frames)
     rig = json.loads((ROOT / "examples" / "arm_rig.json").read_text())
+    offsets = [[0.0, 0.1 * i, 0.0] for i in range(3)]
+    shapes = ws.BlendShapes.from_offsets(
+        len(points),
+        {
+            "dense": [[0.01, 0.0, 0.0]] * len(points),
+            "sparse": {
+                "indices": [0, 2, 5],
+                "offsets": offsets,
+                "inbetweens": [{"weight": 0.5, "indices": [0, 2, 5], "offsets": offsets}],
+            },
+        },
+    )  # fmt: skip
+    ws.save_shapes(folder / "shapes.json", shapes)
     return {
         "capture": json.loads((folder / "capture.json").read_text()),
         "pose": json.loads((folder / "pose.json").read_text()),
         "rig": rig,
+        "shapes": json.loads((folder / "shapes.json").read_text()),
+        "point_count": len(points),
     }
 
 
@@ -118,6 +133,16 @@ def test_rig_json(documents, tmp_path, data):
         rig.region_xforms(2.5)
 
     fuzz_json(documents, "rig", data, tmp_path, read)
+
+
+@given(data=st.data())
+def test_shapes_json(documents, tmp_path, data):
+    def read(path):
+        shapes = ws.load_shapes(path)
+        shapes.resolve_weights([0.5] * shapes.shape_count)
+        shapes.point_table()
+
+    fuzz_json(documents, "shapes", data, tmp_path, read)
 
 
 def mutations(data, blob: bytes) -> bytes:
@@ -159,6 +184,25 @@ def test_mesh_files(mesh_files, tmp_path, suffix, data):
     assert_reads_or_refuses(ws.load_mesh, target)
 
 
+@pytest.fixture(scope="module")
+def morph_glb(tmp_path_factory):
+    pytest.importorskip("pygltflib", reason="the gltf extra is not installed")
+    from test_gltf import two_joint_file
+
+    return two_joint_file(tmp_path_factory.mktemp("fuzzglb"), byte_weights=False, morph="CUBICSPLINE").read_bytes()
+
+
+@given(data=st.data())
+def test_gltf_with_morph_targets(morph_glb, tmp_path, data):
+    def read(path):
+        asset = ws.load_gltf(path)
+        asset.deform("bend", 0.7)
+
+    target = tmp_path / "mutated.glb"
+    target.write_bytes(mutations(data, morph_glb))
+    assert_reads_or_refuses(read, target)
+
+
 @given(data=st.data())
 def test_houdini_sample_bgeo_sc(tmp_path, data):
     pytest.importorskip("blosc", reason="the houdini extra is not installed")
@@ -172,6 +216,12 @@ def test_houdini_sample_bgeo_sc(tmp_path, data):
 
 def test_a_valid_document_reads(documents, tmp_path):
     # The fuzzers' starting points are valid: unmutated, they read.
-    for kind, read in (("capture", ws.load_capture), ("pose", load_pose_frames), ("rig", ws.Rig.load)):
+    readers = (
+        ("capture", ws.load_capture),
+        ("pose", load_pose_frames),
+        ("rig", ws.Rig.load),
+        ("shapes", ws.load_shapes),
+    )
+    for kind, read in readers:
         (tmp_path / f"{kind}.json").write_text(json.dumps(documents[kind]))
         read(tmp_path / f"{kind}.json")

@@ -18,6 +18,7 @@ which is exactly the row-vector matrix warp_skin uses, so no element moves.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -549,7 +550,9 @@ def load_gltf(path) -> GltfAsset:
     except ImportError:
         raise UsageError("glTF support needs pygltflib: pip install 'warp-skin[gltf]'") from None
     try:
-        gltf = GLTF2().load(str(path))
+        with warnings.catch_warnings():  # pygltflib warns about damaged chunks; the checks below speak for them
+            warnings.simplefilter("ignore")
+            gltf = GLTF2().load(str(path))
     except Exception as error:  # pygltflib raises many kinds on a broken file
         raise FileFormatError(f"{path}: not a readable glTF file: {error}") from None
     if gltf is None:

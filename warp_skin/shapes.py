@@ -258,7 +258,10 @@ def _target(weight: float, spec: Mapping, point_count: int, where: str) -> Shape
     offsets = finite_array(f"{where}.offsets", spec["offsets"], shape=(None, 3), error=RigError)
     indices = None
     if spec.get("indices") is not None:
-        raw = np.asarray(spec["indices"])
+        try:
+            raw = np.asarray(spec["indices"])
+        except (ValueError, TypeError, OverflowError):  # ragged or foreign lists
+            raise RigError(f"{where}.indices: expected a list of point numbers") from None
         if raw.ndim != 1 or (raw.size and not np.issubdtype(raw.dtype, np.integer)):
             raise RigError(f"{where}.indices: expected a list of point numbers")
         indices = raw.astype(np.int64)
