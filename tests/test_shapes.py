@@ -234,3 +234,40 @@ def test_bad_shapes_are_one_clear_error(tmp_path, rng):
     (tmp_path / "broken.json").write_text('{"point_count": 10, "shapes": [{"name": "a", "offsets": [[0, 0, "x"]]}]}')
     with pytest.raises(ws.RigError, match="broken.json: shape 'a'.offsets: expected numbers"):
         ws.load_shapes(tmp_path / "broken.json")
+
+
+@pytest.mark.parametrize("target_suffix", ["ply", "bgeo.sc"])
+def test_cli_shapes_from_target_meshes_and_files(tmp_path, rng, target_suffix):
+    if target_suffix == "bgeo.sc":
+        pytest.importorskip("blosc", reason="blosc is not installed (the houdini extra)")
+    from helpers import assert_one_line_error, run_cli
+
+    from warp_skin import demo
+
+    (tmp_path / "arm.obj").write_text(demo.arm_obj_text(rings=9, segments=6))
+    mesh = ws.load_mesh(tmp_path / "arm.obj")
+    capture = demo.arm_capture(mesh.points)
+    ws.save_capture(capture, tmp_path / "cap.json")
+    xforms = demo.arm_region_xforms(50.0)
+    ws.save_pose(tmp_path / "pose.json", dict(zip(capture.paths, xforms, strict=True)))
+    offsets = rng.normal(scale=0.05, size=(mesh.point_count, 3))
+    ws.save_mesh(tmp_path / f"bulge.{target_suffix}", mesh, mesh.points + offsets)  # a whole target mesh
+    base = ["deform", "arm.obj", "--capture", "cap.json", "--pose", "pose.json", "--device", "cpu"]
+    result = run_cli(*base, "--shape-target", f"bulge=bulge.{target_suffix}", "--shape-weights", "bulge=0.6",
+                     "-o", "out.ply", cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    shaped = mesh.points + 0.6 * offsets
+    expected = lbs_vectorized(shaped, capture.indices, capture.weights, capture.rest_inverse, xforms)
+    np.testing.assert_allclose(ws.load_mesh(tmp_path / "out.ply").points, expected, atol=1e-5)
+    # The same shapes from a shapes file.
+    ws.save_shapes(tmp_path / "shapes.npz", ws.BlendShapes.from_offsets(mesh.point_count, {"bulge": offsets}))
+    again = run_cli(*base, "--shapes", "shapes.npz", "--shape-weights", "bulge=0.6", "-o", "again.ply", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    np.testing.assert_allclose(ws.load_mesh(tmp_path / "again.ply").points, expected, atol=1e-5)
+    unknown = run_cli(*base, "--shapes", "shapes.npz", "--shape-weights", "smile=1", "-o", "x.ply", cwd=tmp_path)
+    assert_one_line_error(unknown, "no blend shape 'smile' (shapes: bulge)")
+    short = ws.Mesh(points=mesh.points[:-1], faces=np.zeros((0, 3), dtype=np.int64))
+    ws.save_mesh(tmp_path / "short.ply", short)
+    wrong = run_cli(*base, "--shape-target", "s=short.ply", "-o", "x.ply", cwd=tmp_path)
+    assert_one_line_error(wrong, f"short.ply has {mesh.point_count - 1} points, but the mesh has {mesh.point_count}")
+    assert not (tmp_path / "x.ply").exists()

@@ -254,6 +254,7 @@ def animate_frames(
     smooth_iterations: int = 10,
     smooth_step: float = 0.5,
     pinned=None,
+    shape_weights=None,
 ) -> Iterator[Frame]:
     """Deform a source's frames, ``batch`` at a time, one Deformer per skin made once and reused.
 
@@ -272,6 +273,8 @@ def animate_frames(
         device: Warp device; threads: CPU chunks (see :class:`~warp_skin.Deformer`).
         smooth_iterations, smooth_step, pinned: Delta Mush's settings (see :meth:`Deformer.deform`);
             ``pinned`` like ``group``, over all skins' points.
+        shape_weights: blend shape weights for every frame (a mapping name -> weight, or one a shape),
+            for skins with blend shapes whose source does not animate them (a glTF clip does).
 
     Yields:
         a :class:`Frame` per frame, in order.
@@ -293,6 +296,11 @@ def animate_frames(
     if method != "blend" and blend is not None:
         raise UsageError(f"blend: given, but method is {method!r} (it is for method='blend')")
     deform_normals = normals and all(skin.mesh.has_point_normals for skin in skins)
+    if shape_weights is not None and not any(skin.shapes is not None for skin in skins):
+        raise UsageError(f"shape_weights: the {source.name}'s meshes have no blend shapes")
+    for skin in skins:
+        if skin.shapes is not None and shape_weights is not None:
+            skin.shapes.resolve_weights(shape_weights)  # an unknown name fails before any frame
     _check_poses(source, frame_list)
     deformers = [
         Deformer(
@@ -310,7 +318,9 @@ def animate_frames(
         for start in range(0, len(frame_list), batch):
             chunk = frame_list[start : start + batch]
             per_frame = [source.poses(frame) for frame in chunk]
-            per_frame_shapes = [_source_shape_weights(source, frame) for frame in chunk]
+            per_frame_shapes = [
+                [shape_weights if w is None else w for w in _source_shape_weights(source, frame)] for frame in chunk
+            ]
             points, normal_parts = [], []
             for i, (skin, deformer) in enumerate(zip(skins, deformers, strict=True)):
                 xforms = np.stack([skin.capture.resolve_xforms(poses[i][0]) for poses in per_frame])
@@ -326,8 +336,10 @@ def animate_frames(
                     method=method,
                     group=None if masks is None else masks[i],
                 )
-                if skin.shapes is not None and not mush:
-                    options["shape_weights"] = np.stack([weights[i] for weights in per_frame_shapes])
+                if skin.shapes is not None and not mush and per_frame_shapes[0][i] is not None:
+                    options["shape_weights"] = np.concatenate(
+                        [skin.shapes.resolve_weights(weights[i]) for weights in per_frame_shapes]
+                    )
                 if mush:
                     mush_options = dict(
                         smooth_iterations=smooth_iterations,
@@ -365,7 +377,7 @@ def _check_poses(source, frames: list) -> None:
                 skin.capture.resolve_xforms(xforms)
                 if object_xform is not None:
                     finite_array("object_xform", object_xform, error=RigError)
-                if skin.shapes is not None:
+                if skin.shapes is not None and shape_weights[i] is not None:
                     skin.shapes.resolve_weights(shape_weights[i])
         except WarpSkinError as error:
             raise type(error)(f"frame {frame:g}: {error}") from None

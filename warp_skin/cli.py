@@ -185,6 +185,47 @@ def _method_options(args) -> dict:
     return options
 
 
+def parse_shape_weights(text: str | None) -> dict | None:
+    """``"smile=0.7,blink=1"`` as {name: weight}; None for None."""
+    if text is None:
+        return None
+    weights = {}
+    for part in text.split(","):
+        name, equals, value = part.partition("=")
+        if not equals or not name.strip():
+            raise UsageError(f"--shape-weights: {part!r} is not NAME=WEIGHT")
+        try:
+            weights[name.strip()] = float(value)
+        except ValueError:
+            raise UsageError(f"--shape-weights: {value!r} (for {name.strip()!r}) is not a number") from None
+        if not math.isfinite(weights[name.strip()]):
+            raise UsageError(f"--shape-weights: {value!r} (for {name.strip()!r}) is not finite")
+    return weights
+
+
+def _attach_shapes(args, source) -> None:
+    """--shapes / --shape-target: the blend shapes of a one-mesh source's skin."""
+    if not (args.shapes or args.shape_target):
+        if args.shape_weights:
+            raise UsageError("--shape-weights: give the shapes too (--shapes FILE or --shape-target NAME=MESH)")
+        return
+    if args.shapes and args.shape_target:
+        raise UsageError("--shapes and --shape-target: one or the other")
+    from .shapes import BlendShapes, load_shapes
+
+    skin = source.skins[0]
+    if args.shapes:
+        skin.shapes = load_shapes(args.shapes, point_count=skin.mesh.point_count)
+        return
+    targets = {}
+    for entry in args.shape_target:
+        name, equals, path = entry.partition("=")
+        if not equals or not name or not path:
+            raise UsageError(f"--shape-target: {entry!r} is not NAME=MESH")
+        targets[name] = path
+    skin.shapes = BlendShapes.from_meshes(skin.mesh.points, targets, where="--shape-target")
+
+
 def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
     """Deform and write a source's frames: the one path every frame-producing command takes."""
     from .animation import animate_frames, combined_mesh, weight_colors, write_frames
@@ -199,6 +240,9 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
     options = _method_options(args)
     if args.pin:
         options["pinned"] = parse_group(args.pin, mesh.point_count)
+    shape_weights = parse_shape_weights(args.shape_weights)
+    if shape_weights is not None:
+        options["shape_weights"] = shape_weights
     frame_iter = animate_frames(source, frames, group=group, **options)
     if getattr(args, "velocities", False):
         from .animation import with_velocities
@@ -245,6 +289,15 @@ def _add_method_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--smooth-iterations", type=int, default=10, help="Delta Mush smoothing steps (default 10)")
     parser.add_argument("--smooth-step", type=float, default=0.5, help="Delta Mush step size, 0 < s <= 1 (default 0.5)")
     parser.add_argument("--pin", help="Delta Mush: points held fixed (their linear-blend position), as --group")
+    parser.add_argument("--shapes", help="blend shapes file (.json, .npz) of the mesh, applied before skinning")
+    parser.add_argument(
+        "--shape-target",
+        action="append",
+        default=[],
+        metavar="NAME=MESH",
+        help="a blend shape from a whole target mesh (any mesh format, Houdini's too); repeat for more",
+    )
+    parser.add_argument("--shape-weights", help="blend shape weights for every frame: NAME=W,NAME=W (others 0)")
     parser.add_argument("--blend-attrib", default="dqblend", help="per-point blend attribute for --method blend")
     parser.add_argument("--group", help="deform only these points: a file of point numbers or ranges like 0-99")
     parser.add_argument("--no-normals", action="store_true", help="copy normals instead of deforming them")
@@ -330,6 +383,7 @@ def _cmd_deform(args) -> int:
             raise UsageError(f"--frames: {args.pose} has no frame {missing[0]:g}")
         poses = {f: poses[f] for f in wanted}
     source = PoseSequenceSource(mesh, capture, poses, name=f"pose file {args.pose}")
+    _attach_shapes(args, source)
     return _run_frames(source, list(poses), output, args, fps=24.0)
 
 
@@ -400,6 +454,8 @@ def _cmd_animate(args) -> int:
             raise UsageError(f"--animation: say which clip ({', '.join(asset.animations) or 'none'})")
         source = GltfSource(asset, args.animation, _fps(args.fps, 24.0))
         fps = source.fps
+        if args.shapes or args.shape_target or args.shape_weights:
+            raise UsageError("--shapes/--shape-target/--shape-weights: a glTF carries its morph targets and weights")
     else:
         from .rig import Rig
 
@@ -410,6 +466,7 @@ def _cmd_animate(args) -> int:
         mesh, capture = _mesh_and_capture(args)
         rig = Rig.load(args.rig)
         source = RigSource(mesh, capture, rig, name=f"rig {args.rig}")
+        _attach_shapes(args, source)
         fps = _fps(args.fps, source.fps)
     frames = parse_frame_range(args.frames) if args.frames else source.default_frames()
     chunked = bool(args.scheduler or args.skip_existing or args.manifest or args.chunk or args.retries is not None)
@@ -418,6 +475,8 @@ def _cmd_animate(args) -> int:
     if args.velocities:
         _check_velocity_output(output, frames, chunked)
     if chunked:
+        if args.shapes or args.shape_target:
+            raise UsageError("--shapes/--shape-target: not in chunked runs (--scheduler, --chunk, ...) yet")
         return _animate_chunks(args, frames, output, fps)
     return _run_frames(source, frames, output, args, fps)
 

@@ -118,6 +118,35 @@ class BlendShapes:
             built.append(_shape(name, spec, int(point_count), f"{where}: shape {name!r}"))
         return cls(point_count=int(point_count), shapes=tuple(built))
 
+    @classmethod
+    def from_meshes(cls, rest_points, targets: Mapping[str, object], *, where: str = "shape targets") -> BlendShapes:
+        """Blend shapes from whole target meshes, as Houdini's Blend Shapes SOP takes them: each shape's
+        offsets are its target's points minus the rest points (points in the same order).
+
+        Args:
+            rest_points: shape [point_count, 3].
+            targets: name -> the target's points ([point_count, 3]) or a mesh file any
+                :func:`warp_skin.load_mesh` reads (OBJ, PLY, .geo, .bgeo, .bgeo.sc).
+            where: for messages.
+
+        Raises:
+            RigError: a target with another point count (naming it), NaN.
+        """
+        from .mesh import load_mesh
+
+        rest = finite_array("rest_points", rest_points, shape=(None, 3), error=RigError)
+        shapes = []
+        for name, target in targets.items():
+            if isinstance(target, (str, Path)):
+                points, label = load_mesh(target).points, f"{target}"
+            else:
+                points, label = target, f"shape {name!r}"
+            points = finite_array(label, points, shape=(None, 3), error=RigError)
+            if len(points) != len(rest):
+                raise RigError(f"{where}: {label} has {len(points)} points, but the mesh has {len(rest)}")
+            shapes.append((name, points - rest))
+        return cls.from_offsets(len(rest), shapes, where=where)
+
     def resolve_weights(self, weights, pose_count: int | None = None) -> np.ndarray:
         """shape [pose_count, S] float32 shape weights from [S], [P, S] or a mapping name -> weight (or
         -> P weights); shapes left out of a mapping weigh 0.
