@@ -142,3 +142,38 @@ def test_cli_delta_mush(tmp_path):
     bad = run_cli(*base, "--method", "delta_mush", "--smooth-step", "0", "-o", "bad.ply", cwd=tmp_path)
     assert_one_line_error(bad, "smooth_step: 0")
     assert not (tmp_path / "bad.ply").exists()
+
+
+CHILD = """
+import sys, numpy as np, warp_skin as ws
+sys.path.insert(0, sys.argv[2])
+from test_delta_mush import elbow_capture, posed, tube
+points, faces = tube(rings=700, segments=100, length=2.0)  # 70,000 points: 4 chunks of 16,384 or more
+capture, rest_world = elbow_capture(points)
+poses = np.stack([posed(rest_world, "z", 70.0), posed(rest_world, "x", 120.0)])
+threaded = ws.Deformer(capture, points, device="cpu", threads=4, faces=faces)
+one = ws.Deformer(capture, points, device="cpu", threads=1, faces=faces)
+a = threaded.deform(poses, method="delta_mush", smooth_iterations=6)
+b = one.deform(poses, method="delta_mush", smooth_iterations=6)
+np.save(sys.argv[1], np.stack([a, b]))
+"""
+
+
+@pytest.mark.slow
+def test_threaded_smoothing_in_fresh_processes(tmp_path):
+    # Each step's chunks on four pool threads, in fresh processes (where a loading race would show):
+    # the same result as one thread, whose path the reference test above checks.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tests = str(Path(__file__).resolve().parent)
+    for run in range(5):
+        out = tmp_path / f"r{run}.npy"
+        result = subprocess.run(
+            [sys.executable, "-c", CHILD, str(out), tests], capture_output=True, text=True, timeout=300
+        )
+        assert result.returncode == 0, result.stderr
+        threaded, single = np.load(out)
+        assert np.all(np.isfinite(threaded))
+        np.testing.assert_array_equal(threaded, single)

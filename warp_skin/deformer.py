@@ -530,7 +530,9 @@ class Deformer:
         pins_key = hash(np.packbits(held).tobytes()) if held.any() else None
         warp_out = _runtime.is_warp_array(xforms) or self._warp_points
         array, host = self._output(out, poses.pose_count, self.point_count, wp.vec3, warp_out, False, workspace)
-        self._mush.apply(skinned, array, iterations, step, pins, pins_key)
+        self._mush.apply(
+            skinned, array, iterations, step, pins, pins_key, model=self.model, workspace=workspace, pool=self._pool
+        )
         return self._result(array, host, single, out)
 
     def deform_vectors(

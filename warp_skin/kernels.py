@@ -40,6 +40,7 @@ __all__ = [
     "mush_apply_deltas",
     "mush_frame",
     "mush_rest_deltas",
+    "smooth_point_chunk",
     "smooth_points",
     "capture_region_weights",
     "combine_region_xforms",
@@ -754,6 +755,35 @@ def smooth_points(
     for entry in range(start, end):
         total += points[pose, neighbours[entry]]
     smoothed[pose, point] = p + step * (total / float(end - start) - p)
+
+
+@wp.kernel
+def smooth_point_chunk(
+    points: wp.array(dtype=wp.vec3),
+    neighbour_starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+    pinned: wp.array(dtype=wp.int32),
+    step: float,
+    point_offset: int,
+    # outputs
+    smoothed: wp.array(dtype=wp.vec3),
+):
+    """:func:`smooth_points` for one pose's points ``point_offset .. + dim`` (a CPU chunk; ``points`` and
+    ``smoothed`` are the pose's whole rows). Launch: ``dim = count``, ``block_dim=1`` on the CPU."""
+    point = wp.tid() + point_offset
+    p = points[point]
+    start = neighbour_starts[point]
+    end = neighbour_starts[point + 1]
+    held = end == start
+    if pinned.shape[0] > 0:
+        held = held or pinned[point] != 0
+    if held:
+        smoothed[point] = p
+        return
+    total = wp.vec3(0.0)
+    for entry in range(start, end):
+        total += points[neighbours[entry]]
+    smoothed[point] = p + step * (total / float(end - start) - p)
 
 
 @wp.kernel

@@ -12,8 +12,9 @@ degenerate faces only) keep a world-axis frame; boundary points smooth over the 
 islands smooth on their own. The adjacency is CSR arrays on the device, built once from the faces; the
 rest offsets are computed once for each (iterations, step, pinned points).
 
-Not differentiable (no tape through the smoothing); the smoothing kernels run one launch a step over
-every pose and point (on the CPU one thread, the skinning before them in chunks on every core).
+Not differentiable (no tape through the smoothing). On the CPU each smoothing step runs in point chunks
+on the Deformer's worker threads (the step's chunks all finish before the next step starts), as the
+skinning does; the face normals (a scatter) and the rest offsets run in one launch.
 """
 
 from __future__ import annotations
@@ -95,20 +96,33 @@ class DeltaMush:
         self.no_pins = wp.zeros(0, dtype=wp.int32, device=self.device)
         self._deltas: dict = {}
 
-    def _smoothed(self, points, iterations: int, step: float, pinned):
-        """``points`` ([P, N] vec3) after the smoothing steps, and the smoothed surface's normals."""
+    def _smoothed(self, points, iterations: int, step: float, pinned, model=None, workspace=None, pool=None):
+        """``points`` ([P, N] vec3) after the smoothing steps, and the smoothed surface's normals; with a
+        CPU pool (and the deformer's model and the thread's workspace), each step in point chunks."""
         wp, kernels = _runtime.init_warp(), _kernels()
         current, spare = points, wp.empty_like(points)
         if iterations:
             current = wp.clone(points)
+        chunked = pool is not None and workspace is not None and self.device.is_cpu
         for _ in range(iterations):
-            wp.launch(
-                kernels.smooth_points,
-                dim=points.shape,
-                inputs=[current, self.starts, self.neighbours, pinned, step],
-                outputs=[spare],
-                device=self.device,
-            )
+            if chunked:
+                from .skinning import _launch_point_chunks
+
+                def params_for(pose, first, count, source=current, target=spare):
+                    rows = (source[pose], target[pose])
+                    return [rows[0], self.starts, self.neighbours, pinned, step, first, rows[1]]
+
+                _launch_point_chunks(
+                    kernels.smooth_point_chunk, model, int(points.shape[0]), params_for, workspace=workspace, pool=pool
+                )
+            else:
+                wp.launch(
+                    kernels.smooth_points,
+                    dim=points.shape,
+                    inputs=[current, self.starts, self.neighbours, pinned, step],
+                    outputs=[spare],
+                    device=self.device,
+                )
             current, spare = spare, current
         normals = wp.zeros_like(points)
         if self.faces.shape[0]:
@@ -139,16 +153,20 @@ class DeltaMush:
             self._deltas[key] = deltas
         return self._deltas[key]
 
-    def apply(self, skinned, out, iterations: int, step: float, pinned=None, pinned_key=None) -> None:
+    def apply(
+        self, skinned, out, iterations: int, step: float, pinned=None, pinned_key=None, *, model=None, workspace=None,
+        pool=None,
+    ) -> None:  # fmt: skip
         """Delta Mush of the skinned points ([P, N] vec3) into ``out`` ([P, N] vec3).
 
         ``pinned``: [point_count] Warp int32, 1 = pinned, or None; ``pinned_key`` identifies it (the
-        rest offsets are cached per key).
+        rest offsets are cached per key). ``model``, ``workspace``, ``pool``: the Deformer's, for CPU
+        chunks of the smoothing steps.
         """
         wp, kernels = _runtime.init_warp(), _kernels()
         pins = self.no_pins if pinned is None else pinned
         deltas = self.rest_deltas(iterations, step, pins, pinned_key)
-        smoothed, normals = self._smoothed(skinned, iterations, step, pins)
+        smoothed, normals = self._smoothed(skinned, iterations, step, pins, model, workspace, pool)
         wp.launch(
             kernels.mush_apply_deltas,
             dim=skinned.shape,
