@@ -217,7 +217,10 @@ def _load_obj_fast(path: Path, text: str) -> Mesh | None:
     if f_lines:
         # Corners a face: its spaces (one between corners; extra blanks make the total disagree below).
         corners_per_face = np.array([lines[i].count(" ") for i in f_lines], dtype=np.int64)
-        first = lines[f_lines[0]].split()[1]
+        first_corners = lines[f_lines[0]].split()[1:]
+        if not first_corners:
+            return None  # an empty face: the line reader names it
+        first = first_corners[0]
         width = 3 if "//" in first else first.count("/") + 1
         blob = " ".join(lines[i][2:] for i in f_lines).replace("//", "/0/").replace("/", " ")
         try:
