@@ -14,31 +14,15 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
-import time
 from pathlib import Path
 
 import numpy as np
+from bench_lbs import median_seconds
 
 import warp_skin as ws
 from warp_skin import _runtime
 
 ROBOT = Path(__file__).resolve().parents[2] / "shared" / "assets" / "RobotExpressive.glb"
-
-
-def median_seconds(run, warmup: int, repeats: int, sync=None) -> float:
-    for _ in range(warmup):
-        run()
-    if sync:
-        sync()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        if sync:
-            sync()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:

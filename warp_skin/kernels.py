@@ -41,7 +41,6 @@ __all__ = [
     "mush_frame",
     "mush_rest_deltas",
     "smooth_point_chunk",
-    "smooth_points",
     "capture_region_weights",
     "combine_region_xforms",
     "deform_quaternions_kernel",
@@ -730,34 +729,6 @@ def normalize_vectors(
 
 # --- Delta Mush -------------------------------------------------------------------------------------
 @wp.kernel
-def smooth_points(
-    points: wp.array2d(dtype=wp.vec3),
-    neighbour_starts: wp.array(dtype=wp.int32),
-    neighbours: wp.array(dtype=wp.int32),
-    pinned: wp.array(dtype=wp.int32),
-    step: float,
-    # outputs
-    smoothed: wp.array2d(dtype=wp.vec3),
-):
-    """One Laplacian step, p + step (mean of the neighbours - p); pinned points and points with no
-    neighbour stay. Launch: ``dim = (pose_count, point_count)``; ``pinned`` is [point_count] or empty."""
-    pose, point = wp.tid()
-    p = points[pose, point]
-    start = neighbour_starts[point]
-    end = neighbour_starts[point + 1]
-    held = end == start
-    if pinned.shape[0] > 0:
-        held = held or pinned[point] != 0
-    if held:
-        smoothed[pose, point] = p
-        return
-    total = wp.vec3(0.0)
-    for entry in range(start, end):
-        total += points[pose, neighbours[entry]]
-    smoothed[pose, point] = p + step * (total / float(end - start) - p)
-
-
-@wp.kernel
 def smooth_point_chunk(
     points: wp.array(dtype=wp.vec3),
     neighbour_starts: wp.array(dtype=wp.int32),
@@ -768,8 +739,10 @@ def smooth_point_chunk(
     # outputs
     smoothed: wp.array(dtype=wp.vec3),
 ):
-    """:func:`smooth_points` for one pose's points ``point_offset .. + dim`` (a CPU chunk; ``points`` and
-    ``smoothed`` are the pose's whole rows). Launch: ``dim = count``, ``block_dim=1`` on the CPU."""
+    """One Laplacian step for one pose's points ``point_offset .. + dim``: p + step (mean of the
+    neighbours - p); pinned points and points with no neighbour stay. ``points`` and ``smoothed`` are
+    the pose's whole rows, ``pinned`` [point_count] or empty. Launch: ``dim = count`` (a CPU chunk, with
+    ``block_dim=1``; or every point)."""
     point = wp.tid() + point_offset
     p = points[point]
     start = neighbour_starts[point]

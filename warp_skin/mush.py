@@ -109,20 +109,20 @@ class DeltaMush:
                 from .skinning import _launch_point_chunks
 
                 def params_for(pose, first, count, source=current, target=spare):
-                    rows = (source[pose], target[pose])
-                    return [rows[0], self.starts, self.neighbours, pinned, step, first, rows[1]]
+                    return [source[pose], self.starts, self.neighbours, pinned, step, first, target[pose]]
 
                 _launch_point_chunks(
                     kernels.smooth_point_chunk, model, int(points.shape[0]), params_for, workspace=workspace, pool=pool
                 )
             else:
-                wp.launch(
-                    kernels.smooth_points,
-                    dim=points.shape,
-                    inputs=[current, self.starts, self.neighbours, pinned, step],
-                    outputs=[spare],
-                    device=self.device,
-                )
+                for pose in range(int(points.shape[0])):
+                    wp.launch(
+                        kernels.smooth_point_chunk,
+                        dim=self.point_count,
+                        inputs=[current[pose], self.starts, self.neighbours, pinned, step, 0],
+                        outputs=[spare[pose]],
+                        device=self.device,
+                    )
             current, spare = spare, current
         normals = wp.zeros_like(points)
         if self.faces.shape[0]:
