@@ -65,6 +65,18 @@ class _Reader:
     def accessor(self, index: int, expect: tuple[str, ...] | None = None, what: str = "accessor") -> np.ndarray:
         """shape [count, width] (or [count] for SCALAR); normalized integers decoded to [0, 1] / [-1, 1]."""
         try:
+            return self._accessor(index, expect, what)
+        except FileFormatError:
+            raise
+        except (TypeError, ValueError, IndexError, KeyError, AttributeError, OverflowError) as error:
+            # A damaged JSON chunk can leave any field missing or of another type (a null count, a
+            # bufferView past the list): named here, with the accessor.
+            raise FileFormatError(
+                f"{self.path}: {what}: accessor {index} is damaged ({type(error).__name__}: {error})"
+            ) from None
+
+    def _accessor(self, index, expect, what) -> np.ndarray:
+        try:
             accessor = self.gltf.accessors[index]
         except (IndexError, TypeError):
             raise FileFormatError(f"{self.path}: {what}: accessor {index} does not exist") from None
