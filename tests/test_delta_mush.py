@@ -122,6 +122,8 @@ def test_delta_mush_errors(rng):
         deformer.deform(rest_world, method="delta_mush", smooth_iterations=-1)
     with pytest.raises(ws.UsageError, match="smooth_step: 1.5"):
         deformer.deform(rest_world, method="delta_mush", smooth_step=1.5)
+    with pytest.raises(ws.UsageError, match="moves points, not vectors"):
+        deformer.deform_vectors(np.zeros((len(points), 3)), rest_world, method="delta_mush")
 
 
 def test_cli_delta_mush(tmp_path):

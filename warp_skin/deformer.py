@@ -572,6 +572,11 @@ class Deformer:
             Warp as for :meth:`deform`.
         """
         wp = _runtime.init_warp()
+        if method == "delta_mush":
+            raise UsageError(
+                'method="delta_mush" moves points, not vectors: take the deformed surface\'s normals '
+                "(warp_skin.mush.surface_normals(points, faces))"
+            )
         if kind not in ("normal", "vector", "tangent"):
             raise UsageError(f"kind: {kind!r} is not 'normal', 'vector' or 'tangent'")
         if kind == "tangent":
