@@ -26,7 +26,7 @@ import numpy as np
 
 from .capture import Capture, ordered_pairs
 from .checks import finite_number
-from .errors import FileFormatError, RigError, UsageError
+from .errors import FileFormatError, RigError, UsageError, WarpSkinError
 from .xforms import hermite, slerp, trs_matrix
 
 __all__ = ["GltfAsset", "GltfMesh", "load_gltf"]
@@ -569,4 +569,8 @@ def load_gltf(path) -> GltfAsset:
         raise FileFormatError(f"{path}: not a readable glTF file: {error}") from None
     if gltf is None:
         raise FileFormatError(f"{path}: not a readable glTF file")
-    return GltfAsset(path, gltf, _Reader(gltf, path))
+    try:
+        return GltfAsset(path, gltf, _Reader(gltf, path))
+    except WarpSkinError as error:  # e.g. a singular inverse bind matrix, found by Capture: name the file
+        message = str(error)
+        raise type(error)(message if str(path) in message else f"{path}: {message}") from None
