@@ -9,6 +9,7 @@ import pytest
 from helpers import assert_close, random_case
 from reference import dqs, lbs_vectorized
 from test_methods import rigid_case
+from test_pipeline import arm_rig_files  # noqa: F401 (a fixture)
 
 import warp_skin as ws
 from warp_skin import _runtime
@@ -271,3 +272,23 @@ def test_cli_shapes_from_target_meshes_and_files(tmp_path, rng, target_suffix):
     wrong = run_cli(*base, "--shape-target", "s=short.ply", "-o", "x.ply", cwd=tmp_path)
     assert_one_line_error(wrong, f"short.ply has {mesh.point_count - 1} points, but the mesh has {mesh.point_count}")
     assert not (tmp_path / "x.ply").exists()
+
+
+def test_cli_shapes_in_chunked_runs(arm_rig_files):  # noqa: F811
+    from helpers import run_cli
+
+    folder, rig, capture = arm_rig_files
+    points = ws.load_mesh(folder / "arm.obj").points
+    offsets = np.random.default_rng(2).normal(scale=0.05, size=(len(points), 3))
+    ws.save_shapes(folder / "shapes.json", ws.BlendShapes.from_offsets(len(points), {"bulge": offsets}))
+    base = ["animate", "arm.obj", "--capture", "cap.npz", "--rig", "rig.json", "--frames", "1-4", "--device", "cpu",
+            "--shapes", "shapes.json", "--shape-weights", "bulge=0.8"]  # fmt: skip
+    for extra, pattern in (([], "one.$F.ply"), (["--chunk", "2"], "chunk.$F.ply")):
+        result = run_cli(*base, *extra, "-o", pattern, cwd=folder)
+        assert result.returncode == 0, result.stderr
+    for frame in (1, 4):
+        expected = lbs_vectorized(
+            points + 0.8 * offsets, capture.indices, capture.weights, capture.rest_inverse, rig.region_xforms(frame)
+        )
+        for name in ("one", "chunk"):
+            np.testing.assert_allclose(ws.load_mesh(folder / f"{name}.{frame}.ply").points, expected, atol=1e-5)

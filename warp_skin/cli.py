@@ -203,27 +203,25 @@ def parse_shape_weights(text: str | None) -> dict | None:
     return weights
 
 
-def _attach_shapes(args, source) -> None:
-    """--shapes / --shape-target: the blend shapes of a one-mesh source's skin."""
-    if not (args.shapes or args.shape_target):
-        if args.shape_weights:
-            raise UsageError("--shape-weights: give the shapes too (--shapes FILE or --shape-target NAME=MESH)")
-        return
-    if args.shapes and args.shape_target:
-        raise UsageError("--shapes and --shape-target: one or the other")
-    from .shapes import BlendShapes, load_shapes
-
-    skin = source.skins[0]
-    if args.shapes:
-        skin.shapes = load_shapes(args.shapes, point_count=skin.mesh.point_count)
-        return
-    targets = {}
+def _shape_targets(args) -> list[tuple[str, str]]:
+    """--shape-target NAME=MESH entries as (name, path) pairs."""
+    targets = []
     for entry in args.shape_target:
         name, equals, path = entry.partition("=")
         if not equals or not name or not path:
             raise UsageError(f"--shape-target: {entry!r} is not NAME=MESH")
-        targets[name] = path
-    skin.shapes = BlendShapes.from_meshes(skin.mesh.points, targets, where="--shape-target")
+        targets.append((name, path))
+    return targets
+
+
+def _attach_shapes(args, source) -> None:
+    """--shapes / --shape-target: the blend shapes of a one-mesh source's skin."""
+    from .shapes import shapes_of
+
+    if not (args.shapes or args.shape_target) and args.shape_weights:
+        raise UsageError("--shape-weights: give the shapes too (--shapes FILE or --shape-target NAME=MESH)")
+    skin = source.skins[0]
+    skin.shapes = shapes_of(skin.mesh.points, args.shapes, _shape_targets(args)) or skin.shapes
 
 
 def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
@@ -475,8 +473,6 @@ def _cmd_animate(args) -> int:
     if args.velocities:
         _check_velocity_output(output, frames, chunked)
     if chunked:
-        if args.shapes or args.shape_target:
-            raise UsageError("--shapes/--shape-target: not in chunked runs (--scheduler, --chunk, ...) yet")
         return _animate_chunks(args, frames, output, fps)
     return _run_frames(source, frames, output, args, fps)
 
@@ -522,6 +518,9 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
         device=device,
         threads=max(1, (os.cpu_count() or 1) // workers),
         color=args.color,
+        shapes=args.shapes,
+        shape_targets=tuple(_shape_targets(args)) or None,
+        shape_weights=tuple(sorted((parse_shape_weights(args.shape_weights) or {}).items())) or None,
         **options,
     )
     client = connect(args.scheduler) if args.scheduler else None

@@ -59,9 +59,13 @@ class AnimateJob:
     smooth_iterations: int = 10
     smooth_step: float = 0.5
     pinned: tuple | None = None
+    shapes: str | None = None
+    shape_targets: tuple | None = None
+    shape_weights: tuple | None = None
 
     def files(self) -> list[str]:
-        return [p for p in (self.mesh, self.capture, self.rig, self.poses, self.gltf) if p]
+        targets = [path for _, path in self.shape_targets or ()]
+        return [p for p in (self.mesh, self.capture, self.rig, self.poses, self.gltf, self.shapes, *targets) if p]
 
     def check(self) -> None:
         """Refuse an incomplete job before anything is sent anywhere."""
@@ -164,6 +168,9 @@ def _source(job: AnimateJob):
                     source = PoseSequenceSource(
                         mesh, capture, load_pose_frames(job.poses), name=f"pose file {job.poses}"
                     )
+                from .shapes import shapes_of
+
+                source.skins[0].shapes = shapes_of(mesh.points, job.shapes, job.shape_targets)
             _SOURCES.clear()  # one job at a time a worker: keep memory to one source
             _SOURCES[key] = source
         return _SOURCES[key]
@@ -246,6 +253,7 @@ def _options(job: AnimateJob) -> dict:
         smooth_iterations=job.smooth_iterations,
         smooth_step=job.smooth_step,
         pinned=None if job.pinned is None else list(job.pinned),
+        shape_weights=None if job.shape_weights is None else dict(job.shape_weights),
     )
 
 

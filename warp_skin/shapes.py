@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from .checks import finite_array, finite_number
-from .errors import FileFormatError, RigError
+from .errors import FileFormatError, RigError, UsageError
 
-__all__ = ["BlendShapes", "Shape", "ShapeTarget", "load_shapes", "save_shapes"]
+__all__ = ["BlendShapes", "Shape", "ShapeTarget", "load_shapes", "save_shapes", "shapes_of"]
 
 
 @dataclass(frozen=True)
@@ -315,6 +315,18 @@ def _target(weight: float, spec: Mapping, point_count: int, where: str) -> Shape
 
 
 # --- files ----------------------------------------------------------------------------------------
+def shapes_of(rest_points, shapes_file=None, targets=None) -> BlendShapes | None:
+    """A mesh's blend shapes from a shapes file, or from target meshes (``[(name, mesh file), ...]``), or
+    None without either (the command line's ``--shapes`` / ``--shape-target``, and cluster jobs')."""
+    if shapes_file and targets:
+        raise UsageError("--shapes and --shape-target: one or the other")
+    if shapes_file:
+        return load_shapes(shapes_file, point_count=len(rest_points))
+    if targets:
+        return BlendShapes.from_meshes(rest_points, dict(targets), where="--shape-target")
+    return None
+
+
 def load_shapes(path, point_count: int | None = None) -> BlendShapes:
     """Read a blend shapes file (``.json`` or ``.npz``, layout in the module docstring).
 
