@@ -69,7 +69,35 @@ def test_velocities_refused_cleanly(arm_rig_files):  # noqa: F811
     base = ["animate", "arm.obj", "--capture", "cap.npz", "--rig", "rig.json", "--velocities", "--device", "cpu"]
     assert_one_line_error(run_cli(*base, "--frames", "1-3", "-o", "s.$F.obj", cwd=folder), "OBJ files cannot hold")
     assert_one_line_error(run_cli(*base, "--frames", "2", "-o", "s.$F.ply", cwd=folder), "needs two or more frames")
-    assert_one_line_error(
-        run_cli(*base, "--frames", "1-4", "--chunk", "2", "-o", "s.$F.ply", cwd=folder), "not in chunked runs"
-    )
     assert not list(folder.glob("s.*"))
+
+
+@pytest.mark.parametrize("suffix", ["ply", "usda"])
+def test_chunked_velocities_equal_one_run(arm_rig_files, suffix):  # noqa: F811
+    # Chunks of 2 (with --skip-existing skipping one frame): each chunk deforms its neighbours too.
+    if suffix == "usda":
+        pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
+    folder, rig, capture = arm_rig_files
+    expected = reference_velocities(folder, rig, capture)
+    base = ["animate", "arm.obj", "--capture", "cap.npz", "--rig", "rig.json", "--frames", "1,2,4,5,8",
+            "--fps", str(FPS), "--velocities", "--device", "cpu", "--chunk", "2"]  # fmt: skip
+    if suffix == "ply":
+        (folder / "c.4.ply").write_text("already there")
+        result = run_cli(*base, "--skip-existing", "-o", "c.$F.ply", cwd=folder)
+        assert result.returncode == 0, result.stderr
+        assert (folder / "c.4.ply").read_text() == "already there"
+        for i, frame in enumerate(FRAMES):
+            if frame == 4.0:
+                continue
+            attributes = ws.load_mesh(folder / f"c.{frame:g}.ply").point_attributes
+            got = np.stack([attributes[f"v{axis}"] for axis in "xyz"], axis=1)
+            np.testing.assert_allclose(got, expected[i], atol=1e-4 * np.abs(expected).max())
+    else:
+        from pxr import Usd, UsdGeom
+
+        result = run_cli(*base, "-o", "c.usda", cwd=folder)
+        assert result.returncode == 0, result.stderr
+        stage = Usd.Stage.Open(str(folder / "c.usda"))
+        attribute = UsdGeom.Mesh(stage.GetPrimAtPath("/Skin")).GetVelocitiesAttr()
+        for i, frame in enumerate(FRAMES):
+            np.testing.assert_allclose(np.array(attribute.Get(frame)), expected[i], atol=1e-4 * np.abs(expected).max())

@@ -471,22 +471,17 @@ def _cmd_animate(args) -> int:
     output = _mesh_output(args.output, [args.mesh, args.capture, args.rig], len(frames), chunked)
     _check_frame_names(output, frames)
     if args.velocities:
-        _check_velocity_output(output, frames, chunked)
+        _check_velocity_output(output, frames)
     if chunked:
         return _animate_chunks(args, frames, output, fps)
     return _run_frames(source, frames, output, args, fps)
 
 
-def _check_velocity_output(output: Path, frames: list, chunked: bool) -> None:
+def _check_velocity_output(output: Path, frames: list) -> None:
     """--velocities: refused before anything is written where it cannot be done."""
     if output.suffix.lower() == ".obj":
         raise UsageError(
             f"--velocities: OBJ files cannot hold velocities (-o {output}); write .ply, .usd or a Houdini file"
-        )
-    if chunked:
-        raise UsageError(
-            "--velocities: not in chunked runs (--scheduler, --chunk, --skip-existing, --manifest, --retries): "
-            "a chunk's first and last frames need their neighbours in other chunks"
         )
     if len(frames) < 2 or any(b <= a for a, b in zip(frames, frames[1:], strict=False)):
         raise UsageError("--velocities: needs two or more frames, in increasing order")
@@ -521,6 +516,7 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
         shapes=args.shapes,
         shape_targets=tuple(_shape_targets(args)) or None,
         shape_weights=tuple(sorted((parse_shape_weights(args.shape_weights) or {}).items())) or None,
+        velocities=args.velocities,
         **options,
     )
     client = connect(args.scheduler) if args.scheduler else None

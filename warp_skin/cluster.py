@@ -21,6 +21,7 @@ import os
 import socket
 import threading
 import time
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -62,6 +63,7 @@ class AnimateJob:
     shapes: str | None = None
     shape_targets: tuple | None = None
     shape_weights: tuple | None = None
+    velocities: bool = False
 
     def files(self) -> list[str]:
         targets = [path for _, path in self.shape_targets or ()]
@@ -210,9 +212,27 @@ def clip_path(output, frames: list) -> Path:
     return output.parent / f"{output.stem}.clips" / f"{output.stem}.{min(frames):g}-{max(frames):g}.usdc"
 
 
-def _render_usd_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool) -> dict:
+def _deformed(job: AnimateJob, source, frames: list, neighbours: dict | None) -> Iterator:
+    """The chunk's frames deformed, in order; with ``job.velocities``, each with its velocities from its
+    neighbours in the whole run (``neighbours``: frame -> (previous, next) of the run's frame list), which
+    are deformed too but not yielded."""
+    from .animation import animate_frames, with_velocities
+
+    if not job.velocities:
+        yield from animate_frames(source, frames, **_options(job))
+        return
+    wanted = set(frames)
+    extra = {n for f in frames for n in (neighbours or {}).get(f, (None, None)) if n is not None}
+    # In increasing order the chunk's frames and their neighbours are each frame's neighbours in the run.
+    stream = sorted(wanted | extra)
+    for frame in with_velocities(animate_frames(source, stream, **_options(job)), job.fps):
+        if frame.frame in wanted:
+            yield frame
+
+
+def _render_usd_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool, neighbours=None) -> dict:
     """A chunk of a USD output: one value-clip layer with the chunk's time samples."""
-    from .animation import animate_frames, combined_mesh
+    from .animation import combined_mesh
     from .usd import write_usd
 
     target = clip_path(output, frames)
@@ -221,17 +241,15 @@ def _render_usd_chunk(job: AnimateJob, frames: list, output: str, skip_existing:
     source = _source(job)
     mesh = combined_mesh(source.skins)
     start = time.perf_counter()
-    deformed = list(animate_frames(source, frames, **_options(job)))
+    deformed = list(_deformed(job, source, frames, neighbours))
     per_point = deformed[0].normals is not None and len(deformed[0].normals) == len(deformed[0].points)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        write_usd(
-            target,
-            mesh,
-            [(f.frame, f.points) for f in deformed],
-            fps=job.fps,
-            normals=[f.normals for f in deformed] if per_point else None,
-        )
+        samples = [
+            (f.frame, f.points, {"normals": f.normals if per_point else None, "velocities": f.velocities})
+            for f in deformed
+        ]
+        write_usd(target, mesh, samples, fps=job.fps)
     except (OSError, ValueError) as error:
         return {"rows": {}, "skipped": [], "failed": dict.fromkeys(frames, f"{target}: {error}")}
     row = {"path": str(target), "bytes": target.stat().st_size, "sha256": _sha256(target),
@@ -303,16 +321,20 @@ def write_clip_stage(output, chunks: list[list], fps: float) -> None:
         del stage
 
 
-def render_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool = False) -> dict:
+def render_chunk(
+    job: AnimateJob, frames: list, output: str, skip_existing: bool = False, neighbours: dict | None = None
+) -> dict:
     """Deform and write one chunk of frames; the task a worker runs (also used in-process).
+
+    ``neighbours``: with ``job.velocities``, each frame's (previous, next) in the whole run.
 
     Returns:
         {"rows": {frame: row}, "skipped": [frames], "failed": {frame: error}}: small, for the scheduler.
     """
-    from .animation import animate_frames, combined_mesh
+    from .animation import combined_mesh
 
     if _is_usd(output):
-        return _render_usd_chunk(job, frames, output, skip_existing)
+        return _render_usd_chunk(job, frames, output, skip_existing, neighbours)
     worker = f"{socket.gethostname()}:{os.getpid()}"
     targets = {frame: Path(expand_frame_tokens(output, frame)) for frame in frames}
     skipped = [frame for frame in frames if skip_existing and targets[frame].is_file()]
@@ -322,7 +344,6 @@ def render_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool
         return result
     source = _source(job)
     mesh = combined_mesh(source.skins)
-    options = _options(job)
     colors = None
     if job.color:
         import numpy as np
@@ -341,7 +362,7 @@ def render_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool
             if target.suffix.lower() == ".npz":  # a bare point cache: points (and normals) of the frame
                 _save_points(target, frame)
             else:
-                save_mesh(target, mesh, frame.points, normals=frame.normals, colors=colors)
+                save_mesh(target, mesh, frame.points, normals=frame.normals, colors=colors, velocities=frame.velocities)
             return (
                 frame.frame,
                 {
@@ -358,7 +379,9 @@ def render_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool
     # Writer threads: frames are encoded, written and hashed while the next ones are deformed (Warp, file
     # writes and hashlib release the GIL). Two, since encoding a frame takes longer than deforming it.
     with ThreadPoolExecutor(WRITER_THREADS, thread_name_prefix="warp_skin_writer") as writer:
-        pending = [writer.submit(write, frame) for frame in animate_frames(source, todo, **options)]
+        # With velocities the skipped frames of the chunk are deformed too (their neighbours need them).
+        deformed = _deformed(job, source, frames if job.velocities else todo, neighbours)
+        pending = [writer.submit(write, frame) for frame in deformed if frame.frame in set(todo)]
         for future in pending:
             frame, row, error = future.result()
             if error is None:
@@ -461,6 +484,14 @@ def animate_to_files(
         raise UsageError(f"{output}: two frames map to one file name (fractional frames need $FF)")
     if usd and job.color:
         raise UsageError("--color writes PLY vertex colours; a USD output has none")
+    neighbours = None
+    if job.velocities:
+        if len(frames) < 2 or any(b <= a for a, b in zip(frames, frames[1:], strict=False)):
+            raise UsageError("--velocities: needs two or more frames, in increasing order")
+        if output.lower().endswith(".obj"):
+            raise UsageError(f"--velocities: OBJ files cannot hold velocities ({output})")
+        neighbours = {f: (frames[i - 1] if i else None, frames[i + 1] if i + 1 < len(frames) else None)
+                      for i, f in enumerate(frames)}  # fmt: skip
     chunks = [frames[i : i + chunk] for i in range(0, len(frames), chunk)]
     from .animation import _check_poses
 
@@ -475,7 +506,7 @@ def animate_to_files(
         attempts = {tuple(c): 0 for c in chunks}
         todo = list(chunks)
         while todo:
-            results = _run(job, todo, output, skip_existing, client, gpus_per_task, manifest, on_progress)
+            results = _run(job, todo, output, skip_existing, client, gpus_per_task, manifest, on_progress, neighbours)
             todo = []
             for frames_of_chunk, result in results:
                 manifest.frames.update(result["rows"])
@@ -500,13 +531,17 @@ def animate_to_files(
     return manifest
 
 
-def _run(job, chunks, output, skip_existing, client, gpus_per_task, manifest, on_progress):
+def _run(job, chunks, output, skip_existing, client, gpus_per_task, manifest, on_progress, neighbours=None):
     """Run chunks and return ``[(frames, result)]``; a chunk that raised counts all its frames failed."""
     done = []
+
+    def around(frames):  # the chunk's frames' neighbours in the run (velocities), small enough to send
+        return None if neighbours is None else {f: neighbours[f] for f in frames}
+
     if client is None:
         for frames in chunks:
             try:
-                result = render_chunk(job, frames, output, skip_existing)
+                result = render_chunk(job, frames, output, skip_existing, around(frames))
             except Exception as error:  # a bad input fails the chunk, reported with its frames
                 result = {"rows": {}, "skipped": [], "failed": dict.fromkeys(frames, str(error))}
             done.append((frames, result))
@@ -517,7 +552,7 @@ def _run(job, chunks, output, skip_existing, client, gpus_per_task, manifest, on
 
     options = {"resources": {"GPU": gpus_per_task}} if gpus_per_task else {}
     futures = {
-        client.submit(render_chunk, job, frames, output, skip_existing, pure=False, **options): frames
+        client.submit(render_chunk, job, frames, output, skip_existing, around(frames), pure=False, **options): frames
         for frames in chunks
     }
     for future in as_completed(futures):
