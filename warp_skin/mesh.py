@@ -315,27 +315,32 @@ def _load_obj_lines(path: Path, text: str) -> Mesh:
     )
 
 
-def _records(kind: str, values: np.ndarray) -> list[str]:
+def _records(kind: str, values: np.ndarray) -> str:
     """``"v x y z"`` (or ``vn``) lines of shape [count, 3] values, %.9g each (the shortest text that reads
-    back to the same float32)."""
-    template = kind + " %.9g %.9g %.9g"
-    return [template % row for row in map(tuple, np.asarray(values, dtype=np.float64).tolist())]
+    back to the same float32), newline-terminated, as one string: one ``%`` of a repeated template formats
+    every number in C (2.5x a ``%`` a line)."""
+    rows = np.asarray(values, dtype=np.float64).reshape(-1, 3)
+    return (f"{kind} %.9g %.9g %.9g\n" * len(rows)) % tuple(rows.ravel().tolist())
+
+
+def _face_records(faces: np.ndarray, with_normals: bool) -> str:
+    """``f`` lines of triangles (0-based point numbers in, 1-based out; ``a//a`` corners with per-point
+    normals), newline-terminated, as one string (one ``%`` of a repeated template)."""
+    corners = np.asarray(faces, dtype=np.int64).reshape(-1, 3) + 1
+    if with_normals:
+        return ("f %d//%d %d//%d %d//%d\n" * len(corners)) % tuple(np.repeat(corners, 2, axis=1).ravel().tolist())
+    return ("f %d %d %d\n" * len(corners)) % tuple(corners.ravel().tolist())
 
 
 def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> str:
-    v_lines = _records("v", points)
     if mesh._obj_lines is None:
         # A mesh from a PLY (or built in code): plain v / vn / f records, one normal per point.
         per_point_normals = normals is not None and len(normals) == len(points)
-        corner = "%d//%d" if per_point_normals else "%d"
-        face_template = "f " + " ".join([corner] * 3)
-        faces = (mesh.faces + 1).tolist()
-        face_lines = [
-            face_template % (tuple(x for i in f for x in (i, i)) if per_point_normals else tuple(f)) for f in faces
-        ]
-        blocks = v_lines + (_records("vn", normals) if per_point_normals else []) + face_lines
-        return "\n".join(blocks) + "\n"
-    vn_lines = _records("vn", normals) if normals is not None and len(normals) else []
+        normal_block = _records("vn", normals) if per_point_normals else ""
+        return _records("v", points) + normal_block + _face_records(mesh.faces, per_point_normals)
+    # A mesh read from an OBJ: every line as it was but the v / vn records (a v line's tail kept).
+    v_lines = _records("v", points).split("\n")
+    vn_lines = _records("vn", normals).split("\n") if normals is not None and len(normals) else []
     out = []
     for line in mesh._obj_lines:
         if isinstance(line, str):
