@@ -122,3 +122,28 @@ def test_the_fast_obj_reader_agrees_with_the_line_reader(tmp_path):
         np.testing.assert_array_equal(fast.normal_points, slow.normal_points)
         assert fast._obj_lines == slow._obj_lines
     assert taken > 40  # the usual files take the fast path
+
+
+@pytest.mark.parametrize(
+    "text, reason",
+    [
+        ("v 0 0 0\r\nv 1 0 0\r\nv 0 1 0\r\nf 1 2 3\r\n", "CRLF line ends"),
+        ("v 0 0 0\nv 1 0 0\nv\t0 1 0\nf 1 2 3\n", "a tab"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nv\nf 1 2 3\n", "a bare v"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\u2028", "a Unicode line separator"),
+    ],
+    ids=["crlf", "tab", "bare v", "u2028"],
+)
+def test_the_fast_obj_reader_hands_unusual_files_to_the_line_reader(tmp_path, text, reason):
+    from warp_skin import mesh as mesh_module
+
+    path = tmp_path / "odd.obj"
+    path.write_text(text, newline="")
+    assert mesh_module._load_obj_fast(path, text) is None, reason  # (load_mesh's read turns CRLF into LF)
+    if reason == "a bare v":
+        with pytest.raises(ws.FileFormatError, match=r"odd.obj:4: bad 'v' line"):
+            ws.load_mesh(path)
+    else:
+        mesh = ws.load_mesh(path)
+        np.testing.assert_array_equal(mesh.faces, [[0, 1, 2]])
+        np.testing.assert_array_equal(mesh.points[1], [1, 0, 0])

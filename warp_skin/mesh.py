@@ -177,86 +177,110 @@ def _fan(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     return np.stack([first, first + step + 1, first + step + 2], axis=1)
 
 
+# What str.splitlines splits on besides "\n" and the ASCII controls (in UTF-8): their files, and those with
+# tabs or other control bytes, go to the line reader.
+_UNICODE_BREAKS = (b"\xc2\x85", b"\xe2\x80\xa8", b"\xe2\x80\xa9")
+
+
 def _load_obj_fast(path: Path, text: str) -> Mesh | None:
     """The usual OBJ (``v x y z``, ``vn``, faces of one corner format, positive indices, no leading
-    blanks) parsed with numpy; None for anything else, which the line-by-line reader takes."""
-    lines = text.splitlines()
-    v_lines, vn_lines, f_lines = [], [], []
-    for i, line in enumerate(lines):  # one pass: the line kinds the fast path reads, or give up
-        head = line[:2]
-        if head == "v ":
-            v_lines.append(i)
-        elif head == "f ":
-            f_lines.append(i)
-        elif head == "vn":
-            vn_lines.append(i)
-        elif head[:1] in (" ", "\t"):
-            return None  # leading blanks: the line reader's split() handles them
-    if not v_lines or any(lines[i][2:3] != " " for i in vn_lines):
+    blanks, no tabs, ``\\n`` line ends) parsed with numpy, lines classified by their first bytes in one
+    vectorized pass and each kind's numbers parsed in C; None for anything else, which the line-by-line
+    reader takes."""
+    raw = text.encode("utf-8")
+    data = np.frombuffer(raw + b"\n\0\0\0", dtype=np.uint8)  # a sentinel end, room for 3-byte heads
+    body = data[: len(raw)]
+    if np.any((body < 32) & (body != 10)) or (np.any(body >= 128) and any(m in raw for m in _UNICODE_BREAKS)):
         return None
+    ends = np.flatnonzero(data[: len(raw) + 1] == 10)
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    if len(raw) and raw.endswith(b"\n"):
+        starts, ends = starts[:-1], ends[:-1]  # no empty line after the last newline (as splitlines)
+    if not len(starts):
+        return None
+    head = data[starts], data[starts + 1], data[starts + 2]
+    length = ends - starts
+    if np.any((head[0] == 32) & (length > 0)):
+        return None  # leading blanks: the line reader's split() handles them
+    if np.any(((head[0] == ord("v")) | (head[0] == ord("f"))) & (length == 1)):
+        return None  # a bare "v" or "f": the line reader names it
+    is_v = (head[0] == ord("v")) & (head[1] == 32) & (length >= 2)
+    is_vn = (head[0] == ord("v")) & (head[1] == ord("n")) & (length >= 2)
+    is_f = (head[0] == ord("f")) & (head[1] == 32) & (length >= 2)
+    if not is_v.any() or np.any(is_vn & ((head[2] != 32) | (length < 3))):
+        return None
+    v_lines, vn_lines, f_lines = np.flatnonzero(is_v), np.flatnonzero(is_vn), np.flatnonzero(is_f)
 
-    def numbers(indices, dtype, skip, expected):
-        """The lines' numbers, parsed in C; None unless there are exactly ``expected`` of them."""
-        blob = " ".join(lines[i][skip:] for i in indices)
+    def block(lines: np.ndarray, head_text: bytes) -> bytes:
+        """The lines' text without their heads, one line after another: runs of consecutive lines are
+        sliced whole from the file, so no Python step per line."""
+        if not len(lines):
+            return b""
+        breaks = np.flatnonzero(np.diff(lines) != 1) + 1
+        firsts, lasts = lines[np.r_[0, breaks]], lines[np.r_[breaks - 1, len(lines) - 1]]
+        joined = b"\n".join(raw[starts[a] : ends[b]] for a, b in zip(firsts.tolist(), lasts.tolist(), strict=True))
+        return b" " + joined.replace(b"\n" + head_text, b"\n ")[len(head_text) :]
+
+    def numbers(text_block: bytes, dtype, expected: int):
+        """The numbers of a block, parsed in C; None unless there are exactly ``expected`` of them."""
         if not expected:
             return np.zeros(0, dtype)
         try:
             with warnings.catch_warnings():  # numpy warns (or raises) where it stops early
                 warnings.simplefilter("ignore")
-                values = np.fromstring(blob, dtype=dtype, sep=" ")
+                values = np.fromstring(text_block.decode("ascii", "replace"), dtype=dtype, sep=" ")
         except ValueError:
             return None
         return values if values.size == expected else None
 
-    points = numbers(v_lines, np.float64, 2, 3 * len(v_lines))
-    normals = numbers(vn_lines, np.float64, 3, 3 * len(vn_lines))
+    points = numbers(block(v_lines, b"v "), np.float64, 3 * len(v_lines))
+    normals = numbers(block(vn_lines, b"vn "), np.float64, 3 * len(vn_lines))
     if points is None or normals is None:
         return None  # colours or other tails after x y z, or a bad number: the line reader says which
     triangles = np.zeros((0, 3), dtype=np.int64)
-    owners = None if not vn_lines else np.full(len(vn_lines), -1, dtype=np.int64)
-    if f_lines:
+    owners = None if not len(vn_lines) else np.full(len(vn_lines), -1, dtype=np.int64)
+    if len(f_lines):
         # Corners a face: its spaces (one between corners; extra blanks make the total disagree below).
-        corners_per_face = np.array([lines[i].count(" ") for i in f_lines], dtype=np.int64)
-        first_corners = lines[f_lines[0]].split()[1:]
-        if not first_corners:
+        spaces = np.flatnonzero(data == 32)
+        corners_per_face = np.searchsorted(spaces, ends[f_lines]) - np.searchsorted(spaces, starts[f_lines])
+        faces_text = block(f_lines, b"f ")
+        first_end = faces_text.find(b" ", 1)
+        first = faces_text[1 : first_end if first_end > 0 else None].split(b"\n")[0]
+        if not first:
             return None  # an empty face: the line reader names it
-        first = first_corners[0]
-        width = 3 if "//" in first else first.count("/") + 1
-        blob = " ".join(lines[i][2:] for i in f_lines).replace("//", "/0/").replace("/", " ")
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                values = np.fromstring(blob, dtype=np.int64, sep=" ")
-        except ValueError:
-            return None
-        if values.size != width * corners_per_face.sum() or np.any(corners_per_face < 3):
+        width = 3 if b"//" in first else first.count(b"/") + 1
+        faces_text = faces_text.replace(b"//", b"/0/").replace(b"/", b" ")
+        values = numbers(faces_text, np.int64, int(width * corners_per_face.sum()))
+        if values is None or np.any(corners_per_face < 3):
             return None
         values = values.reshape(-1, width)
         point_index = values[:, 0]
         # A face may only name the vertices defined above it (as the line reader checks).
-        defined = np.searchsorted(np.asarray(v_lines), np.asarray(f_lines))
+        defined = np.searchsorted(v_lines, f_lines)
         face_of_corner = np.repeat(np.arange(len(f_lines)), corners_per_face)
         if point_index.min() < 1 or np.any(point_index > defined[face_of_corner]):
             return None
         corner_points = point_index - 1
         if width == 3:
             normal_index = values[:, 2]
-            normals_defined = np.searchsorted(np.asarray(vn_lines or [len(lines)]), np.asarray(f_lines))
+            normals_defined = np.searchsorted(vn_lines if len(vn_lines) else np.array([len(starts)]), f_lines)
             if normal_index.min() < 1 or np.any(normal_index > normals_defined[face_of_corner]):
                 return None
             unique, first_use = np.unique(normal_index - 1, return_index=True)
             owners[unique] = corner_points[first_use]
-        starts = np.concatenate([[0], np.cumsum(corners_per_face)[:-1]])
-        triangles = corner_points[_fan(starts, corners_per_face)]
-    kept: list = list(lines)  # text lines kept verbatim, or ("v", i, tail) / ("vn", i) markers
-    for k, i in enumerate(v_lines):
+        face_starts = np.concatenate([[0], np.cumsum(corners_per_face)[:-1]])
+        triangles = corner_points[_fan(face_starts, corners_per_face)]
+    kept: list = text.split("\n")  # text lines kept verbatim, or ("v", i, tail) / ("vn", i) markers
+    if text.endswith("\n"):
+        kept.pop()
+    for k, i in enumerate(v_lines.tolist()):
         kept[i] = ("v", k, "")
-    for k, i in enumerate(vn_lines):
+    for k, i in enumerate(vn_lines.tolist()):
         kept[i] = ("vn", k)
     return Mesh(
         points=points.reshape(-1, 3),
         faces=triangles.astype(np.int64).reshape(-1, 3),
-        normals=normals.reshape(-1, 3) if vn_lines else None,
+        normals=normals.reshape(-1, 3) if len(vn_lines) else None,
         normal_points=owners,
         source=path,
         _obj_lines=kept,
