@@ -2,8 +2,9 @@
 by one Crowd call against N x 4 separate Deformer calls, in one run.
 
 Each instance plays the Wave clip at its own time. Host arrays in and out on the CPU; on CUDA the same,
-plus a row with the crowd's concatenated transforms already on the device and the output kept there
-(``Crowd.deform(warp_array)``). Each cell is the median of ``--repeats`` timed runs after warm-up; the
+plus a column with the crowd's concatenated transforms already on the device and the output kept there
+in one array (``Crowd.deform(warp_array, out=..., split=False)``: 4,000 Warp views would cost more Python
+than the deformation). Each cell is the median of ``--repeats`` timed runs after warm-up; the
 correctness of the crowd against the separate calls is checked before timing.
 
     python benchmarks/bench_crowd.py --instances 1000
@@ -73,7 +74,9 @@ def main() -> None:
         if device != "cpu":
             concatenated = wp.array(crowd.region_xforms(poses).astype(np.float32), dtype=wp.mat44, device=device)
             out = wp.empty(crowd.point_count, dtype=wp.vec3, device=device)
-            t_device = median_seconds(lambda: crowd.deform(concatenated, out=out), args.warmup, args.repeats, sync)
+            t_device = median_seconds(
+                lambda: crowd.deform(concatenated, out=out, split=False), args.warmup, args.repeats, sync
+            )
             on_device = f"{t_device * 1e3:.3f}"
         print(
             f"{device:>8} | {t_separate * 1e3:14.2f} | {t_crowd * 1e3:14.2f} | {t_separate / t_crowd:7.1f}x | "

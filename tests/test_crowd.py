@@ -19,6 +19,9 @@ def test_crowd_members_match_the_reference(device, rng):
     out = crowd.deform([xforms for _, _, xforms, _, _ in cases])
     for (cap, points, xforms, indices, weights), got in zip(cases, out, strict=True):
         assert_close(got, lbs_vectorized(points, indices, weights, cap.rest_inverse, xforms))
+    whole = crowd.deform([xforms for _, _, xforms, _, _ in cases], split=False)
+    assert whole.shape == (crowd.point_count, 3)
+    np.testing.assert_array_equal(whole[crowd.point_ranges[1][0] : crowd.point_ranges[1][1]], out[1])
     poses = [np.stack([x, x @ np.diag([1.2, 1.0, 0.8, 1.0]), x[::-1]]) for _, _, x, _, _ in cases]
     batched = crowd.deform(poses)
     for (cap, points, _, indices, weights), pose, got in zip(cases, poses, batched, strict=True):

@@ -112,7 +112,7 @@ class Crowd:
             raise RigError("xforms: every member needs the same number of poses")
         return np.concatenate(parts, axis=-3)
 
-    def deform(self, member_xforms, *, out=None, **options):
+    def deform(self, member_xforms, *, out=None, split: bool = True, **options):
         """Deform every member, each by its own pose, in one call.
 
         Args:
@@ -121,6 +121,9 @@ class Crowd:
                 4, 4] / [pose_count, region_count, 4, 4], or a Warp mat44 array of shape
                 [region_count] / [pose_count, region_count] (no host work a call).
             out: as for :meth:`Deformer.deform`, over the concatenated points.
+            split: return a view a member; False returns the one result over the concatenated points (a
+                Warp view costs microseconds of Python: for thousands of members on a GPU, more than the
+                deformation).
             **options: ``normalize``, ``method``, ``blend``, ``object_xform`` as for
                 :meth:`Deformer.deform`.
 
@@ -133,7 +136,7 @@ class Crowd:
         )
         xforms = member_xforms if concatenated else self.region_xforms(member_xforms)
         result = self.deformer.deform(xforms, out=out, **options)
-        return self.split(result)
+        return self.split(result) if split else result
 
     def split(self, result) -> list:
         """The per-member views of a result over the concatenated points (numpy [..., N, 3] or Warp
