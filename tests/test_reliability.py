@@ -225,5 +225,5 @@ def test_a_nan_key_stops_a_sequence_before_its_first_frame(tmp_path):
     gltf.save(str(tmp_path / "nan.glb"))
     for chunked in ([], ["--chunk", "2"]):  # in one run, and in chunks (the whole range checked up front)
         result = run_cli("animate", "nan.glb", "--animation", animation.name, "-o", "o.$F4.ply", *chunked, cwd=tmp_path)
-        assert_one_line_error(result, "contains NaN")
-        assert "frame " in result.stderr and not list(tmp_path.glob("o.*"))  # no frame written, not the first
+        assert_one_line_error(result, "a translation sampler holds NaN")  # refused as the file is read
+        assert not list(tmp_path.glob("o.*"))  # no frame written, not the first

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .capture import Capture, ordered_pairs
-from .checks import finite_number
+from .checks import FLOAT32_MAX, finite_number
 from .errors import FileFormatError, RigError, UsageError, WarpSkinError
 from .xforms import hermite, slerp, trs_matrix
 
@@ -301,8 +301,10 @@ class GltfAsset:
     def _read_clip(self, name: str, animation) -> dict:
         samplers = {}
         duration = 0.0
-        for channel in animation.channels:
+        for c, channel in enumerate(animation.channels or []):
             target = channel.target
+            if target is None:
+                raise FileFormatError(f"{self.path}: animation {name!r}: channel {c} has no target")
             if target.node is None or target.path not in ("translation", "rotation", "scale", "weights"):
                 continue  # pointer targets are not applied
             if not isinstance(channel.sampler, int) or not 0 <= channel.sampler < len(animation.samplers or []):
@@ -323,6 +325,11 @@ class GltfAsset:
                     )
             if not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0):
                 raise FileFormatError(f"{self.path}: animation {name!r}: key times are not finite and increasing")
+            if values.size and not np.abs(values).max() <= FLOAT32_MAX:  # NaN fails the comparison too
+                raise FileFormatError(
+                    f"{self.path}: animation {name!r}: a {target.path} sampler holds NaN, infinite or "
+                    "beyond-float32 values"
+                )
             keys = len(times) * (3 if interpolation == "CUBICSPLINE" else 1)
             if values.size != keys * width or len(times) == 0:
                 raise FileFormatError(
@@ -454,6 +461,10 @@ class GltfAsset:
         else:
             faces = np.arange(len(points), dtype=np.int64)
         mode = 4 if primitive.mode is None else primitive.mode
+        if mode == 4 and faces.size % 3:
+            raise FileFormatError(f"{self.path}: mesh {name!r}: {faces.size} triangle indices, not a multiple of 3")
+        if mode == 4 and faces.size and (faces.min() < 0 or faces.max() >= len(points)):
+            raise FileFormatError(f"{self.path}: mesh {name!r}: a triangle index is past its {len(points)} points")
         faces = faces.reshape(-1, 3) if mode == 4 else np.zeros((0, 3), dtype=np.int64)
         normals = uvs = None
         if attributes.NORMAL is not None:
@@ -536,11 +547,15 @@ class GltfAsset:
             self._deformers[key] = [
                 Deformer(m.capture, m.rest_points, device=key, shapes=m.shapes) for m in self.meshes
             ]
-        worlds = self.node_worlds(animation, time)
-        return [
-            d.deform(worlds[m.joint_nodes], shape_weights=m.shape_weights(animation, time))
-            for d, m in zip(self._deformers[key], self.meshes, strict=True)
-        ]
+        try:
+            worlds = self.node_worlds(animation, time)
+            return [
+                d.deform(worlds[m.joint_nodes], shape_weights=m.shape_weights(animation, time))
+                for d, m in zip(self._deformers[key], self.meshes, strict=True)
+            ]
+        except WarpSkinError as error:  # e.g. transforms that overflow as the hierarchy composes them
+            message = str(error)
+            raise type(error)(message if str(self.path) in message else f"{self.path}: {message}") from None
 
 
 def _unique_pairs(pairs: list) -> list:
