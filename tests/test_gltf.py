@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 from helpers import ROBOT, run_cli
-from reference import lbs_vectorized
+from reference import blended_linear_3x3, lbs_vectorized
 
 import warp_skin as ws
 
@@ -338,9 +338,11 @@ def test_morph_normals_and_animate_cli(tmp_path):
     xforms = mesh.region_xforms("bend", 0.5)
     out = deformer.deform_vectors(mesh.normals, xforms, shape_weights=[0.5, 0.75])
     morphed = mesh.normals + 0.5 * MORPH_NORMALS
-    np.testing.assert_allclose(
-        out, ws.Deformer(mesh.capture, mesh.rest_points).deform_vectors(morphed, xforms), atol=1e-6
-    )
+    morphed /= np.linalg.norm(morphed, axis=1, keepdims=True)
+    cap = mesh.capture
+    linear = blended_linear_3x3(cap.indices, cap.weights, cap.rest_inverse, xforms)  # the float64 reference
+    expected = np.einsum("ni,nij->nj", morphed, np.linalg.inv(linear).transpose(0, 2, 1))
+    np.testing.assert_allclose(out, expected / np.linalg.norm(expected, axis=1, keepdims=True), atol=1e-5)
     result = run_cli("animate", path, "--animation", "bend", "--fps", "2", "-o", "m.$F.ply", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     frame2 = ws.load_mesh(tmp_path / "m.2.ply").points  # frame 2 = t 0.5 s

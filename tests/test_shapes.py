@@ -7,7 +7,7 @@ import contextlib
 import numpy as np
 import pytest
 from helpers import assert_close, random_case
-from reference import dqs, lbs_vectorized
+from reference import blended_linear_3x3, dqs, lbs_vectorized
 from test_methods import rigid_case
 from test_pipeline import arm_rig_files  # noqa: F401 (a fixture)
 
@@ -150,8 +150,11 @@ def test_normal_offsets_are_added_and_renormalized(device, rng):
     deformer = ws.Deformer(cap, points, device=device, shapes=ws.BlendShapes.from_offsets(n, spec))
     out = deformer.deform_vectors(normals, xforms, shape_weights=[0.6])
     morphed = normals + 0.6 * normal_offsets
-    plain = ws.Deformer(cap, points, device=device).deform_vectors(morphed, xforms)  # renormalizes anyway
-    np.testing.assert_allclose(out, plain, atol=1e-5)
+    morphed /= np.linalg.norm(morphed, axis=1, keepdims=True)
+    linear = blended_linear_3x3(indices, weights, cap.rest_inverse, xforms)  # the float64 reference
+    expected = np.einsum("ni,nij->nj", morphed, np.linalg.inv(linear).transpose(0, 2, 1))
+    expected /= np.linalg.norm(expected, axis=1, keepdims=True)
+    np.testing.assert_allclose(out, expected, atol=1e-4)
     assert np.abs(out - deformer.deform_vectors(normals, xforms)).max() > 1e-2
 
 

@@ -381,7 +381,8 @@ def render_chunk(
     with ThreadPoolExecutor(WRITER_THREADS, thread_name_prefix="warp_skin_writer") as writer:
         # With velocities the skipped frames of the chunk are deformed too (their neighbours need them).
         deformed = _deformed(job, source, frames if job.velocities else todo, neighbours)
-        pending = [writer.submit(write, frame) for frame in deformed if frame.frame in set(todo)]
+        wanted = set(todo)
+        pending = [writer.submit(write, frame) for frame in deformed if frame.frame in wanted]
         for future in pending:
             frame, row, error = future.result()
             if error is None:

@@ -202,15 +202,7 @@ class Deformer:
         tables = self.shapes.device_tables(self.device)
         if _runtime.is_warp_array(shape_weights):
             weights = shape_weights.reshape((1, -1)) if shape_weights.ndim == 1 else shape_weights
-            if (
-                weights.dtype != wp.float32
-                or weights.shape[1] != self.shapes.shape_count
-                or weights.shape[0]
-                not in (
-                    1,
-                    pose_count,
-                )
-            ):
+            if weights.dtype != wp.float32 or weights.shape[1] != self.shapes.shape_count:
                 raise RigError(
                     f"shape_weights: a Warp array must be float32 of shape ({self.shapes.shape_count},) or "
                     f"({pose_count}, {self.shapes.shape_count}), got {weights.dtype.__name__} {shape_weights.shape}"
@@ -256,6 +248,10 @@ class Deformer:
             if group.dtype != wp.int32 or group.shape != (self.point_count,):
                 raise UsageError(f"group: a Warp mask must be int32 of {self.point_count} points")
             return group
+        return wp.array(self._group_mask(group), dtype=wp.int32, device=self.device)
+
+    def _group_mask(self, group) -> np.ndarray:
+        """A host group (a boolean mask or point numbers) as shape [point_count] int32, 1 = in the group."""
         values = np.asarray(group)
         if values.dtype == bool:
             if values.shape != (self.point_count,):
@@ -270,7 +266,7 @@ class Deformer:
                 raise UsageError(f"group: point {bad} is out of range for {self.point_count} points")
             mask = np.zeros(self.point_count, dtype=np.int32)
             mask[numbers] = 1
-        return wp.array(mask, dtype=wp.int32, device=self.device)
+        return mask
 
     def _region_xforms(self, xforms, workspace):
         """Region world transforms as a Warp mat44 array of shape [pose_count, region_count]."""
@@ -521,11 +517,14 @@ class Deformer:
             workspace=workspace,
             pool=self._pool,
         )
+        # Pinned points and points outside the group (they stay at rest), from the host masks: no copy
+        # back from the device unless the caller passed Warp masks.
         held = np.zeros(self.point_count, dtype=bool)
-        if pinned is not None:
-            held |= self._upload_group(pinned).numpy() != 0
-        if mask is not None:
-            held |= mask.numpy() == 0  # points outside the group stay at rest
+        for extra, outside in ((pinned, False), (group, True)):
+            if extra is not None:
+                warp_mask = _runtime.is_warp_array(extra)
+                values = self._upload_group(extra).numpy() if warp_mask else self._group_mask(extra)
+                held |= (values == 0) if outside else (values != 0)
         pins = wp.array(held.astype(np.int32), dtype=wp.int32, device=self.device) if held.any() else None
         pins_key = hash(np.packbits(held).tobytes()) if held.any() else None
         warp_out = _runtime.is_warp_array(xforms) or self._warp_points

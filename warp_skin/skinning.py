@@ -62,9 +62,6 @@ METHODS = ("linear", "dual_quaternion", "blend")
 STORAGES = ("auto", "full", "unorm16", "float16")
 """How a capture is kept on the device (see :func:`capture_storage`)."""
 
-UNORM16_STEP = 1.0 / 65535.0
-"""The spacing of unorm16 weights: each stored weight is within half of it of the capture's."""
-
 MIN_POINTS_PER_CHUNK = 16384
 """Below this many points a CPU chunk is not worth a thread: a launch costs microseconds, a point ~20 ns."""
 
