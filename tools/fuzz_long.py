@@ -59,7 +59,7 @@ def fuzz(reader: str, minutes: float, log_dir: Path, first_seed: int) -> dict:
             failures += 1
             (log_dir / f"{reader}.seed{seed}.log").write_text(result.stdout + result.stderr)
         seed += 1
-    return {
+    row = {
         "reader": reader,
         "rounds": rounds,
         "inputs": rounds * INPUTS_A_ROUND,
@@ -67,6 +67,9 @@ def fuzz(reader: str, minutes: float, log_dir: Path, first_seed: int) -> dict:
         "failures": failures,
         "skipped": skipped,
     }
+    # A line as each reader ends, so a run cut short still tells what its finished readers did.
+    print(f"done: {row}", flush=True)
+    return row
 
 
 def main() -> None:
