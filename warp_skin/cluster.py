@@ -21,6 +21,7 @@ import os
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
@@ -129,6 +130,8 @@ class Manifest:
 # --- on a worker ----------------------------------------------------------------------------------
 WRITER_THREADS = 2
 """Threads a chunk writes its frames on, beside the thread that deforms them."""
+MAX_FRAMES_IN_FLIGHT = 2 * WRITER_THREADS
+"""Deformed frames a chunk holds queued for its writers, at most."""
 
 _SOURCES: dict = {}
 _SOURCES_LOCK = threading.Lock()
@@ -376,19 +379,33 @@ def render_chunk(
         except (OSError, ValueError) as error:
             return frame.frame, None, f"{target}: {error}"
 
+    def collect(future) -> None:
+        frame, row, error = future.result()
+        if error is None:
+            result["rows"][frame] = row
+        else:
+            result["failed"][frame] = error
+
     # Writer threads: frames are encoded, written and hashed while the next ones are deformed (Warp, file
     # writes and hashlib release the GIL). Two, since encoding a frame takes longer than deforming it.
-    with ThreadPoolExecutor(WRITER_THREADS, thread_name_prefix="warp_skin_writer") as writer:
+    # At most MAX_FRAMES_IN_FLIGHT frames wait for a writer: memory stays a few frames whatever the chunk's
+    # length, and on an interrupt or an error the queued writes are cancelled, so the way out waits only
+    # for the writes under way (each one whole, renamed into place) rather than for the rest of the chunk.
+    writer = ThreadPoolExecutor(WRITER_THREADS, thread_name_prefix="warp_skin_writer")
+    try:
         # With velocities the skipped frames of the chunk are deformed too (their neighbours need them).
         deformed = _deformed(job, source, frames if job.velocities else todo, neighbours)
         wanted = set(todo)
-        pending = [writer.submit(write, frame) for frame in deformed if frame.frame in wanted]
-        for future in pending:
-            frame, row, error = future.result()
-            if error is None:
-                result["rows"][frame] = row
-            else:
-                result["failed"][frame] = error
+        in_flight: deque = deque()
+        for frame in deformed:
+            if frame.frame in wanted:
+                in_flight.append(writer.submit(write, frame))
+                while len(in_flight) > MAX_FRAMES_IN_FLIGHT:
+                    collect(in_flight.popleft())
+        while in_flight:
+            collect(in_flight.popleft())
+    finally:
+        writer.shutdown(wait=True, cancel_futures=True)
     seconds = (time.perf_counter() - start) / max(len(todo), 1)
     for row in result["rows"].values():
         row["seconds"] = round(seconds, 6)
