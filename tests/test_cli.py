@@ -134,20 +134,7 @@ def test_bad_input_is_one_line_exit_2_and_clobbers_nothing(arm_files, args, matc
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "signal_name",
-    [
-        "SIGTERM",
-        pytest.param(
-            "SIGINT",
-            marks=pytest.mark.xfail(
-                reason="known open bug (issue 13): SIGINT during animate is sometimes not honoured (rc 0) or "
-                "the exit waits past 120 s; seen in 2 of 3 fresh-clone runs on 2026-12-16",
-                strict=False,
-            ),
-        ),
-    ],
-)
+@pytest.mark.parametrize("signal_name", ["SIGTERM", "SIGINT"])
 def test_a_signal_during_animate_leaves_no_temporary_file(tmp_path, signal_name):
     import signal
     import subprocess
@@ -167,6 +154,9 @@ def test_a_signal_during_animate_leaves_no_temporary_file(tmp_path, signal_name)
             [sys.executable, "-m", "warp_skin.cli", "deform", "arm.obj", "--capture", "cap.json", "--pose",
              "seq.json", "-o", f"{out.name}/arm.$F4.obj", "--device", "cpu"],
             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            # SIGINT at its default, as at a terminal: a test run started in the background (`cmd &` in
+            # a script) inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler.
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         )  # fmt: skip
         deadline = time.monotonic() + 120
         while not (out.is_dir() and len(list(out.iterdir())) > 2 + trial) and time.monotonic() < deadline:
