@@ -28,6 +28,22 @@ from warp_skin.mesh import _ply_bytes as ply_bytes  # the encoder save_mesh uses
 RIG = Path(__file__).resolve().parents[1] / "examples" / "arm_rig.json"
 
 
+def write_arm_job(folder: Path, point_count: int) -> tuple[ws.Mesh, ws.Rig, ws.Capture, AnimateJob]:
+    """The tube arm of about ``point_count`` points, captured to the example rig (K=2), as job files in ``folder``.
+
+    Returns the mesh, the rig, the capture and an in-process job on ``folder/arm.ply`` and ``folder/cap.npz``.
+    """
+    segments = 64
+    (folder / "arm.obj").write_text(demo.arm_obj_text(rings=max(2, point_count // segments), segments=segments))
+    mesh = ws.load_mesh(folder / "arm.obj")
+    rig = ws.Rig.load(RIG)
+    capture = ws.capture_regions(mesh.points, rig, max_influences=2)
+    ws.save_capture(capture, folder / "cap.npz")
+    ws.save_mesh(folder / "arm.ply", mesh)
+    job = AnimateJob(mesh=str(folder / "arm.ply"), capture=str(folder / "cap.npz"), rig=str(RIG))
+    return mesh, rig, capture, job
+
+
 def timed(run) -> float:
     start = time.perf_counter()
     run()
@@ -46,16 +62,9 @@ def main() -> None:
     clients = {} if args.skip_cluster else {n: connect(f"local:{n}") for n in (1, 2)}
     try:
         for point_count in args.points:
-            segments = 64
-            rings = max(2, point_count // segments)
             with tempfile.TemporaryDirectory() as folder:
                 folder = Path(folder)
-                (folder / "arm.obj").write_text(demo.arm_obj_text(rings=rings, segments=segments))
-                mesh = ws.load_mesh(folder / "arm.obj")
-                rig = ws.Rig.load(RIG)
-                capture = ws.capture_regions(mesh.points, rig, max_influences=2)
-                ws.save_capture(capture, folder / "cap.npz")
-                ws.save_mesh(folder / "arm.ply", mesh)
+                mesh, rig, capture, job = write_arm_job(folder, point_count)
                 frames = list(range(1, args.frames + 1))
                 source = RigSource(mesh, capture, rig)
                 list(animate_frames(source, frames[:2], device="cpu"))  # warm-up: kernels loaded
@@ -76,7 +85,6 @@ def main() -> None:
                     ("encode only (PLY)", encode, None),
                     ("write only", write, None),
                 ]
-                job = AnimateJob(mesh=str(folder / "arm.ply"), capture=str(folder / "cap.npz"), rig=str(RIG))
                 e2e = timed(lambda: animate_to_files(job, frames, folder / "a" / "s.$F4.ply", chunk=8))
                 rows.append(("in-process end to end", e2e, e2e / slower))
                 for workers, client in clients.items():

@@ -19,11 +19,11 @@ import tempfile
 import time
 from pathlib import Path
 
-import warp_skin as ws
-from warp_skin import cluster, demo
-from warp_skin.cluster import AnimateJob, animate_to_files
+from bench_frames import write_arm_job  # the same arm job files as bench_frames (benchmarks/ is on the path)
 
-RIG = Path(__file__).resolve().parents[1] / "examples" / "arm_rig.json"
+from warp_skin import cluster
+from warp_skin.cluster import animate_to_files
+
 UNBOUNDED = 1 << 62
 
 
@@ -43,15 +43,8 @@ def main() -> None:
         for point_count in args.points:
             with tempfile.TemporaryDirectory() as folder:
                 folder = Path(folder)
-                segments = 64
-                rings = max(2, point_count // segments)
-                (folder / "arm.obj").write_text(demo.arm_obj_text(rings=rings, segments=segments))
-                mesh = ws.load_mesh(folder / "arm.obj")
-                rig = ws.Rig.load(RIG)
-                ws.save_capture(ws.capture_regions(mesh.points, rig, max_influences=2), folder / "cap.npz")
-                ws.save_mesh(folder / "arm.ply", mesh)
+                mesh, _, _, job = write_arm_job(folder, point_count)
                 frames = list(range(1, args.frames + 1))
-                job = AnimateJob(mesh=str(folder / "arm.ply"), capture=str(folder / "cap.npz"), rig=str(RIG))
                 animate_to_files(job, frames[:4], folder / "warm" / "s.$F4.ply", chunk=args.chunk)  # kernels loaded
                 seconds: dict[int, list[float]] = {bounded: [], UNBOUNDED: []}
                 for repeat in range(args.repeats):
