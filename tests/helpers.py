@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,7 @@ import numpy as np
 from reference import random_affine, random_capture_arrays, to_pcapt
 
 import warp_skin as ws
+from warp_skin import demo
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_ASSETS = ROOT.parent / "shared" / "assets"  # ../shared beside the repository
@@ -62,3 +64,76 @@ def assert_one_line_error(result, match):
     assert len(lines) == 1, result.stderr
     assert lines[0].startswith("warp-skin: error: ") and match in lines[0], lines[0]
     assert "Traceback" not in result.stderr and "Warp" not in result.stderr
+
+
+def hand_written_geo(tmp_path):
+    """A 6-point ASCII .geo in the documented layout, written here by hand: pages of 4, a constant page,
+    a packing split, ASCII tuples, per-polygon records, and a boneCapture of 3 slots."""
+    paged_p = {  # size 3 split as packing [2, 1]; page 1 (points 4-5) of subvector 1 constant (z = 7)
+        "size": 3, "storage": "fpreal32", "pagesize": 4, "packing": [2, 1],
+        "constantpageflags": [[False, False], [False, True]],
+        "rawpagedata": [0, 1, 10, 11, 20, 21, 30, 31, 5, 6, 7, 8, 40, 41, 50, 51, 7],
+    }  # fmt: skip
+    expected_p = np.array([[0, 1, 5], [10, 11, 6], [20, 21, 7], [30, 31, 8], [40, 41, 7], [50, 51, 7]], float)
+    bone_index = {"size": 3, "storage": "int32", "pagesize": 4, "packing": [1, 1, 1],
+                  "constantpageflags": [[False, False], [False, True], [True, True]],
+                  "rawpagedata": [0, 1, 0, 1, -1, -1, 1, 0, -1, 1, 0, 1, -1]}  # fmt: skip
+    # Page 0: slot 0 (0 1 0 1), slot 1 (-1 -1 1 0), slot 2 constant -1; page 1: slot 0 (1 0), slot 1
+    # constant 1, slot 2 constant -1.
+    weights = [
+        {"size": 1, "storage": "fpreal32", "tuples": [[1.0], [0.75], [0.5], [1.0], [0.25], [1.0]]},
+        {"size": 1, "storage": "fpreal32", "tuples": [[-1.0], [-1.0], [0.5], [0.0], [0.75], [0.0]]},
+        {"size": 1, "storage": "fpreal32", "tuples": [[-1.0]] * 6},
+    ]
+    rest = [np.eye(4), np.linalg.inv(np.diag([1.0, 2.0, 1.0, 1.0]) @ demo.translation(0, 0, -1))]
+    capture_data = np.concatenate([np.stack([m.reshape(16) for m in rest]), np.ones((2, 4))], axis=1).T.tolist()
+    tree = [
+        "fileversion", "18.5.506", "pointcount", 6, "vertexcount", 7, "primitivecount", 2,
+        "topology", ["pointref", ["indices", [0, 1, 2, 3, 2, 4, 5]]],
+        "attributes", [
+            "pointattributes", [
+                [["scope", "public", "type", "numeric", "name", "P", "options", {}],
+                 ["size", 3, "storage", "fpreal32", "values", paged_p]],
+                [["scope", "public", "type", "numeric", "name", "mass", "options", {}],
+                 ["size", 1, "storage", "fpreal32", "values", {"size": 1, "storage": "fpreal32",
+                                                               "arrays": [[1, 2, 3, 4, 5, 6]]}]],
+                [["scope", "public", "type", "indexpair", "name", "boneCapture", "options", {}],
+                 ["idefault", ["size", 1, "storage", "int64", "values", [-1]],
+                  "objectsets", [["entries", 2, "properties", [
+                      ["name", "pCaptPath", "storage", "string", "size", 1, "value", [["a/cregion 0", "b/cregion 0"]]],
+                      ["name", "pCaptData", "storage", "fpreal32", "size", 20, "value", capture_data]]]],
+                  "entries", 3, "index", bone_index, "value", weights]],
+            ],
+            "globalattributes", [
+                [["scope", "public", "type", "string", "name", "pCaptSkelRoot", "options", {}],
+                 ["size", 1, "storage", "int32", "strings", ["/obj"], "indices", {"size": 1, "storage": "int32",
+                                                                                  "arrays": [[0]]}]],
+            ],
+        ],
+        "primitives", [
+            [["type", "Poly"], ["vertex", [0, 1, 2, 3], "closed", True]],
+            [["type", "Poly"], ["vertex", [4, 5, 6], "closed", True]],
+        ],
+    ]  # fmt: skip
+    path = tmp_path / "hand.geo"
+    path.write_text(json.dumps(tree))
+    indices = np.array([[0, -1, -1], [1, -1, -1], [0, 1, -1], [1, 0, -1], [1, 1, -1], [0, 1, -1]])
+    return path, expected_p, indices, np.array(rest)
+
+
+def test_a_file_written_by_hand_in_the_documented_layout(tmp_path):
+    path, expected_p, indices, rest = hand_written_geo(tmp_path)
+    mesh = ws.load_mesh(path)
+    np.testing.assert_array_equal(mesh.points, expected_p)
+    np.testing.assert_array_equal(mesh.houdini.numeric("point", "mass").ravel(), [1, 2, 3, 4, 5, 6])
+    np.testing.assert_array_equal(mesh.faces, [[0, 1, 2], [0, 2, 3], [2, 4, 5]])
+    capture = mesh.capture
+    np.testing.assert_array_equal(capture.indices, indices)
+    np.testing.assert_allclose(capture.weights[:, 0], [1.0, 0.75, 0.5, 1.0, 0.25, 1.0])
+    np.testing.assert_allclose(capture.rest_inverse, rest)
+    assert capture.skel_root == "/obj" and capture.frame is None
+    # Written back as binary and read again: the same decoded values.
+    ws.save_mesh(tmp_path / "hand.bgeo", mesh, mesh.points)
+    again = ws.load_mesh(tmp_path / "hand.bgeo")
+    np.testing.assert_array_equal(again.points, expected_p)
+    np.testing.assert_array_equal(again.capture.indices, indices)

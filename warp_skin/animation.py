@@ -17,6 +17,7 @@ A frame flows: source (poses) -> Deformer (device) -> :class:`Frame` (host array
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import re
@@ -43,6 +44,8 @@ __all__ = [
     "combined_mesh",
     "expand_frame_tokens",
     "has_frame_token",
+    "houdini_attribute_changes",
+    "save_frame",
     "weight_colors",
     "write_frames",
 ]
@@ -95,12 +98,16 @@ class Frame:
         normals: shape like the combined mesh's normals, or None when the mesh has none or normals
             were not asked for.
         velocities: shape [point_count, 3], units per second, or None (see :func:`with_velocities`).
+        attributes: a Houdini skin's point and vertex attributes that the deformation changes,
+            ``{(klass, name): values or None}`` (None: dropped, see
+            :func:`warp_skin.houdini.deformable_attributes`), or None when not asked for.
     """
 
     frame: float
     points: np.ndarray
     normals: np.ndarray | None
     velocities: np.ndarray | None = None
+    attributes: dict | None = None
 
 
 class RigSource:
@@ -255,6 +262,7 @@ def animate_frames(
     smooth_step: float = 0.5,
     pinned=None,
     shape_weights=None,
+    attributes: bool = False,
 ) -> Iterator[Frame]:
     """Deform a source's frames, ``batch`` at a time, one Deformer per skin made once and reused.
 
@@ -275,6 +283,10 @@ def animate_frames(
             ``pinned`` like ``group``, over all skins' points.
         shape_weights: blend shape weights for every frame (a mapping name -> weight, or one a shape),
             for skins with blend shapes whose source does not animate them (a glTF clip does).
+        attributes: also deform a Houdini skin's typed vector attributes (``v``, ``up``, ``pprevious``,
+            vertex normals other than N...) as Houdini's Bone Deform does, and drop its rotations
+            (``orient``), into :attr:`Frame.attributes` (see :func:`houdini_attribute_changes`). Delta
+            Mush moves points, not vectors: their vectors follow the linear blend.
 
     Yields:
         a :class:`Frame` per frame, in order.
@@ -314,6 +326,7 @@ def animate_frames(
         )
         for i, skin in enumerate(skins)
     ]
+    changes = houdini_attribute_changes(skins) if attributes else None
     try:
         for start in range(0, len(frame_list), batch):
             chunk = frame_list[start : start + batch]
@@ -353,15 +366,56 @@ def animate_frames(
                 points.append(deformer.deform(xforms, **options))
                 if deform_normals:
                     normal_parts.append(_deformed_normals(deformer, skin.mesh, xforms, options))
+            deformed_attributes = None
+            if changes is not None:
+                linear = {**options, "method": "linear"} if mush else options
+                deformed_attributes = _deformed_attributes(
+                    deformers[0], skins[0].mesh, changes, xforms, points[0], linear
+                )
             for b, frame in enumerate(chunk):
                 yield Frame(
                     frame=frame,
                     points=np.concatenate([p[b] for p in points]),
                     normals=np.concatenate([n[b] for n in normal_parts]) if deform_normals else None,
+                    attributes=None
+                    if deformed_attributes is None
+                    else {key: None if values is None else values[b] for key, values in deformed_attributes.items()},
                 )
     finally:
         for deformer in deformers:
             deformer.close()
+
+
+def houdini_attribute_changes(skins: list[Skin]):
+    """What deforming a source's Houdini skin does to its other attributes
+    (:class:`warp_skin.houdini.AttributeChanges`), or None when the source is not one Houdini skin."""
+    if len(skins) != 1 or getattr(skins[0].mesh, "houdini", None) is None:
+        return None
+    from .houdini import deformable_attributes
+
+    return deformable_attributes(skins[0].mesh.houdini)
+
+
+def _deformed_attributes(deformer: Deformer, mesh, changes, xforms: np.ndarray, points, options: dict) -> dict:
+    """``{(klass, name): [batch, count, 3] or None}``: a Houdini skin's typed vectors deformed with its
+    points (positions typed as points move with their point's blended transform), rotations dropped."""
+    geometry = mesh.houdini
+    out: dict = {(klass, name): None for klass, name in changes.dropped}
+    vertex_points = None
+    for klass, name, kind in changes.deformed:
+        values = geometry.numeric(klass, name).astype(np.float64)
+        owners = None
+        if klass == "vertex":
+            vertex_points = geometry.vertex_points() if vertex_points is None else vertex_points
+            owners = vertex_points
+        if kind == "point":
+            # q' = M q = M (q - p) + M p: the offset from the point deformed as a direction, plus the point.
+            rest = mesh.points if owners is None else mesh.points[owners]
+            offsets = deformer.deform_vectors(values - rest, xforms, kind="vector", vector_points=owners, **options)
+            out[(klass, name)] = offsets + (points if owners is None else points[:, owners])
+        else:
+            out[(klass, name)] = deformer.deform_vectors(values, xforms, kind=kind, vector_points=owners, **options)
+    return out
 
 
 def _check_poses(source, frames: list) -> None:
@@ -430,7 +484,7 @@ def with_velocities(frames: Iterable[Frame], fps: float) -> Iterator[Frame]:
     def finished(before: Frame, frame: Frame, after: Frame) -> Frame:
         seconds = (after.frame - before.frame) / fps
         velocities = (after.points.astype(np.float64) - before.points) / seconds
-        return Frame(frame.frame, frame.points, frame.normals, velocities.astype(np.float32))
+        return dataclasses.replace(frame, velocities=velocities.astype(np.float32))
 
     previous = current = None
     for frame in frames:
@@ -456,6 +510,7 @@ def write_frames(
     fps: float = 24.0,
     colors=None,
     on_frame: Callable[[Frame], None] | None = None,
+    capture_form: str | None = None,
 ) -> list[Path]:
     """Write frames: one USD point cache (``.usd``/``.usda``/``.usdc``), or one OBJ/PLY per frame.
 
@@ -467,12 +522,11 @@ def write_frames(
         fps: the USD stage's frames per second.
         colors: shape [point_count, 3], floats in [0, 1], written as PLY vertex colours.
         on_frame: called after each frame is written (a progress bar).
+        capture_form: a Houdini output's capture form (see :func:`warp_skin.save_mesh`).
 
     Returns:
         the files written.
     """
-    from .mesh import save_mesh
-
     output = Path(output)
     if output.suffix.lower() in _USD_SUFFIXES:
         from .usd import write_usd
@@ -498,11 +552,26 @@ def write_frames(
     for frame in frames:
         target = Path(expand_frame_tokens(str(output), frame.frame))
         target.parent.mkdir(parents=True, exist_ok=True)
-        save_mesh(target, mesh, frame.points, normals=frame.normals, colors=colors, velocities=frame.velocities)
+        save_frame(target, mesh, frame, colors=colors, capture_form=capture_form)
         written.append(target)
         if on_frame is not None:
             on_frame(frame)
     return written
+
+
+def save_frame(target, mesh, frame: Frame, *, colors=None, capture_form: str | None = None) -> None:
+    """One frame's file (OBJ, PLY, Houdini): points, normals, velocities and, for Houdini files, the
+    attributes the deformation changed; ``capture_form`` rewrites a Houdini file's capture in that form."""
+    from .mesh import save_mesh
+
+    houdini_only = {}
+    if capture_form is not None:
+        houdini_only["capture_form"] = capture_form
+    if frame.attributes:
+        houdini_only["houdini_attributes"] = frame.attributes
+    save_mesh(
+        target, mesh, frame.points, normals=frame.normals, colors=colors, velocities=frame.velocities, **houdini_only
+    )
 
 
 def animate(

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .animation import expand_frame_tokens, has_frame_token
-from .errors import UsageError, WarpSkinError
+from .errors import FileFormatError, UsageError, WarpSkinError
 
 __all__ = ["main", "expand_frame_tokens", "parse_frame_range", "parse_group"]
 
@@ -241,7 +241,13 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
     shape_weights = parse_shape_weights(args.shape_weights)
     if shape_weights is not None:
         options["shape_weights"] = shape_weights
-    frame_iter = animate_frames(source, frames, group=group, **options)
+    from .animation import houdini_attribute_changes
+    from .houdini import is_houdini_path
+
+    changes = houdini_attribute_changes(source.skins) if is_houdini_path(output) else None
+    if changes is not None and changes.notice(source.skins[0].name):
+        print(f"warp-skin: {changes.notice(source.skins[0].name)}", file=sys.stderr)
+    frame_iter = animate_frames(source, frames, group=group, attributes=changes is not None, **options)
     if getattr(args, "velocities", False):
         from .animation import with_velocities
 
@@ -266,13 +272,29 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
             progress.update(1)
 
     try:
-        written = write_frames(output, mesh, frame_iter, fps=fps, colors=colors, on_frame=frame_written)
+        written = write_frames(
+            output, mesh, frame_iter, fps=fps, colors=colors, on_frame=frame_written, capture_form=_capture_form(args)
+        )
     finally:
         notice.cancel()
         if progress is not None:
             progress.close()
     _print_written(written, frames)
     return 0
+
+
+def _capture_form(args) -> str | None:
+    """``--capture-form``: None (a Houdini file keeps the form it was read in) or packed/unpacked."""
+    return getattr(args, "capture_form", None)
+
+
+def _add_capture_form_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--capture-form",
+        choices=("packed", "unpacked"),
+        help="a Houdini output's capture: packed (boneCapture, Houdini 12+) or unpacked (Capture Attribute "
+        "Unpack's boneCapture_index/_data arrays); default: as the input holds it, packed for a new one",
+    )
 
 
 def _add_method_options(parser: argparse.ArgumentParser) -> None:
@@ -302,18 +324,59 @@ def _add_method_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch", type=int, default=8, help="frames deformed per call (default 8)")
 
 
+def _houdini_summary(path) -> tuple[dict, object]:
+    """A Houdini file's geometry at a glance (counts, primitive kinds, attributes) and its capture or None;
+    its primitives need not be polygons."""
+    from .houdini import _DecodeError, read_capture, read_geometry
+
+    geometry = read_geometry(path)
+    try:
+        summary = {
+            "points": geometry.point_count,
+            "vertices": geometry.vertex_count,
+            "primitives": geometry.primitive_kinds(),
+            "attributes": {
+                klass: geometry.attribute_names(klass) for klass in ("point", "vertex", "primitive", "detail")
+            },
+            "capture_form": geometry.capture_form(),
+        }
+    except _DecodeError as error:
+        raise FileFormatError(f"{path}: {error}") from None
+    return summary, read_capture(path) if summary["capture_form"] else None
+
+
 def _cmd_info(args) -> int:
     from .files import load_capture
+    from .houdini import is_houdini_path
 
-    capture = load_capture(args.capture)
-    summary = capture.summary()
+    if args.regions < 0:
+        raise UsageError(f"--regions: {args.regions} (a count, 0 or more)")
+    geometry, capture = None, None
+    if is_houdini_path(args.capture):
+        geometry, capture = _houdini_summary(args.capture)
+    else:
+        capture = load_capture(args.capture)
+    summary = capture.summary() if capture is not None else None
     if args.json:
-        print(json.dumps(summary, indent=2))
+        document = summary if geometry is None else {"geometry": geometry, **(summary or {"capture": None})}
+        print(json.dumps(document, indent=2))
         return 0
+    if geometry is not None:
+        kinds = ", ".join(f"{n} {k}" for k, n in geometry["primitives"].items()) or "none"
+        print(f"geometry     {args.capture}")
+        print(f"points       {geometry['points']}  (vertices {geometry['vertices']}; primitives: {kinds})")
+        for klass, names in geometry["attributes"].items():
+            if names:
+                print(f"  {klass:9s}  {', '.join(names)}")
+        if capture is None:
+            print("capture      none (no boneCapture, nor boneCapture_index/_data)")
+            return 0
+        print(f"capture      {geometry['capture_form']}")
+    else:
+        print(f"capture      {args.capture}")
+        print(f"points       {summary['points']}")
     per_point = summary["influences_per_point"]
     sums = summary["weight_sum"]
-    print(f"capture      {args.capture}")
-    print(f"points       {summary['points']}")
     print(f"regions      {summary['regions']}  (pCaptSkelRoot {summary['skel_root'] or '-'!r})")
     print(
         f"influences   K={summary['max_influences']}; used per point min {per_point['min']:g} "
@@ -380,9 +443,11 @@ def _cmd_deform(args) -> int:
         if missing:
             raise UsageError(f"--frames: {args.pose} has no frame {missing[0]:g}")
         poses = {f: poses[f] for f in wanted}
+    if args.velocities:
+        _check_velocity_output(output, list(poses))
     source = PoseSequenceSource(mesh, capture, poses, name=f"pose file {args.pose}")
     _attach_shapes(args, source)
-    return _run_frames(source, list(poses), output, args, fps=24.0)
+    return _run_frames(source, list(poses), output, args, fps=_fps(args.fps, 24.0))
 
 
 def _cmd_capture(args) -> int:
@@ -517,6 +582,8 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
         shape_targets=tuple(_shape_targets(args)) or None,
         shape_weights=tuple(sorted((parse_shape_weights(args.shape_weights) or {}).items())) or None,
         velocities=args.velocities,
+        capture_form=_capture_form(args),
+        houdini_attributes=_houdini_attributes_notice(args, output, gltf),
         **options,
     )
     client = connect(args.scheduler) if args.scheduler else None
@@ -551,6 +618,19 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
     return 1 if manifest.failed else 0
 
 
+def _houdini_attributes_notice(args, output: Path, gltf: bool) -> bool:
+    """Whether a chunked run deforms a Houdini skin's other attributes (a Houdini skin into Houdini
+    files); says which on stderr, as a run in one process does."""
+    from .houdini import deformable_attributes, is_houdini_path, read_geometry
+
+    if gltf or not (is_houdini_path(output) and is_houdini_path(args.mesh)):
+        return False
+    notice = deformable_attributes(read_geometry(args.mesh)).notice(args.mesh)
+    if notice:
+        print(f"warp-skin: {notice}", file=sys.stderr)
+    return True
+
+
 def _point_total(args, gltf: bool) -> int:
     """All the source's points (for --group): a mesh's, or every skinned mesh's of a glTF asset."""
     if gltf:
@@ -571,11 +651,32 @@ def _print_written(written: list[Path], frames: list[float]) -> None:
         print(f"warp-skin: wrote {len(written)} frames ({frames[0]:g}-{frames[-1]:g}) {written[0]} .. {written[-1]}")
 
 
+def _export_capture(args) -> int:
+    """``convert SKIN -o cap.json``: a mesh file's capture (a Houdini skin's, packed or unpacked) as a
+    capture file."""
+    from .files import load_capture, save_capture
+
+    if args.capture:
+        raise UsageError(f"--capture: -o {args.output} is a capture file; it is written from {args.asset}'s own")
+    if Path(args.output).resolve() == Path(args.asset).resolve():
+        raise UsageError(f"-o {args.output}: is an input of this command; write somewhere else")
+    capture = load_capture(args.asset)
+    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+    save_capture(capture, args.output)
+    print(
+        f"warp-skin: wrote {args.output} ({capture.point_count} points, {capture.region_count} regions, "
+        f"K={capture.max_influences})"
+    )
+    return 0
+
+
 def _convert_mesh(args) -> int:
     from .files import load_capture
     from .mesh import load_mesh, mesh_suffix_ok, save_mesh
 
     output = Path(args.output)
+    if output.suffix.lower() in (".json", ".npz"):
+        return _export_capture(args)
     if not mesh_suffix_ok(output):
         raise UsageError(f"-o {args.output}: meshes convert to .obj, .ply, .geo, .bgeo or .bgeo.sc")
     mesh = load_mesh(args.asset)
@@ -584,7 +685,16 @@ def _convert_mesh(args) -> int:
         capture.check_point_count(mesh.point_count, what=f"mesh {args.asset}")
     _mesh_output(args.output, [args.asset, args.capture], 1)
     output.parent.mkdir(parents=True, exist_ok=True)
-    save_mesh(output, mesh, capture=capture)
+    if _capture_form(args) is not None:
+        from .houdini import is_houdini_path
+
+        if not is_houdini_path(output):
+            raise UsageError(f"--capture-form: -o {args.output} is not a Houdini file")
+        if (capture or mesh.capture) is None:
+            raise UsageError(f"--capture-form: {args.asset} carries no capture; give --capture")
+        save_mesh(output, mesh, capture=capture, capture_form=_capture_form(args))
+    else:
+        save_mesh(output, mesh, capture=capture)
     kept = capture or mesh.capture
     detail = f" with its capture ({kept.region_count} regions)" if kept is not None and ".geo" in output.name else ""
     print(f"warp-skin: wrote {output} ({mesh.point_count} points{detail})")
@@ -632,6 +742,86 @@ def _cmd_convert(args) -> int:
     return 0
 
 
+def _skeleton_frames(args, default: list[float]) -> list[float]:
+    if args.frames and args.frame is not None:
+        raise UsageError("--frame, --frames: give one of them")
+    if args.frames:
+        return parse_frame_range(args.frames)
+    return [args.frame] if args.frame is not None else default[:1]
+
+
+def _posed_skeletons(args) -> tuple[dict, str]:
+    """``skeleton``'s poses, ``{frame or None: (names, xforms, parents)}``, and what they are."""
+    from .houdini import _DecodeError, is_houdini_path, read_geometry, rest_skeleton
+
+    source = Path(args.source)
+    suffix = source.suffix.lower()
+    if is_houdini_path(source):
+        for option in ("frame", "frames", "animation"):
+            if getattr(args, option) is not None:
+                raise UsageError(f"--{option}: a Houdini skin gives its rest skeleton; --{option} is for rigs and glTF")
+        try:
+            names, xforms, parents = rest_skeleton(read_geometry(source))
+        except _DecodeError as error:
+            raise FileFormatError(f"{source}: {error}") from None
+        return {None: (names, xforms, parents)}, "rest skeleton"
+    if suffix in _GLTF_SUFFIXES:
+        from .animation import GltfSource
+        from .gltf import load_gltf
+
+        asset = load_gltf(source)
+        if not args.animation:
+            raise UsageError(f"--animation: say which clip ({', '.join(asset.animations) or 'none'})")
+        clip_source = GltfSource(asset, args.animation, _fps(args.fps, 24.0))
+        joints = list(dict.fromkeys(j for mesh in asset.meshes for j in mesh.joint_nodes))
+        parents = [asset.joint_parent(j, joints) for j in joints]
+        names = [asset.node_names[j] for j in joints]
+        poses = {}
+        for frame in _skeleton_frames(args, clip_source.default_frames()):
+            worlds = asset.node_worlds(args.animation, (frame - 1.0) / clip_source.fps)
+            poses[frame] = (names, worlds[joints], parents)
+        return poses, f"clip {args.animation}"
+    if suffix == ".json":
+        from .rig import Rig
+
+        if args.animation:
+            raise UsageError("--animation: picks a glTF clip; a rig's channels are its animation")
+        rig = Rig.load(source)
+        parents = rig.region_parents()
+        poses = {
+            frame: (list(rig.region_paths), rig.region_xforms(frame), parents)
+            for frame in _skeleton_frames(args, [rig.frame_range()[0]])
+        }
+        return poses, "rig"
+    raise UsageError(f"{source}: skeletons come from a Houdini skin, a rig file (.json) or a .glb/.gltf")
+
+
+def _cmd_skeleton(args) -> int:
+    from .houdini import is_houdini_path, skeleton_geometry, write_geometry
+
+    output = Path(args.output)
+    if not is_houdini_path(output):
+        raise UsageError(f"-o {args.output}: skeletons are Houdini geometry (.bgeo.sc, .bgeo, .geo)")
+    poses, kind = _posed_skeletons(args)
+    frames = [f for f in poses if f is not None]
+    if len(poses) > 1 and not has_frame_token(args.output):
+        raise UsageError(f"-o {args.output}: {len(poses)} frames need $F or $F4 in the output name")
+    if frames:
+        _check_frame_names(output, frames)
+    if Path(args.source).resolve() == output.resolve():
+        raise UsageError(f"-o {args.output}: is an input of this command; write somewhere else")
+    written = []
+    for frame, (names, xforms, parents) in poses.items():
+        target = Path(expand_frame_tokens(args.output, frame)) if frame is not None else output
+        target.parent.mkdir(parents=True, exist_ok=True)
+        write_geometry(target, skeleton_geometry(names, xforms, parents))
+        written.append(target)
+    joints = len(next(iter(poses.values()))[0])
+    where = written[0] if len(written) == 1 else f"{written[0]} .. {written[-1]}"
+    print(f"warp-skin: wrote the {kind}'s {joints} joints ({len(written)} file{'s' * (len(written) > 1)}): {where}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _OneLineParser(
         prog="warp-skin",
@@ -639,8 +829,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_OneLineParser)
 
-    info = commands.add_parser("info", help="summarize a capture")
-    info.add_argument("capture", help="capture file (.json, .npz) or Houdini geometry with boneCapture")
+    info = commands.add_parser("info", help="summarize a capture, or a Houdini file's geometry and capture")
+    info.add_argument("capture", help="capture file (.json, .npz) or Houdini geometry (its capture, if any)")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
     info.add_argument("--regions", type=int, default=20, help="list at most this many regions")
     info.set_defaults(run=_cmd_info)
@@ -658,6 +848,13 @@ def build_parser() -> argparse.ArgumentParser:
         "-o", "--output", required=True, help="output (.obj, .ply, .usd); $F/$F4 for frames; folders are created"
     )
     deform.add_argument("--frame", type=float, help="deform only this frame of a pose sequence")
+    deform.add_argument(
+        "--velocities",
+        action="store_true",
+        help="write point velocities of a pose sequence (units per second at --fps): PLY vx vy vz, USD, Houdini v",
+    )
+    deform.add_argument("--fps", type=float, help="frames per second of a pose sequence (default 24)")
+    _add_capture_form_option(deform)
     _add_method_options(deform)
     deform.set_defaults(run=_cmd_deform)
 
@@ -707,6 +904,7 @@ def build_parser() -> argparse.ArgumentParser:
     cluster.add_argument(
         "--gpus-per-task", type=int, default=0, help="Dask GPU resources a task (workers --resources GPU=1)"
     )
+    _add_capture_form_option(animate)
     _add_method_options(animate)
     animate.set_defaults(run=_cmd_animate)
 
@@ -724,7 +922,23 @@ def build_parser() -> argparse.ArgumentParser:
     convert.add_argument("--format", choices=("ply", "obj"), default="ply", help="mesh format")
     convert.add_argument("--capture-format", choices=("npz", "json"), default="json", help="capture file format")
     convert.add_argument("--fps", type=float, default=24.0, help="frames per second of the pose files")
+    _add_capture_form_option(convert)
     convert.set_defaults(run=_cmd_convert)
+
+    skeleton = commands.add_parser(
+        "skeleton", help="write KineFX skeletons: a Houdini skin's rest skeleton, or a rig's or glTF clip's poses"
+    )
+    skeleton.add_argument(
+        "source", help="a captured Houdini skin (its rest skeleton), a rig file (.json) or a skinned .glb/.gltf"
+    )
+    skeleton.add_argument(
+        "-o", "--output", required=True, help="skeleton file (.bgeo.sc, .bgeo, .geo); $F/$F4 for several frames"
+    )
+    skeleton.add_argument("--frame", type=float, help="the rig's or clip's frame to pose (default: the first)")
+    skeleton.add_argument("--frames", help="frames to pose, e.g. 1-48, one file each ($F4 in -o)")
+    skeleton.add_argument("--animation", help="glTF clip to play (for .glb/.gltf)")
+    skeleton.add_argument("--fps", type=float, help="frames per second of a glTF clip (default 24)")
+    skeleton.set_defaults(run=_cmd_skeleton)
     return parser
 
 

@@ -39,7 +39,8 @@ class AnimateJob:
 
     Either ``mesh`` + ``rig`` or ``mesh`` + ``poses`` (a pose file's frames), with ``capture`` (default the
     mesh file's own, a Houdini file's ``boneCapture``); or ``gltf`` + ``clip`` (+ ``fps``). The
-    deformation options are those of :func:`warp_skin.animation.animate_frames`.
+    deformation options are those of :func:`warp_skin.animation.animate_frames` (``houdini_attributes``
+    is its ``attributes``); ``capture_form`` is :func:`warp_skin.save_mesh`'s, for Houdini outputs.
     """
 
     mesh: str | None = None
@@ -65,6 +66,8 @@ class AnimateJob:
     shape_targets: tuple | None = None
     shape_weights: tuple | None = None
     velocities: bool = False
+    capture_form: str | None = None
+    houdini_attributes: bool = False
 
     def files(self) -> list[str]:
         targets = [path for _, path in self.shape_targets or ()]
@@ -275,6 +278,7 @@ def _options(job: AnimateJob) -> dict:
         smooth_step=job.smooth_step,
         pinned=None if job.pinned is None else list(job.pinned),
         shape_weights=None if job.shape_weights is None else dict(job.shape_weights),
+        attributes=job.houdini_attributes,
     )
 
 
@@ -357,7 +361,7 @@ def render_chunk(
     start = time.perf_counter()
 
     def write(frame) -> tuple:
-        from .mesh import save_mesh
+        from .animation import save_frame
 
         target = targets[frame.frame]
         try:
@@ -365,7 +369,7 @@ def render_chunk(
             if target.suffix.lower() == ".npz":  # a bare point cache: points (and normals) of the frame
                 _save_points(target, frame)
             else:
-                save_mesh(target, mesh, frame.points, normals=frame.normals, colors=colors, velocities=frame.velocities)
+                save_frame(target, mesh, frame, colors=colors, capture_form=job.capture_form)
             return (
                 frame.frame,
                 {

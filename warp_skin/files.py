@@ -128,11 +128,11 @@ def load_capture(path) -> Capture:
     if not path.is_file():
         raise FileFormatError(f"{path}: no such capture file")
     if is_houdini_path(path):
-        from .mesh import load_mesh
+        from .houdini import read_capture
 
-        capture = load_mesh(path).capture
+        capture = read_capture(path)  # the capture alone: no faces needed (any primitive kind)
         if capture is None:
-            raise CaptureError(f"{path}: has no capture (no boneCapture point attribute)")
+            raise CaptureError(f"{path}: has no capture (no boneCapture, nor boneCapture_index/_data)")
         return capture
     suffix = _suffix(path)
     attributes = None

@@ -279,6 +279,14 @@ class GltfAsset:
             visit(i)
         return order
 
+    def joint_parent(self, node: int, joints: list[int]) -> int:
+        """The index in ``joints`` of a node's nearest ancestor among them, or -1 (a root of that set)."""
+        position = {j: i for i, j in enumerate(joints)}
+        parent = int(self._parents[node])
+        while parent >= 0 and parent not in position:
+            parent = int(self._parents[parent])
+        return position.get(parent, -1)
+
     @staticmethod
     def _node_trs(node):
         if node.matrix is not None:

@@ -35,6 +35,7 @@ import gzip
 import json
 import os
 import struct
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,15 +45,26 @@ from .capture import Capture
 from .errors import FileFormatError, RigError, UsageError
 
 __all__ = [
+    "CAPTURE_FORMS",
     "HOUDINI_SUFFIXES",
     "GeometryFile",
+    "AttributeChanges",
+    "deformable_attributes",
     "is_houdini_path",
     "load_skeleton_pose",
+    "read_capture",
     "read_geometry",
+    "rest_skeleton",
+    "skeleton_geometry",
     "write_geometry",
 ]
 
 HOUDINI_SUFFIXES = (".geo", ".bgeo", ".bgeo.sc", ".geo.gz", ".bgeo.gz", ".geo.sc")
+CAPTURE_FORMS = ("packed", "unpacked")
+"""How a capture is written into a Houdini file: ``boneCapture`` (Houdini 12+), or the Capture Attribute Unpack
+SOP's point ``boneCapture_index``/``boneCapture_data`` and detail ``boneCapture_pCaptPath``/``_pCaptData``."""
+_UNPACKED_POINT = ("boneCapture_index", "boneCapture_data")
+_UNPACKED_DETAIL = ("boneCapture_pCaptPath", "boneCapture_pCaptData")
 
 _MAGIC = 0x7F
 _BINARY_MAGIC = b"NSJb"
@@ -103,6 +115,11 @@ class Flat(list):
             if self[i] == key:
                 del self[i : i + 2]
                 return
+
+
+def _is_map(value) -> bool:
+    """Whether a value is a JSON object or a key/value list."""
+    return isinstance(value, dict) or (isinstance(value, list) and len(value) % 2 == 0)
 
 
 def _flat(value) -> Flat:
@@ -342,65 +359,104 @@ def _flat_tree(value, depth: int = 0):
 
 
 # --- containers -----------------------------------------------------------------------------------
-def _unblosc(data: bytes) -> bytes:
+def _blosc_module():
     try:
         import blosc
     except ImportError:
         raise UsageError(".bgeo.sc files need blosc: pip install 'warp-skin[houdini]'") from None
-    if len(data) < 32 or data[:4] != _SC_MAGIC or data[-4:] != _SC_TAIL:
+    # The _ctx entry points (thread-safe, no global lock) are the ones used once the GIL is released.
+    blosc.set_releasegil(True)
+    return blosc
+
+
+def _chunk_workers(chunks: int) -> int:
+    return max(1, min(chunks, os.cpu_count() or 1))
+
+
+def _sc_chunks(data) -> tuple[int, list[tuple[int, int, int]]]:
+    """The blosc container's layout, as Houdini 18.5 writes it (``houdini-geometry.md``): ``scf1``, the
+    first chunk's offset (0), the chunks back to back from byte 12, then the offsets of chunks 2..n, then
+    the trailer (chunk size, the last chunk's size, 8 * (n + 1), ``1fcs``); big-endian u64, offsets from
+    byte 12. Returns (data size, [(file position, compressed size, data size)] per chunk), every field
+    checked against the chunks' own headers before anything is allocated."""
+    if len(data) < 12 + 16 + 28 or bytes(data[:4]) != _SC_MAGIC or bytes(data[-4:]) != _SC_TAIL:
         raise _DecodeError("not a blosc container (no scf1 ... 1fcs)")
-    chunk_size, total, _ = struct.unpack(">QQQ", data[-28:-4])
-    if chunk_size <= 0 or total < 0:
-        raise _DecodeError(f"bad blosc trailer at byte {len(data) - 28}")
-    chunks = max(1, -(-total // chunk_size))
-    blosc.set_nthreads(min(4, os.cpu_count() or 1))
     end = len(data) - 28
-    if chunks > (end - 4) // 24:  # a chunk needs at least its 8-byte offset and 16-byte header
-        raise _DecodeError(f"blosc trailer at byte {end} claims {total} bytes: more than the file can hold")
-    # The chunk headers first (sizes only): a damaged trailer or header is refused before any allocation.
-    spans, position = [], 4 + 8 * chunks
-    for _ in range(chunks):
-        if position + 16 > end:
+    chunk_size, last_size, table = struct.unpack_from(">QQQ", data, end)
+    count = table // 8 - 1
+    if table % 8 or count < 1 or chunk_size < 1 or last_size > chunk_size or 8 * (count - 1) > end - 12:
+        raise _DecodeError(f"bad blosc trailer at byte {end}: chunk size {chunk_size}, last {last_size}, table {table}")
+    first = struct.unpack_from(">Q", data, 4)[0]
+    chunks_end = end - 8 * (count - 1)
+    offsets = [first, *struct.unpack_from(f">{count - 1}Q", data, chunks_end)]
+    if first != 0 or any(b <= a for a, b in zip(offsets, offsets[1:], strict=False)) or 12 + offsets[-1] >= chunks_end:
+        raise _DecodeError(f"blosc chunk offsets {offsets[:6]} do not fit the file's {chunks_end - 12} bytes of chunks")
+    spans = []
+    for i, (start, stop) in enumerate(zip(offsets, [*offsets[1:], chunks_end - 12], strict=True)):
+        position = 12 + start
+        if stop - start < 16:
             raise _DecodeError(f"truncated blosc chunk at byte {position}")
         size, _, compressed = struct.unpack_from("<III", data, position + 4)
-        if compressed < 16 or position + compressed > end or size > chunk_size:
-            raise _DecodeError(f"truncated or oversized blosc chunk at byte {position}")
+        expected = last_size if i == count - 1 else chunk_size
+        if size != expected or compressed != stop - start:
+            raise _DecodeError(
+                f"blosc chunk {i + 1} of {count} at byte {position}: {size} bytes in {compressed}, "
+                f"the container says {expected} in {stop - start}"
+            )
         spans.append((position, compressed, size))
-        position += compressed
-    if sum(size for _, _, size in spans) != total:
-        raise _DecodeError(f"blosc chunks hold {sum(s for _, _, s in spans)} bytes, the trailer says {total}")
-    raw = np.empty(total, dtype=np.uint8)  # each chunk decompresses straight into its place
-    view, filled = memoryview(data), 0
-    for position, compressed, size in spans:
+    return (count - 1) * chunk_size + last_size, spans
+
+
+def _unblosc(data: bytes) -> memoryview:
+    """The binary JSON inside a ``.sc`` container, the chunks decompressed in place on all cores."""
+    blosc = _blosc_module()
+    total, spans = _sc_chunks(data)
+    raw = np.empty(total, dtype=np.uint8)
+    view, base = memoryview(data), raw.ctypes.data
+
+    def decompress(span_and_start) -> None:
+        (position, compressed, size), start = span_and_start
         try:
-            written = blosc.decompress_ptr(view[position : position + compressed], raw.ctypes.data + filled)
+            written = blosc.decompress_ptr(view[position : position + compressed], base + start)
         except Exception as error:  # blosc raises its own kinds on damaged chunks
             raise _DecodeError(f"damaged blosc chunk at byte {position}: {error}") from None
         if written != size:
             raise _DecodeError(f"blosc chunk at byte {position} decompressed to {written} bytes, not {size}")
-        filled += size
+
+    starts = np.concatenate([[0], np.cumsum([size for *_, size in spans])[:-1]]).tolist()
+    jobs = list(zip(spans, starts, strict=True))
+    if len(jobs) == 1:
+        decompress(jobs[0])
+    else:
+        with ThreadPoolExecutor(_chunk_workers(len(jobs))) as pool:
+            list(pool.map(decompress, jobs))
     return raw.data
 
 
-def _blosc(raw: bytes) -> bytes:
-    try:
-        import blosc
-    except ImportError:
-        raise UsageError(".bgeo.sc files need blosc: pip install 'warp-skin[houdini]'") from None
-    chunks = [
-        blosc.compress(raw[i : i + _SC_CHUNK], typesize=4, cname="lz4", shuffle=blosc.SHUFFLE)
-        for i in range(0, max(len(raw), 1), _SC_CHUNK)
-    ]
-    offsets, position = [], 0
-    for chunk in chunks:
-        offsets.append(position)
-        position += len(chunk)
+def _blosc(raw) -> bytes:
+    """``raw`` in a ``.sc`` container laid out as Houdini writes it (see :func:`_sc_chunks`): 1 MiB chunks,
+    blosc1 LZ4 with byte shuffle (typesize 4, one block a chunk, as in Houdini's files), compressed on all
+    cores."""
+    blosc = _blosc_module()
+    view = memoryview(raw).cast("B")
+    pieces = [view[i : i + _SC_CHUNK] for i in range(0, max(len(view), 1), _SC_CHUNK)] or [view]
+
+    def compress(piece) -> bytes:
+        return blosc.compress(piece, typesize=4, cname="lz4", shuffle=blosc.SHUFFLE)
+
+    if len(pieces) == 1:
+        chunks = [compress(pieces[0])]
+    else:
+        with ThreadPoolExecutor(_chunk_workers(len(pieces))) as pool:
+            chunks = list(pool.map(compress, pieces))
+    offsets = np.cumsum([0] + [len(c) for c in chunks[:-1]]).tolist()
     return b"".join(
         [
             _SC_MAGIC,
-            struct.pack(f">{len(offsets)}Q", *offsets),
+            struct.pack(">Q", 0),
             *chunks,
-            struct.pack(">QQQ", _SC_CHUNK, len(raw), 16),
+            struct.pack(f">{len(offsets) - 1}Q", *offsets[1:]),
+            struct.pack(">QQQ", _SC_CHUNK, len(pieces[-1]), 8 * (len(chunks) + 1)),
             _SC_TAIL,
         ]
     )
@@ -476,6 +532,48 @@ def _paged(array: np.ndarray, storage: str | None = None, packing: list[int] | N
     ]
     raw = np.concatenate(pieces) if pieces else data.reshape(-1)
     return Flat([*values, "packing", np.asarray(packing, dtype=np.uint8), "rawpagedata", raw])
+
+
+# Polygon run primitive kinds, binary short and ASCII long names -> closed (polygons) or open (polylines).
+_POLYGON_RUNS = {"p_r": True, "Polygon_run": True, "c_r": False, "PolygonCurve_run": False}
+
+
+def _polygon_run(body: Flat) -> tuple[int, np.ndarray]:
+    """(first vertex, vertex count per polygon) of a polygon run: ``s_v``/``startvertex``,
+    ``n_p``/``nprimitives``, and ``r_v``/``nvertices_rle`` (count, repeat pairs) or ``n_v``/``nvertices``."""
+
+    def field(short: str, long: str):
+        value = body.get(short)
+        return body.get(long) if value is None else value
+
+    first, number = int(field("s_v", "startvertex") or 0), field("n_p", "nprimitives")
+    per_polygon, run_length = field("n_v", "nvertices"), field("r_v", "nvertices_rle")
+    if per_polygon is not None:
+        sizes = np.asarray(per_polygon, dtype=np.int64).reshape(-1)
+    elif run_length is not None:
+        runs = np.asarray(run_length, dtype=np.int64).reshape(-1, 2)
+        if runs.size and np.any(runs < 0):
+            raise _DecodeError("primitives: a polygon run has negative counts")
+        if runs[:, 1].sum() > 1 << 31:
+            raise _DecodeError(f"primitives: a polygon run of {int(runs[:, 1].sum())} polygons")
+        sizes = np.repeat(runs[:, 0], runs[:, 1])
+    else:
+        raise _DecodeError("primitives: a polygon run with neither r_v nor n_v vertex counts")
+    if sizes.size and sizes.min() < 0:
+        raise _DecodeError("primitives: a polygon run has negative counts")
+    if number is not None and int(number) != sizes.size:
+        raise _DecodeError(f"primitives: a polygon run of {number} polygons counts {sizes.size}")
+    return first, sizes
+
+
+def _array_layout(body: Flat, where: str) -> tuple[int, np.dtype]:
+    """An ``arraydata`` body's tuple size and storage."""
+    size, storage = body.get("size", 1), body.get("storage", "fpreal32")
+    if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+        raise _DecodeError(f"{where}: tuple size {size!r}")
+    if storage not in _STORAGE:
+        raise _DecodeError(f"{where}: storage {storage!r} is not one of {sorted(_STORAGE)}")
+    return size, np.dtype(_STORAGE[storage])
 
 
 # --- the file -------------------------------------------------------------------------------------
@@ -608,6 +706,89 @@ class GeometryFile:
             attributes.set(_CLASSES[klass], entries)
         return entries
 
+    # --- array attributes ---
+    def arrays(self, klass: str, name: str) -> list[np.ndarray] | None:
+        """An ``arraydata`` attribute: per element (a detail attribute has one), an array of shape
+        [entries, size] in the attribute's storage; None if absent."""
+        found = self.attribute(klass, name)
+        if found is None:
+            return None
+        header, body = found
+        where = f"{klass} attribute {name}"
+        if header.get("type") != "arraydata":
+            raise _DecodeError(f"{where}: type {header.get('type')!r}, expected arraydata")
+        size, dtype = _array_layout(body, where)
+        values = list(body.get("values") or [])
+        if len(values) != self._element_count(klass):
+            raise _DecodeError(f"{where}: {len(values)} arrays for {self._element_count(klass)} elements")
+        out = []
+        for element, value in enumerate(values):
+            array = np.asarray(value, dtype=dtype).reshape(-1)
+            if array.size % size:
+                raise _DecodeError(f"{where}: element {element} holds {array.size} values, not tuples of {size}")
+            out.append(array.reshape(-1, size))
+        return out
+
+    def string_arrays(self, klass: str, name: str) -> list[list[str]] | None:
+        """A ``stringarray`` attribute: per element, its list of strings; None if absent."""
+        found = self.attribute(klass, name)
+        if found is None:
+            return None
+        header, body = found
+        where = f"{klass} attribute {name}"
+        if header.get("type") != "stringarray":
+            raise _DecodeError(f"{where}: type {header.get('type')!r}, expected stringarray")
+        table = [str(s) for s in body.get("strings") or []]
+        lists = list(body.get("indices") or [])
+        if len(lists) != self._element_count(klass):
+            raise _DecodeError(f"{where}: {len(lists)} arrays for {self._element_count(klass)} elements")
+        out = []
+        for element, value in enumerate(lists):
+            indices = np.asarray(value, dtype=np.int64).reshape(-1)
+            if indices.size and (indices.max() >= len(table) or indices.min() < -1):
+                raise _DecodeError(f"{where}: element {element} names string {int(indices.max())} of {len(table)}")
+            out.append(["" if i < 0 else table[i] for i in indices])
+        return out
+
+    def set_arrays(self, klass: str, name: str, arrays, *, storage: str = "fpreal32", size: int = 1) -> None:
+        """Set an ``arraydata`` attribute: one array of ``size``-tuples per element, as Houdini writes it
+        (body ``storage``, ``size``, ``values``: one flat list an element)."""
+        if storage not in _STORAGE:
+            raise UsageError(f"{klass} attribute {name}: storage {storage!r} is not one of {sorted(_STORAGE)}")
+        values = Flat(np.ascontiguousarray(np.asarray(a, dtype=_STORAGE[storage]).reshape(-1)) for a in arrays)
+        if len(values) != self._element_count(klass):
+            raise UsageError(f"{klass} attribute {name}: {len(values)} arrays for {self._element_count(klass)}")
+        self.remove_attribute(klass, name)
+        header = Flat(["scope", "public", "type", "arraydata", "name", name, "options", {}])
+        body = Flat(["storage", storage, "size", int(size), "values", values])
+        self._attribute_list(klass).append(Flat([header, body]))
+
+    def set_string_arrays(self, klass: str, name: str, lists) -> None:
+        """Set a ``stringarray`` attribute: one list of strings per element (body ``storage`` int32,
+        ``size`` 1, ``strings`` the table, ``indices`` one list an element)."""
+        lists = [[str(s) for s in strings] for strings in lists]
+        if len(lists) != self._element_count(klass):
+            raise UsageError(f"{klass} attribute {name}: {len(lists)} lists for {self._element_count(klass)}")
+        table = list(dict.fromkeys(s for strings in lists for s in strings))
+        lookup = {s: i for i, s in enumerate(table)}
+        indices = Flat(np.array([lookup[s] for s in strings], dtype=np.int32) for strings in lists)
+        self.remove_attribute(klass, name)
+        header = Flat(["scope", "public", "type", "stringarray", "name", name, "options", {}])
+        body = Flat(["storage", "int32", "size", 1, "strings", Flat(table), "indices", indices])
+        self._attribute_list(klass).append(Flat([header, body]))
+
+    def type_info(self, klass: str, name: str) -> str | None:
+        """An attribute's type info (``point``, ``vector``, ``normal``, ``quaternion``, ...), or None."""
+        found = self.attribute(klass, name)
+        if found is None:
+            return None
+        options = found[0].get("options")
+        info = _flat(options).get("type") if isinstance(options, dict | list) and _is_map(options) else None
+        if isinstance(info, dict | list) and _is_map(info):
+            value = _flat(info).get("value")
+            return value if isinstance(value, str) else None
+        return None
+
     # --- topology and polygons ---
     def vertex_points(self) -> np.ndarray:
         """shape [vertex_count], int64: the point of each vertex."""
@@ -620,41 +801,59 @@ class GeometryFile:
             raise _DecodeError(f"topology: point index {int(indices.max())} past pointcount {self.point_count}")
         return indices
 
-    def polygons(self) -> tuple[np.ndarray, np.ndarray]:
-        """(first vertex, vertex count) of every polygon, from polygon runs and per-polygon records."""
+    def polygons(self, *, closed_only: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(first vertex, vertex count) of every polygon, from polygon runs (``r_v`` run-length or ``n_v``
+        per-polygon counts, short or long keys) and per-polygon records. Open polylines (a skeleton's
+        bones) have no faces: they are left out unless ``closed_only`` is False.
+
+        Raises:
+            _DecodeError: a primitive kind that is not a polygon (named), or counts that do not add up.
+        """
         starts, counts = [], []
         for record in self.tree.get("primitives") or []:
             if not isinstance(record, list) or len(record) != 2:
                 raise _DecodeError("primitives: a record is not [header, body]")
             kind = _flat(record[0]).get("type")
             body = record[1]
-            if kind == "p_r":  # a run of closed polygons over consecutive vertices
+            if kind in _POLYGON_RUNS:
                 body = _flat(body)
-                first, runs = int(body.get("s_v", 0)), np.asarray(body.get("r_v", []), dtype=np.int64).reshape(-1, 2)
-                if runs.size and np.any(runs < 0):
-                    raise _DecodeError("primitives: a polygon run has negative counts")
-                if int(runs[:, 1].sum()) != int(body.get("n_p", runs[:, 1].sum())):
-                    raise _DecodeError("primitives: a polygon run's counts do not add up")
-                if len(runs) == 1:  # one polygon size (Houdini's usual run): no per-polygon cumsum
-                    size, number = int(runs[0, 0]), int(runs[0, 1])
-                    counts.append(np.full(number, size, dtype=np.int64))
-                    starts.append(first + size * np.arange(number, dtype=np.int64))
+                first, sizes = _polygon_run(body)
+                if closed_only and _POLYGON_RUNS[kind] is False:
                     continue
-                sizes = np.repeat(runs[:, 0], runs[:, 1])
                 counts.append(sizes)
                 starts.append(first + np.concatenate([[0], np.cumsum(sizes)[:-1]]) if sizes.size else sizes)
-            elif kind in ("Poly", "Polygon_run", "poly"):  # ASCII per-polygon records: {"vertex": [...]}
-                vertices = _flat(body).get("vertex") if isinstance(body, list) else (body or {}).get("vertex")
+            elif kind in ("Poly", "poly"):  # ASCII per-polygon records: {"vertex": [...], "closed": ...}
+                fields = _flat(body) if isinstance(body, list) else _flat(body or {})
+                vertices = fields.get("vertex")
                 vertices = np.asarray(vertices if vertices is not None else [], dtype=np.int64).reshape(-1)
-                starts.append(vertices[:1])
-                counts.append(np.array([vertices.size]))
                 if vertices.size and not np.array_equal(vertices, vertices[0] + np.arange(vertices.size)):
                     raise _DecodeError("primitives: a polygon's vertices are not consecutive")
+                if closed_only and not fields.get("closed", True):
+                    continue
+                starts.append(vertices[:1])
+                counts.append(np.array([vertices.size]))
             else:
-                raise _DecodeError(f"primitives: unsupported primitive type {kind!r} (polygons only)")
+                raise _DecodeError(
+                    f"primitives: unsupported primitive type {kind!r} (polygons only; its points still read "
+                    "for info and captures)"
+                )
         if not counts:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         return np.concatenate(starts).astype(np.int64), np.concatenate(counts).astype(np.int64)
+
+    def primitive_kinds(self) -> dict[str, int]:
+        """How many primitives of each kind the file holds (a polygon run counts its polygons)."""
+        kinds: dict[str, int] = {}
+        for record in self.tree.get("primitives") or []:
+            if not isinstance(record, list) or len(record) != 2:
+                raise _DecodeError("primitives: a record is not [header, body]")
+            kind = str(_flat(record[0]).get("type"))
+            if kind in _POLYGON_RUNS:
+                name = "Polygon" if _POLYGON_RUNS[kind] else "PolygonCurve"
+                kinds[name] = kinds.get(name, 0) + int(_polygon_run(_flat(record[1]))[1].size)
+            else:
+                kinds[kind] = kinds.get(kind, 0) + 1
+        return kinds
 
     def triangles(self) -> np.ndarray:
         """shape [triangle_count, 3]: every polygon fan-triangulated, as point numbers."""
@@ -672,17 +871,28 @@ class GeometryFile:
         return vertex_points[corners]
 
     # --- capture ---
+    def capture_form(self) -> str | None:
+        """``"packed"`` (``boneCapture``), ``"unpacked"`` (Capture Attribute Unpack's arrays) or None."""
+        if self.attribute("point", "boneCapture") is not None:
+            return "packed"
+        if any(self.attribute("point", name) is not None for name in _UNPACKED_POINT):
+            return "unpacked"
+        return None
+
     def capture(self) -> Capture | None:
-        """The capture of ``boneCapture`` (with ``pCaptFrame``, ``pCaptSkelRoot``), or None without one."""
-        found = self.attribute("point", "boneCapture")
-        if found is None:
-            for name in ("boneCapture_index", "boneCapture_data", "pCapt"):
-                if self.attribute("point", name) is not None:
-                    raise _DecodeError(
-                        f"point attribute {name}: the unpacked or Houdini 9 capture form is not read; pack it "
-                        "into boneCapture with Houdini's Capture Attribute Pack SOP"
-                    )
+        """The capture, packed (``boneCapture``) or unpacked (``boneCapture_index``/``_data`` with detail
+        ``boneCapture_pCaptPath``/``_pCaptData``), with ``pCaptFrame``, ``pCaptSkelRoot``; None without one."""
+        form = self.capture_form()
+        if form is None:
+            if self.attribute("point", "pCapt") is not None:
+                raise _DecodeError(
+                    "point attribute pCapt: Houdini 9's capture form is not read from geometry files; export "
+                    "it as a capture file (.json) or re-capture in Houdini 12+ (boneCapture)"
+                )
             return None
+        if form == "unpacked":
+            return self._finish_capture(*self._unpacked_capture(), where="unpacked capture")
+        found = self.attribute("point", "boneCapture")
         header, body = found
         if header.get("type") != "indexpair":
             raise _DecodeError(f"point attribute boneCapture: type {header.get('type')!r}, expected indexpair")
@@ -695,8 +905,8 @@ class GeometryFile:
         paths_property, data_property = properties.get("pCaptPath"), properties.get("pCaptData")
         if paths_property is None or data_property is None:
             raise _DecodeError("boneCapture: its region table has no pCaptPath or pCaptData")
-        paths = list((paths_property.get("value") or [[]])[0])
-        data = np.asarray(data_property.get("value"), dtype=np.float64)
+        paths = [str(p) for p in (paths_property.get("value") or [[]])[0]]
+        data = np.asarray(data_property.get("value"), dtype=np.float64)  # component-major: 20 x regions
         if data.shape != (20, region_count) or len(paths) != region_count:
             raise _DecodeError(f"boneCapture: pCaptData {data.shape} and {len(paths)} paths for {region_count} regions")
         slots = int(body.get("entries", 0))
@@ -710,18 +920,64 @@ class GeometryFile:
         weights = np.empty((points, slots), dtype=np.float32)
         for i, values in enumerate(weight_arrays):
             weights[:, i] = _decode_values(values, points, f"boneCapture value[{i}]")[:, 0]
+        return self._finish_capture(indices, weights, paths, data.T, where="boneCapture")
+
+    def _unpacked_capture(self) -> tuple[np.ndarray, np.ndarray, list[str], np.ndarray]:
+        """(indices, weights, paths, region data [regions, 20]) of the unpacked form."""
+        index, data = (self.arrays("point", name) for name in _UNPACKED_POINT)
+        paths = self.string_arrays("detail", "boneCapture_pCaptPath")
+        region_data = self.arrays("detail", "boneCapture_pCaptData")
+        missing = [
+            name
+            for name, value in zip(
+                (*_UNPACKED_POINT, *_UNPACKED_DETAIL), (index, data, paths, region_data), strict=True
+            )
+            if value is None
+        ]
+        if missing:
+            raise _DecodeError(
+                f"unpacked capture: no {', '.join(missing)} (the Capture Attribute Unpack SOP writes all four)"
+            )
+        counts = np.fromiter((len(a) for a in index), dtype=np.int64, count=len(index))
+        data_counts = np.fromiter((len(a) for a in data), dtype=np.int64, count=len(data))
+        if not np.array_equal(counts, data_counts):
+            point = int(np.nonzero(counts != data_counts)[0][0])
+            raise _DecodeError(
+                f"point attribute boneCapture_data: point {point} has {data_counts[point]} weights for "
+                f"{counts[point]} regions in boneCapture_index"
+            )
+        slots = max(1, int(counts.max()) if counts.size else 1)
+        rows = np.repeat(np.arange(len(counts)), counts)
+        columns = np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+        indices = np.full((len(counts), slots), -1, dtype=np.int32)
+        weights = np.zeros((len(counts), slots), dtype=np.float32)
+        if rows.size:
+            indices[rows, columns] = np.concatenate(index).reshape(-1)
+            weights[rows, columns] = np.concatenate(data).reshape(-1)
+        paths = paths[0]
+        table = region_data[0].reshape(-1)
+        if region_data[0].shape[1] != 20 or table.size != 20 * len(paths):
+            raise _DecodeError(
+                f"detail attribute boneCapture_pCaptData: {table.size} values for {len(paths)} regions "
+                "(20 a region: the 4x4 world-to-capture matrix, then the tube shape)"
+            )
+        return indices, weights, paths, table.reshape(-1, 20).astype(np.float64)
+
+    def _finish_capture(self, indices, weights, paths, region_data, *, where: str) -> Capture:
+        """The checks both forms share, then the Capture (with ``pCaptFrame``, ``pCaptSkelRoot``)."""
+        region_count = len(paths)
         if indices.size and int(indices.max()) >= region_count:
             point = int(np.nonzero((indices >= region_count).any(axis=1))[0][0])
-            raise _DecodeError(f"boneCapture: point {point} names region {int(indices.max())} of {region_count}")
+            raise _DecodeError(f"{where}: point {point} names region {int(indices.max())} of {region_count}")
         if weights.size and not np.isfinite(weights.sum()):  # one pass; the point is looked for only then
             point = int(np.nonzero(~np.isfinite(weights).all(axis=1))[0][0])
-            raise _DecodeError(f"boneCapture: point {point} has a NaN or infinite weight")
+            raise _DecodeError(f"{where}: point {point} has a NaN or infinite weight")
+        indices = np.where(indices < 0, -1, indices).astype(np.int32, copy=False)
         used = indices >= 0
-        if slots > 1 and np.any(~used[:, :-1] & used[:, 1:]):
+        if indices.shape[1] > 1 and np.any(~used[:, :-1] & used[:, 1:]):
             # Unused slots after the used ones (a stable partition), as pCapt lays them out.
             order = np.argsort(~used, axis=1, kind="stable")
             indices, weights = np.take_along_axis(indices, order, 1), np.take_along_axis(weights, order, 1)
-            used = indices >= 0
         frame = self.numeric("detail", "pCaptFrame")
         skel_root = self.string("detail", "pCaptSkelRoot")
         try:
@@ -729,21 +985,46 @@ class GeometryFile:
             return Capture(
                 indices=indices,
                 weights=weights,
-                paths=paths,
-                rest_inverse=data[:16].T.reshape(-1, 4, 4),
-                region_shapes=data[16:].T,
+                paths=list(paths),
+                rest_inverse=region_data[:, :16].reshape(-1, 4, 4),
+                region_shapes=region_data[:, 16:],
                 skel_root=skel_root[0] if skel_root else "",
                 frame=None if frame is None else float(frame.reshape(-1)[0]),
             )
         except Exception as error:
-            raise _DecodeError(f"boneCapture: {error}") from None
+            raise _DecodeError(f"{where}: {error}") from None
 
-    def set_capture(self, capture: Capture) -> None:
-        """Write ``capture`` as ``boneCapture`` (and ``pCaptFrame``, ``pCaptSkelRoot``)."""
+    def set_capture(self, capture: Capture, form: str = "packed") -> None:
+        """Write ``capture`` as ``boneCapture`` (``form="packed"``, Houdini 12+'s) or as the Capture
+        Attribute Unpack SOP's arrays (``"unpacked"``), with ``pCaptFrame`` and ``pCaptSkelRoot``; the
+        other form's attributes are removed."""
+        if form not in CAPTURE_FORMS:
+            raise UsageError(f"capture_form: {form!r} is not one of {', '.join(CAPTURE_FORMS)}")
         if capture.point_count != self.point_count:
             raise UsageError(f"capture: {capture.point_count} points for a file of {self.point_count}")
         self.remove_attribute("point", "boneCapture")
-        data = np.concatenate([capture.rest_inverse.reshape(-1, 16), capture.region_shapes], axis=1).T
+        for name in _UNPACKED_POINT:
+            self.remove_attribute("point", name)
+        for name in _UNPACKED_DETAIL:
+            self.remove_attribute("detail", name)
+        region_data = np.concatenate([capture.rest_inverse.reshape(-1, 16), capture.region_shapes], axis=1)
+        if form == "unpacked":
+            used = capture.indices >= 0
+            # Each point's used pairs, in slot order (unused slots are always after the used ones).
+            splits = np.cumsum(used.sum(axis=1))[:-1]
+            self.set_arrays("point", "boneCapture_index", np.split(capture.indices[used], splits), storage="int32")
+            self.set_arrays("point", "boneCapture_data", np.split(capture.weights[used], splits), storage="fpreal32")
+            self.set_string_arrays("detail", "boneCapture_pCaptPath", [capture.paths])
+            self.set_arrays("detail", "boneCapture_pCaptData", [region_data], storage="fpreal32", size=20)
+        else:
+            self._set_bone_capture(capture, region_data.T)
+        self.remove_attribute("detail", "pCaptFrame")
+        if capture.frame is not None:
+            self.set_numeric("detail", "pCaptFrame", np.array([[capture.frame]], dtype=np.float32))
+        self.set_string("detail", "pCaptSkelRoot", capture.skel_root)
+
+    def _set_bone_capture(self, capture: Capture, data: np.ndarray) -> None:
+        """``boneCapture`` as Houdini writes it; ``data`` component-major, [20, regions]."""
         regions = Flat([
             "entries", capture.region_count,
             "properties", Flat([
@@ -769,10 +1050,6 @@ class GeometryFile:
             "value", Flat([_paged(weights[:, s : s + 1], "fpreal32") for s in range(slots)]),
         ])  # fmt: skip
         self._attribute_list("point").append(Flat([header, body]))
-        self.remove_attribute("detail", "pCaptFrame")
-        if capture.frame is not None:
-            self.set_numeric("detail", "pCaptFrame", np.array([[capture.frame]], dtype=np.float32))
-        self.set_string("detail", "pCaptSkelRoot", capture.skel_root)
 
     # --- building from scratch ---
     @classmethod
@@ -875,6 +1152,134 @@ def write_geometry(path, geometry: GeometryFile) -> None:
         data = gzip.compress(data, compresslevel=6)
     with atomic_write(path, "wb") as stream:
         stream.write(data)
+
+
+def read_capture(path) -> Capture | None:
+    """A Houdini file's capture (packed or unpacked) without decoding its primitives; None without one.
+
+    Raises:
+        FileFormatError: the file or its capture attributes are damaged (named).
+    """
+    geometry = read_geometry(path)
+    try:
+        return geometry.capture()
+    except _DecodeError as error:
+        raise FileFormatError(f"{path}: {error}") from None
+    except (ValueError, TypeError, IndexError, KeyError, AttributeError, OverflowError) as error:
+        raise FileFormatError(f"{path}: damaged Houdini geometry ({type(error).__name__}: {error})") from None
+
+
+# --- attributes a deformation changes -------------------------------------------------------------
+DEFORMED_TYPES = ("point", "vector", "normal")
+"""Type infos of 3-float point/vertex attributes deformed with P, as Houdini's Bone Deform transforms them:
+positions (``pprevious``, ``rest`` typed as points) like P, directions (``v``, ``up``) by each point's
+blended 3x3, normals by its inverse transpose."""
+DROPPED_TYPES = ("quaternion", "matrix", "transform", "hpoint")
+"""Type infos of point/vertex attributes that a deformation would leave stale and that warp_skin does not
+transform (rotations, frames): removed from deformed files, with a notice, rather than written stale."""
+
+
+@dataclass(frozen=True)
+class AttributeChanges:
+    """What deforming a Houdini file does to its point and vertex attributes besides P.
+
+    Attributes:
+        deformed: ``(klass, name, kind)`` with kind ``"point"``, ``"vector"`` or ``"normal"``.
+        dropped: ``(klass, name)`` of rotation-like attributes removed from deformed files.
+    """
+
+    deformed: tuple = ()
+    dropped: tuple = ()
+
+    def notice(self, source) -> str | None:
+        """One line for the user, or None when nothing but P (and N) changes."""
+        parts = []
+        if self.deformed:
+            parts.append("deformed " + ", ".join(f"{k} {n}" for k, n, _ in self.deformed))
+        if self.dropped:
+            parts.append("dropped " + ", ".join(f"{k} {n}" for k, n in self.dropped) + " (rotations are not deformed)")
+        return f"{source}: {'; '.join(parts)}" if parts else None
+
+
+def deformable_attributes(geometry: GeometryFile, *, skip=("P", "N")) -> AttributeChanges:
+    """The point and vertex attributes of ``geometry`` that deforming its points changes (by type info,
+    :data:`DEFORMED_TYPES`) or makes stale (:data:`DROPPED_TYPES`); ``skip`` names those handled apart."""
+    deformed, dropped = [], []
+    for klass in ("point", "vertex"):
+        for name in geometry.attribute_names(klass):
+            if name in skip:
+                continue
+            header, body = geometry.attribute(klass, name)
+            info = geometry.type_info(klass, name)
+            if header.get("type") != "numeric" or info is None:
+                continue
+            storage = str(body.get("storage", "fpreal32"))
+            if info in DEFORMED_TYPES and body.get("size") == 3 and storage.startswith("fpreal"):
+                deformed.append((klass, name, info))
+            elif info in DROPPED_TYPES:
+                dropped.append((klass, name))
+    return AttributeChanges(tuple(deformed), tuple(dropped))
+
+
+# --- KineFX skeletons -----------------------------------------------------------------------------
+def skeleton_geometry(names, xforms, parents=None) -> GeometryFile:
+    """A KineFX skeleton: one point per joint (string ``name``, 3x3 ``transform``, ``P``: the joint's world
+    transform, row vectors) and, where ``parents`` is given, a two-point polyline from each parent to its
+    child, as Houdini's Rig SOPs lay skeletons out.
+
+    Args:
+        names: the joints' names, one a joint.
+        xforms: shape [joint_count, 4, 4], world transforms (affine, row vectors).
+        parents: one parent index a joint (-1: a root), or None for joints with no hierarchy.
+    """
+    xforms = np.asarray(xforms, dtype=np.float64).reshape(-1, 4, 4)
+    names = [str(n) for n in names]
+    if len(names) != len(xforms):
+        raise UsageError(f"skeleton: {len(names)} names for {len(xforms)} transforms")
+    geometry = GeometryFile.from_mesh(xforms[:, 3, :3], np.zeros((0, 3), dtype=np.int64))
+    geometry.set_numeric("point", "transform", xforms[:, :3, :3].reshape(-1, 9).astype(np.float32))
+    geometry.set_string("point", "name", names)
+    if parents is not None:
+        parents = np.asarray(parents, dtype=np.int64).reshape(-1)
+        if len(parents) != len(names) or np.any(parents >= len(names)) or np.any(parents < -1):
+            raise UsageError(f"skeleton: parents {parents.tolist()[:8]} do not index {len(names)} joints")
+        children = np.nonzero(parents >= 0)[0]
+        bones = np.stack([parents[children], children], axis=1).reshape(-1).astype(np.int32)
+        tree = geometry.tree
+        tree.set("vertexcount", int(bones.size))
+        tree.set("primitivecount", len(children))
+        tree.set("topology", Flat(["pointref", Flat(["indices", bones])]))
+        run = Flat(
+            ["startvertex", 0, "nprimitives", len(children), "nvertices_rle", np.array([2, len(children)], np.int32)]
+        )
+        tree.set("primitives", Flat([Flat([Flat(["type", "PolygonCurve_run"]), run])]) if len(children) else Flat())
+    return geometry
+
+
+def rest_skeleton(
+    geometry: GeometryFile, capture: Capture | None = None
+) -> tuple[list[str], np.ndarray, np.ndarray | None]:
+    """A captured skin's rest skeleton: (names, world transforms [joints, 4, 4], parents or None).
+
+    From the detail arrays a KineFX capture carries (``capt_names``, ``capt_parents``, ``capt_xforms``:
+    each joint's rest world matrix, 16 floats row-major) when present; else one joint a region, named as its
+    ``pCaptPath`` entry, at the inverse of its ``pCaptData`` matrix, with no hierarchy.
+    """
+    names = geometry.string_arrays("detail", "capt_names")
+    if names is not None:
+        names = names[0]
+        xforms = geometry.arrays("detail", "capt_xforms")
+        parents = geometry.arrays("detail", "capt_parents")
+        if xforms is None or xforms[0].size != 16 * len(names):
+            raise _DecodeError(f"detail attribute capt_xforms: needs 16 floats for each of the {len(names)} capt_names")
+        parents = None if parents is None else parents[0].reshape(-1).astype(np.int64)
+        if parents is not None and (len(parents) != len(names) or parents.max(initial=-1) >= len(names)):
+            raise _DecodeError(f"detail attribute capt_parents: {len(parents)} parents for {len(names)} capt_names")
+        return names, xforms[0].reshape(-1, 4, 4).astype(np.float64), parents
+    capture = geometry.capture() if capture is None else capture
+    if capture is None:
+        raise _DecodeError("no capture (boneCapture) and no capt_names: nothing to make a rest skeleton of")
+    return list(capture.paths), np.linalg.inv(capture.rest_inverse), None
 
 
 def load_skeleton_pose(path, capture: Capture) -> np.ndarray:

@@ -103,7 +103,17 @@ def load_mesh(path) -> Mesh:
 
 
 def save_mesh(
-    path, mesh: Mesh, points=None, *, normals=None, colors=None, point_attributes=None, capture=None, velocities=None
+    path,
+    mesh: Mesh,
+    points=None,
+    *,
+    normals=None,
+    colors=None,
+    point_attributes=None,
+    capture=None,
+    velocities=None,
+    capture_form: str | None = None,
+    houdini_attributes: dict | None = None,
 ) -> None:
     """Write a mesh as OBJ, PLY or Houdini geometry (by extension), atomically.
 
@@ -118,6 +128,12 @@ def save_mesh(
             which a Houdini file read in keeps as it was).
         velocities: shape [point_count, 3], units per second: PLY ``vx vy vz`` properties, Houdini's
             point ``v``; OBJ cannot hold them (an error).
+        capture_form: for Houdini files, ``"packed"`` (``boneCapture``, the default for a new capture) or
+            ``"unpacked"`` (the Capture Attribute Unpack SOP's arrays). Given, a Houdini file read in has its
+            own capture rewritten in that form; left out, it keeps the form it was read in.
+        houdini_attributes: for Houdini files read in: ``{(klass, name): values or None}``, point or vertex
+            attributes replaced by new values (deformed vectors) or, for None, removed (see
+            :func:`warp_skin.houdini.deformable_attributes`).
     """
     path = Path(path)
     points = mesh.points if points is None else np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -134,7 +150,9 @@ def save_mesh(
         per_axis = {f"v{axis}": velocities[:, i] for i, axis in enumerate("xyz")}
         point_attributes = {**(point_attributes or {}), **per_axis}
     if is_houdini_path(path):
-        _save_houdini(path, mesh, points, normals, capture, velocities)
+        _save_houdini(path, mesh, points, normals, capture, velocities, capture_form, houdini_attributes)
+    elif capture_form is not None or houdini_attributes:
+        raise UsageError(f"{path}: capture_form and houdini_attributes are for Houdini files, not {suffix!r}")
     elif suffix == ".obj":
         text = _obj_text(mesh, points, normals)
         with atomic_write(path, "w") as stream:
@@ -491,7 +509,9 @@ def _load_houdini(path: Path) -> Mesh:
     )
 
 
-def _save_houdini(path: Path, mesh: Mesh, points, normals, capture, velocities=None) -> None:
+def _save_houdini(
+    path: Path, mesh: Mesh, points, normals, capture, velocities=None, capture_form=None, attributes=None
+) -> None:
     from .houdini import GeometryFile, write_geometry
 
     # A file read in is written back whole, with only the new values; a mesh from elsewhere starts afresh.
@@ -503,9 +523,16 @@ def _save_houdini(path: Path, mesh: Mesh, points, normals, capture, velocities=N
             klass = None  # an OBJ's vn list fits neither points nor this file's vertices
         if klass is not None:
             geometry.set_numeric(klass, "N", np.asarray(normals, dtype=np.float32), type_info="normal")
+    for (klass, name), values in (attributes or {}).items():
+        if values is None:
+            geometry.remove_attribute(klass, name)
+        else:
+            geometry.set_numeric(klass, name, np.asarray(values, dtype=np.float32))
     if velocities is not None:
         geometry.set_numeric("point", "v", np.asarray(velocities, dtype=np.float32), type_info="vector")
-    chosen = capture if capture is not None else (mesh.capture if mesh.houdini is None else None)
+    chosen = capture
+    if chosen is None and (mesh.houdini is None or capture_form is not None):
+        chosen = mesh.capture
     if chosen is not None:
-        geometry.set_capture(chosen)
+        geometry.set_capture(chosen, form=capture_form or "packed")
     write_geometry(path, geometry)

@@ -252,6 +252,21 @@ class Rig:
             return np.zeros((0, 4, 4))
         return np.stack([region.local_xform() @ worlds[name] for name, region in self._region_owner])
 
+    def region_parents(self) -> list[int]:
+        """Per region, the index of its bone's parent's first region (-1 for a root bone's, or a parent
+        with no region): the hierarchy a KineFX skeleton of the regions draws."""
+        first: dict[str, int] = {}
+        for index, (bone_name, _) in enumerate(self._region_owner):
+            first.setdefault(bone_name, index)
+        bones = {bone.name: bone for bone in self.bones}
+        parents = []
+        for bone_name, _ in self._region_owner:
+            parent = bones[bone_name].parent
+            while parent is not None and parent not in first:
+                parent = bones[parent].parent
+            parents.append(first.get(parent, -1) if parent is not None else -1)
+        return parents
+
     def rest_inverse(self, frame: float | None = None) -> np.ndarray:
         """shape [region_count, 4, 4]: world-to-rest matrices (``pCaptData`` 0..15) at the capture pose,
         or at a rest frame (``pCaptFrame``)."""
