@@ -149,3 +149,263 @@ def test_a_primitive_that_is_not_a_polygon_is_named_and_the_points_still_read(tm
     capture = ws.load_capture(tmp_path / "sphere.geo")  # no faces needed
     np.testing.assert_array_equal(capture.indices, indices)
     assert houdini.read_geometry(tmp_path / "sphere.geo").primitive_kinds() == {"Poly": 2, "Sphere": 1}
+
+
+# --- the unpacked capture -------------------------------------------------------------------------
+def unpacked_by_hand(path, capture, points) -> None:
+    """The Capture Attribute Unpack SOP's form, written here by hand from ``houdini-geometry.md`` (ASCII
+    JSON, no warp_skin writer): point ``boneCapture_index`` (int32 arraydata: a point's regions) and
+    ``boneCapture_data`` (fpreal32: their weights), detail ``boneCapture_pCaptPath`` (a string array) and
+    ``boneCapture_pCaptData`` (fpreal32 arraydata, T = 20)."""
+    used = capture.indices >= 0
+    index_lists = [row[mask].tolist() for row, mask in zip(capture.indices, used, strict=True)]
+    weight_lists = [row[mask].tolist() for row, mask in zip(capture.weights, used, strict=True)]
+    region_data = np.concatenate([capture.rest_inverse.reshape(-1, 16), capture.region_shapes], axis=1)
+    tree = [
+        "fileversion", "18.5.506", "pointcount", len(points), "vertexcount", 0, "primitivecount", 0,
+        "topology", ["pointref", ["indices", []]],
+        "attributes", [
+            "pointattributes", [
+                [["scope", "public", "type", "numeric", "name", "P", "options", {}],
+                 ["size", 3, "storage", "fpreal32", "values", {"size": 3, "storage": "fpreal32",
+                                                               "tuples": points.tolist()}]],
+                [["scope", "public", "type", "arraydata", "name", "boneCapture_index", "options", {}],
+                 ["storage", "int32", "size", 1, "values", index_lists]],
+                [["scope", "public", "type", "arraydata", "name", "boneCapture_data", "options", {}],
+                 ["storage", "fpreal32", "size", 1, "values", weight_lists]],
+            ],
+            "globalattributes", [
+                [["scope", "public", "type", "stringarray", "name", "boneCapture_pCaptPath", "options", {}],
+                 ["storage", "int32", "size", 1, "strings", list(capture.paths),
+                  "indices", [list(range(capture.region_count))]]],
+                [["scope", "public", "type", "arraydata", "name", "boneCapture_pCaptData", "options", {}],
+                 ["storage", "fpreal32", "size", 20, "values", [region_data.reshape(-1).tolist()]]],
+                [["scope", "public", "type", "numeric", "name", "pCaptFrame", "options", {}],
+                 ["size", 1, "storage", "fpreal32", "values", {"size": 1, "storage": "fpreal32", "tuples": [[10]]}]],
+            ],
+        ],
+        "primitives", [],
+    ]  # fmt: skip
+    path.write_text(json.dumps(tree))
+
+
+def assert_same_capture(a, b):
+    used = a.indices >= 0
+    np.testing.assert_array_equal(a.indices, b.indices)
+    np.testing.assert_array_equal(np.where(used, a.weights, 0), np.where(used, b.weights, 0))
+    np.testing.assert_allclose(a.rest_inverse, b.rest_inverse, atol=1e-6)
+    np.testing.assert_array_equal(a.region_shapes, b.region_shapes)
+    assert a.paths == b.paths and a.frame == b.frame
+
+
+@pytest.fixture(scope="module")
+def grid():
+    return ws.load_mesh(shared_asset(SAMPLES / "grid_capture.bgeo.sc", "blosc", "houdini"))
+
+
+def test_the_unpacked_form_reads_as_the_packed_one(grid, tmp_path):
+    unpacked_by_hand(tmp_path / "unpacked.geo", grid.capture, grid.points)
+    geometry = houdini.read_geometry(tmp_path / "unpacked.geo")
+    assert geometry.capture_form() == "unpacked"
+    assert_same_capture(ws.load_capture(tmp_path / "unpacked.geo"), grid.capture)
+
+
+@pytest.mark.parametrize("suffix", ["geo", "bgeo.sc"])
+def test_the_unpacked_form_is_written_on_request(grid, tmp_path, suffix):
+    ws.save_mesh(tmp_path / f"u.{suffix}", grid, capture_form="unpacked")
+    written = houdini.read_geometry(tmp_path / f"u.{suffix}")
+    assert written.attribute("point", "boneCapture") is None
+    assert [written.attribute(k, n)[0].get("type") for k, n in [
+        ("point", "boneCapture_index"), ("point", "boneCapture_data"),
+        ("detail", "boneCapture_pCaptPath"), ("detail", "boneCapture_pCaptData"),
+    ]] == ["arraydata", "arraydata", "stringarray", "arraydata"]  # fmt: skip
+    # A point's arrays hold its used pairs only, in slot order.
+    used = grid.capture.indices >= 0
+    index = written.arrays("point", "boneCapture_index")
+    assert [len(a) for a in index] == used.sum(axis=1).tolist()
+    np.testing.assert_array_equal(index[7].ravel(), grid.capture.indices[7][used[7]])
+    assert_same_capture(ws.load_capture(tmp_path / f"u.{suffix}"), grid.capture)
+    # ... and back to boneCapture.
+    ws.save_mesh(tmp_path / f"p.{suffix}", ws.load_mesh(tmp_path / f"u.{suffix}"), capture_form="packed")
+    assert houdini.read_geometry(tmp_path / f"p.{suffix}").capture_form() == "packed"
+    assert_same_capture(ws.load_capture(tmp_path / f"p.{suffix}"), grid.capture)
+    if suffix == "geo":  # the ASCII text holds the layout of the reference, not only what our reader takes
+        tree = json.loads((tmp_path / "u.geo").read_text())
+        detail = tree[tree.index("attributes") + 1]
+        detail = detail[detail.index("globalattributes") + 1]
+        header, body = next(a for a in detail if "boneCapture_pCaptData" in a[0])
+        assert body[:4] == ["storage", "fpreal32", "size", 20] and len(body[5]) == 1
+        assert len(body[5][0]) == 20 * grid.capture.region_count
+
+
+def test_an_unpacked_capture_missing_an_array_is_named(grid, tmp_path):
+    unpacked_by_hand(tmp_path / "u.geo", grid.capture, grid.points)
+    tree = json.loads((tmp_path / "u.geo").read_text())
+    detail = tree[tree.index("attributes") + 1][3]
+    detail[:] = [a for a in detail if "boneCapture_pCaptData" not in a[0]]
+    (tmp_path / "u.geo").write_text(json.dumps(tree))
+    with pytest.raises(ws.FileFormatError, match="u.geo: unpacked capture: no boneCapture_pCaptData"):
+        ws.load_capture(tmp_path / "u.geo")
+
+
+# --- array attributes of a KineFX capture, skeletons ------------------------------------------------
+def with_kinefx_arrays(grid, path):
+    """The sample with the detail arrays a KineFX capture carries: joint names, parents (a chain), and
+    each joint's rest world matrix (the inverse of its pCaptData matrix)."""
+    geometry = grid.houdini.copy()
+    names = list(grid.capture.paths)
+    geometry.set_string_arrays("detail", "capt_names", [names])
+    geometry.set_arrays("detail", "capt_parents", [np.arange(-1, len(names) - 1)], storage="int32")
+    rest_world = np.linalg.inv(grid.capture.rest_inverse)
+    geometry.set_arrays("detail", "capt_xforms", [rest_world.reshape(-1)], storage="fpreal32", size=16)
+    houdini.write_geometry(path, geometry)
+    return names, rest_world
+
+
+def test_capt_arrays_survive_a_deform_round_trip(grid, tmp_path):
+    from helpers import run_cli
+
+    names, rest_world = with_kinefx_arrays(grid, tmp_path / "skin.bgeo.sc")
+    assert run_cli("skeleton", "skin.bgeo.sc", "-o", "rest.bgeo.sc", cwd=tmp_path).returncode == 0
+    result = run_cli(
+        "deform", "skin.bgeo.sc", "--pose", "rest.bgeo.sc", "-o", "out.geo", "--device", "cpu", cwd=tmp_path
+    )
+    assert result.returncode == 0, result.stderr
+    written = houdini.read_geometry(tmp_path / "out.geo")
+    assert written.string_arrays("detail", "capt_names") == [names]
+    np.testing.assert_array_equal(written.arrays("detail", "capt_parents")[0].ravel(), np.arange(-1, 99))
+    np.testing.assert_array_equal(
+        written.arrays("detail", "capt_xforms")[0], rest_world.reshape(-1, 16).astype(np.float32)
+    )
+
+
+def test_the_rest_skeleton_from_capt_arrays_has_the_hierarchy(grid, tmp_path):
+    from helpers import run_cli
+
+    names, rest_world = with_kinefx_arrays(grid, tmp_path / "skin.bgeo.sc")
+    result = run_cli("skeleton", "skin.bgeo.sc", "-o", "rest.geo", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    # Read as plain JSON: one point a joint, a two-point polyline from each parent to its child.
+    tree = json.loads((tmp_path / "rest.geo").read_text())
+    assert tree[tree.index("pointcount") + 1] == 100 and tree[tree.index("vertexcount") + 1] == 198
+    pairs = np.asarray(tree[tree.index("topology") + 1][1][1]).reshape(-1, 2)
+    np.testing.assert_array_equal(pairs, np.stack([np.arange(99), np.arange(1, 100)], axis=1))
+    header, run = tree[tree.index("primitives") + 1][0]
+    assert header == ["type", "PolygonCurve_run"]
+    assert run == ["startvertex", 0, "nprimitives", 99, "nvertices_rle", [2, 99]]
+    skeleton = houdini.read_geometry(tmp_path / "rest.geo")
+    assert skeleton.string("point", "name") == names
+    np.testing.assert_allclose(skeleton.numeric("point", "P"), rest_world[:, 3, :3], atol=1e-6)
+    np.testing.assert_allclose(
+        skeleton.numeric("point", "transform").reshape(-1, 3, 3), rest_world[:, :3, :3], atol=1e-6
+    )
+    assert len(skeleton.triangles()) == 0  # polylines have no faces
+
+
+def test_a_skin_deformed_by_its_own_rest_skeleton_stays_at_rest(grid, tmp_path):
+    from helpers import run_cli
+
+    sample = SAMPLES / "grid_capture.bgeo.sc"
+    assert run_cli("skeleton", sample, "-o", "rest.bgeo.sc", cwd=tmp_path).returncode == 0
+    result = run_cli("deform", sample, "--pose", "rest.bgeo.sc", "-o", "out.bgeo.sc", "--device", "cpu", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    np.testing.assert_allclose(ws.load_mesh(tmp_path / "out.bgeo.sc").points, grid.points, atol=1e-5)
+
+
+def test_convert_exports_the_capture_of_a_houdini_skin(grid, tmp_path):
+    from helpers import run_cli
+
+    unpacked_by_hand(tmp_path / "unpacked.geo", grid.capture, grid.points)
+    for source, target in [(SAMPLES / "grid_capture.bgeo.sc", "cap.json"), ("unpacked.geo", "cap.npz")]:
+        result = run_cli("convert", source, "-o", target, cwd=tmp_path)
+        assert result.returncode == 0, result.stderr
+        assert_same_capture(ws.load_capture(tmp_path / target), grid.capture)
+
+
+def test_rig_and_gltf_skeletons_are_their_poses(tmp_path):
+    from helpers import ROBOT, ROOT, run_cli
+
+    rig = ws.Rig.load(ROOT / "examples" / "arm_rig.json")
+    result = run_cli(
+        "skeleton", ROOT / "examples" / "arm_rig.json", "--frames", "1-3", "-o", "s.$F4.bgeo", cwd=tmp_path
+    )
+    assert result.returncode == 0, result.stderr
+    for frame in (1, 3):
+        skeleton = houdini.read_geometry(tmp_path / f"s.{frame:04d}.bgeo")
+        expected = rig.region_xforms(float(frame))
+        assert skeleton.string("point", "name") == list(rig.region_paths)
+        np.testing.assert_allclose(skeleton.numeric("point", "P"), expected[:, 3, :3], atol=1e-5)
+        np.testing.assert_allclose(
+            skeleton.numeric("point", "transform").reshape(-1, 3, 3), expected[:, :3, :3], atol=1e-6
+        )
+    asset_path = shared_asset(ROBOT, "pygltflib", "gltf")
+    result = run_cli("skeleton", asset_path, "--animation", "Wave", "--frame", "5", "-o", "w.bgeo", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    asset = ws.load_gltf(asset_path)
+    mesh = asset.meshes[0]
+    skeleton = houdini.read_geometry(tmp_path / "w.bgeo")
+    names = skeleton.string("point", "name")
+    worlds = mesh.region_xforms("Wave", 4 / 24)
+    rows = [names.index(name) for name in mesh.capture.paths]
+    np.testing.assert_allclose(skeleton.numeric("point", "P")[rows], worlds[:, 3, :3], atol=1e-5)
+
+
+# --- vector attributes follow the deformation -----------------------------------------------------
+def test_typed_vectors_are_deformed_and_rotations_dropped(grid, tmp_path, rng):
+    from helpers import run_cli
+    from reference import blended_linear_3x3, lbs_vectorized, random_affine
+
+    capture = grid.capture
+    geometry = grid.houdini.copy()
+    velocities = rng.normal(size=(grid.point_count, 3))
+    geometry.set_numeric("point", "v", velocities)  # typed vector in the sample; its values are all 0
+    geometry.set_numeric("point", "orient", rng.normal(size=(grid.point_count, 4)), type_info="quaternion")
+    houdini.write_geometry(tmp_path / "skin.bgeo.sc", geometry)
+    xforms = np.linalg.inv(capture.rest_inverse) @ np.stack([random_affine(rng, scale=(0.8, 1.2)) for _ in range(100)])
+    xforms[:, :3, 3], xforms[:, 3, 3] = 0.0, 1.0
+    skeleton = houdini.skeleton_geometry(capture.paths, xforms)
+    houdini.write_geometry(tmp_path / "pose.bgeo", skeleton)
+    result = run_cli(
+        "deform", "skin.bgeo.sc", "--pose", "pose.bgeo", "-o", "out.bgeo.sc", "--device", "cpu", cwd=tmp_path
+    )
+    assert result.returncode == 0, result.stderr
+    assert "deformed point plast, point pprevious, point v, point vprevious" in result.stderr
+    assert "dropped point orient" in result.stderr
+    written = houdini.read_geometry(tmp_path / "out.bgeo.sc")
+    assert written.attribute("point", "orient") is None
+    xforms32 = xforms.astype(np.float32)
+    linear = blended_linear_3x3(capture.indices, capture.weights, capture.rest_inverse, xforms32)
+    expected_v = np.einsum("ni,nij->nj", velocities.astype(np.float32), linear)
+    np.testing.assert_allclose(written.numeric("point", "v"), expected_v, atol=2e-5 * np.abs(expected_v).max())
+    # A position typed as a point moves as P would (the full blended transform, translation included).
+    previous = grid.houdini.numeric("point", "pprevious")
+    expected_p = lbs_vectorized(previous, capture.indices, capture.weights, capture.rest_inverse, xforms32)
+    np.testing.assert_allclose(written.numeric("point", "pprevious"), expected_p, atol=2e-5 * np.abs(expected_p).max())
+    np.testing.assert_array_equal(written.numeric("point", "mass"), grid.houdini.numeric("point", "mass"))
+
+
+def test_deform_writes_velocities_of_a_skeleton_sequence(grid, tmp_path, rng):
+    from helpers import run_cli
+    from reference import lbs_vectorized, random_affine
+
+    capture = grid.capture
+    posed = {}
+    for frame in (1, 2, 3):
+        xforms = np.linalg.inv(capture.rest_inverse) @ np.stack(
+            [random_affine(rng, scale=(0.9, 1.1)) for _ in range(100)]
+        )
+        xforms[:, :3, 3], xforms[:, 3, 3] = 0.0, 1.0
+        houdini.write_geometry(tmp_path / f"skel.{frame:04d}.bgeo", houdini.skeleton_geometry(capture.paths, xforms))
+        posed[frame] = lbs_vectorized(
+            grid.points, capture.indices, capture.weights, capture.rest_inverse, xforms.astype(np.float32)
+        )
+    result = run_cli(
+        "deform", SAMPLES / "grid_capture.bgeo.sc", "--pose", "skel.$F4.bgeo", "--frames", "1-3", "--velocities",
+        "--fps", "12", "-o", "out/skin.$F4.bgeo.sc", "--device", "cpu", cwd=tmp_path,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    scale = np.abs(posed[1]).max()
+    middle = ws.load_mesh(tmp_path / "out" / "skin.0002.bgeo.sc").houdini.numeric("point", "v")
+    np.testing.assert_allclose(middle, (posed[3] - posed[1]) * 12 / 2, atol=1e-4 * scale * 12)
+    first = ws.load_mesh(tmp_path / "out" / "skin.0001.bgeo.sc").houdini.numeric("point", "v")
+    np.testing.assert_allclose(first, (posed[2] - posed[1]) * 12, atol=1e-4 * scale * 12)
