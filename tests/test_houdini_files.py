@@ -300,6 +300,9 @@ def test_the_rest_skeleton_from_capt_arrays_has_the_hierarchy(grid, tmp_path):
         skeleton.numeric("point", "transform").reshape(-1, 3, 3), rest_world[:, :3, :3], atol=1e-6
     )
     assert len(skeleton.triangles()) == 0  # polylines have no faces
+    loaded = ws.load_skeleton(tmp_path / "rest.geo")
+    np.testing.assert_array_equal(loaded.parents, np.arange(-1, 99))
+    assert loaded.names == names
 
 
 def test_a_skin_deformed_by_its_own_rest_skeleton_stays_at_rest(grid, tmp_path):

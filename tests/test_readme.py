@@ -2,9 +2,11 @@
 
 The quick start's own two commands (a fresh virtual environment each) are checked by hand and by CI;
 here its main job, ``python examples/deform_arm.py --output-dir out/arm``, makes the files the snippets use,
-in a fresh folder beside a link to the repository's ``examples``. ``warp-skin`` lines run through this
-Python (``python -m warp_skin.cli``). Blocks that use ``RobotExpressive.glb`` get the shared test asset
-linked in, and are skipped where it is missing.
+in a fresh folder that stands for the checkout: a link to the repository's ``examples`` in it and a link
+to the shared test assets beside it (``../shared``, as beside a checkout), so that asset paths run as
+written. ``warp-skin`` lines run through this Python (``python -m warp_skin.cli``). Blocks that use
+``RobotExpressive.glb`` get the shared test asset linked in, and are skipped where it is missing; blocks
+that use ``../shared/assets`` files are skipped where those are missing.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import subprocess
 import sys
 
 import pytest
-from helpers import ROBOT, ROOT
+from helpers import ROBOT, ROOT, SHARED_ASSETS
 
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 
@@ -28,8 +30,11 @@ def blocks(language: str) -> list[str]:
 
 @pytest.fixture(scope="module")
 def after_quick_start(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("readme")
+    folder = tmp_path_factory.mktemp("readme") / "checkout"
+    folder.mkdir()
     (folder / "examples").symlink_to(ROOT / "examples")
+    if SHARED_ASSETS.parent.is_dir():
+        (folder.parent / "shared").symlink_to(SHARED_ASSETS.parent)
     result = subprocess.run(
         [sys.executable, "examples/deform_arm.py", "--output-dir", "out/arm"],
         cwd=folder,
@@ -42,6 +47,11 @@ def after_quick_start(tmp_path_factory):
 
 
 def needs_robot(text: str, folder) -> None:
+    for asset in re.findall(r"\.\./shared/assets/[\w./-]+", text):
+        if not (folder / asset).exists():
+            pytest.skip(f"{asset} is not here (the shared test assets beside the checkout)")
+        if asset.endswith(".sc"):
+            pytest.importorskip("blosc", reason="the houdini extra (blosc) is not installed")
     if "RobotExpressive.glb" in text:
         pytest.importorskip("pygltflib", reason="the gltf extra is not installed")
         if not ROBOT.is_file():
@@ -76,9 +86,9 @@ def test_command_runs(after_quick_start, line):
         [sys.executable, "-m", "warp_skin.cli", *arguments], cwd=after_quick_start, capture_output=True, text=True
     )
     assert result.returncode == 0, result.stderr
-    assert result.stdout.startswith(("warp-skin: ", "capture")), result.stdout
+    assert result.stdout.startswith(("warp-skin: ", "capture", "geometry")), result.stdout
 
 
 def test_the_readme_has_its_snippets():
     # The two quick-start commands, then Python, command-line and rig-file blocks below them.
-    assert README.count("```bash") >= 5 and len(blocks("python")) == 3 and len(command_lines()) == 12
+    assert README.count("```bash") >= 7 and len(blocks("python")) == 4 and len(command_lines()) == 17

@@ -39,6 +39,9 @@ _LAZY = {
     "Mesh": "mesh",
     "load_mesh": "mesh",
     "save_mesh": "mesh",
+    "Skeleton": "houdini",
+    "load_skeleton": "houdini",
+    "save_skeleton": "houdini",
 }
 
 __all__ = [

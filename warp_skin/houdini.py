@@ -51,7 +51,10 @@ __all__ = [
     "AttributeChanges",
     "deformable_attributes",
     "is_houdini_path",
+    "Skeleton",
+    "load_skeleton",
     "load_skeleton_pose",
+    "save_skeleton",
     "read_capture",
     "read_geometry",
     "rest_skeleton",
@@ -1280,6 +1283,58 @@ def rest_skeleton(
     if capture is None:
         raise _DecodeError("no capture (boneCapture) and no capt_names: nothing to make a rest skeleton of")
     return list(capture.paths), np.linalg.inv(capture.rest_inverse), None
+
+
+@dataclass(frozen=True)
+class Skeleton:
+    """A KineFX skeleton: joints with names and world transforms, and their hierarchy.
+
+    Attributes:
+        names: one name a joint.
+        xforms: shape [joint_count, 4, 4], world transforms, row vectors (``P`` in the last row).
+        parents: shape [joint_count], int64, each joint's parent (-1: a root), or None without hierarchy.
+    """
+
+    names: list
+    xforms: np.ndarray
+    parents: np.ndarray | None = None
+
+
+def load_skeleton(path) -> Skeleton:
+    """A skeleton file's joints (points with ``name``, 3x3 ``transform``, ``P``; parents from its
+    two-point polylines); or, for a captured skin, its rest skeleton (see :func:`rest_skeleton`).
+
+    Raises:
+        FileFormatError: the file is damaged, or is neither a skeleton nor a captured skin.
+    """
+    geometry = read_geometry(path)
+    try:
+        if geometry.capture_form() is not None:
+            return Skeleton(*rest_skeleton(geometry))
+        names = geometry.string("point", "name")
+        rotation = geometry.numeric("point", "transform")
+        positions = geometry.numeric("point", "P")
+        if names is None or rotation is None or positions is None or rotation.shape[1] != 9:
+            raise _DecodeError("not a KineFX skeleton (needs point attributes name, transform (3x3) and P)")
+        xforms = np.zeros((len(names), 4, 4))
+        xforms[:, :3, :3] = rotation.reshape(-1, 3, 3)
+        xforms[:, 3, :3], xforms[:, 3, 3] = positions, 1.0
+        starts, counts = geometry.polygons(closed_only=False)
+        parents = None
+        if counts.size:
+            if np.any(counts != 2):
+                raise _DecodeError("a skeleton's primitives are two-point polylines, parent to child")
+            vertex_points = geometry.vertex_points()
+            parents = np.full(len(names), -1, dtype=np.int64)
+            parents[vertex_points[starts + 1]] = vertex_points[starts]
+        return Skeleton(list(names), xforms, parents)
+    except _DecodeError as error:
+        raise FileFormatError(f"{path}: {error}") from None
+
+
+def save_skeleton(path, skeleton: Skeleton) -> None:
+    """Write a KineFX skeleton (see :func:`skeleton_geometry`) as ``.geo``, ``.bgeo`` or ``.bgeo.sc``."""
+    write_geometry(path, skeleton_geometry(skeleton.names, skeleton.xforms, skeleton.parents))
 
 
 def load_skeleton_pose(path, capture: Capture) -> np.ndarray:
