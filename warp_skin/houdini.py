@@ -331,7 +331,8 @@ class _BinaryWriter:
         if dtype not in _NUMBER_IDS:
             dtype = np.dtype("<f4") if array.dtype.kind == "f" else np.dtype("<i4")
         data = array.astype(dtype, copy=False)
-        self.parts.append(bytes([_UNIFORM, _NUMBER_IDS[dtype]]) + self.length(len(data)) + data.tobytes())
+        self.parts.append(bytes([_UNIFORM, _NUMBER_IDS[dtype]]) + self.length(len(data)))
+        self.parts.append(memoryview(data).cast("B"))  # the array's own bytes, copied once, by the final join
 
     def bytes(self) -> bytes:
         return b"".join(self.parts)
@@ -436,10 +437,10 @@ def _unblosc(data: bytes) -> memoryview:
     return raw.data
 
 
-def _blosc(raw) -> bytes:
+def _blosc(raw) -> list:
     """``raw`` in a ``.sc`` container laid out as Houdini writes it (see :func:`_sc_chunks`): 1 MiB chunks,
     blosc1 LZ4 with byte shuffle (typesize 4, one block a chunk, as in Houdini's files), compressed on all
-    cores."""
+    cores; the container's parts, in file order."""
     blosc = _blosc_module()
     view = memoryview(raw).cast("B")
     pieces = [view[i : i + _SC_CHUNK] for i in range(0, max(len(view), 1), _SC_CHUNK)] or [view]
@@ -453,16 +454,14 @@ def _blosc(raw) -> bytes:
         with ThreadPoolExecutor(_chunk_workers(len(pieces))) as pool:
             chunks = list(pool.map(compress, pieces))
     offsets = np.cumsum([0] + [len(c) for c in chunks[:-1]]).tolist()
-    return b"".join(
-        [
-            _SC_MAGIC,
-            struct.pack(">Q", 0),
-            *chunks,
-            struct.pack(f">{len(offsets) - 1}Q", *offsets[1:]),
-            struct.pack(">QQQ", _SC_CHUNK, len(pieces[-1]), 8 * (len(chunks) + 1)),
-            _SC_TAIL,
-        ]
-    )
+    # The file's parts in order, written one after another (no join of the whole container).
+    return [
+        _SC_MAGIC + struct.pack(">Q", 0),
+        *chunks,
+        struct.pack(f">{len(offsets) - 1}Q", *offsets[1:])
+        + struct.pack(">QQQ", _SC_CHUNK, len(pieces[-1]), 8 * (len(chunks) + 1))
+        + _SC_TAIL,
+    ]
 
 
 # --- paged attribute data -------------------------------------------------------------------------
@@ -504,10 +503,21 @@ def _unpage(values: Flat, size: int, count: int, where: str) -> np.ndarray:
     lengths = np.where(constant, 1, page_lengths[None, :]) * np.asarray(packing)[:, None]
     if int(lengths.sum()) != raw.size:
         raise _DecodeError(f"{where}: {raw.size} values of paged data, the page layout needs {int(lengths.sum())}")
+    if len(packing) == 1 and not constant.any():
+        return raw.reshape(count, size)  # one subvector, no constant page: the data is the tuples in order
     out = np.empty((count, size), dtype=raw.dtype)
+    full = count // page
+    if len(set(packing)) == 1 and full and not constant[:, :full].any():
+        # Equal subvectors (boneCapture's index, one slot each): the full pages are one strided view,
+        # [page, subvector, element, width] -> [page, element, subvector, width]; the rest page by page.
+        width, pieces = packing[0], len(packing)
+        block = raw[: full * page * size].reshape(full, pieces, page, width).transpose(0, 2, 1, 3)
+        out[: full * page] = block.reshape(full * page, size)
+    else:
+        full = 0
     starts = np.concatenate([[0], np.cumsum(lengths.T.reshape(-1))])  # page-major, then subvector
     column = np.concatenate([[0], np.cumsum(packing)])
-    for p in range(pages):  # a loop over pages (1024 points each) and subvectors, not points
+    for p in range(full, pages):  # a loop over pages (1024 points each) and subvectors, not points
         first, n = p * page, int(page_lengths[p])
         for j, width in enumerate(packing):
             k = p * len(packing) + j
@@ -861,6 +871,19 @@ class GeometryFile:
     def triangles(self) -> np.ndarray:
         """shape [triangle_count, 3]: every polygon fan-triangulated, as point numbers."""
         vertex_points = self.vertex_points()
+        primitives = list(self.tree.get("primitives") or [])
+        if len(primitives) == 1 and isinstance(primitives[0], list) and len(primitives[0]) == 2:
+            kind, body = _flat(primitives[0][0]).get("type"), primitives[0][1]
+            if _POLYGON_RUNS.get(kind) is True and isinstance(body, list) and len(body) % 2 == 0:
+                run = _flat(body)
+                counts = run.get("r_v") if run.get("r_v") is not None else run.get("nvertices_rle")
+                counts = None if counts is None else np.asarray(counts).reshape(-1)
+                first = run.get("s_v") if run.get("s_v") is not None else run.get("startvertex")
+                if counts is not None and counts.size == 2 and counts[0] == 3 and not first:
+                    triangle_count = int(counts[1])
+                    if 3 * triangle_count > len(vertex_points):
+                        raise _DecodeError("primitives: a polygon's vertices run past vertexcount")
+                    return vertex_points[: 3 * triangle_count].reshape(-1, 3)  # one run of triangles
         starts, counts = self.polygons()
         if counts.size and (starts.min() < 0 or (starts + counts).max() > len(vertex_points)):
             raise _DecodeError("primitives: a polygon's vertices run past vertexcount")
@@ -1149,12 +1172,14 @@ def write_geometry(path, geometry: GeometryFile) -> None:
         data = json.dumps(_jsonable(tree), separators=(",", ":")).encode("utf-8")
     else:
         raise UsageError(f"{path}: Houdini files are .geo, .bgeo or .bgeo.sc")
+    parts = [data]
     if name.endswith(".sc"):
-        data = _blosc(data)
+        parts = _blosc(data)
     elif name.endswith(".gz"):
-        data = gzip.compress(data, compresslevel=6)
+        parts = [gzip.compress(data, compresslevel=6)]
     with atomic_write(path, "wb") as stream:
-        stream.write(data)
+        for part in parts:
+            stream.write(part)
 
 
 def read_capture(path) -> Capture | None:
