@@ -179,8 +179,8 @@ class Capture:
                 f"pCaptData: {len(self.rest_inverse)} regions of rest data for {region_count} pCaptPath entries"
             )
         _check_region_index_range("pCapt", self.indices, region_count)
-        used = self.indices >= 0
-        if np.any(self.weights[used] < 0):
+        if self.weights.size and self.weights.min() < 0 and np.any((self.weights < 0) & (self.indices >= 0)):
+            used = self.indices >= 0  # looked for only when some weight is negative (unused slots may be)
             point = int(np.nonzero(np.any(used & (self.weights < 0), axis=1))[0][0])
             raise CaptureError(f"pCapt: negative weight at point {point}")
         _check_rest_inverse(self.rest_inverse, self.paths)

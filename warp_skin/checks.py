@@ -44,10 +44,13 @@ def finite_array(where: str, value, *, dtype=np.float64, shape=None, float32: bo
     Raises:
         error: not numbers, the wrong shape, NaN or infinite, or past float32's range.
     """
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as caught:
-        raise error(f"{where}: expected numbers ({caught})") from None
+    if isinstance(value, np.ndarray) and value.dtype.kind == "f":
+        array = value  # already floats: checked as they are, no float64 copy of a large array
+    else:
+        try:
+            array = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as caught:
+            raise error(f"{where}: expected numbers ({caught})") from None
     if shape is not None and (
         array.ndim != len(shape)
         or any(want is not None and got != want for got, want in zip(array.shape, shape, strict=True))
@@ -55,7 +58,7 @@ def finite_array(where: str, value, *, dtype=np.float64, shape=None, float32: bo
         expected = "(" + ", ".join("n" if want is None else str(want) for want in shape) + ")"
         raise error(f"{where}: expected shape {expected}, got {array.shape}")
     if array.size:
-        largest = float(np.abs(array).max())  # one pass: NaN and inf fail the comparison below too
+        largest = max(float(array.max()), -float(array.min()))  # NaN and inf fail the comparison below too
         if not largest <= (FLOAT32_MAX if float32 else np.inf):
             if not np.all(np.isfinite(array)):
                 raise error(f"{where}: contains NaN or infinite values")

@@ -511,8 +511,10 @@ def _unpage(values: Flat, size: int, count: int, where: str) -> np.ndarray:
         # Equal subvectors (boneCapture's index, one slot each): the full pages are one strided view,
         # [page, subvector, element, width] -> [page, element, subvector, width]; the rest page by page.
         width, pieces = packing[0], len(packing)
-        block = raw[: full * page * size].reshape(full, pieces, page, width).transpose(0, 2, 1, 3)
-        out[: full * page] = block.reshape(full * page, size)
+        block = raw[: full * page * size].reshape(full, pieces, page, width)
+        pages_out = out[: full * page].reshape(full, page, pieces, width)
+        for j in range(pieces):  # one strided copy a subvector: long inner loops
+            pages_out[:, :, j] = block[:, j]
     else:
         full = 0
     starts = np.concatenate([[0], np.cumsum(lengths.T.reshape(-1))])  # page-major, then subvector
@@ -587,6 +589,18 @@ def _array_layout(body: Flat, where: str) -> tuple[int, np.dtype]:
     if storage not in _STORAGE:
         raise _DecodeError(f"{where}: storage {storage!r} is not one of {sorted(_STORAGE)}")
     return size, np.dtype(_STORAGE[storage])
+
+
+def _capture_fault(indices: np.ndarray, weights: np.ndarray, region_count: int, where: str) -> str | None:
+    """The first point whose capture is at fault, named: a region past the table, a NaN or infinite weight."""
+    past = (indices >= region_count).any(axis=1)
+    if past.any():
+        point = int(np.nonzero(past)[0][0])
+        return f"{where}: point {point} names region {int(indices[point].max())} of {region_count}"
+    broken = ~np.isfinite(weights).all(axis=1)
+    if broken.any():
+        return f"{where}: point {int(np.nonzero(broken)[0][0])} has a NaN or infinite weight"
+    return None
 
 
 # --- the file -------------------------------------------------------------------------------------
@@ -807,12 +821,14 @@ class GeometryFile:
         """shape [vertex_count], int64: the point of each vertex."""
         topology = _flat(self.tree.get("topology") or Flat())
         pointref = _flat(topology.get("pointref") or Flat())
-        indices = np.asarray(pointref.get("indices", []), dtype=np.int64).reshape(-1)
+        indices = np.asarray(pointref.get("indices", [])).reshape(-1)
+        if indices.dtype.kind not in "iu":
+            indices = indices.astype(np.int64)
         if indices.size != self.vertex_count:
             raise _DecodeError(f"topology: {indices.size} vertex indices for vertexcount {self.vertex_count}")
         if indices.size and (indices.min() < 0 or indices.max() >= self.point_count):
             raise _DecodeError(f"topology: point index {int(indices.max())} past pointcount {self.point_count}")
-        return indices
+        return indices.astype(np.int64)  # checked in the file's own width, widened once
 
     def polygons(self, *, closed_only: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """(first vertex, vertex count) of every polygon, from polygon runs (``r_v`` run-length or ``n_v``
@@ -992,16 +1008,13 @@ class GeometryFile:
     def _finish_capture(self, indices, weights, paths, region_data, *, where: str) -> Capture:
         """The checks both forms share, then the Capture (with ``pCaptFrame``, ``pCaptSkelRoot``)."""
         region_count = len(paths)
-        if indices.size and int(indices.max()) >= region_count:
-            point = int(np.nonzero((indices >= region_count).any(axis=1))[0][0])
-            raise _DecodeError(f"{where}: point {point} names region {int(indices.max())} of {region_count}")
-        if weights.size and not np.isfinite(weights.sum()):  # one pass; the point is looked for only then
-            point = int(np.nonzero(~np.isfinite(weights).all(axis=1))[0][0])
-            raise _DecodeError(f"{where}: point {point} has a NaN or infinite weight")
-        indices = np.where(indices < 0, -1, indices).astype(np.int32, copy=False)
-        used = indices >= 0
-        if indices.shape[1] > 1 and np.any(~used[:, :-1] & used[:, 1:]):
+        if indices.size and int(indices.min()) < -1:  # any negative index is an unused slot: -1
+            indices = np.maximum(indices, -1)
+        indices = indices.astype(np.int32, copy=False)
+        # An unused slot before a used one, column by column (a row of K is too short an inner loop).
+        if any(np.any((indices[:, k] < 0) & (indices[:, k + 1] >= 0)) for k in range(indices.shape[1] - 1)):
             # Unused slots after the used ones (a stable partition), as pCapt lays them out.
+            used = indices >= 0
             order = np.argsort(~used, axis=1, kind="stable")
             indices, weights = np.take_along_axis(indices, order, 1), np.take_along_axis(weights, order, 1)
         frame = self.numeric("detail", "pCaptFrame")
@@ -1018,7 +1031,8 @@ class GeometryFile:
                 frame=None if frame is None else float(frame.reshape(-1)[0]),
             )
         except Exception as error:
-            raise _DecodeError(f"{where}: {error}") from None
+            # Capture checked every value in one pass each; only now is the point at fault looked for.
+            raise _DecodeError(_capture_fault(indices, weights, region_count, where) or f"{where}: {error}") from None
 
     def set_capture(self, capture: Capture, form: str = "packed") -> None:
         """Write ``capture`` as ``boneCapture`` (``form="packed"``, Houdini 12+'s) or as the Capture
