@@ -225,3 +225,54 @@ def test_a_valid_document_reads(documents, tmp_path):
     for kind, read in readers:
         (tmp_path / f"{kind}.json").write_text(json.dumps(documents[kind]))
         read(tmp_path / f"{kind}.json")
+
+
+@given(data=st.data())
+def test_houdini_multi_chunk_container(tmp_path, data):
+    pytest.importorskip("blosc", reason="the houdini extra is not installed")
+    sample = SHARED_ASSETS / "houdini" / "splatter_2chunks.bgeo.sc"
+    if not sample.is_file():
+        pytest.skip(f"{sample} is not here")
+    raw = sample.read_bytes()
+    # Mutations where the container's own fields are: the header, the offsets table and the trailer.
+    head, tail = raw[:64], raw[-64:]
+    mutated = mutations(data, head + tail)
+    target = tmp_path / "mutated.bgeo.sc"
+    target.write_bytes(mutated[:64] + raw[64:-64] + mutated[64:] if len(mutated) >= 128 else mutated)
+    assert_reads_or_refuses(ws.load_mesh, target)
+
+
+@pytest.fixture(scope="module")
+def array_attribute_files(tmp_path_factory):
+    """A small skin in binary and ASCII with the unpacked capture and a KineFX capture's array attributes."""
+    import numpy as np
+
+    from warp_skin import houdini
+
+    folder = tmp_path_factory.mktemp("fuzzarrays")
+    (folder / "arm.obj").write_text(demo.arm_obj_text(rings=4, segments=3))
+    mesh = ws.load_mesh(folder / "arm.obj")
+    capture = demo.arm_capture(mesh.points)
+    files = {}
+    for suffix in ("geo", "bgeo"):
+        ws.save_mesh(folder / f"arm.{suffix}", mesh, capture=capture, capture_form="unpacked")
+        geometry = houdini.read_geometry(folder / f"arm.{suffix}")
+        geometry.set_string_arrays("detail", "capt_names", [capture.paths])
+        geometry.set_arrays("detail", "capt_parents", [np.arange(capture.region_count) - 1], storage="int32")
+        rest = np.linalg.inv(capture.rest_inverse).reshape(-1)
+        geometry.set_arrays("detail", "capt_xforms", [rest], size=16)
+        houdini.write_geometry(folder / f"arm.{suffix}", geometry)
+        files[suffix] = (folder / f"arm.{suffix}").read_bytes()
+    return files
+
+
+@pytest.mark.parametrize("suffix", ["geo", "bgeo"])
+@given(data=st.data())
+def test_houdini_array_attributes_and_the_unpacked_capture(array_attribute_files, tmp_path, suffix, data):
+    def read(path):
+        ws.load_capture(path)
+        ws.load_skeleton(path)
+
+    target = tmp_path / f"mutated.{suffix}"
+    target.write_bytes(mutations(data, array_attribute_files[suffix]))
+    assert_reads_or_refuses(read, target)

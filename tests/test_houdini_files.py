@@ -412,3 +412,45 @@ def test_deform_writes_velocities_of_a_skeleton_sequence(grid, tmp_path, rng):
     np.testing.assert_allclose(middle, (posed[3] - posed[1]) * 12 / 2, atol=1e-4 * scale * 12)
     first = ws.load_mesh(tmp_path / "out" / "skin.0001.bgeo.sc").houdini.numeric("point", "v")
     np.testing.assert_allclose(first, (posed[2] - posed[1]) * 12, atol=1e-4 * scale * 12)
+
+
+def test_chunked_runs_deform_vectors_and_write_the_capture_form_as_one_process_does(tmp_path, rng):
+    from helpers import ROOT, run_cli
+
+    pytest.importorskip("blosc", reason="the houdini extra (blosc) is not installed")
+    from warp_skin import demo
+
+    (tmp_path / "arm.obj").write_text(demo.arm_obj_text(rings=11, segments=6))
+    mesh = ws.load_mesh(tmp_path / "arm.obj")
+    rig = ws.Rig.load(ROOT / "examples" / "arm_rig.json")
+    capture = ws.capture_regions(mesh.points, rig, max_influences=2)
+    ws.save_mesh(tmp_path / "arm.bgeo.sc", mesh, capture=capture)
+    geometry = houdini.read_geometry(tmp_path / "arm.bgeo.sc")
+    geometry.set_numeric("point", "up", rng.normal(size=(mesh.point_count, 3)), type_info="vector")
+    geometry.set_numeric("point", "orient", rng.normal(size=(mesh.point_count, 4)), type_info="quaternion")
+    houdini.write_geometry(tmp_path / "arm.bgeo.sc", geometry)
+    common = (
+        "animate",
+        "arm.bgeo.sc",
+        "--rig",
+        ROOT / "examples" / "arm_rig.json",
+        "--frames",
+        "1-5",
+        "--device",
+        "cpu",
+    )
+    one = run_cli(*common, "-o", "one/s.$F4.bgeo.sc", cwd=tmp_path)
+    chunked = run_cli(
+        *common, "-o", "chunked/s.$F4.bgeo.sc", "--chunk", "2", "--capture-form", "unpacked", cwd=tmp_path
+    )
+    for result in (one, chunked):
+        assert result.returncode == 0, result.stderr
+        assert "deformed point up; dropped point orient" in result.stderr
+    for frame in range(1, 6):
+        a = houdini.read_geometry(tmp_path / "one" / f"s.{frame:04d}.bgeo.sc")
+        b = houdini.read_geometry(tmp_path / "chunked" / f"s.{frame:04d}.bgeo.sc")
+        assert a.capture_form() == "packed" and b.capture_form() == "unpacked"
+        assert a.attribute("point", "orient") is None and b.attribute("point", "orient") is None
+        np.testing.assert_array_equal(a.numeric("point", "up"), b.numeric("point", "up"))
+        np.testing.assert_array_equal(a.numeric("point", "P"), b.numeric("point", "P"))
+    assert not np.allclose(a.numeric("point", "up"), geometry.numeric("point", "up"))
