@@ -31,6 +31,7 @@ from .capture import Capture
 from .checks import finite_number
 from .deformer import Deformer
 from .errors import UsageError
+from .files import make_folders
 from .rig import Rig
 
 __all__ = [
@@ -160,9 +161,15 @@ class PoseSequenceSource:
     """A mesh and its capture, posed by a pose file's frames (``{frame: Pose}``)."""
 
     def __init__(self, mesh, capture: Capture, poses: dict, *, name: str = "pose file"):
+        from .errors import WarpSkinError
+
         capture.check_point_count(mesh.point_count, what=f"mesh {getattr(mesh, 'source', None) or 'mesh'}")
-        for pose in poses.values():
-            capture.resolve_xforms(pose.xforms)  # a pose for another rig fails before anything is written
+        for frame, pose in poses.items():
+            try:
+                capture.resolve_xforms(pose.xforms)  # a pose for another rig fails before anything is written
+            except WarpSkinError as error:
+                at = f"frame {frame:g}: " if len(poses) > 1 else ""
+                raise type(error)(f"{name}: {at}{error}") from None
         self.name = name
         self.skins = [Skin(str(getattr(mesh, "source", None) or "mesh"), mesh, capture)]
         self._poses = poses
@@ -531,7 +538,7 @@ def write_frames(
     if output.suffix.lower() in _USD_SUFFIXES:
         from .usd import write_usd
 
-        output.parent.mkdir(parents=True, exist_ok=True)
+        make_folders(output)
         frames = iter(frames)
         first = next(frames, None)
         if first is None:
@@ -551,7 +558,7 @@ def write_frames(
     written = []
     for frame in frames:
         target = Path(expand_frame_tokens(str(output), frame.frame))
-        target.parent.mkdir(parents=True, exist_ok=True)
+        make_folders(target)
         save_frame(target, mesh, frame, colors=colors, capture_form=capture_form)
         written.append(target)
         if on_frame is not None:

@@ -75,7 +75,30 @@ def _check_region_index_range(name: str, indices: np.ndarray, region_count: int)
         raise CaptureError(f"{name}: region index {high:.0f} is out of range for {region_count} regions in pCaptPath")
 
 
+AFFINE_TOLERANCE = 1e-5
+"""How far a 4x4's last column may be from (0, 0, 0, 1) and still be taken as affine (row vectors: the
+translation is in the last row, the last column is the projective part, which skinning has no use for)."""
+
+
+def check_affine(matrices: np.ndarray, name_of, *, error=CaptureError) -> None:
+    """Refuse 4x4 row-vector matrices whose last column is not (0, 0, 0, 1) (a projective or transposed
+    matrix), naming the first: ``name_of(index)`` over the last-but-two axis (a region)."""
+    matrices = np.asarray(matrices)
+    if matrices.size == 0:
+        return
+    column = matrices[..., :, 3]
+    wrong = np.abs(column - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=-1) > AFFINE_TOLERANCE
+    if wrong.any():
+        where = np.argwhere(wrong)[0]
+        shown = ", ".join(f"{v:g}" for v in column[tuple(where)])
+        raise error(
+            f"{name_of(int(where[-1]))}: not an affine transform: its last column is ({shown}), not (0, 0, 0, 1) "
+            "(row vectors: translation in the last row; a column-vector matrix must be transposed)"
+        )
+
+
 def _check_rest_inverse(rest_inverse: np.ndarray, paths: Sequence[str]) -> None:
+    check_affine(rest_inverse, lambda region: f"pCaptData: the rest matrix of region {region} ({paths[region]!r})")
     determinants = np.linalg.det(rest_inverse.astype(np.float64)) if len(rest_inverse) else np.zeros(0)
     for region, determinant in enumerate(determinants):
         if not abs(determinant) > _SINGULAR_DETERMINANT:
@@ -309,13 +332,16 @@ class Capture:
             for path, values in zip(self.paths, stacked, strict=True):
                 if values.size != 16:
                     raise RigError(f"xforms[{path!r}]: expected 16 numbers, got {values.size}")
-            return np.stack(stacked).reshape(-1, 4, 4) if stacked else np.zeros((0, 4, 4))
+            array = np.stack(stacked).reshape(-1, 4, 4) if stacked else np.zeros((0, 4, 4))
+            check_affine(array, lambda region: f"xforms[{self.paths[region]!r}]", error=RigError)
+            return array
         array = finite_array("xforms", xforms, error=RigError)
         if array.ndim not in (3, 4) or array.shape[-3:] != (self.region_count, 4, 4):
             raise RigError(
                 f"xforms: shape {array.shape}, expected ({self.region_count}, 4, 4) "
                 f"or (poses, {self.region_count}, 4, 4)"
             )
+        check_affine(array, lambda region: f"xforms[{self.paths[region]!r}]", error=RigError)
         return array
 
     def summary(self) -> dict:

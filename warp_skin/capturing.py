@@ -64,6 +64,8 @@ def _dense(kernel_inputs_for, points: np.ndarray, region_count: int, kernel, dev
 def _finish(rig: Rig, dense: np.ndarray, max_influences: int, rest_frame, outside: str, proximity=None) -> Capture:
     if max_influences < 1:
         raise UsageError(f"max_influences: {max_influences} (at least 1)")
+    # No more slots than regions: a point cannot have more influences than there are regions.
+    max_influences = min(max_influences, max(1, dense.shape[1]))
     if outside not in ("leave", "nearest"):
         raise UsageError(f"outside: {outside!r} is not 'leave' or 'nearest'")
     indices, weights = _keep_largest(dense, max_influences)
@@ -104,11 +106,18 @@ def _proximity_dense(points, rig, rest_frame, dropoff, device):
         return [
             wp.array(starts.astype(np.float32), dtype=wp.vec3, device=device),
             wp.array(ends.astype(np.float32), dtype=wp.vec3, device=device),
-            float(dropoff),
+            1.0,  # 1 / d: the nearest region's is the largest
             1e-6 * scale,
         ]
 
-    return _dense(inputs, points, len(rig.regions), kernels.capture_proximity_weights, device)
+    inverse_distances = _dense(inputs, points, len(rig.regions), kernels.capture_proximity_weights, device)
+    # w = 1 / d^dropoff, scaled per point by its nearest region's d^dropoff (the same weights once
+    # normalized): (d_nearest / d)^dropoff lies in [0, 1], 1 for the nearest, so no dropoff overflows; a
+    # dropoff so large that every other region's weight underflows to 0 leaves the point to its nearest
+    # region alone, as the Capture Proximity SOP does.
+    nearest = inverse_distances.max(axis=1, keepdims=True) if inverse_distances.size else inverse_distances
+    with np.errstate(under="ignore"):
+        return np.power(inverse_distances / nearest, np.float32(dropoff), dtype=np.float32)
 
 
 def region_weights(points, rig: Rig, *, rest_frame: float | None = None, device=None) -> np.ndarray:

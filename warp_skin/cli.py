@@ -16,12 +16,14 @@ import re
 import signal
 import sys
 import threading
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from .animation import expand_frame_tokens, has_frame_token
 from .errors import FileFormatError, UsageError, WarpSkinError
+from .files import make_folders
 
 __all__ = ["main", "expand_frame_tokens", "parse_frame_range", "parse_group"]
 
@@ -72,13 +74,17 @@ MAX_FRAMES = 10_000_000
 def parse_frame_range(text: str) -> list[float]:
     """``"1-48"``, ``"1-48:2"`` (a step), ``"5"`` or ``"1,5,9"``: the frames, in order."""
     frames: list[float] = []
+    number = r"(-?(?:\d+(?:\.\d*)?|\.\d+))"
     for part in text.split(","):
-        match = re.fullmatch(r"\s*(-?[\d.]+)\s*(?:-\s*(-?[\d.]+)\s*(?::\s*([\d.]+))?)?\s*", part)
-        if not match:
-            raise UsageError(f"--frames: {text!r} is not a frame range like 1-48 or 1-48:2")
+        match = re.fullmatch(rf"\s*{number}\s*(?:-\s*{number}\s*(?::\s*{number[:1] + number[3:]})?)?\s*", part)
+        if not match or len(part) > 64:
+            shown = text if len(text) <= 40 else text[:40] + "..."
+            raise UsageError(f"--frames: {shown!r} is not a frame range like 1-48 or 1-48:2")
         start = float(match.group(1))
         end = float(match.group(2)) if match.group(2) else start
         step = float(match.group(3)) if match.group(3) else 1.0
+        if not all(math.isfinite(v) for v in (start, end, step)):
+            raise UsageError(f"--frames: {part.strip()!r} holds a number too large")
         if step <= 0 or end < start:
             raise UsageError(f"--frames: {part.strip()!r} must run forwards with a positive step")
         count = int(np.floor((end - start) / step + 1e-9)) + 1
@@ -91,24 +97,32 @@ def parse_frame_range(text: str) -> list[float]:
 def parse_group(text: str, point_count: int) -> np.ndarray:
     """A group: a file of point numbers (whitespace, comma or JSON list) or ranges like ``0-99 200``."""
     path = Path(text)
+    if not text.strip():
+        raise UsageError("--group: empty (point numbers, ranges like 0-99, or a file of them)")
     if path.is_file():
-        content = path.read_text(encoding="utf-8")
+        try:
+            content = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise UsageError(f"--group: {path} is not a text file of point numbers (not UTF-8)") from None
         try:
             values = json.loads(content)
-            numbers = [int(v) for v in (values if isinstance(values, list) else [])]
-        except (json.JSONDecodeError, TypeError, ValueError):
-            numbers = None
-        if numbers is None:
-            text = content
-        else:
-            return np.asarray(numbers, dtype=np.int64)
+        except (json.JSONDecodeError, ValueError, RecursionError):
+            values = None
+        if isinstance(values, list):
+            for value in values:
+                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                    raise UsageError(f"--group: {path}: {value!r} is not a point number (a whole number, 0 or more)")
+                if value >= point_count:
+                    raise UsageError(f"--group: {path}: point {value} is out of range for {point_count} points")
+            return np.asarray(values, dtype=np.int64)
+        text = content
     numbers = []
     for token in re.split(r"[\s,]+", text.strip()):
         if not token:
             continue
         match = re.fullmatch(r"(\d+)(?:-(\d+))?", token)
-        if not match:
-            raise UsageError(f"--group: {token!r} is neither a point number, a range like 0-99, nor a file")
+        if not match or len(token) > 40:
+            raise UsageError(f"--group: {token[:40]!r} is neither a point number, a range like 0-99, nor a file")
         first = int(match.group(1))
         last = int(match.group(2)) if match.group(2) else first
         if last < first:
@@ -128,7 +142,8 @@ def _device_name(requested: str) -> str:
         return "cuda:0" if wp.get_cuda_device_count() > 0 else "cpu"
     from . import _runtime
 
-    return str(_runtime.resolve_device(requested))
+    with _silenced_stderr_fd():  # Warp's driver prints its own CUDA lines when asked for a missing GPU
+        return str(_runtime.resolve_device(requested))
 
 
 _GLTF_SUFFIXES = (".glb", ".gltf")
@@ -180,7 +195,7 @@ def _method_options(args) -> dict:
     )
     if args.method == "delta_mush":
         options.update(smooth_iterations=args.smooth_iterations, smooth_step=args.smooth_step)
-    elif args.pin:
+    elif args.pin is not None:
         raise UsageError(f"--pin: for --method delta_mush, not {args.method}")
     return options
 
@@ -234,9 +249,9 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
         if output.suffix.lower() != ".ply":
             raise UsageError(f"--color writes PLY vertex colours: -o {output} is not a .ply")
         colors = np.concatenate([weight_colors(skin.capture) for skin in source.skins])
-    group = parse_group(args.group, mesh.point_count) if args.group else None
+    group = parse_group(args.group, mesh.point_count) if args.group is not None else None
     options = _method_options(args)
-    if args.pin:
+    if args.pin is not None:
         options["pinned"] = parse_group(args.pin, mesh.point_count)
     shape_weights = parse_shape_weights(args.shape_weights)
     if shape_weights is not None:
@@ -415,7 +430,7 @@ def _poses(args, capture) -> dict:
         return load_pose_frames(args.pose)
     if not has_frame_token(args.pose):
         return {1.0: load_pose(args.pose, capture=capture)}
-    if not args.frames:
+    if args.frames is None:
         raise UsageError(f"--pose {args.pose}: a skeleton sequence needs --frames (e.g. --frames 1-48)")
     poses: dict = {}
     for frame in parse_frame_range(args.frames):
@@ -437,7 +452,7 @@ def _cmd_deform(args) -> int:
         raise UsageError(f"{args.pose} holds {len(poses)} frames: put $F or $F4 in -o, or pick one with --frame")
     output = _mesh_output(args.output, [args.mesh, args.capture, args.pose], len(poses))
     _check_frame_names(output, list(poses))
-    if args.frames and not (Path(args.pose).suffix and has_frame_token(args.pose)):
+    if args.frames is not None and not (Path(args.pose).suffix and has_frame_token(args.pose)):
         wanted = parse_frame_range(args.frames)
         missing = [f for f in wanted if f not in poses]
         if missing:
@@ -480,7 +495,7 @@ def _cmd_capture(args) -> int:
             rest_frame=args.rest_frame,
             device=device,
         )
-    output.parent.mkdir(parents=True, exist_ok=True)
+    make_folders(output)
     save_capture(capture, output)
     outside = outside_count(capture)
     print(
@@ -531,7 +546,7 @@ def _cmd_animate(args) -> int:
         source = RigSource(mesh, capture, rig, name=f"rig {args.rig}")
         _attach_shapes(args, source)
         fps = _fps(args.fps, source.fps)
-    frames = parse_frame_range(args.frames) if args.frames else source.default_frames()
+    frames = parse_frame_range(args.frames) if args.frames is not None else source.default_frames()
     chunked = bool(args.scheduler or args.skip_existing or args.manifest or args.chunk or args.retries is not None)
     output = _mesh_output(args.output, [args.mesh, args.capture, args.rig], len(frames), chunked)
     _check_frame_names(output, frames)
@@ -563,8 +578,8 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
     device = options.pop("device")
     if device != "cpu" and args.scheduler:
         device = None  # each worker takes its own default device (one GPU a worker)
-    group = parse_group(args.group, _point_total(args, gltf)) if args.group else None
-    if args.pin:
+    group = parse_group(args.group, _point_total(args, gltf)) if args.group is not None else None
+    if args.pin is not None:
         options["pinned"] = tuple(int(p) for p in parse_group(args.pin, _point_total(args, gltf)))
     workers = int(args.scheduler.split(":")[1]) if (args.scheduler or "").startswith("local:") else 1
     job = AnimateJob(
@@ -610,7 +625,7 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
         if client is not None:
             disconnect(client)
     if args.manifest:
-        Path(args.manifest).parent.mkdir(parents=True, exist_ok=True)
+        make_folders(Path(args.manifest))
         with atomic_write(args.manifest, "w") as stream:
             json.dump(manifest.to_json(), stream, indent=1)
             stream.write("\n")
@@ -661,7 +676,7 @@ def _export_capture(args) -> int:
     if Path(args.output).resolve() == Path(args.asset).resolve():
         raise UsageError(f"-o {args.output}: is an input of this command; write somewhere else")
     capture = load_capture(args.asset)
-    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
+    make_folders(Path(args.output))
     save_capture(capture, args.output)
     print(
         f"warp-skin: wrote {args.output} ({capture.point_count} points, {capture.region_count} regions, "
@@ -684,7 +699,7 @@ def _convert_mesh(args) -> int:
     if capture is not None:
         capture.check_point_count(mesh.point_count, what=f"mesh {args.asset}")
     _mesh_output(args.output, [args.asset, args.capture], 1)
-    output.parent.mkdir(parents=True, exist_ok=True)
+    make_folders(output)
     if _capture_form(args) is not None:
         from .houdini import is_houdini_path
 
@@ -743,9 +758,9 @@ def _cmd_convert(args) -> int:
 
 
 def _skeleton_frames(args, default: list[float]) -> list[float]:
-    if args.frames and args.frame is not None:
+    if args.frames is not None and args.frame is not None:
         raise UsageError("--frame, --frames: give one of them")
-    if args.frames:
+    if args.frames is not None:
         return parse_frame_range(args.frames)
     return [args.frame] if args.frame is not None else default[:1]
 
@@ -813,7 +828,7 @@ def _cmd_skeleton(args) -> int:
     written = []
     for frame, (names, xforms, parents) in poses.items():
         target = Path(expand_frame_tokens(args.output, frame)) if frame is not None else output
-        target.parent.mkdir(parents=True, exist_ok=True)
+        make_folders(target)
         write_geometry(target, skeleton_geometry(names, xforms, parents))
         written.append(target)
     joints = len(next(iter(poses.values()))[0])
@@ -959,7 +974,11 @@ def main(argv: list[str] | None = None) -> int:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         args = parser.parse_args(argv)
-        return args.run(args)
+        # The one-line contract: numpy's floating-point warnings and Python warnings are not the user's
+        # message; every value they warn of is checked where it is used and refused by name.
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            return args.run(args)
     except _Terminated:
         print("warp-skin: error: terminated", file=sys.stderr)
         return 143

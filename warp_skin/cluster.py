@@ -29,6 +29,7 @@ from pathlib import Path
 
 from .animation import expand_frame_tokens, has_frame_token
 from .errors import UsageError
+from .files import make_folders
 
 __all__ = ["AnimateJob", "Manifest", "animate_to_files", "connect", "disconnect"]
 
@@ -250,7 +251,7 @@ def _render_usd_chunk(job: AnimateJob, frames: list, output: str, skip_existing:
     deformed = list(_deformed(job, source, frames, neighbours))
     per_point = deformed[0].normals is not None and len(deformed[0].normals) == len(deformed[0].points)
     try:
-        target.parent.mkdir(parents=True, exist_ok=True)
+        make_folders(target)
         samples = [
             (f.frame, f.points, {"normals": f.normals if per_point else None, "velocities": f.velocities})
             for f in deformed
@@ -365,7 +366,7 @@ def render_chunk(
 
         target = targets[frame.frame]
         try:
-            target.parent.mkdir(parents=True, exist_ok=True)
+            make_folders(target)
             if target.suffix.lower() == ".npz":  # a bare point cache: points (and normals) of the frame
                 _save_points(target, frame)
             else:

@@ -102,8 +102,10 @@ class Deformer:
         if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
             raise UsageError(f"threads: {threads!r} (a whole number, at least 1)")
         self.capture = capture
+        # A capture of no region moves nothing: on the device it gets one identity region no point uses.
+        device_capture = capture if capture.region_count else _one_unused_region(capture)
         self.model = skinning.put_capture(
-            capture, rest_points, device=device, requires_grad=requires_grad, storage=storage
+            device_capture, rest_points, device=device, requires_grad=requires_grad, storage=storage
         )
         self.device = self.model.device
         self.requires_grad = bool(requires_grad)
@@ -281,8 +283,11 @@ class Deformer:
             if str(xforms.device) != str(self.device):
                 raise UsageError(f"xforms: on {xforms.device}, but the deformer runs on {self.device}")
             return xforms.reshape((1, regions)) if xforms.ndim == 1 else xforms
-        array = self.capture.resolve_xforms(xforms).reshape(-1, regions, 4, 4)
-        pose_count = array.shape[0]
+        array = self.capture.resolve_xforms(xforms)
+        pose_count = array.shape[0] if array.ndim == 4 else 1
+        if self.capture.region_count == 0:  # the one unused region of a capture of none
+            array = np.tile(np.eye(4), (pose_count, 1, 1, 1))
+        array = array.reshape(pose_count, regions, 4, 4)
         if workspace is None:  # under a tape: a fresh array
             return wp.array(array.astype(np.float32), dtype=wp.mat44, device=self.device)
         # One upload buffer per pose count, refilled each call: no allocation, and launches recorded
@@ -712,6 +717,17 @@ def _one_shot(capture: Capture, points, device, *arrays) -> Deformer:
     if not isinstance(capture, Capture):
         raise UsageError(f"capture: expected a warp_skin.Capture, got {type(capture).__name__}")
     return Deformer(capture, points, device=_runtime.resolve_device(device, points, *arrays), threads=None)
+
+
+def _one_unused_region(capture: Capture) -> Capture:
+    """``capture`` with one identity region that no point uses (every index stays -1)."""
+    return Capture(
+        indices=np.full_like(capture.indices, -1),
+        weights=np.zeros_like(capture.weights),
+        paths=["(no region)"],
+        rest_inverse=np.eye(4)[None],
+        region_shapes=np.ones((1, 4)),
+    )
 
 
 def deform(

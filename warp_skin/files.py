@@ -66,16 +66,40 @@ def atomic_path(path):
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise FileFormatError(f"{path}: folder {folder} does not exist")
-    handle, temporary = tempfile.mkstemp(prefix=".ws", suffix=f".tmp{path.suffix[:16]}", dir=folder)
+    if path.is_dir():
+        raise FileFormatError(f"{path}: is a folder, not a file")
+    try:
+        handle, temporary = tempfile.mkstemp(prefix=".ws", suffix=f".tmp{path.suffix[:16]}", dir=folder)
+    except OSError as error:  # named by the path asked for, not by the temporary file beside it
+        raise FileFormatError(f"{path}: cannot write here ({error.strerror or error})") from None
     os.close(handle)
     try:
         yield Path(temporary)
         os.chmod(temporary, 0o666 & ~_umask())
         os.replace(temporary, path)
+    except OSError as error:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(temporary)
+        if error.filename is not None and Path(error.filename) != Path(temporary):
+            raise  # another file's fault: its own name says which
+        raise FileFormatError(f"{path}: cannot write ({error.strerror or error}); nothing was written") from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(temporary)
         raise
+
+
+def make_folders(path) -> None:
+    """Create the missing folders above an output file (as Houdini's ROPs do), or say which part of the path
+    is in the way."""
+    folder = Path(path).parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        blocker = next((p for p in [folder, *folder.parents] if p.exists() and not p.is_dir()), folder)
+        raise FileFormatError(f"{path}: cannot make its folder: {blocker} is a file, not a folder") from None
+    except OSError as error:
+        raise FileFormatError(f"{path}: cannot make its folder {folder} ({error.strerror or error})") from None
 
 
 @contextlib.contextmanager
@@ -256,6 +280,8 @@ def read_json_document(path, *, literals: list | None = None) -> object:
         raise FileFormatError(f"{path}: no such file") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise FileFormatError(f"{path}: not valid JSON (truncated or foreign file?): {error}") from None
+    except ValueError as error:  # a number of thousands of digits (Python's int conversion limit)
+        raise FileFormatError(f"{path}: a number too long to read ({str(error).split(':')[0]})") from None
     except RecursionError:
         raise FileFormatError(f"{path}: JSON nested too deeply") from None
 
@@ -286,7 +312,10 @@ def _read_npz(path: Path) -> dict:
     if "pCaptPath" in attributes:
         attributes["pCaptPath"] = [str(entry) for entry in np.atleast_1d(attributes["pCaptPath"])]
     if "pCaptFrame" in attributes:
-        attributes["pCaptFrame"] = float(attributes["pCaptFrame"])
+        frame = attributes["pCaptFrame"]
+        if frame.size != 1 or frame.dtype.kind not in "iuf" or not np.isfinite(frame.astype(np.float64)).all():
+            raise CaptureError(f"{path}: pCaptFrame: {frame.tolist()!r} is not one finite number")
+        attributes["pCaptFrame"] = float(frame.reshape(-1)[0])
     return attributes
 
 
@@ -325,13 +354,7 @@ def _read_pose_document(path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise FileFormatError(f"{path}: no such pose file")
-    try:
-        with open(path, encoding="utf-8") as stream:
-            return json.load(stream)
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise FileFormatError(f"{path}: not valid JSON: {error}") from None
-    except RecursionError:
-        raise FileFormatError(f"{path}: JSON nested too deeply") from None
+    return read_json_document(path)
 
 
 def load_pose_frames(path) -> dict[float, Pose]:

@@ -251,6 +251,11 @@ class GltfAsset:
                 self._parents[child] = i
         self._order = self._topological_order()
         self._rest_trs = [self._node_trs(node) for node in nodes]
+        for i, trs in enumerate(self._rest_trs):
+            if trs[0] == "trs" and not np.linalg.norm(trs[2]) > 1e-12:
+                raise FileFormatError(
+                    f"{path}: nodes[{i}].rotation is a zero quaternion (glTF rotations are unit quaternions)"
+                )
         self._clips = {}
         names = _unique_names([a.name or f"animation{i}" for i, a in enumerate(gltf.animations or [])])
         for name, animation in zip(names, gltf.animations or [], strict=True):
@@ -347,6 +352,15 @@ class GltfAsset:
             values = (
                 values.reshape(len(times), 3, width) if interpolation == "CUBICSPLINE" else values.reshape(-1, width)
             )
+            if target.path == "rotation":
+                keys_values = values[:, 1] if interpolation == "CUBICSPLINE" else values
+                lengths = np.linalg.norm(keys_values, axis=1)
+                if np.any(lengths < 1e-12):
+                    key = int(np.nonzero(lengths < 1e-12)[0][0])
+                    raise FileFormatError(
+                        f"{self.path}: animation {name!r}: rotation key {key} of node {target.node} is a zero "
+                        "quaternion (glTF rotations are unit quaternions)"
+                    )
             samplers[(target.node, target.path)] = _Sampler(times, values, interpolation, target.path)
             duration = max(duration, float(times[-1]) if len(times) else 0.0)
         return {"samplers": samplers, "duration": duration}

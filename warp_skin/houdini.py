@@ -734,16 +734,22 @@ class GeometryFile:
         return entries
 
     # --- array attributes ---
+    def _typed_body(self, klass: str, name: str, kind: str) -> tuple[Flat | None, str]:
+        """An attribute's body if present (None if not), refused if not of ``kind``; and its name for messages."""
+        where = f"{klass} attribute {name}"
+        found = self.attribute(klass, name)
+        if found is None:
+            return None, where
+        if found[0].get("type") != kind:
+            raise _DecodeError(f"{where}: type {found[0].get('type')!r}, expected {kind}")
+        return found[1], where
+
     def arrays(self, klass: str, name: str) -> list[np.ndarray] | None:
         """An ``arraydata`` attribute: per element (a detail attribute has one), an array of shape
         [entries, size] in the attribute's storage; None if absent."""
-        found = self.attribute(klass, name)
-        if found is None:
+        body, where = self._typed_body(klass, name, "arraydata")
+        if body is None:
             return None
-        header, body = found
-        where = f"{klass} attribute {name}"
-        if header.get("type") != "arraydata":
-            raise _DecodeError(f"{where}: type {header.get('type')!r}, expected arraydata")
         size, dtype = _array_layout(body, where)
         values = list(body.get("values") or [])
         if len(values) != self._element_count(klass):
@@ -758,13 +764,9 @@ class GeometryFile:
 
     def string_arrays(self, klass: str, name: str) -> list[list[str]] | None:
         """A ``stringarray`` attribute: per element, its list of strings; None if absent."""
-        found = self.attribute(klass, name)
-        if found is None:
+        body, where = self._typed_body(klass, name, "stringarray")
+        if body is None:
             return None
-        header, body = found
-        where = f"{klass} attribute {name}"
-        if header.get("type") != "stringarray":
-            raise _DecodeError(f"{where}: type {header.get('type')!r}, expected stringarray")
         table = [str(s) for s in body.get("strings") or []]
         lists = list(body.get("indices") or [])
         if len(lists) != self._element_count(klass):

@@ -297,12 +297,9 @@ class Rig:
         path = Path(path)
         if not path.is_file():
             raise FileFormatError(f"{path}: no such rig file")
-        try:
-            document = json.loads(path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as error:
-            raise FileFormatError(f"{path}: not valid JSON: {error}") from None
-        except RecursionError:
-            raise FileFormatError(f"{path}: JSON nested too deeply") from None
+        from .files import read_json_document
+
+        document = read_json_document(path)
         try:
             return cls.from_json(document)
         except CaptureError as error:
