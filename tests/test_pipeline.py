@@ -190,7 +190,7 @@ def test_every_animate_option_is_honoured_for_gltf(tmp_path, robot):
     blend = run_cli(
         "animate", ROBOT, "--animation", "Wave", "--frames", "2", "-o", "b.ply", "--method", "blend", cwd=tmp_path
     )
-    assert_one_line_error(blend, "--blend-attrib dqblend: the glTF RobotExpressive.glb")
+    assert_one_line_error(blend, "--blend-attrib: the glTF RobotExpressive.glb")
     extra = run_cli("animate", ROBOT, "--animation", "Wave", "--rig", "r.json", "-o", "b.ply", cwd=tmp_path)
     assert_one_line_error(extra, "--rig: a .glb/.gltf carries its own")
     assert not list(tmp_path.glob("b.*"))

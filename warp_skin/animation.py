@@ -135,7 +135,7 @@ class GltfSource:
 
     def __init__(self, asset, clip: str, fps: float = 24.0):
         if clip not in asset.durations:
-            raise UsageError(f"--animation: no clip {clip!r} (clips: {', '.join(asset.animations) or 'none'})")
+            raise UsageError(f"clip: no clip {clip!r} (clips: {', '.join(asset.animations) or 'none'})")
         if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
             raise UsageError(f"fps: {fps!r} (a positive number)")
         self.name = f"glTF {Path(asset.path).name}"
@@ -247,9 +247,7 @@ def _blend_values(blend, skins: list[Skin], source_name: str) -> list:
         elif blend in skin.capture.extra:
             values.append(skin.capture.extra[blend])
         else:
-            raise UsageError(
-                f"--blend-attrib {blend}: the {source_name} ({skin.name}) has no point attribute {blend!r}"
-            )
+            raise UsageError(f"blend: the {source_name} ({skin.name}) has no point attribute {blend!r}")
     return values
 
 
@@ -496,12 +494,12 @@ def with_velocities(frames: Iterable[Frame], fps: float) -> Iterator[Frame]:
     previous = current = None
     for frame in frames:
         if current is not None and frame.frame <= current.frame:
-            raise UsageError(f"--velocities: frame {frame.frame:g} after {current.frame:g}: frames must increase")
+            raise UsageError(f"velocities: frame {frame.frame:g} after {current.frame:g}: frames must increase")
         if current is not None:
             yield finished(current if previous is None else previous, current, frame)  # the first: one-sided
         previous, current = current, frame
     if previous is None:
-        raise UsageError("--velocities: needs at least two frames")
+        raise UsageError("velocities: needs at least two frames")
     yield finished(previous, current, current)
 
 

@@ -28,6 +28,73 @@ from .files import make_folders
 __all__ = ["main", "expand_frame_tokens", "parse_frame_range", "parse_group"]
 
 
+def _whole(low: int, high: int | None = None):
+    def check(value) -> str | None:
+        if value < low or (high is not None and value > high):
+            return f"{value} (a whole number, {low} or more{'' if high is None else f', at most {high}'})"
+        return None
+
+    return check
+
+
+def _finite(positive: bool = False, at_most: float | None = None):
+    def check(value) -> str | None:
+        if not math.isfinite(value):
+            return f"{value:g} (a finite number)"
+        if positive and not value > 0:
+            return f"{value:g} (a number greater than 0{'' if at_most is None else f', at most {at_most:g}'})"
+        if at_most is not None and value > at_most:
+            return f"{value:g} (at most {at_most:g})"
+        return None
+
+    return check
+
+
+# Every numeric option of every command, checked once before a command runs: the user's flag is named.
+_OPTION_CHECKS = {
+    "batch": _whole(1), "chunk": _whole(1), "retries": _whole(0), "gpus_per_task": _whole(0),
+    "max_influences": _whole(1), "smooth_iterations": _whole(0, 10_000), "regions": _whole(0),
+    "smooth_step": _finite(positive=True, at_most=1.0), "dropoff": _finite(positive=True),
+    "fps": _finite(positive=True), "frame": _finite(), "rest_frame": _finite(),
+}  # fmt: skip
+
+
+def _check_options(args, parser: argparse.ArgumentParser) -> None:
+    """Refuse a bad value of any option by its flag, before anything is read or written."""
+    for dest, check in _OPTION_CHECKS.items():
+        value = getattr(args, dest, None)
+        if value is not None and (fault := check(value)) is not None:
+            raise UsageError(f"{_flag_of(parser, args, dest)}: {fault}")
+
+
+# Library parameters whose command-line option has another name.
+_PARAMETER_OPTIONS = {"clip": "animation", "blend": "blend_attrib", "shape_targets": "shape_target"}
+
+
+def _flag_of(parser: argparse.ArgumentParser, args, dest: str) -> str:
+    """The command line's flag for a parameter (``smooth_step`` -> ``--smooth-step``)."""
+    dest = _PARAMETER_OPTIONS.get(dest, dest)
+    for action in _command_parser(parser, args)._actions:
+        if action.dest == dest and action.option_strings:
+            return max(action.option_strings, key=len)
+    return dest
+
+
+def _command_parser(parser: argparse.ArgumentParser, args) -> argparse.ArgumentParser:
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return commands.choices.get(getattr(args, "command", None), parser)
+
+
+def _in_flags(message: str, parser: argparse.ArgumentParser, args) -> str:
+    """A library message names parameters (``smooth_step: ...``); on the command line, the flag is named."""
+    match = re.match(r"([a-z_]+)(?:, ([a-z_]+))?:", message)
+    if match and args is not None:
+        flags = [_flag_of(parser, args, name) for name in match.groups() if name]
+        if all(flag.startswith("--") for flag in flags):
+            return ", ".join(flags) + message[match.end(len(flags)) :]
+    return message
+
+
 class _OneLineParser(argparse.ArgumentParser):
     """argparse, but a usage error is one line (the usage is one ``--help`` away)."""
 
@@ -972,8 +1039,10 @@ def main(argv: list[str] | None = None) -> int:
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    args = None
     try:
         args = parser.parse_args(argv)
+        _check_options(args, parser)
         # The one-line contract: numpy's floating-point warnings and Python warnings are not the user's
         # message; every value they warn of is checked where it is used and refused by name.
         with warnings.catch_warnings(), np.errstate(all="ignore"):
@@ -983,7 +1052,7 @@ def main(argv: list[str] | None = None) -> int:
         print("warp-skin: error: terminated", file=sys.stderr)
         return 143
     except WarpSkinError as error:
-        print(f"warp-skin: error: {error}", file=sys.stderr)
+        print(f"warp-skin: error: {_in_flags(str(error), parser, args)}", file=sys.stderr)
         return 2
     except OSError as error:
         where = f"{error.filename}: " if getattr(error, "filename", None) else ""

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import socket
 import threading
 import time
@@ -431,11 +432,11 @@ def connect(scheduler: str):
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
-        raise UsageError("--scheduler needs Dask: pip install 'warp-skin[cluster]'") from None
+        raise UsageError("scheduler: needs Dask: pip install 'warp-skin[cluster]'") from None
     if scheduler.startswith("local:"):
         count = scheduler.split(":", 1)[1]
         if not count.isdigit() or int(count) < 1:
-            raise UsageError(f"--scheduler {scheduler}: local:N needs a worker count, e.g. local:4")
+            raise UsageError(f"scheduler: {scheduler!r}: local:N needs a worker count, e.g. local:4")
         cluster = LocalCluster(
             n_workers=int(count),
             threads_per_worker=1,
@@ -448,10 +449,12 @@ def connect(scheduler: str):
         client._warp_skin_cluster = cluster  # closed with the client by disconnect()
         client.run(_quiet_worker)  # our own worker processes: no Warp banner or driver warning from them
         return client
+    if not re.fullmatch(r"(?:[a-z]+://)?[\w.\-\[\]:]+:\d+", scheduler):
+        raise UsageError(f"scheduler: {scheduler!r} is not local:N nor a scheduler address like tcp://host:8786")
     try:
         return Client(scheduler, timeout="10s")
-    except OSError as error:
-        raise UsageError(f"--scheduler {scheduler}: cannot reach the scheduler ({error})") from None
+    except (OSError, ValueError, TimeoutError) as error:
+        raise UsageError(f"scheduler: {scheduler!r}: cannot reach the scheduler ({error})") from None
 
 
 def disconnect(client) -> None:
@@ -506,13 +509,13 @@ def animate_to_files(
     if not usd and len(set(names)) != len(names):
         raise UsageError(f"{output}: two frames map to one file name (fractional frames need $FF)")
     if usd and job.color:
-        raise UsageError("--color writes PLY vertex colours; a USD output has none")
+        raise UsageError("color: PLY vertex colours; a USD output has none")
     neighbours = None
     if job.velocities:
         if len(frames) < 2 or any(b <= a for a, b in zip(frames, frames[1:], strict=False)):
-            raise UsageError("--velocities: needs two or more frames, in increasing order")
+            raise UsageError("velocities: needs two or more frames, in increasing order")
         if output.lower().endswith(".obj"):
-            raise UsageError(f"--velocities: OBJ files cannot hold velocities ({output})")
+            raise UsageError(f"velocities: OBJ files cannot hold velocities ({output})")
         neighbours = {f: (frames[i - 1] if i else None, frames[i + 1] if i + 1 < len(frames) else None)
                       for i, f in enumerate(frames)}  # fmt: skip
     chunks = [frames[i : i + chunk] for i in range(0, len(frames), chunk)]

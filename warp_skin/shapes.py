@@ -319,11 +319,11 @@ def shapes_of(rest_points, shapes_file=None, targets=None) -> BlendShapes | None
     """A mesh's blend shapes from a shapes file, or from target meshes (``[(name, mesh file), ...]``), or
     None without either (the command line's ``--shapes`` / ``--shape-target``, and cluster jobs')."""
     if shapes_file and targets:
-        raise UsageError("--shapes and --shape-target: one or the other")
+        raise UsageError("shapes, shape_targets: one or the other")
     if shapes_file:
         return load_shapes(shapes_file, point_count=len(rest_points))
     if targets:
-        return BlendShapes.from_meshes(rest_points, dict(targets), where="--shape-target")
+        return BlendShapes.from_meshes(rest_points, dict(targets), where="shape_targets")
     return None
 
 
