@@ -142,7 +142,7 @@ def test_cli_delta_mush(tmp_path):
     expected = delta_mush(points, skinned, faces, 6, 0.4)
     np.testing.assert_allclose(ws.load_mesh(tmp_path / "out.ply").points, expected, atol=1e-4)
     bad = run_cli(*base, "--method", "delta_mush", "--smooth-step", "0", "-o", "bad.ply", cwd=tmp_path)
-    assert_one_line_error(bad, "smooth_step: 0")
+    assert_one_line_error(bad, "--smooth-step: 0")
     assert not (tmp_path / "bad.ply").exists()
 
 

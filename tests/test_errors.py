@@ -360,3 +360,17 @@ def test_shape_weights_parse_or_are_refused(text):
         assert str(error).startswith("--shape-weights: ")
         return
     assert all(isinstance(k, str) and k and np.isfinite(v) for k, v in weights.items())
+
+
+def test_a_zero_quaternion_in_a_gltf_is_named(tmp_path):
+    from helpers import ROBOT, shared_asset
+
+    pygltflib = pytest.importorskip("pygltflib", reason="the gltf extra is not installed")
+    gltf = pygltflib.GLTF2().load(str(shared_asset(ROBOT, "pygltflib", "gltf")))
+    node = next(i for i, n in enumerate(gltf.nodes) if n.rotation is not None)
+    gltf.nodes[node].rotation = [0.0, 0.0, 0.0, 0.0]
+    gltf.save(str(tmp_path / "zero.glb"))
+    result = run_cli("animate", "zero.glb", "--animation", "Wave", "--frames", "1-2", "-o", "w.$F4.ply",
+                     "--device", "cpu", cwd=tmp_path)  # fmt: skip
+    assert_one_line_error(result, f"zero.glb: nodes[{node}].rotation is a zero quaternion")
+    assert "Warning" not in result.stderr and not list(tmp_path.glob("w.*"))

@@ -30,22 +30,20 @@ __all__ = ["main", "expand_frame_tokens", "parse_frame_range", "parse_group"]
 
 def _whole(low: int, high: int | None = None):
     def check(value) -> str | None:
-        if value < low or (high is not None and value > high):
-            return f"{value} (a whole number, {low} or more{'' if high is None else f', at most {high}'})"
-        return None
+        if high is not None and not low <= value <= high:
+            return f"{value} (a whole number, {low} to {high})"
+        return f"{value} (at least {low})" if value < low else None
 
     return check
 
 
 def _finite(positive: bool = False, at_most: float | None = None):
     def check(value) -> str | None:
-        if not math.isfinite(value):
-            return f"{value:g} (a finite number)"
-        if positive and not value > 0:
-            return f"{value:g} (a number greater than 0{'' if at_most is None else f', at most {at_most:g}'})"
-        if at_most is not None and value > at_most:
-            return f"{value:g} (at most {at_most:g})"
-        return None
+        if at_most is not None and not 0 < value <= at_most:
+            return f"{value:g} (greater than 0, at most {at_most:g})"
+        if positive and not (math.isfinite(value) and value > 0):
+            return f"{value:g} (a positive number)"
+        return None if math.isfinite(value) else f"{value:g} (a finite number)"
 
     return check
 
