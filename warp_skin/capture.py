@@ -21,6 +21,7 @@ __all__ = [
     "Capture",
     "CaptureError",
     "ordered_pairs",
+    "top_pairs",
     "REGION_SHAPE_NAMES",
     "REGION_SHAPE_OFFSET",
 ]
@@ -404,6 +405,22 @@ def ordered_pairs(indices, weights) -> tuple[np.ndarray, np.ndarray]:
     sums = np.where(used, weights, 0.0).sum(axis=1, keepdims=True)
     weights = np.where(used, weights / np.where(sums > 0, sums, 1.0), -1.0)
     return np.where(used, indices, -1).astype(np.int32), weights.astype(np.float32)
+
+
+def top_pairs(dense: np.ndarray, max_influences: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each row of dense weights [point_count, region_count] as its K largest positive weights (heaviest
+    first, normalized); unused pairs (-1, -1); K columns (padded when there are fewer regions)."""
+    k = min(max_influences, dense.shape[1])
+    if k == 0:  # no region: every pair unused
+        return np.full((len(dense), max_influences), -1, np.int32), np.full((len(dense), max_influences), -1.0, np.float32)
+    top = (
+        np.argpartition(-dense, k - 1, axis=1)[:, :k] if k < dense.shape[1] else np.tile(np.arange(k), (len(dense), 1))
+    )
+    indices, weights = ordered_pairs(top, np.take_along_axis(dense, top, axis=1))
+    if k < max_influences:  # fewer regions than K: pad to K
+        pad = ((0, 0), (0, max_influences - k))
+        indices, weights = np.pad(indices, pad, constant_values=-1), np.pad(weights, pad, constant_values=-1.0)
+    return indices, weights
 
 
 def _pcapt_matrix(pCapt) -> np.ndarray:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import _runtime
-from .capture import Capture, ordered_pairs
+from .capture import Capture, top_pairs
 from .checks import finite_array
 from .errors import UsageError
 from .rig import Rig
@@ -28,19 +28,6 @@ _CHUNK_POINTS = 1 << 18  # dense weights are computed this many points at a time
 
 def _points(points) -> np.ndarray:
     return finite_array("points", points, shape=(None, 3), error=UsageError)
-
-
-def _keep_largest(dense: np.ndarray, max_influences: int) -> tuple[np.ndarray, np.ndarray]:
-    """Each row's K largest positive weights (heaviest first), normalized; unused pairs (-1, -1)."""
-    k = min(max_influences, dense.shape[1])
-    top = (
-        np.argpartition(-dense, k - 1, axis=1)[:, :k] if k < dense.shape[1] else np.tile(np.arange(k), (len(dense), 1))
-    )
-    indices, weights = ordered_pairs(top, np.take_along_axis(dense, top, axis=1))
-    if k < max_influences:  # fewer regions than K: pad to K
-        pad = ((0, 0), (0, max_influences - k))
-        indices, weights = np.pad(indices, pad, constant_values=-1), np.pad(weights, pad, constant_values=-1.0)
-    return indices, weights
 
 
 def _dense(kernel_inputs_for, points: np.ndarray, region_count: int, kernel, device) -> np.ndarray:
@@ -68,7 +55,7 @@ def _finish(rig: Rig, dense: np.ndarray, max_influences: int, rest_frame, outsid
     max_influences = min(max_influences, max(1, dense.shape[1]))
     if outside not in ("leave", "nearest"):
         raise UsageError(f"outside: {outside!r} is not 'leave' or 'nearest'")
-    indices, weights = _keep_largest(dense, max_influences)
+    indices, weights = top_pairs(dense, max_influences)
     if outside == "nearest" and proximity is not None:
         lost = indices[:, 0] < 0
         indices[lost, 0] = np.argmax(proximity[lost], axis=1)

@@ -1,0 +1,561 @@
+"""Capture weight tools: limit, prune, normalize, smooth, mirror and transfer a Capture's weights.
+
+What TDs do to captures after deforming (Houdini's Capture Layer Paint, Capture Mirror; Maya's skinCluster
+prune, mirror and copy) and what ML pipelines need to weight a scan or a garment from a rigged body:
+
+- :func:`limit`, :func:`prune`, :func:`normalize`: per point, on the host (numpy over all points at once).
+- :func:`smooth`: Laplacian smoothing of the weights over the mesh's edges, a Warp kernel per step over
+  (point, region), points outside a group held.
+- :func:`mirror`: each point on one side of a plane takes the weights of the point nearest its mirror image
+  on the other side (a Warp hash-grid query), with left/right region names swapped.
+- :func:`transfer`: robust weight transfer (Abdrashitov et al., SIGGRAPH Asia 2023): each target point
+  matched to the closest point of the source surface (a Warp mesh query; barycentric weights of its
+  triangle), accepted within a distance and a normal angle; the rest inpainted by a harmonic (uniform
+  Laplacian) solve over the target mesh with the accepted points held (scipy's sparse LU, the ``weights``
+  extra); islands of the target with no accepted point take their closest source point's weights.
+
+Every tool returns a new :class:`~warp_skin.Capture` (the same regions, rest matrices and settings) whose
+weights are non-negative and sum to 1 on every captured point. Kernels run on the CPU or a CUDA device,
+launched from the calling thread (no worker pool).
+"""
+
+import dataclasses
+import math
+import re
+
+import numpy as np
+import warp as wp
+
+from . import _runtime
+from .capture import Capture, ordered_pairs, top_pairs
+from .checks import finite_array, finite_number
+from .errors import CaptureError, UsageError
+
+__all__ = [
+    "SIDE_PATTERNS",
+    "dense_weights",
+    "limit",
+    "mirror",
+    "mirror_paths",
+    "normalize",
+    "prune",
+    "roughness",
+    "smooth",
+    "transfer",
+]
+
+SIDE_PATTERNS = (
+    ("L_", "R_", "prefix"),
+    ("l_", "r_", "prefix"),
+    ("_L", "_R", "suffix"),
+    ("_l", "_r", "suffix"),
+    (".L", ".R", "suffix"),
+    ("Left", "Right", "anywhere"),
+    ("left", "right", "anywhere"),
+    ("LEFT", "RIGHT", "anywhere"),
+)
+"""Left/right naming conventions :func:`mirror` swaps by default, each both ways: a prefix of a path
+component (``L_arm``), a suffix of one (``arm_L``, Blender's ``arm.L``; before ``/`` or the `` cregion``
+part), or a word anywhere (``LeftArm``, ``left_hand``). The first convention a region's path uses wins."""
+
+_CONTEXT = {"prefix": (r"(?:^|(?<=/))", ""), "suffix": ("", r"(?=$|[/ ])"), "anywhere": ("", "")}
+
+
+def _side_swaps(rename) -> list:
+    """(left regex, right text, right regex, left text) for each convention, or for each text pair given."""
+    pairs = SIDE_PATTERNS if rename is None else [(a, b, "anywhere") for a, b in rename]
+    swaps = []
+    for left, right, where in pairs:
+        before, after = _CONTEXT[where]
+        swaps.append(
+            (re.compile(before + re.escape(left) + after), right, re.compile(before + re.escape(right) + after), left)
+        )
+    return swaps
+
+
+# --- kernels --------------------------------------------------------------------------------------
+@wp.kernel
+def smooth_weights_step(
+    starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+    moving: wp.array(dtype=wp.int32),
+    step: float,
+    weights: wp.array2d(dtype=wp.float32),
+    # outputs
+    smoothed: wp.array2d(dtype=wp.float32),
+):
+    """One Laplacian step of a (point, region) weight: toward the mean of the point's edge neighbours."""
+    point, region = wp.tid()
+    value = weights[point, region]
+    first = starts[point]
+    count = starts[point + 1] - first
+    if moving[point] == 0 or count == 0:
+        smoothed[point, region] = value
+        return
+    total = float(0.0)  # noqa: UP018  (a Warp variable the loop updates, not a constant)
+    for k in range(count):
+        total += weights[neighbours[first + k], region]
+    smoothed[point, region] = (1.0 - step) * value + step * total / float(count)
+
+
+@wp.kernel
+def nearest_in_grid(
+    grid: wp.uint64,
+    grid_points: wp.array(dtype=wp.vec3),
+    queries: wp.array(dtype=wp.vec3),
+    radius: float,
+    # outputs
+    nearest: wp.array(dtype=wp.int32),
+    distances: wp.array(dtype=wp.float32),
+):
+    """The grid point nearest each query within ``radius`` (-1 if none); ties go to the lower index."""
+    i = wp.tid()
+    q = queries[i]
+    best = int(-1)  # noqa: UP018  (Warp variables the loop updates)
+    best_distance = float(radius)  # noqa: UP018
+    neighbours = wp.hash_grid_query(grid, q, radius)
+    for j in neighbours:
+        d = wp.length(grid_points[j] - q)
+        if d < best_distance or (d == best_distance and best >= 0 and j < best):
+            best = j
+            best_distance = d
+    nearest[i] = best
+    distances[i] = best_distance
+
+
+@wp.kernel
+def closest_on_surface(
+    mesh: wp.uint64,
+    queries: wp.array(dtype=wp.vec3),
+    query_normals: wp.array(dtype=wp.vec3),
+    vertex_normals: wp.array(dtype=wp.vec3),
+    indices: wp.array(dtype=wp.int32),
+    max_distance: float,
+    min_cosine: float,
+    # outputs
+    faces: wp.array(dtype=wp.int32),
+    barycentric: wp.array(dtype=wp.vec3),
+    accepted: wp.array(dtype=wp.int32),
+):
+    """Each query's closest point on the mesh (face, barycentric weights of its corners); accepted when it
+    lies within ``max_distance`` and the surfaces' normals within the angle whose cosine is ``min_cosine``."""
+    i = wp.tid()
+    q = queries[i]
+    hit = wp.mesh_query_point_no_sign(mesh, q, 1.0e30)
+    faces[i] = -1
+    accepted[i] = 0
+    if not hit.result:
+        return
+    face = hit.face
+    w = wp.vec3(hit.u, hit.v, 1.0 - hit.u - hit.v)
+    faces[i] = face
+    barycentric[i] = w
+    closest = wp.mesh_eval_position(mesh, face, hit.u, hit.v)
+    normal = (
+        w[0] * vertex_normals[indices[3 * face]]
+        + w[1] * vertex_normals[indices[3 * face + 1]]
+        + w[2] * vertex_normals[indices[3 * face + 2]]
+    )
+    length = wp.length(normal)
+    cosine = float(1.0)  # noqa: UP018  (a Warp variable set in a branch)
+    if length > 0.0:
+        cosine = wp.dot(normal / length, query_normals[i])
+    if wp.length(closest - q) <= max_distance and cosine >= min_cosine:
+        accepted[i] = 1
+
+
+# --- helpers --------------------------------------------------------------------------------------
+def _with_weights(capture: Capture, indices: np.ndarray, weights: np.ndarray) -> Capture:
+    """A copy of ``capture`` with new (index, weight) pairs; regions, rest matrices and settings kept."""
+    return dataclasses.replace(capture, indices=indices, weights=weights)
+
+
+def _used_weights(capture: Capture) -> np.ndarray:
+    """The weights with unused slots at 0 (float64)."""
+    return np.where(capture.indices >= 0, capture.weights, 0.0).astype(np.float64)
+
+
+def dense_weights(capture: Capture) -> np.ndarray:
+    """shape [point_count, region_count], float32: every point's weight of every region, normalized where
+    the point has weights (a point with none keeps a row of zeros)."""
+    dense = np.zeros((capture.point_count, capture.region_count), dtype=np.float64)
+    rows = np.repeat(np.arange(capture.point_count), capture.max_influences).reshape(capture.indices.shape)
+    used = capture.indices >= 0
+    np.add.at(dense, (rows[used], capture.indices[used]), capture.weights[used])
+    sums = dense.sum(axis=1, keepdims=True)
+    return (dense / np.where(sums > 0, sums, 1.0)).astype(np.float32)
+
+
+def _points(name: str, points, count: int | None = None) -> np.ndarray:
+    return finite_array(name, points, shape=(count, 3), error=UsageError)
+
+
+def _faces(name: str, faces, point_count: int) -> np.ndarray:
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if faces.size and (faces.min() < 0 or faces.max() >= point_count):
+        raise UsageError(f"{name}: a corner is past the mesh's {point_count} points")
+    return faces
+
+
+def _whole(name: str, value, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+        raise UsageError(f"{name}: {value!r} (a whole number, at least {low})")
+    return int(value)
+
+
+def _device(device):
+    _runtime.init_warp()
+    return _runtime.resolve_device(device)
+
+
+# --- per point ------------------------------------------------------------------------------------
+def normalize(capture: Capture) -> Capture:
+    """Each point's weights divided by their sum (heaviest first); a point with no weight stays so."""
+    indices, weights = ordered_pairs(np.where(capture.indices >= 0, capture.indices, 0), _used_weights(capture))
+    return _with_weights(capture, indices, weights)
+
+
+def limit(capture: Capture, max_influences: int) -> Capture:
+    """The ``max_influences`` heaviest pairs of each point, renormalized (K becomes at most that)."""
+    k = _whole("max_influences", max_influences, 1)
+    indices, weights = ordered_pairs(np.where(capture.indices >= 0, capture.indices, 0), _used_weights(capture))
+    k = min(k, capture.max_influences)
+    indices, weights = ordered_pairs(indices[:, :k], np.where(indices[:, :k] >= 0, weights[:, :k], 0.0))
+    return _with_weights(capture, indices, weights)
+
+
+def prune(capture: Capture, threshold: float) -> Capture:
+    """Pairs whose normalized weight is under ``threshold`` dropped and the rest renormalized; a point whose
+    pairs are all under it keeps its heaviest."""
+    threshold = finite_number("threshold", threshold, error=UsageError)
+    if not 0 <= threshold <= 1:
+        raise UsageError(f"threshold: {threshold:g} (a weight, 0 to 1)")
+    indices, weights = ordered_pairs(np.where(capture.indices >= 0, capture.indices, 0), _used_weights(capture))
+    keep = (indices >= 0) & (weights >= threshold)
+    keep[:, 0] |= indices[:, 0] >= 0  # the heaviest always stays
+    indices, weights = ordered_pairs(indices, np.where(keep, weights, 0.0))
+    return _with_weights(capture, indices, weights)
+
+
+# --- over the mesh --------------------------------------------------------------------------------
+def roughness(capture: Capture, faces) -> float:
+    """The weights' roughness over the mesh: the sum over its edges of the squared difference of the two
+    points' (normalized, dense) weights."""
+    from .mush import mesh_neighbours
+
+    dense = dense_weights(capture).astype(np.float64)
+    starts, neighbours = mesh_neighbours(_faces("faces", faces, capture.point_count), capture.point_count)
+    sources = np.repeat(np.arange(capture.point_count), np.diff(starts))
+    once = sources < neighbours
+    return float(((dense[sources[once]] - dense[neighbours[once]]) ** 2).sum())
+
+
+def smooth(
+    capture: Capture,
+    faces,
+    *,
+    iterations: int = 10,
+    step: float = 0.5,
+    group=None,
+    max_influences: int | None = None,
+    device=None,
+) -> Capture:
+    """Laplacian smoothing of the weights over the mesh's edges.
+
+    Each step moves every point's weight of every region a fraction ``step`` toward the mean of its edge
+    neighbours'; the weights stay non-negative and sum to 1 (each step is a convex combination). The K
+    largest are kept afterwards.
+
+    Args:
+        capture: the capture, made for the mesh's points.
+        faces: shape [triangle_count, 3], the mesh's triangles.
+        iterations: smoothing steps (0 to 10000).
+        step: the step's size, 0 < step <= 1.
+        group: point numbers or a boolean mask over the points: only these are smoothed; the others keep
+            their weights unchanged (and hold their neighbours' smoothing, as a boundary).
+        max_influences: K of the result (default the input's); smoothing spreads a point's weight to
+            its neighbours' regions.
+        device: Warp device.
+
+    Returns:
+        a new Capture.
+    """
+    from .mush import check_settings, mesh_neighbours
+
+    iterations, step = check_settings(iterations, step)
+    k = capture.max_influences if max_influences is None else _whole("max_influences", max_influences, 1)
+    n = capture.point_count
+    faces = _faces("faces", faces, n)
+    moving = np.ones(n, dtype=np.int32)
+    if group is not None:
+        mask = np.asarray(group)
+        if mask.dtype == bool:
+            if mask.shape != (n,):
+                raise UsageError(f"group: a mask of {mask.size} for {n} points")
+            moving = mask.astype(np.int32)
+        else:
+            numbers = np.asarray(mask, dtype=np.int64).reshape(-1)
+            if numbers.size and (numbers.min() < 0 or numbers.max() >= n):
+                raise UsageError(f"group: point {int(numbers.max())} is out of range for {n} points")
+            moving = np.zeros(n, dtype=np.int32)
+            moving[numbers] = 1
+    device = _device(device)
+    starts, neighbours = mesh_neighbours(faces, n)
+    dense = dense_weights(capture)
+    if capture.region_count and iterations:
+        current = wp.array(dense, dtype=wp.float32, device=device)
+        other = wp.empty_like(current)
+        inputs = [
+            wp.array(starts, dtype=wp.int32, device=device),
+            wp.array(neighbours if len(neighbours) else np.zeros(1, np.int32), dtype=wp.int32, device=device),
+            wp.array(moving, dtype=wp.int32, device=device),
+            float(step),
+        ]
+        for _ in range(iterations):
+            wp.launch(smooth_weights_step, dim=dense.shape, inputs=[*inputs, current], outputs=[other], device=device)
+            current, other = other, current
+        dense = current.numpy()
+    held = moving == 0
+    out_k = max(k, capture.max_influences) if held.any() else k
+    indices, weights = top_pairs(dense, out_k)
+    if held.any():  # points outside the group: their own pairs, as they were
+        original = ordered_pairs(np.where(capture.indices >= 0, capture.indices, 0), _used_weights(capture))
+        pad = ((0, 0), (0, out_k - capture.max_influences))
+        indices[held] = np.pad(original[0], pad, constant_values=-1)[held]
+        weights[held] = np.pad(original[1], pad, constant_values=-1.0)[held]
+    return _with_weights(capture, indices, weights)
+
+
+def mirror_paths(paths, rename=None) -> list[int]:
+    """For each region, the index of its mirrored partner (itself for a region of neither side).
+
+    Args:
+        paths: the capture's ``pCaptPath`` entries.
+        rename: ``[(left, right), ...]`` plain text pairs swapped both ways (``("L_", "R_")``); default
+            :data:`SIDE_PATTERNS`.
+
+    Raises:
+        CaptureError: a region of one side whose partner is not in the capture (named).
+    """
+    lookup = {path: i for i, path in enumerate(paths)}
+    swaps = _side_swaps(rename)
+    partners = []
+    for path in paths:
+        mirrored = path
+        for left, right_text, right, left_text in swaps:
+            if left.search(path):
+                mirrored = left.sub(right_text, path)
+                break
+            if right.search(path):
+                mirrored = right.sub(left_text, path)
+                break
+        if mirrored not in lookup:
+            raise CaptureError(f"pCaptPath: region {path!r} has no mirrored partner (no {mirrored!r} in the capture)")
+        partners.append(lookup[mirrored])
+    return partners
+
+
+def mirror(
+    capture: Capture,
+    points,
+    *,
+    axis: str = "x",
+    source: str = "+",
+    rename=None,
+    tolerance: float | None = None,
+    device=None,
+) -> Capture:
+    """Mirror weights across the plane ``axis = 0``: each point on the target side takes the weights of the
+    source-side point nearest its mirror image, with region names swapped; points on the plane (within
+    ``tolerance``) keep theirs.
+
+    Args:
+        capture: the capture, made for ``points``.
+        points: shape [point_count, 3], the rest points.
+        axis: ``"x"``, ``"y"`` or ``"z"``: the plane's normal.
+        source: ``"+"`` (the positive side is copied onto the negative) or ``"-"``.
+        rename: text pairs swapped both ways (``[("L_", "R_")]``); default :data:`SIDE_PATTERNS`.
+        tolerance: how far from the plane a point counts as on it (default 1e-5 of the mesh's size).
+        device: Warp device.
+    """
+    if axis not in ("x", "y", "z"):
+        raise UsageError(f"axis: {axis!r} is not x, y or z")
+    if source not in ("+", "-"):
+        raise UsageError(f"source: {source!r} is not '+' or '-'")
+    points = _points("points", points, capture.point_count).astype(np.float64)
+    a = "xyz".index(axis)
+    scale = float(np.ptp(points, axis=0).max()) if len(points) else 1.0
+    tolerance = (
+        1e-5 * max(scale, 1e-12) if tolerance is None else finite_number("tolerance", tolerance, error=UsageError)
+    )
+    side = points[:, a] if source == "+" else -points[:, a]
+    sources, targets = np.nonzero(side > tolerance)[0], np.nonzero(side < -tolerance)[0]
+    partners = np.asarray(mirror_paths(capture.paths, rename), dtype=np.int32)
+    if not len(targets):
+        return _with_weights(capture, capture.indices.copy(), capture.weights.copy())
+    if not len(sources):
+        raise UsageError(f"source: no point on the {source}{axis} side to mirror from")
+    images = points[targets].copy()
+    images[:, a] = -images[:, a]
+    nearest = _nearest(points[sources], images, scale, _device(device))
+    chosen = sources[nearest]
+    indices, weights = capture.indices.copy(), capture.weights.copy()
+    taken = capture.indices[chosen]
+    indices[targets] = np.where(taken >= 0, partners[np.maximum(taken, 0)], -1)
+    weights[targets] = capture.weights[chosen]
+    return _with_weights(capture, indices, weights)
+
+
+def _nearest(grid_points: np.ndarray, queries: np.ndarray, scale: float, device) -> np.ndarray:
+    """Index of the grid point nearest each query (a hash grid; the radius doubled for queries it missed)."""
+    grid_array = wp.array(grid_points.astype(np.float32), dtype=wp.vec3, device=device)
+    count = len(grid_points)
+    radius = max(scale, 1e-6) * 2.0 / max(count, 1) ** (1.0 / 3.0)
+    found = np.full(len(queries), -1, dtype=np.int64)
+    pending = np.arange(len(queries))
+    while len(pending):
+        cells = int(np.clip(scale / radius, 1, 128))
+        grid = wp.HashGrid(cells, cells, cells, device=device)
+        grid.build(grid_array, radius)
+        query_array = wp.array(queries[pending].astype(np.float32), dtype=wp.vec3, device=device)
+        nearest = wp.empty(len(pending), dtype=wp.int32, device=device)
+        distances = wp.empty(len(pending), dtype=wp.float32, device=device)
+        wp.launch(nearest_in_grid, dim=len(pending), inputs=[grid.id, grid_array, query_array, float(radius)],
+                  outputs=[nearest, distances], device=device)  # fmt: skip
+        hits = nearest.numpy()
+        found[pending[hits >= 0]] = hits[hits >= 0]
+        pending = pending[hits < 0]
+        radius *= 2.0
+        if radius > 4.0 * max(scale, 1e-6) + float(np.abs(queries).max(initial=0.0)) * 4.0:
+            raise UsageError("points: a mirror image is farther from every source point than the mesh is wide")
+    return found
+
+
+def transfer(
+    source_points,
+    source_faces,
+    capture: Capture,
+    target_points,
+    target_faces,
+    *,
+    max_distance: float | None = None,
+    max_angle: float = 30.0,
+    max_influences: int | None = None,
+    device=None,
+) -> Capture:
+    """Robust weight transfer from a captured source mesh to a target mesh (a garment, a scan, a remesh).
+
+    Each target point is matched to the closest point of the source surface and takes the barycentric
+    blend of that triangle's corner weights, if the match lies within ``max_distance`` and the two
+    surfaces' normals are within ``max_angle`` degrees. The other points are inpainted: their weights are
+    the harmonic extension of the matched ones over the target's edges (uniform Laplacian, Dirichlet at the
+    matched points), so they stay non-negative, sum to 1 and vary smoothly. A target island with no matched
+    point takes its points' closest source points' weights.
+
+    Args:
+        source_points: shape [source_count, 3]; source_faces: [triangles, 3]; the captured mesh.
+        capture: the source's capture.
+        target_points: shape [target_count, 3]; target_faces: [triangles, 3]; the mesh to weight.
+        max_distance: the farthest an accepted match may be (default 5% of the source's size).
+        max_angle: the largest angle between the normals, in degrees (default 30).
+        max_influences: K of the result (default the source capture's).
+        device: Warp device.
+
+    Returns:
+        a Capture for the target's points (the source's regions and rest matrices).
+    """
+    source_points = _points("source_points", source_points, capture.point_count)
+    target_points = _points("target_points", target_points)
+    source_faces = _faces("source_faces", source_faces, len(source_points))
+    target_faces = _faces("target_faces", target_faces, len(target_points))
+    if not len(source_faces):
+        raise UsageError("source_faces: the source mesh has no triangle to match against")
+    size = float(np.ptp(source_points, axis=0).max())
+    max_distance = (
+        0.05 * size if max_distance is None else finite_number("max_distance", max_distance, error=UsageError)
+    )
+    max_angle = finite_number("max_angle", max_angle, error=UsageError)
+    if max_distance < 0 or not 0 <= max_angle <= 180:
+        raise UsageError(
+            f"max_distance, max_angle: {max_distance:g}, {max_angle:g} (a distance >= 0, 0 to 180 degrees)"
+        )
+    k = capture.max_influences if max_influences is None else _whole("max_influences", max_influences, 1)
+    from .mush import surface_normals
+
+    device = _device(device)
+    mesh = wp.Mesh(
+        points=wp.array(source_points.astype(np.float32), dtype=wp.vec3, device=device),
+        indices=wp.array(source_faces.reshape(-1).astype(np.int32), dtype=wp.int32, device=device),
+    )
+    count = len(target_points)
+    faces = wp.empty(count, dtype=wp.int32, device=device)
+    barycentric = wp.zeros(count, dtype=wp.vec3, device=device)
+    accepted = wp.empty(count, dtype=wp.int32, device=device)
+    wp.launch(
+        closest_on_surface,
+        dim=count,
+        inputs=[
+            mesh.id,
+            wp.array(target_points.astype(np.float32), dtype=wp.vec3, device=device),
+            wp.array(surface_normals(target_points, target_faces).astype(np.float32), dtype=wp.vec3, device=device),
+            wp.array(surface_normals(source_points, source_faces).astype(np.float32), dtype=wp.vec3, device=device),
+            mesh.indices,
+            float(max_distance),
+            float(math.cos(math.radians(max_angle))),
+        ],
+        outputs=[faces, barycentric, accepted],
+        device=device,
+    )
+    face, bary, matched = faces.numpy(), barycentric.numpy().astype(np.float64), accepted.numpy().astype(bool)
+    source_dense = dense_weights(capture).astype(np.float64)
+    corners = source_faces[np.maximum(face, 0)]
+    closest = np.einsum("nk,nkr->nr", np.clip(bary, 0.0, 1.0), source_dense[corners])
+    dense = np.where(matched[:, None], closest, 0.0)
+    unmatched = np.nonzero(~matched)[0]
+    if len(unmatched):
+        dense = _inpaint(dense, matched, target_faces, closest)
+    indices, weights = top_pairs(dense.astype(np.float32), k)
+    return Capture(
+        indices=indices,
+        weights=weights,
+        paths=list(capture.paths),
+        rest_inverse=capture.rest_inverse,
+        region_shapes=capture.region_shapes,
+        skel_root=capture.skel_root,
+        frame=capture.frame,
+    )
+
+
+def _inpaint(dense: np.ndarray, matched: np.ndarray, faces: np.ndarray, closest: np.ndarray) -> np.ndarray:
+    """The unmatched rows of ``dense`` as the harmonic extension of the matched ones over the mesh's edges;
+    a connected part with no matched point takes ``closest`` (its closest source points' weights)."""
+    try:
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.csgraph import connected_components
+        from scipy.sparse.linalg import splu
+    except ImportError:
+        raise UsageError(
+            "transfer: inpainting unmatched points needs scipy: pip install 'warp-skin[weights]'"
+        ) from None
+    from .mush import mesh_neighbours
+
+    n = len(dense)
+    starts, neighbours = mesh_neighbours(faces, n)
+    rows = np.repeat(np.arange(n), np.diff(starts))
+    adjacency = csr_matrix((np.ones(len(rows)), (rows, neighbours)), shape=(n, n))
+    parts, labels = connected_components(adjacency, directed=False)
+    anchored = np.bincount(labels[matched], minlength=parts) > 0
+    floating = ~matched & ~anchored[labels]
+    dense = dense.copy()
+    dense[floating] = closest[floating]
+    known = matched | floating
+    unknown = np.nonzero(~known)[0]
+    if not len(unknown):
+        return dense
+    degree = np.diff(starts).astype(np.float64)
+    laplacian = (csr_matrix((degree, (np.arange(n), np.arange(n))), shape=(n, n)) - adjacency).tocsr()
+    system = laplacian[unknown][:, unknown].tocsc()
+    right = -(laplacian[unknown][:, np.nonzero(known)[0]] @ dense[known])
+    solution = splu(system).solve(np.asarray(right))
+    dense[unknown] = np.clip(solution, 0.0, None)
+    return dense
