@@ -7,6 +7,7 @@ command runs ``warp_skin.cli.main`` in this process (hundreds of cases), with st
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import resource
@@ -245,6 +246,15 @@ BASE = {
                 "-o", "sweep/a.$F4.ply", "--device", "cpu"],
     "convert": ["convert", "arm.obj", "-o", "sweep/m.ply"],
     "skeleton": ["skeleton", str(RIG), "--frame", "1", "-o", "sweep/s.bgeo"],
+    "weights limit": ["weights", "limit", "cap.json", "--max-influences", "1", "-o", "sweep/l.json"],
+    "weights prune": ["weights", "prune", "cap.json", "--threshold", "0.2", "-o", "sweep/p.json"],
+    "weights normalize": ["weights", "normalize", "cap.json", "-o", "sweep/n.json"],
+    "weights smooth": ["weights", "smooth", "arm.obj", "--capture", "cap.json", "-o", "sweep/s.json",
+                       "--device", "cpu"],
+    "weights mirror": ["weights", "mirror", "arm.obj", "--capture", "cap.json", "--rename", "upper=lower",
+                       "-o", "sweep/m.json", "--device", "cpu"],
+    "weights transfer": ["weights", "transfer", "arm.obj", "--capture", "cap.json", "--to", "arm.obj",
+                         "-o", "sweep/t.json", "--device", "cpu"],
 }  # fmt: skip
 BAD_NUMBERS = {int: ["-1", "abc", "1.5", "9" * 30], float: ["nan", "inf", "-1", "abc", "1e400"]}
 BAD_TEXT = ["", "no/such/file.json", "1.2.3"]
@@ -252,8 +262,16 @@ BAD_TEXT = ["", "no/such/file.json", "1.2.3"]
 
 def option_cases():
     parser = cli.build_parser()
-    commands = next(a for a in parser._actions if isinstance(a, type(parser._subparsers._group_actions[0])))
-    for name, sub in commands.choices.items():
+
+    def subcommands(parser, prefix=""):
+        commands = next((a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+        if commands is None:
+            yield prefix.strip(), parser
+            return
+        for name, sub in commands.choices.items():
+            yield from subcommands(sub, f"{prefix} {name}")
+
+    for name, sub in subcommands(parser):
         for action in sub._actions:
             if not action.option_strings or action.nargs == 0 or action.dest == "help":
                 continue
@@ -300,6 +318,9 @@ MUST_FAIL = [
     ("animate", "--retries", "-1"), ("animate", "--gpus-per-task", "-1"), ("animate", "--frames", ""),
     ("info", "--regions", "-1"), ("skeleton", "--frame", "nan"), ("skeleton", "--fps", "0"),
     ("convert", "--fps", "nan"),
+    ("weights smooth", "--iterations", "-1"), ("weights smooth", "--step", "0"), ("weights prune", "--threshold", "2"),
+    ("weights limit", "--max-influences", "0"), ("weights transfer", "--max-angle", "nan"),
+    ("weights mirror", "--rename", "L_"),
 ]  # fmt: skip
 
 

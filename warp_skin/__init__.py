@@ -59,10 +59,19 @@ __all__ = [
     "deform_normals",
     "deform_vectors",
     *sorted(_LAZY),
+    "weights",
 ]
 
 
+# Public submodules, imported on first access (``ws.weights.limit(...)``).
+_SUBMODULES = ("weights",)
+
+
 def __getattr__(name: str):
+    if name in _SUBMODULES:
+        module = importlib.import_module(f".{name}", __name__)
+        globals()[name] = module
+        return module
     module_name = _LAZY.get(name)
     if module_name is None:
         raise AttributeError(f"module 'warp_skin' has no attribute {name!r}")

@@ -412,7 +412,8 @@ def top_pairs(dense: np.ndarray, max_influences: int) -> tuple[np.ndarray, np.nd
     first, normalized); unused pairs (-1, -1); K columns (padded when there are fewer regions)."""
     k = min(max_influences, dense.shape[1])
     if k == 0:  # no region: every pair unused
-        return np.full((len(dense), max_influences), -1, np.int32), np.full((len(dense), max_influences), -1.0, np.float32)
+        shape = (len(dense), max_influences)
+        return np.full(shape, -1, np.int32), np.full(shape, -1.0, np.float32)
     top = (
         np.argpartition(-dense, k - 1, axis=1)[:, :k] if k < dense.shape[1] else np.tile(np.arange(k), (len(dense), 1))
     )

@@ -284,6 +284,7 @@ def smooth(
 
     iterations, step = check_settings(iterations, step)
     k = capture.max_influences if max_influences is None else _whole("max_influences", max_influences, 1)
+    k = min(k, max(1, capture.region_count))  # no more slots than regions
     n = capture.point_count
     faces = _faces("faces", faces, n)
     moving = np.ones(n, dtype=np.int32)
@@ -480,6 +481,7 @@ def transfer(
             f"max_distance, max_angle: {max_distance:g}, {max_angle:g} (a distance >= 0, 0 to 180 degrees)"
         )
     k = capture.max_influences if max_influences is None else _whole("max_influences", max_influences, 1)
+    k = min(k, max(1, capture.region_count))  # no more slots than regions
     from .mush import surface_normals
 
     device = _device(device)
