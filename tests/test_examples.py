@@ -86,3 +86,15 @@ def test_blend_shapes_example_grows_the_bulge(tmp_path):
     # Weight 0, 0.5 (the in-between: 0.05 at its own centre, less at z = -0.5), 1 (0.08 at z = -0.5).
     assert radii[0] == 0.15 and 0.15 < radii[1] < 0.2 and abs(radii[2] - 0.23) < 1e-3
     assert ws.load_shapes(tmp_path / "s" / "shapes.json").names == ["biceps"]
+
+
+def test_transfer_weights_moves_the_arms_capture(tmp_path):
+    result = run_example("transfer_weights.py", "--num-frames", "2", "--output-dir", tmp_path / "t", cwd=tmp_path)
+    assert result.stdout.count("weights sum to 1: True") == 3
+    difference = float(result.stdout.split("analytic capture ")[1].split()[0])
+    assert difference < 0.05  # the remesh gets the analytic weights of its own points, to the tessellation
+    for name in ("arm", "remeshed", "sleeve"):
+        assert (tmp_path / "t" / f"{name}_bend_090.ply").is_file()
+    # The sleeve follows the elbow: its bent middle ring stays near the bent arm, not where it was at rest.
+    gaps = [float(line.split("ring ")[1].split("-")[0]) for line in result.stdout.splitlines() if "elbow" in line]
+    assert all(0.0 < gap < 0.05 for gap in gaps)

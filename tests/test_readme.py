@@ -91,4 +91,4 @@ def test_command_runs(after_quick_start, line):
 
 def test_the_readme_has_its_snippets():
     # The two quick-start commands, then Python, command-line and rig-file blocks below them.
-    assert README.count("```bash") >= 7 and len(blocks("python")) == 4 and len(command_lines()) == 17
+    assert README.count("```bash") >= 7 and len(blocks("python")) == 4 and len(command_lines()) == 20
