@@ -122,18 +122,18 @@ def test_truncated_capture_file_is_refused(rng, tmp_path, suffix):
     ws.save_capture(ws.Capture.from_attributes(**make_attributes(rng)), path)
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
-    with pytest.raises(ws.CaptureError, match=f"{path.name}.*(truncated|not valid)"):
+    with pytest.raises(ws.WarpSkinError, match=f"{path.name}.*(truncated|not valid)"):
         ws.load_capture(path)
 
 
 def test_foreign_files_are_refused(tmp_path):
     foreign = tmp_path / "other.json"
     foreign.write_text(json.dumps({"vertices": [1, 2, 3]}))
-    with pytest.raises(ws.CaptureError, match="other.json: not a capture file .*pCapt"):
+    with pytest.raises(ws.WarpSkinError, match="other.json: not a capture file .*pCapt"):
         ws.load_capture(foreign)
-    with pytest.raises(ws.CaptureError, match="no such capture file"):
+    with pytest.raises(ws.WarpSkinError, match="no such capture file"):
         ws.load_capture(tmp_path / "missing.json")
-    with pytest.raises(ws.CaptureError, match="are .json or .npz"):
+    with pytest.raises(ws.WarpSkinError, match="are .json or .npz"):
         ws.load_capture(foreign.rename(tmp_path / "other.txt"))
 
 
@@ -141,9 +141,9 @@ def test_failed_save_leaves_existing_file_untouched(rng, tmp_path):
     path = tmp_path / "cap.json"
     path.write_text("precious")
     cap = ws.Capture.from_attributes(**make_attributes(rng))
-    with pytest.raises(ws.CaptureError):
+    with pytest.raises(ws.WarpSkinError):
         ws.save_capture(cap, tmp_path / "missing_folder" / "cap.json")
-    with pytest.raises(ws.CaptureError, match="are .json or .npz"):
+    with pytest.raises(ws.WarpSkinError, match="are .json or .npz"):
         ws.save_capture(cap, tmp_path / "cap.txt")
     assert path.read_text() == "precious"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cap.json"]

@@ -63,25 +63,25 @@ def test_mapping_xforms_in_pcaptpath_order(device, rng):
     mapping = {path: xforms[i] for i, path in reversed(list(enumerate(cap.paths)))}
     out = ws.deform(points, cap, mapping, device=device)
     assert_close(out, lbs(points, indices, weights, cap.rest_inverse, xforms))
-    with pytest.raises(ws.CaptureError, match=r"xforms: no transform for region 'b3/cregion 0'"):
+    with pytest.raises(ws.RigError, match=r"xforms: no transform for region 'b3/cregion 0'"):
         ws.deform(points, cap, {p: m for p, m in mapping.items() if p != "b3/cregion 0"}, device=device)
-    with pytest.raises(ws.CaptureError, match=r"xforms: unknown region 'nope/cregion 0'"):
+    with pytest.raises(ws.RigError, match=r"xforms: unknown region 'nope/cregion 0'"):
         ws.deform(points, cap, {**mapping, "nope/cregion 0": np.eye(4)}, device=device)
 
 
 def test_bad_inputs(device, rng):
     cap, points, xforms, _, _ = random_case(rng, 50, 2, 4)
-    with pytest.raises(ws.CaptureError, match="49 points but the capture has 50"):
+    with pytest.raises(ws.WarpSkinError, match="49 points but the capture has 50"):
         ws.deform(points[:49], cap, xforms, device=device)
-    with pytest.raises(ws.CaptureError, match=r"xforms: shape \(3, 4, 4\), expected \(4, 4, 4\)"):
+    with pytest.raises(ws.WarpSkinError, match=r"xforms: shape \(3, 4, 4\), expected \(4, 4, 4\)"):
         ws.deform(points, cap, xforms[:3], device=device)
     bad = xforms.copy()
     bad[0, 0, 0] = np.nan
-    with pytest.raises(ws.CaptureError, match="xforms: contains NaN"):
+    with pytest.raises(ws.WarpSkinError, match="xforms: contains NaN"):
         ws.deform(points, cap, bad, device=device)
-    with pytest.raises(ws.CaptureError, match="method: 'cubic' is not one of"):
+    with pytest.raises(ws.WarpSkinError, match="method: 'cubic' is not one of"):
         ws.deform(points, cap, xforms, method="cubic", device=device)
-    with pytest.raises(ws.CaptureError, match="object_xform: singular"):
+    with pytest.raises(ws.WarpSkinError, match="object_xform: singular"):
         ws.deform(points, cap, xforms, object_xform=np.zeros((4, 4)), device=device)
 
 
@@ -128,7 +128,7 @@ def test_group_leaves_other_points_bit_identical(device, rng):
         out = ws.deform(points32, cap, xforms, group=group, device=device)
         np.testing.assert_array_equal(out[~mask], points32[~mask])
         assert_close(out[mask], expected[mask])
-    with pytest.raises(ws.CaptureError, match="group: point 400 is out of range"):
+    with pytest.raises(ws.UsageError, match="group: point 400 is out of range"):
         ws.deform(points, cap, xforms, group=[1, 400], device=device)
 
 

@@ -165,9 +165,9 @@ def test_robot_matches_usdskel_on_the_same_joint_matrices(robot):
 
 def test_bad_animation_and_time(robot):
     asset, _ = robot
-    with pytest.raises(ws.CaptureError, match="no animation 'Moonwalk'"):
+    with pytest.raises(ws.WarpSkinError, match="no animation 'Moonwalk'"):
         asset.deform("Moonwalk", 0.0)
-    with pytest.raises(ws.CaptureError, match="time: expected a number, got 'soon'"):
+    with pytest.raises(ws.WarpSkinError, match="time: expected a number, got 'soon'"):
         asset.meshes[0].region_xforms("Wave", "soon")
 
 
@@ -414,15 +414,15 @@ def test_joints_1_set_and_missing_inverse_bind(tmp_path):
 
 
 def test_bad_gltf_files(tmp_path):
-    with pytest.raises(ws.CaptureError, match="no skinned mesh"):
+    with pytest.raises(ws.WarpSkinError, match="no skinned mesh"):
         ws.load_gltf(two_joint_file(tmp_path, skin=False, name="noskin.glb"))
-    with pytest.raises(ws.CaptureError, match="inverseBindMatrices: accessor .* is VEC4, expected MAT4"):
+    with pytest.raises(ws.WarpSkinError, match="inverseBindMatrices: accessor .* is VEC4, expected MAT4"):
         ws.load_gltf(two_joint_file(tmp_path, ibm_type="VEC4", name="vec4.glb"))
     truncated = tmp_path / "truncated.glb"
     truncated.write_bytes(two_joint_file(tmp_path).read_bytes()[:-40])
-    with pytest.raises(ws.CaptureError, match="truncated"):
+    with pytest.raises(ws.WarpSkinError, match="truncated"):
         ws.load_gltf(truncated)
-    with pytest.raises(ws.CaptureError, match="no such glTF file"):
+    with pytest.raises(ws.WarpSkinError, match="no such glTF file"):
         ws.load_gltf(tmp_path / "missing.glb")
 
 

@@ -62,22 +62,22 @@ def test_ply_round_trip_keeps_order_normals_and_attributes(arm_obj, tmp_path):
 
 
 def test_bad_mesh_files(tmp_path):
-    with pytest.raises(ws.CaptureError, match="no such mesh file"):
+    with pytest.raises(ws.FileFormatError, match="no such mesh file"):
         ws.load_mesh(tmp_path / "missing.obj")
     bad = tmp_path / "bad.obj"
     bad.write_text("v 0 0 0\nv 1 0 0\nf 1 2 5\n")
-    with pytest.raises(ws.CaptureError, match=r"bad.obj:3: index 5 out of range"):
+    with pytest.raises(ws.FileFormatError, match=r"bad.obj:3: index 5 out of range"):
         ws.load_mesh(bad)
     bad.write_text("v 0 zero 0\n")
-    with pytest.raises(ws.CaptureError, match=r"bad.obj:1: bad 'v' line"):
+    with pytest.raises(ws.FileFormatError, match=r"bad.obj:1: bad 'v' line"):
         ws.load_mesh(bad)
     stl = tmp_path / "mesh.stl"
     stl.write_text("solid")
-    with pytest.raises(ws.CaptureError, match="meshes are .obj, .ply, .geo, .bgeo or .bgeo.sc"):
+    with pytest.raises(ws.FileFormatError, match="meshes are .obj, .ply, .geo, .bgeo or .bgeo.sc"):
         ws.load_mesh(stl)
     broken = tmp_path / "broken.ply"
     broken.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 10\n")
-    with pytest.raises(ws.CaptureError, match="broken.ply: not a readable PLY"):
+    with pytest.raises(ws.FileFormatError, match="broken.ply: not a readable PLY"):
         ws.load_mesh(broken)
 
 

@@ -64,9 +64,9 @@ def test_blend_zero_and_one_are_the_pure_methods_and_mixes_linearly(device, rng)
     np.testing.assert_allclose(mixed[50:100], dual[50:100], atol=1e-6)
     expected = (1 - amount[:, None]) * linear.astype(np.float64) + amount[:, None] * dual
     np.testing.assert_allclose(mixed, expected, atol=2e-5 * np.abs(expected).max())
-    with pytest.raises(ws.CaptureError, match='method="blend" needs a per-point blend'):
+    with pytest.raises(ws.UsageError, match='method="blend" needs a per-point blend'):
         ws.deform(points, cap, xforms, method="blend", device=device)
-    with pytest.raises(ws.CaptureError, match="blend: 3 values for 500 points"):
+    with pytest.raises(ws.UsageError, match="blend: 3 values for 500 points"):
         ws.deform(points, cap, xforms, method="blend", blend=[0, 1, 0], device=device)
 
 
@@ -77,7 +77,7 @@ def test_blend_read_from_a_capture_attribute(device, rng):
     deformer = ws.Deformer(with_attribute, points, device=device, blend="dqblend")
     expected = ws.deform(points, cap, xforms, method="blend", blend=amount, device=device)
     np.testing.assert_array_equal(deformer.deform(xforms, method="blend"), expected)
-    with pytest.raises(ws.CaptureError, match="no point attribute 'nope'"):
+    with pytest.raises(ws.UsageError, match="no point attribute 'nope'"):
         ws.Deformer(with_attribute, points, device=device, blend="nope")
 
 

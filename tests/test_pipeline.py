@@ -106,13 +106,18 @@ def test_no_function_module_name_clash():
         importlib.import_module("warp_skin.deform")
 
 
-def test_error_classes_keep_matching_capture_error(tmp_path):
+def test_error_kinds_stand_side_by_side_under_warp_skin_error(tmp_path):
+    kinds = [ws.CaptureError, ws.FileFormatError, ws.RigError, ws.ShapeError, ws.DeviceError, ws.UsageError,
+             ws.MissingPackageError]  # fmt: skip
+    for kind in kinds:
+        assert kind.__bases__[0] is ws.WarpSkinError and issubclass(kind, ValueError)
+    assert issubclass(ws.MissingPackageError, ImportError) and issubclass(ws.GeometryFormatError, ws.FileFormatError)
+    assert not any(issubclass(a, b) for a in kinds for b in kinds if a is not b)
     broken = tmp_path / "broken.obj"
     broken.write_text("v 0 0 x\n")
     with pytest.raises(ws.FileFormatError, match="broken.obj:1: bad 'v' line") as caught:
         ws.load_mesh(broken)
-    assert isinstance(caught.value, ws.CaptureError) and isinstance(caught.value, ws.WarpSkinError)
-    assert isinstance(caught.value, ValueError)
+    assert not isinstance(caught.value, ws.CaptureError) and isinstance(caught.value, ws.WarpSkinError)
     with pytest.raises(ws.DeviceError, match="device 'cuda:7' is not available"):
         ws.Deformer(demo.arm_capture(demo.arm_points(3, 4)), demo.arm_points(3, 4), device="cuda:7")
     with pytest.raises(ws.UsageError, match="method: 'cubic'"):

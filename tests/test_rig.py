@@ -107,7 +107,7 @@ def test_rest_inverse_at_capture_pose_and_rest_frame():
     ],
 )
 def test_bad_rigs_name_the_fault(document, match):
-    with pytest.raises(ws.CaptureError, match=match):
+    with pytest.raises(ws.RigError, match=match):
         ws.Rig.from_json(document)
 
 
@@ -252,5 +252,5 @@ def test_skel_root_resolution_absolute_and_relative():
     relative = ws.Capture.from_attributes(**{**cap.to_attributes(), "pCaptSkelRoot": ".."})
     rig.check_capture(relative, skin_path="/obj/skin")  # ../ of /obj/skin is /obj: the same regions
     elsewhere = ws.Capture.from_attributes(**{**cap.to_attributes(), "pCaptSkelRoot": "/obj/other_rig"})
-    with pytest.raises(ws.CaptureError, match="made for another rig: region '/obj/other_rig/upper/cregion 0'"):
+    with pytest.raises(ws.RigError, match="made for another rig: region '/obj/other_rig/upper/cregion 0'"):
         rig.check_capture(elsewhere)

@@ -210,33 +210,33 @@ def test_shape_files_round_trip(tmp_path, rng):
 def test_bad_shapes_are_one_clear_error(tmp_path, rng):
     n = 10
     cap, points, xforms, *_ = random_case(rng, n, 2, 3)
-    with pytest.raises(ws.RigError, match=r"shape 'a'.offsets: 9 offsets for 10 points"):
+    with pytest.raises(ws.ShapeError, match=r"shape 'a'.offsets: 9 offsets for 10 points"):
         ws.BlendShapes.from_offsets(n, {"a": np.zeros((9, 3))})
-    with pytest.raises(ws.RigError, match=r"shape 'a'.offsets: contains NaN"):
+    with pytest.raises(ws.ShapeError, match=r"shape 'a'.offsets: contains NaN"):
         ws.BlendShapes.from_offsets(n, {"a": np.full((10, 3), np.nan)})
-    with pytest.raises(ws.RigError, match=r"shape 'a'.indices: point 12 is past the mesh's 10 points"):
+    with pytest.raises(ws.ShapeError, match=r"shape 'a'.indices: point 12 is past the mesh's 10 points"):
         ws.BlendShapes.from_offsets(n, {"a": {"indices": [1, 12], "offsets": np.zeros((2, 3))}})
-    with pytest.raises(ws.RigError, match=r"inbetweens\[0\].weight: 1.5 is not strictly between 0 and 1"):
+    with pytest.raises(ws.ShapeError, match=r"inbetweens\[0\].weight: 1.5 is not strictly between 0 and 1"):
         ws.BlendShapes.from_offsets(
             n, {"a": {"offsets": np.zeros((10, 3)), "inbetweens": [{"weight": 1.5, "offsets": np.zeros((10, 3))}]}}
         )
     shapes = ws.BlendShapes.from_offsets(n, {"smile": np.zeros((n, 3))})
     deformer = ws.Deformer(cap, points, shapes=shapes)
-    with pytest.raises(ws.RigError, match="no blend shape 'frown' \\(shapes: smile\\)"):
+    with pytest.raises(ws.ShapeError, match="no blend shape 'frown' \\(shapes: smile\\)"):
         deformer.deform(xforms, shape_weights={"frown": 1.0})
-    with pytest.raises(ws.RigError, match="shape_weights: contains NaN"):
+    with pytest.raises(ws.ShapeError, match="shape_weights: contains NaN"):
         deformer.deform(xforms, shape_weights=[np.nan])
-    with pytest.raises(ws.RigError, match="expected 1 weights a pose"):
+    with pytest.raises(ws.ShapeError, match="expected 1 weights a pose"):
         deformer.deform(xforms, shape_weights=[0.1, 0.2])
-    with pytest.raises(ws.RigError, match="blend shapes for 11 points, but the capture has 10"):
+    with pytest.raises(ws.ShapeError, match="blend shapes for 11 points, but the capture has 10"):
         ws.Deformer(cap, points, shapes=ws.BlendShapes.from_offsets(11, {"a": np.zeros((11, 3))}))
     with pytest.raises(ws.UsageError, match="the deformer has no blend shapes"):
         ws.Deformer(cap, points).deform(xforms, shape_weights=[1.0])
     path = ws.save_shapes(tmp_path / "s.json", shapes)
-    with pytest.raises(ws.RigError, match="s.json: shapes for 10 points, but the mesh has 12"):
+    with pytest.raises(ws.ShapeError, match="s.json: shapes for 10 points, but the mesh has 12"):
         ws.load_shapes(path, point_count=12)
     (tmp_path / "broken.json").write_text('{"point_count": 10, "shapes": [{"name": "a", "offsets": [[0, 0, "x"]]}]}')
-    with pytest.raises(ws.RigError, match="broken.json: shape 'a'.offsets: expected numbers"):
+    with pytest.raises(ws.ShapeError, match="broken.json: shape 'a'.offsets: expected numbers"):
         ws.load_shapes(tmp_path / "broken.json")
 
 

@@ -11,7 +11,17 @@ import importlib
 
 from .capture import Capture
 from .deformer import METHODS, Deformer, deform, deform_normals, deform_vectors
-from .errors import CaptureError, DeviceError, FileFormatError, RigError, UsageError, WarpSkinError
+from .errors import (
+    CaptureError,
+    DeviceError,
+    FileFormatError,
+    GeometryFormatError,
+    MissingPackageError,
+    RigError,
+    ShapeError,
+    UsageError,
+    WarpSkinError,
+)
 
 __version__ = "0.1.0"
 
@@ -51,7 +61,10 @@ __all__ = [
     "Deformer",
     "DeviceError",
     "FileFormatError",
+    "GeometryFormatError",
+    "MissingPackageError",
     "RigError",
+    "ShapeError",
     "UsageError",
     "WarpSkinError",
     "__version__",

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .animation import expand_frame_tokens, has_frame_token
-from .errors import FileFormatError, UsageError, WarpSkinError
+from .errors import FileFormatError, GeometryFormatError, UsageError, WarpSkinError
 from .files import make_folders
 
 __all__ = ["main", "expand_frame_tokens", "parse_frame_range", "parse_group"]
@@ -414,7 +414,7 @@ def _add_method_options(parser: argparse.ArgumentParser) -> None:
 def _houdini_summary(path) -> tuple[dict, object]:
     """A Houdini file's geometry at a glance (counts, primitive kinds, attributes) and its capture or None;
     its primitives need not be polygons."""
-    from .houdini import _DecodeError, read_capture, read_geometry
+    from .houdini import read_capture, read_geometry
 
     geometry = read_geometry(path)
     try:
@@ -427,7 +427,7 @@ def _houdini_summary(path) -> tuple[dict, object]:
             },
             "capture_form": geometry.capture_form(),
         }
-    except _DecodeError as error:
+    except GeometryFormatError as error:
         raise FileFormatError(f"{path}: {error}") from None
     return summary, read_capture(path) if summary["capture_form"] else None
 
@@ -839,7 +839,7 @@ def _skeleton_frames(args, default: list[float]) -> list[float]:
 
 def _posed_skeletons(args) -> tuple[dict, str]:
     """``skeleton``'s poses, ``{frame or None: (names, xforms, parents)}``, and what they are."""
-    from .houdini import _DecodeError, is_houdini_path, read_geometry, rest_skeleton
+    from .houdini import is_houdini_path, read_geometry, rest_skeleton
 
     source = Path(args.source)
     suffix = source.suffix.lower()
@@ -849,7 +849,7 @@ def _posed_skeletons(args) -> tuple[dict, str]:
                 raise UsageError(f"--{option}: a Houdini skin gives its rest skeleton; --{option} is for rigs and glTF")
         try:
             names, xforms, parents = rest_skeleton(read_geometry(source))
-        except _DecodeError as error:
+        except GeometryFormatError as error:
             raise FileFormatError(f"{source}: {error}") from None
         return {None: (names, xforms, parents)}, "rest skeleton"
     if suffix in _GLTF_SUFFIXES:

@@ -29,7 +29,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .animation import expand_frame_tokens, has_frame_token
-from .errors import UsageError
+from .errors import UsageError, require
 from .files import make_folders
 
 __all__ = ["AnimateJob", "Manifest", "animate_to_files", "connect", "disconnect"]
@@ -288,10 +288,9 @@ def write_clip_stage(output, chunks: list[list], fps: float) -> None:
     """The top-level USD stage of a chunked run: the mesh's topology once, and value clips that take each
     chunk's layer for its frames, in frame order (value clips, not sublayers: a sublayer's time samples
     would hide every weaker layer's, so only clips join samples from many layers)."""
-    try:
-        from pxr import Sdf, Usd, UsdGeom
-    except ImportError:
-        raise UsageError("USD output needs usd-core: pip install 'warp-skin[usd]'") from None
+    require("pxr", "usd", "USD output")
+    from pxr import Sdf, Usd, UsdGeom
+
     from .files import atomic_path
 
     output = Path(output)
@@ -429,10 +428,9 @@ def _quiet_worker() -> None:
 def connect(scheduler: str):
     """A Dask client: ``"local:N"`` starts a local cluster of N worker processes on 127.0.0.1 (closed with
     the client); anything else is a scheduler address (``tcp://host:8786``)."""
-    try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        raise UsageError("scheduler: needs Dask: pip install 'warp-skin[cluster]'") from None
+    require("dask.distributed", "cluster", "scheduler: a Dask cluster")
+    from dask.distributed import Client, LocalCluster
+
     if scheduler.startswith("local:"):
         count = scheduler.split(":", 1)[1]
         if not count.isdigit() or int(count) < 1:

@@ -20,7 +20,7 @@ import numpy as np
 from . import _runtime, skinning
 from .capture import Capture
 from .checks import finite_array
-from .errors import RigError, UsageError
+from .errors import RigError, ShapeError, UsageError
 
 __all__ = ["METHODS", "Deformer", "deform", "deform_normals", "deform_vectors"]
 
@@ -188,7 +188,7 @@ class Deformer:
         if not isinstance(shapes, BlendShapes):
             raise UsageError(f"shapes: expected warp_skin.BlendShapes, got {type(shapes).__name__}")
         if shapes.point_count != self.point_count:
-            raise RigError(
+            raise ShapeError(
                 f"shapes: blend shapes for {shapes.point_count} points, but the capture has {self.point_count}"
             )
         return shapes
@@ -205,12 +205,12 @@ class Deformer:
         if _runtime.is_warp_array(shape_weights):
             weights = shape_weights.reshape((1, -1)) if shape_weights.ndim == 1 else shape_weights
             if weights.dtype != wp.float32 or weights.shape[1] != self.shapes.shape_count:
-                raise RigError(
+                raise ShapeError(
                     f"shape_weights: a Warp array must be float32 of shape ({self.shapes.shape_count},) or "
                     f"({pose_count}, {self.shapes.shape_count}), got {weights.dtype.__name__} {shape_weights.shape}"
                 )
             if weights.shape[0] != pose_count:
-                raise RigError(f"shape_weights: one row of weights for {pose_count} poses (pass one a pose)")
+                raise ShapeError(f"shape_weights: one row of weights for {pose_count} poses (pass one a pose)")
         else:
             host = self.shapes.resolve_weights(shape_weights, pose_count)
             weights = wp.array(host, dtype=wp.float32, device=self.device)

@@ -22,7 +22,7 @@ import numpy as np
 
 from .capture import Capture
 from .checks import FLOAT32_MAX, finite_array, finite_number
-from .errors import CaptureError, FileFormatError, RigError, UsageError
+from .errors import CaptureError, FileFormatError, RigError, UsageError, WarpSkinError
 
 __all__ = [
     "Pose",
@@ -180,7 +180,7 @@ def load_capture(path) -> Capture:
             pCaptAlpha=attributes.get("pCaptAlpha"),
             **extra,
         )
-    except CaptureError as error:
+    except WarpSkinError as error:
         complete = attributes is not None and all(key in attributes for key in ("pCapt", "pCaptPath", "pCaptData"))
         fault = json_capture_fault(attributes) if suffix == ".json" and complete else None
         if fault is not None:  # the JSON path of the first value at fault says more than numpy's message

@@ -26,7 +26,7 @@ import numpy as np
 
 from .capture import Capture, ordered_pairs
 from .checks import FLOAT32_MAX, finite_number
-from .errors import FileFormatError, RigError, UsageError, WarpSkinError
+from .errors import FileFormatError, RigError, UsageError, WarpSkinError, require
 from .xforms import hermite, slerp, trs_matrix
 
 __all__ = ["GltfAsset", "GltfMesh", "load_gltf"]
@@ -594,10 +594,9 @@ def load_gltf(path) -> GltfAsset:
         raise FileFormatError(f"{path}: no such glTF file")
     if path.suffix.lower() not in (".glb", ".gltf"):
         raise FileFormatError(f"{path}: glTF files are .glb or .gltf")
-    try:
-        from pygltflib import GLTF2
-    except ImportError:
-        raise UsageError("glTF support needs pygltflib: pip install 'warp-skin[gltf]'") from None
+    require("pygltflib", "gltf", "glTF files")
+    from pygltflib import GLTF2
+
     try:
         with warnings.catch_warnings():  # pygltflib warns about damaged chunks; the checks below speak for them
             warnings.simplefilter("ignore")

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .capture import Capture
-from .errors import FileFormatError, RigError, UsageError
+from .errors import FileFormatError, GeometryFormatError, RigError, UsageError, require
 
 __all__ = [
     "CAPTURE_FORMS",
@@ -130,12 +130,8 @@ def _flat(value) -> Flat:
     if isinstance(value, dict):
         return Flat(item for pair in value.items() for item in pair)
     if not isinstance(value, list) or len(value) % 2:
-        raise _DecodeError("expected a key/value list")
+        raise GeometryFormatError("expected a key/value list")
     return value if isinstance(value, Flat) else Flat(value)
-
-
-class _DecodeError(Exception):
-    """A structural fault found while decoding, turned into a FileFormatError naming the file."""
 
 
 # --- binary JSON ----------------------------------------------------------------------------------
@@ -146,7 +142,7 @@ class _BinaryReader:
         self.data, self.pos, self.tokens = memoryview(data), offset, {}
 
     def fail(self, what: str):
-        raise _DecodeError(f"{what} at byte {self.pos}")
+        raise GeometryFormatError(f"{what} at byte {self.pos}")
 
     def byte(self) -> int:
         if self.pos >= len(self.data):
@@ -354,7 +350,7 @@ def _jsonable(value):
 def _flat_tree(value, depth: int = 0):
     """A tree from ``json.loads`` with its lists as :class:`Flat` (so key lookups work the same)."""
     if depth > 512:
-        raise _DecodeError("nesting too deep")
+        raise GeometryFormatError("nesting too deep")
     if isinstance(value, list):
         return Flat(_flat_tree(v, depth + 1) for v in value)
     if isinstance(value, dict):
@@ -364,10 +360,7 @@ def _flat_tree(value, depth: int = 0):
 
 # --- containers -----------------------------------------------------------------------------------
 def _blosc_module():
-    try:
-        import blosc
-    except ImportError:
-        raise UsageError(".bgeo.sc files need blosc: pip install 'warp-skin[houdini]'") from None
+    blosc = require("blosc", "houdini", ".bgeo.sc files")
     # The _ctx entry points (thread-safe, no global lock) are the ones used once the GIL is released.
     blosc.set_releasegil(True)
     return blosc
@@ -384,26 +377,30 @@ def _sc_chunks(data) -> tuple[int, list[tuple[int, int, int]]]:
     byte 12. Returns (data size, [(file position, compressed size, data size)] per chunk), every field
     checked against the chunks' own headers before anything is allocated."""
     if len(data) < 12 + 16 + 28 or bytes(data[:4]) != _SC_MAGIC or bytes(data[-4:]) != _SC_TAIL:
-        raise _DecodeError("not a blosc container (no scf1 ... 1fcs)")
+        raise GeometryFormatError("not a blosc container (no scf1 ... 1fcs)")
     end = len(data) - 28
     chunk_size, last_size, table = struct.unpack_from(">QQQ", data, end)
     count = table // 8 - 1
     if table % 8 or count < 1 or chunk_size < 1 or last_size > chunk_size or 8 * (count - 1) > end - 12:
-        raise _DecodeError(f"bad blosc trailer at byte {end}: chunk size {chunk_size}, last {last_size}, table {table}")
+        raise GeometryFormatError(
+            f"bad blosc trailer at byte {end}: chunk size {chunk_size}, last {last_size}, table {table}"
+        )
     first = struct.unpack_from(">Q", data, 4)[0]
     chunks_end = end - 8 * (count - 1)
     offsets = [first, *struct.unpack_from(f">{count - 1}Q", data, chunks_end)]
     if first != 0 or any(b <= a for a, b in zip(offsets, offsets[1:], strict=False)) or 12 + offsets[-1] >= chunks_end:
-        raise _DecodeError(f"blosc chunk offsets {offsets[:6]} do not fit the file's {chunks_end - 12} bytes of chunks")
+        raise GeometryFormatError(
+            f"blosc chunk offsets {offsets[:6]} do not fit the file's {chunks_end - 12} bytes of chunks"
+        )
     spans = []
     for i, (start, stop) in enumerate(zip(offsets, [*offsets[1:], chunks_end - 12], strict=True)):
         position = 12 + start
         if stop - start < 16:
-            raise _DecodeError(f"truncated blosc chunk at byte {position}")
+            raise GeometryFormatError(f"truncated blosc chunk at byte {position}")
         size, _, compressed = struct.unpack_from("<III", data, position + 4)
         expected = last_size if i == count - 1 else chunk_size
         if size != expected or compressed != stop - start:
-            raise _DecodeError(
+            raise GeometryFormatError(
                 f"blosc chunk {i + 1} of {count} at byte {position}: {size} bytes in {compressed}, "
                 f"the container says {expected} in {stop - start}"
             )
@@ -423,9 +420,9 @@ def _unblosc(data: bytes) -> memoryview:
         try:
             written = blosc.decompress_ptr(view[position : position + compressed], base + start)
         except Exception as error:  # blosc raises its own kinds on damaged chunks
-            raise _DecodeError(f"damaged blosc chunk at byte {position}: {error}") from None
+            raise GeometryFormatError(f"damaged blosc chunk at byte {position}: {error}") from None
         if written != size:
-            raise _DecodeError(f"blosc chunk at byte {position} decompressed to {written} bytes, not {size}")
+            raise GeometryFormatError(f"blosc chunk at byte {position} decompressed to {written} bytes, not {size}")
 
     starts = np.concatenate([[0], np.cumsum([size for *_, size in spans])[:-1]]).tolist()
     jobs = list(zip(spans, starts, strict=True))
@@ -477,9 +474,9 @@ def _decode_values(values, count: int, where: str) -> np.ndarray:
     elif values.get("rawpagedata") is not None:
         array = _unpage(values, size, count, where)
     else:
-        raise _DecodeError(f"{where}: no tuples, arrays or rawpagedata")
+        raise GeometryFormatError(f"{where}: no tuples, arrays or rawpagedata")
     if array.shape[0] != count:
-        raise _DecodeError(f"{where}: {array.shape[0]} elements for {count}")
+        raise GeometryFormatError(f"{where}: {array.shape[0]} elements for {count}")
     return array
 
 
@@ -488,7 +485,7 @@ def _unpage(values: Flat, size: int, count: int, where: str) -> np.ndarray:
     page = int(values.get("pagesize", _PAGE))
     packing = [int(p) for p in np.asarray(values.get("packing", [size])).reshape(-1)]
     if sum(packing) != size or page <= 0:
-        raise _DecodeError(f"{where}: packing {packing} does not make tuples of {size}")
+        raise GeometryFormatError(f"{where}: packing {packing} does not make tuples of {size}")
     pages = -(-count // page) if count else 0
     flags = values.get("constantpageflags")
     constant = np.zeros((len(packing), pages), dtype=bool)
@@ -496,13 +493,15 @@ def _unpage(values: Flat, size: int, count: int, where: str) -> np.ndarray:
         for j, flag in enumerate(list(flags)[: len(packing)]):
             flag = np.asarray(flag, dtype=bool).reshape(-1)
             if flag.size not in (0, pages):
-                raise _DecodeError(f"{where}: {flag.size} page flags for {pages} pages")
+                raise GeometryFormatError(f"{where}: {flag.size} page flags for {pages} pages")
             constant[j, : flag.size] = flag
     page_lengths = np.minimum(page, count - page * np.arange(pages))
     # Elements each (subvector, page) stores: one tuple part if constant, else the page's.
     lengths = np.where(constant, 1, page_lengths[None, :]) * np.asarray(packing)[:, None]
     if int(lengths.sum()) != raw.size:
-        raise _DecodeError(f"{where}: {raw.size} values of paged data, the page layout needs {int(lengths.sum())}")
+        raise GeometryFormatError(
+            f"{where}: {raw.size} values of paged data, the page layout needs {int(lengths.sum())}"
+        )
     if len(packing) == 1 and not constant.any():
         return raw.reshape(count, size)  # one subvector, no constant page: the data is the tuples in order
     out = np.empty((count, size), dtype=raw.dtype)
@@ -568,16 +567,16 @@ def _polygon_run(body: Flat) -> tuple[int, np.ndarray]:
     elif run_length is not None:
         runs = np.asarray(run_length, dtype=np.int64).reshape(-1, 2)
         if runs.size and np.any(runs < 0):
-            raise _DecodeError("primitives: a polygon run has negative counts")
+            raise GeometryFormatError("primitives: a polygon run has negative counts")
         if runs[:, 1].sum() > 1 << 31:
-            raise _DecodeError(f"primitives: a polygon run of {int(runs[:, 1].sum())} polygons")
+            raise GeometryFormatError(f"primitives: a polygon run of {int(runs[:, 1].sum())} polygons")
         sizes = np.repeat(runs[:, 0], runs[:, 1])
     else:
-        raise _DecodeError("primitives: a polygon run with neither r_v nor n_v vertex counts")
+        raise GeometryFormatError("primitives: a polygon run with neither r_v nor n_v vertex counts")
     if sizes.size and sizes.min() < 0:
-        raise _DecodeError("primitives: a polygon run has negative counts")
+        raise GeometryFormatError("primitives: a polygon run has negative counts")
     if number is not None and int(number) != sizes.size:
-        raise _DecodeError(f"primitives: a polygon run of {number} polygons counts {sizes.size}")
+        raise GeometryFormatError(f"primitives: a polygon run of {number} polygons counts {sizes.size}")
     return first, sizes
 
 
@@ -585,9 +584,9 @@ def _array_layout(body: Flat, where: str) -> tuple[int, np.dtype]:
     """An ``arraydata`` body's tuple size and storage."""
     size, storage = body.get("size", 1), body.get("storage", "fpreal32")
     if isinstance(size, bool) or not isinstance(size, int) or size < 1:
-        raise _DecodeError(f"{where}: tuple size {size!r}")
+        raise GeometryFormatError(f"{where}: tuple size {size!r}")
     if storage not in _STORAGE:
-        raise _DecodeError(f"{where}: storage {storage!r} is not one of {sorted(_STORAGE)}")
+        raise GeometryFormatError(f"{where}: storage {storage!r} is not one of {sorted(_STORAGE)}")
     return size, np.dtype(_STORAGE[storage])
 
 
@@ -628,7 +627,7 @@ class GeometryFile:
     def _count(self, key: str) -> int:
         value = self.tree.get(key, 0)
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise _DecodeError(f"{key}: {value!r} is not a count")
+            raise GeometryFormatError(f"{key}: {value!r} is not a count")
         return value
 
     @property
@@ -670,7 +669,7 @@ class GeometryFile:
             return None
         header, body = found
         if header.get("type") != "numeric":
-            raise _DecodeError(f"{klass} attribute {name}: type {header.get('type')!r}, expected numeric")
+            raise GeometryFormatError(f"{klass} attribute {name}: type {header.get('type')!r}, expected numeric")
         return _decode_values(body.get("values"), self._element_count(klass), f"{klass} attribute {name}")
 
     def string(self, klass: str, name: str) -> list[str] | None:
@@ -683,7 +682,7 @@ class GeometryFile:
         indices = _decode_values(body.get("indices"), self._element_count(klass), f"{klass} attribute {name}")
         indices = indices.reshape(-1)
         if indices.size and int(indices.max()) >= len(table):
-            raise _DecodeError(
+            raise GeometryFormatError(
                 f"{klass} attribute {name}: string index {int(indices.max())} past its {len(table)} strings"
             )
         return ["" if i < 0 else table[i] for i in indices.astype(np.int64)]
@@ -741,7 +740,7 @@ class GeometryFile:
         if found is None:
             return None, where
         if found[0].get("type") != kind:
-            raise _DecodeError(f"{where}: type {found[0].get('type')!r}, expected {kind}")
+            raise GeometryFormatError(f"{where}: type {found[0].get('type')!r}, expected {kind}")
         return found[1], where
 
     def arrays(self, klass: str, name: str) -> list[np.ndarray] | None:
@@ -753,12 +752,12 @@ class GeometryFile:
         size, dtype = _array_layout(body, where)
         values = list(body.get("values") or [])
         if len(values) != self._element_count(klass):
-            raise _DecodeError(f"{where}: {len(values)} arrays for {self._element_count(klass)} elements")
+            raise GeometryFormatError(f"{where}: {len(values)} arrays for {self._element_count(klass)} elements")
         out = []
         for element, value in enumerate(values):
             array = np.asarray(value, dtype=dtype).reshape(-1)
             if array.size % size:
-                raise _DecodeError(f"{where}: element {element} holds {array.size} values, not tuples of {size}")
+                raise GeometryFormatError(f"{where}: element {element} holds {array.size} values, not tuples of {size}")
             out.append(array.reshape(-1, size))
         return out
 
@@ -770,12 +769,14 @@ class GeometryFile:
         table = [str(s) for s in body.get("strings") or []]
         lists = list(body.get("indices") or [])
         if len(lists) != self._element_count(klass):
-            raise _DecodeError(f"{where}: {len(lists)} arrays for {self._element_count(klass)} elements")
+            raise GeometryFormatError(f"{where}: {len(lists)} arrays for {self._element_count(klass)} elements")
         out = []
         for element, value in enumerate(lists):
             indices = np.asarray(value, dtype=np.int64).reshape(-1)
             if indices.size and (indices.max() >= len(table) or indices.min() < -1):
-                raise _DecodeError(f"{where}: element {element} names string {int(indices.max())} of {len(table)}")
+                raise GeometryFormatError(
+                    f"{where}: element {element} names string {int(indices.max())} of {len(table)}"
+                )
             out.append(["" if i < 0 else table[i] for i in indices])
         return out
 
@@ -827,9 +828,9 @@ class GeometryFile:
         if indices.dtype.kind not in "iu":
             indices = indices.astype(np.int64)
         if indices.size != self.vertex_count:
-            raise _DecodeError(f"topology: {indices.size} vertex indices for vertexcount {self.vertex_count}")
+            raise GeometryFormatError(f"topology: {indices.size} vertex indices for vertexcount {self.vertex_count}")
         if indices.size and (indices.min() < 0 or indices.max() >= self.point_count):
-            raise _DecodeError(f"topology: point index {int(indices.max())} past pointcount {self.point_count}")
+            raise GeometryFormatError(f"topology: point index {int(indices.max())} past pointcount {self.point_count}")
         return indices.astype(np.int64)  # checked in the file's own width, widened once
 
     def polygons(self, *, closed_only: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -838,12 +839,12 @@ class GeometryFile:
         bones) have no faces: they are left out unless ``closed_only`` is False.
 
         Raises:
-            _DecodeError: a primitive kind that is not a polygon (named), or counts that do not add up.
+            GeometryFormatError: a primitive kind that is not a polygon (named), or counts that do not add up.
         """
         starts, counts = [], []
         for record in self.tree.get("primitives") or []:
             if not isinstance(record, list) or len(record) != 2:
-                raise _DecodeError("primitives: a record is not [header, body]")
+                raise GeometryFormatError("primitives: a record is not [header, body]")
             kind = _flat(record[0]).get("type")
             body = record[1]
             if kind in _POLYGON_RUNS:
@@ -858,13 +859,13 @@ class GeometryFile:
                 vertices = fields.get("vertex")
                 vertices = np.asarray(vertices if vertices is not None else [], dtype=np.int64).reshape(-1)
                 if vertices.size and not np.array_equal(vertices, vertices[0] + np.arange(vertices.size)):
-                    raise _DecodeError("primitives: a polygon's vertices are not consecutive")
+                    raise GeometryFormatError("primitives: a polygon's vertices are not consecutive")
                 if closed_only and not fields.get("closed", True):
                     continue
                 starts.append(vertices[:1])
                 counts.append(np.array([vertices.size]))
             else:
-                raise _DecodeError(
+                raise GeometryFormatError(
                     f"primitives: unsupported primitive type {kind!r} (polygons only; its points still read "
                     "for info and captures)"
                 )
@@ -877,7 +878,7 @@ class GeometryFile:
         kinds: dict[str, int] = {}
         for record in self.tree.get("primitives") or []:
             if not isinstance(record, list) or len(record) != 2:
-                raise _DecodeError("primitives: a record is not [header, body]")
+                raise GeometryFormatError("primitives: a record is not [header, body]")
             kind = str(_flat(record[0]).get("type"))
             if kind in _POLYGON_RUNS:
                 name = "Polygon" if _POLYGON_RUNS[kind] else "PolygonCurve"
@@ -900,11 +901,11 @@ class GeometryFile:
                 if counts is not None and counts.size == 2 and counts[0] == 3 and not first:
                     triangle_count = int(counts[1])
                     if 3 * triangle_count > len(vertex_points):
-                        raise _DecodeError("primitives: a polygon's vertices run past vertexcount")
+                        raise GeometryFormatError("primitives: a polygon's vertices run past vertexcount")
                     return vertex_points[: 3 * triangle_count].reshape(-1, 3)  # one run of triangles
         starts, counts = self.polygons()
         if counts.size and (starts.min() < 0 or (starts + counts).max() > len(vertex_points)):
-            raise _DecodeError("primitives: a polygon's vertices run past vertexcount")
+            raise GeometryFormatError("primitives: a polygon's vertices run past vertexcount")
         if counts.size and np.all(counts == 3) and starts[0] == 0 and np.all(np.diff(starts) == 3):
             return vertex_points[: 3 * len(counts)].reshape(-1, 3)  # a run of triangles: no fan to build
         fans = np.maximum(counts - 2, 0)
@@ -929,7 +930,7 @@ class GeometryFile:
         form = self.capture_form()
         if form is None:
             if self.attribute("point", "pCapt") is not None:
-                raise _DecodeError(
+                raise GeometryFormatError(
                     "point attribute pCapt: Houdini 9's capture form is not read from geometry files; export "
                     "it as a capture file (.json) or re-capture in Houdini 12+ (boneCapture)"
                 )
@@ -939,26 +940,28 @@ class GeometryFile:
         found = self.attribute("point", "boneCapture")
         header, body = found
         if header.get("type") != "indexpair":
-            raise _DecodeError(f"point attribute boneCapture: type {header.get('type')!r}, expected indexpair")
+            raise GeometryFormatError(f"point attribute boneCapture: type {header.get('type')!r}, expected indexpair")
         sets = list(body.get("objectsets") or [])
         if not sets:
-            raise _DecodeError("boneCapture: no objectsets (the region table)")
+            raise GeometryFormatError("boneCapture: no objectsets (the region table)")
         regions = _flat(sets[0])
         properties = {_flat(p).get("name"): _flat(p) for p in regions.get("properties") or []}
         region_count = int(regions.get("entries", 0))
         paths_property, data_property = properties.get("pCaptPath"), properties.get("pCaptData")
         if paths_property is None or data_property is None:
-            raise _DecodeError("boneCapture: its region table has no pCaptPath or pCaptData")
+            raise GeometryFormatError("boneCapture: its region table has no pCaptPath or pCaptData")
         paths = [str(p) for p in (paths_property.get("value") or [[]])[0]]
         data = np.asarray(data_property.get("value"), dtype=np.float64)  # component-major: 20 x regions
         if data.shape != (20, region_count) or len(paths) != region_count:
-            raise _DecodeError(f"boneCapture: pCaptData {data.shape} and {len(paths)} paths for {region_count} regions")
+            raise GeometryFormatError(
+                f"boneCapture: pCaptData {data.shape} and {len(paths)} paths for {region_count} regions"
+            )
         slots = int(body.get("entries", 0))
         points = self.point_count
         indices = _decode_values(body.get("index"), points, "boneCapture index").astype(np.int32, copy=False)
         weight_arrays = list(body.get("value") or [])
         if indices.shape[1] != slots or len(weight_arrays) != slots:
-            raise _DecodeError(
+            raise GeometryFormatError(
                 f"boneCapture: {indices.shape[1]} index and {len(weight_arrays)} weight slots for {slots}"
             )
         weights = np.empty((points, slots), dtype=np.float32)
@@ -979,14 +982,14 @@ class GeometryFile:
             if value is None
         ]
         if missing:
-            raise _DecodeError(
+            raise GeometryFormatError(
                 f"unpacked capture: no {', '.join(missing)} (the Capture Attribute Unpack SOP writes all four)"
             )
         counts = np.fromiter((len(a) for a in index), dtype=np.int64, count=len(index))
         data_counts = np.fromiter((len(a) for a in data), dtype=np.int64, count=len(data))
         if not np.array_equal(counts, data_counts):
             point = int(np.nonzero(counts != data_counts)[0][0])
-            raise _DecodeError(
+            raise GeometryFormatError(
                 f"point attribute boneCapture_data: point {point} has {data_counts[point]} weights for "
                 f"{counts[point]} regions in boneCapture_index"
             )
@@ -1001,7 +1004,7 @@ class GeometryFile:
         paths = paths[0]
         table = region_data[0].reshape(-1)
         if region_data[0].shape[1] != 20 or table.size != 20 * len(paths):
-            raise _DecodeError(
+            raise GeometryFormatError(
                 f"detail attribute boneCapture_pCaptData: {table.size} values for {len(paths)} regions "
                 "(20 a region: the 4x4 world-to-capture matrix, then the tube shape)"
             )
@@ -1034,7 +1037,9 @@ class GeometryFile:
             )
         except Exception as error:
             # Capture checked every value in one pass each; only now is the point at fault looked for.
-            raise _DecodeError(_capture_fault(indices, weights, region_count, where) or f"{where}: {error}") from None
+            raise GeometryFormatError(
+                _capture_fault(indices, weights, region_count, where) or f"{where}: {error}"
+            ) from None
 
     def set_capture(self, capture: Capture, form: str = "packed") -> None:
         """Write ``capture`` as ``boneCapture`` (``form="packed"``, Houdini 12+'s) or as the Capture
@@ -1146,24 +1151,24 @@ def read_geometry(path) -> GeometryFile:
             try:
                 data = gzip.decompress(data)
             except (OSError, EOFError) as error:
-                raise _DecodeError(f"not a readable gzip file: {error}") from None
+                raise GeometryFormatError(f"not a readable gzip file: {error}") from None
         if data[:1] == bytes([_MAGIC]):
             reader = _BinaryReader(data)
             tree = reader.value()
             if reader.pos != len(data):
-                raise _DecodeError(f"trailing data at byte {reader.pos}")
+                raise GeometryFormatError(f"trailing data at byte {reader.pos}")
         else:
             try:
                 tree = _flat_tree(json.loads(data.decode("utf-8")))
             except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as error:
-                raise _DecodeError(f"neither binary nor ASCII Houdini JSON: {error}") from None
+                raise GeometryFormatError(f"neither binary nor ASCII Houdini JSON: {error}") from None
         if not isinstance(tree, list) or len(tree) % 2 or "pointcount" not in tree[0::2]:
-            raise _DecodeError("not a Houdini geometry file (no pointcount)")
+            raise GeometryFormatError("not a Houdini geometry file (no pointcount)")
         geometry = GeometryFile(_flat(tree), source=path)
         geometry.point_count  # noqa: B018  (checks the counts once)
         return geometry
-    except _DecodeError as error:
-        raise FileFormatError(f"{path}: {error}") from None
+    except GeometryFormatError as error:
+        raise GeometryFormatError(f"{path}: {error}") from None
     except (ValueError, TypeError, IndexError, KeyError, AttributeError, OverflowError, struct.error) as error:
         raise FileFormatError(f"{path}: damaged Houdini geometry ({type(error).__name__}: {error})") from None
 
@@ -1207,8 +1212,8 @@ def read_capture(path) -> Capture | None:
     geometry = read_geometry(path)
     try:
         return geometry.capture()
-    except _DecodeError as error:
-        raise FileFormatError(f"{path}: {error}") from None
+    except GeometryFormatError as error:
+        raise GeometryFormatError(f"{path}: {error}") from None
     except (ValueError, TypeError, IndexError, KeyError, AttributeError, OverflowError) as error:
         raise FileFormatError(f"{path}: damaged Houdini geometry ({type(error).__name__}: {error})") from None
 
@@ -1315,14 +1320,18 @@ def rest_skeleton(
         xforms = geometry.arrays("detail", "capt_xforms")
         parents = geometry.arrays("detail", "capt_parents")
         if xforms is None or xforms[0].size != 16 * len(names):
-            raise _DecodeError(f"detail attribute capt_xforms: needs 16 floats for each of the {len(names)} capt_names")
+            raise GeometryFormatError(
+                f"detail attribute capt_xforms: needs 16 floats for each of the {len(names)} capt_names"
+            )
         parents = None if parents is None else parents[0].reshape(-1).astype(np.int64)
         if parents is not None and (len(parents) != len(names) or parents.max(initial=-1) >= len(names)):
-            raise _DecodeError(f"detail attribute capt_parents: {len(parents)} parents for {len(names)} capt_names")
+            raise GeometryFormatError(
+                f"detail attribute capt_parents: {len(parents)} parents for {len(names)} capt_names"
+            )
         return names, xforms[0].reshape(-1, 4, 4).astype(np.float64), parents
     capture = geometry.capture() if capture is None else capture
     if capture is None:
-        raise _DecodeError("no capture (boneCapture) and no capt_names: nothing to make a rest skeleton of")
+        raise GeometryFormatError("no capture (boneCapture) and no capt_names: nothing to make a rest skeleton of")
     return list(capture.paths), np.linalg.inv(capture.rest_inverse), None
 
 
@@ -1356,7 +1365,7 @@ def load_skeleton(path) -> Skeleton:
         rotation = geometry.numeric("point", "transform")
         positions = geometry.numeric("point", "P")
         if names is None or rotation is None or positions is None or rotation.shape[1] != 9:
-            raise _DecodeError("not a KineFX skeleton (needs point attributes name, transform (3x3) and P)")
+            raise GeometryFormatError("not a KineFX skeleton (needs point attributes name, transform (3x3) and P)")
         xforms = np.zeros((len(names), 4, 4))
         xforms[:, :3, :3] = rotation.reshape(-1, 3, 3)
         xforms[:, 3, :3], xforms[:, 3, 3] = positions, 1.0
@@ -1364,13 +1373,13 @@ def load_skeleton(path) -> Skeleton:
         parents = None
         if counts.size:
             if np.any(counts != 2):
-                raise _DecodeError("a skeleton's primitives are two-point polylines, parent to child")
+                raise GeometryFormatError("a skeleton's primitives are two-point polylines, parent to child")
             vertex_points = geometry.vertex_points()
             parents = np.full(len(names), -1, dtype=np.int64)
             parents[vertex_points[starts + 1]] = vertex_points[starts]
         return Skeleton(list(names), xforms, parents)
-    except _DecodeError as error:
-        raise FileFormatError(f"{path}: {error}") from None
+    except GeometryFormatError as error:
+        raise GeometryFormatError(f"{path}: {error}") from None
 
 
 def save_skeleton(path, skeleton: Skeleton) -> None:
@@ -1396,8 +1405,8 @@ def load_skeleton_pose(path, capture: Capture) -> np.ndarray:
         names = geometry.string("point", "name")
         rotation = geometry.numeric("point", "transform")
         positions = geometry.numeric("point", "P")
-    except _DecodeError as error:
-        raise FileFormatError(f"{path}: {error}") from None
+    except GeometryFormatError as error:
+        raise GeometryFormatError(f"{path}: {error}") from None
     if names is None or rotation is None or positions is None or rotation.shape[1] != 9:
         raise RigError(f"{path}: not a KineFX skeleton (needs point attributes name, transform (3x3) and P)")
     joints = {name: i for i, name in enumerate(names)}

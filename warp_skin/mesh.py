@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .checks import finite_array
-from .errors import FileFormatError, UsageError, WarpSkinError
+from .errors import FileFormatError, GeometryFormatError, UsageError, WarpSkinError
 from .files import atomic_write
 
 __all__ = ["Mesh", "load_mesh", "save_mesh"]
@@ -473,13 +473,13 @@ def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> b
 
 # --- Houdini geometry -----------------------------------------------------------------------------
 def _load_houdini(path: Path) -> Mesh:
-    from .houdini import _DecodeError, read_geometry
+    from .houdini import read_geometry
 
     geometry = read_geometry(path)
     try:
         points = geometry.numeric("point", "P")
         if points is None or points.shape[1] != 3:
-            raise _DecodeError("no point attribute P of 3 floats")
+            raise GeometryFormatError("no point attribute P of 3 floats")
         faces = geometry.triangles()
         normals = normal_points = None
         point_normals = geometry.numeric("point", "N")
@@ -490,8 +490,8 @@ def _load_houdini(path: Path) -> Mesh:
             if vertex_normals is not None:
                 normals, normal_points = vertex_normals.astype(np.float64), geometry.vertex_points()
         capture = geometry.capture()
-        points = finite_array("point attribute P", points, error=_DecodeError)
-    except _DecodeError as error:
+        points = finite_array("point attribute P", points, error=GeometryFormatError)
+    except GeometryFormatError as error:
         raise FileFormatError(f"{path}: {error}") from None
     except WarpSkinError as error:
         raise type(error)(f"{path}: {error}") from None

@@ -20,7 +20,7 @@ import numpy as np
 
 from .capture import REGION_SHAPE_NAMES, resolve_region_path
 from .checks import finite_array, finite_number
-from .errors import CaptureError, FileFormatError, RigError
+from .errors import CaptureError, FileFormatError, RigError, WarpSkinError
 from .xforms import ROTATE_ORDERS, euler_matrix, hermite, srt_matrix
 
 __all__ = ["ROTATE_ORDERS", "Bone", "Channel", "Region", "Rig", "euler_matrix", "srt_matrix"]
@@ -302,7 +302,7 @@ class Rig:
         document = read_json_document(path)
         try:
             return cls.from_json(document)
-        except CaptureError as error:
+        except WarpSkinError as error:
             raise type(error)(f"{path}: {error}") from None
 
     @classmethod

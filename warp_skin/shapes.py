@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .checks import finite_array, finite_number
-from .errors import FileFormatError, RigError, UsageError
+from .errors import FileFormatError, ShapeError, UsageError
 
 __all__ = ["BlendShapes", "Shape", "ShapeTarget", "load_shapes", "save_shapes", "shapes_of"]
 
@@ -101,19 +101,19 @@ class BlendShapes:
             where: what holds them, for messages (a file name).
 
         Raises:
-            RigError: naming the shape and field at fault: shapes, point numbers past the mesh, NaN,
+            ShapeError: naming the shape and field at fault: shapes, point numbers past the mesh, NaN,
                 an in-between weight outside (0, 1) or repeated, a name used twice.
         """
         if isinstance(point_count, bool) or not isinstance(point_count, (int, np.integer)) or point_count < 0:
-            raise RigError(f"{where}: point_count: expected a whole number, got {point_count!r}")
+            raise ShapeError(f"{where}: point_count: expected a whole number, got {point_count!r}")
         items = list(shapes.items()) if isinstance(shapes, Mapping) else list(shapes)
         built, seen = [], set()
         for position, item in enumerate(items):
             if not isinstance(item, (tuple, list)) or len(item) != 2 or not isinstance(item[0], str) or not item[0]:
-                raise RigError(f"{where}[{position}]: expected a (name, offsets) pair with a non-empty name")
+                raise ShapeError(f"{where}[{position}]: expected a (name, offsets) pair with a non-empty name")
             name, spec = item
             if name in seen:
-                raise RigError(f"{where}: shape {name!r} appears twice")
+                raise ShapeError(f"{where}: shape {name!r} appears twice")
             seen.add(name)
             built.append(_shape(name, spec, int(point_count), f"{where}: shape {name!r}"))
         return cls(point_count=int(point_count), shapes=tuple(built))
@@ -130,20 +130,20 @@ class BlendShapes:
             where: for messages.
 
         Raises:
-            RigError: a target with another point count (naming it), NaN.
+            ShapeError: a target with another point count (naming it), NaN.
         """
         from .mesh import load_mesh
 
-        rest = finite_array("rest_points", rest_points, shape=(None, 3), error=RigError)
+        rest = finite_array("rest_points", rest_points, shape=(None, 3), error=ShapeError)
         shapes = []
         for name, target in targets.items():
             if isinstance(target, (str, Path)):
                 points, label = load_mesh(target).points, f"{target}"
             else:
                 points, label = target, f"shape {name!r}"
-            points = finite_array(label, points, shape=(None, 3), error=RigError)
+            points = finite_array(label, points, shape=(None, 3), error=ShapeError)
             if len(points) != len(rest):
-                raise RigError(f"{where}: {label} has {len(points)} points, but the mesh has {len(rest)}")
+                raise ShapeError(f"{where}: {label} has {len(points)} points, but the mesh has {len(rest)}")
             shapes.append((name, points - rest))
         return cls.from_offsets(len(rest), shapes, where=where)
 
@@ -152,32 +152,32 @@ class BlendShapes:
         -> P weights); shapes left out of a mapping weigh 0.
 
         Raises:
-            RigError: an unknown shape name, the wrong count, NaN.
+            ShapeError: an unknown shape name, the wrong count, NaN.
         """
         if isinstance(weights, Mapping):
             unknown = [name for name in weights if name not in self.names]
             if unknown:
-                raise RigError(
+                raise ShapeError(
                     f"shape_weights: no blend shape {unknown[0]!r} (shapes: {', '.join(self.names) or 'none'})"
                 )
             rows = 1 if pose_count is None else pose_count
             table = np.zeros((rows, self.shape_count))
             for name, value in weights.items():
-                column = finite_array(f"shape_weights[{name!r}]", value, error=RigError).reshape(-1)
+                column = finite_array(f"shape_weights[{name!r}]", value, error=ShapeError).reshape(-1)
                 if column.size not in (1, rows):
-                    raise RigError(f"shape_weights[{name!r}]: {column.size} values for {rows} poses")
+                    raise ShapeError(f"shape_weights[{name!r}]: {column.size} values for {rows} poses")
                 table[:, self.names.index(name)] = column
             return table.astype(np.float32)
-        array = finite_array("shape_weights", weights, error=RigError)
+        array = finite_array("shape_weights", weights, error=ShapeError)
         if array.ndim == 1:
             array = array[None]
         if array.ndim != 2 or array.shape[1] != self.shape_count:
-            raise RigError(
+            raise ShapeError(
                 f"shape_weights: expected {self.shape_count} weights a pose (shapes: "
                 f"{', '.join(self.names) or 'none'}), got shape {np.shape(weights)}"
             )
         if pose_count is not None and array.shape[0] not in (1, pose_count):
-            raise RigError(f"shape_weights: {array.shape[0]} rows of weights for {pose_count} poses")
+            raise ShapeError(f"shape_weights: {array.shape[0]} rows of weights for {pose_count} poses")
         if pose_count is not None and array.shape[0] == 1 and pose_count > 1:
             array = np.repeat(array, pose_count, axis=0)
         return array.astype(np.float32)
@@ -261,55 +261,55 @@ def _shape(name: str, spec, point_count: int, where: str) -> Shape:
         spec = {"offsets": spec}
     unknown = set(spec) - {"offsets", "indices", "normal_offsets", "inbetweens"}
     if unknown:
-        raise RigError(f"{where}: unknown field {sorted(unknown)[0]!r}")
+        raise ShapeError(f"{where}: unknown field {sorted(unknown)[0]!r}")
     if "offsets" not in spec:
-        raise RigError(f"{where}: no offsets")
+        raise ShapeError(f"{where}: no offsets")
     targets = [_target(1.0, spec, point_count, where)]
     inbetweens = spec.get("inbetweens") or []
     if not isinstance(inbetweens, (list, tuple)):
-        raise RigError(f"{where}: inbetweens: expected a list")
+        raise ShapeError(f"{where}: inbetweens: expected a list")
     for j, inbetween in enumerate(inbetweens):
         here = f"{where}: inbetweens[{j}]"
         if not isinstance(inbetween, Mapping) or "weight" not in inbetween or "offsets" not in inbetween:
-            raise RigError(f"{here}: expected an object with weight and offsets")
-        weight = finite_number(f"{here}.weight", inbetween["weight"], error=RigError)
+            raise ShapeError(f"{here}: expected an object with weight and offsets")
+        weight = finite_number(f"{here}.weight", inbetween["weight"], error=ShapeError)
         if not 0.0 < weight < 1.0:
-            raise RigError(f"{here}.weight: {weight:g} is not strictly between 0 and 1")
+            raise ShapeError(f"{here}.weight: {weight:g} is not strictly between 0 and 1")
         targets.append(_target(weight, inbetween, point_count, here))
     targets.sort(key=lambda t: t.weight)
     weights = [t.weight for t in targets]
     if len(set(weights)) != len(weights):
-        raise RigError(f"{where}: two in-betweens at weight {weights[int(np.argmin(np.diff(weights)))]:g}")
+        raise ShapeError(f"{where}: two in-betweens at weight {weights[int(np.argmin(np.diff(weights)))]:g}")
     return Shape(name=name, targets=tuple(targets))
 
 
 def _target(weight: float, spec: Mapping, point_count: int, where: str) -> ShapeTarget:
-    offsets = finite_array(f"{where}.offsets", spec["offsets"], shape=(None, 3), error=RigError)
+    offsets = finite_array(f"{where}.offsets", spec["offsets"], shape=(None, 3), error=ShapeError)
     indices = None
     if spec.get("indices") is not None:
         try:
             raw = np.asarray(spec["indices"])
         except (ValueError, TypeError, OverflowError):  # ragged or foreign lists
-            raise RigError(f"{where}.indices: expected a list of point numbers") from None
+            raise ShapeError(f"{where}.indices: expected a list of point numbers") from None
         if raw.ndim != 1 or (raw.size and not np.issubdtype(raw.dtype, np.integer)):
-            raise RigError(f"{where}.indices: expected a list of point numbers")
+            raise ShapeError(f"{where}.indices: expected a list of point numbers")
         indices = raw.astype(np.int64)
         if indices.size != len(offsets):
-            raise RigError(f"{where}: {indices.size} indices for {len(offsets)} offsets")
+            raise ShapeError(f"{where}: {indices.size} indices for {len(offsets)} offsets")
         if indices.size and (indices.min() < 0 or indices.max() >= point_count):
             bad = indices[(indices < 0) | (indices >= point_count)][0]
-            raise RigError(f"{where}.indices: point {bad} is past the mesh's {point_count} points")
+            raise ShapeError(f"{where}.indices: point {bad} is past the mesh's {point_count} points")
         if len(np.unique(indices)) != indices.size:
-            raise RigError(f"{where}.indices: a point appears twice")
+            raise ShapeError(f"{where}.indices: a point appears twice")
     elif len(offsets) != point_count:
-        raise RigError(
+        raise ShapeError(
             f"{where}.offsets: {len(offsets)} offsets for {point_count} points (dense offsets need one a point; "
             "give indices for sparse ones)"
         )
     normal_offsets = None
     if spec.get("normal_offsets") is not None:
         normal_offsets = finite_array(
-            f"{where}.normal_offsets", spec["normal_offsets"], shape=(len(offsets), 3), error=RigError
+            f"{where}.normal_offsets", spec["normal_offsets"], shape=(len(offsets), 3), error=ShapeError
         )
     return ShapeTarget(weight=weight, offsets=offsets, indices=indices, normal_offsets=normal_offsets)
 
@@ -336,7 +336,7 @@ def load_shapes(path, point_count: int | None = None) -> BlendShapes:
 
     Raises:
         FileFormatError: unreadable, or not the layout.
-        RigError: bad shapes, naming the file, the shape and the field.
+        ShapeError: bad shapes, naming the file, the shape and the field.
     """
     from .files import read_json_document
 
@@ -355,11 +355,11 @@ def load_shapes(path, point_count: int | None = None) -> BlendShapes:
     pairs = []
     for s, shape in enumerate(shapes):
         if not isinstance(shape, Mapping) or not isinstance(shape.get("name"), str):
-            raise RigError(f"{path}: shapes[{s}]: expected an object with a name")
+            raise ShapeError(f"{path}: shapes[{s}]: expected an object with a name")
         pairs.append((shape["name"], {key: value for key, value in shape.items() if key != "name"}))
     result = BlendShapes.from_offsets(document["point_count"], pairs, where=str(path))
     if point_count is not None and result.point_count != point_count:
-        raise RigError(f"{path}: shapes for {result.point_count} points, but the mesh has {point_count}")
+        raise ShapeError(f"{path}: shapes for {result.point_count} points, but the mesh has {point_count}")
     return result
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import UsageError
+from .errors import UsageError, require
 from .files import atomic_path
 
 __all__ = ["write_usd"]
@@ -45,10 +45,9 @@ def write_usd(
     Returns:
         the number of frames written.
     """
-    try:
-        from pxr import Sdf, Usd, UsdGeom, Vt
-    except ImportError:
-        raise UsageError("USD output needs usd-core: pip install 'warp-skin[usd]'") from None
+    require("pxr", "usd", "USD output")
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
     path = Path(path)
     if path.suffix.lower() not in (".usd", ".usda", ".usdc"):
         raise UsageError(f"{path}: USD files are .usd, .usda or .usdc")

@@ -29,7 +29,7 @@ import warp as wp
 from . import _runtime
 from .capture import Capture, ordered_pairs, top_pairs
 from .checks import finite_array, finite_number
-from .errors import CaptureError, UsageError
+from .errors import CaptureError, UsageError, require
 
 __all__ = [
     "SIDE_PATTERNS",
@@ -531,14 +531,11 @@ def transfer(
 def _inpaint(dense: np.ndarray, matched: np.ndarray, faces: np.ndarray, closest: np.ndarray) -> np.ndarray:
     """The unmatched rows of ``dense`` as the harmonic extension of the matched ones over the mesh's edges;
     a connected part with no matched point takes ``closest`` (its closest source points' weights)."""
-    try:
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.csgraph import connected_components
-        from scipy.sparse.linalg import splu
-    except ImportError:
-        raise UsageError(
-            "transfer: inpainting unmatched points needs scipy: pip install 'warp-skin[weights]'"
-        ) from None
+    require("scipy.sparse", "weights", "transfer: inpainting unmatched points")
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.sparse.linalg import splu
+
     from .mush import mesh_neighbours
 
     n = len(dense)
