@@ -2,17 +2,19 @@
 
 A library must not change its host's state: warp_skin initializes Warp lazily (on the first call that
 needs it, never at ``import warp_skin``) and leaves ``wp.config`` and the process's file descriptors as
-the host set them. Quieting Warp's banner and the CUDA-driver warning is the command line's business
-(``warp_skin.cli``), not the library's.
+the host set them. Quieting Warp's banner and the CUDA-driver warning (:func:`quiet_warp`,
+:func:`silenced_stderr_fd`) is for processes warp_skin owns: the command line and its Dask workers.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import threading
 
 from .errors import DeviceError
 
-__all__ = ["init_warp", "is_warp_array", "resolve_device"]
+__all__ = ["init_warp", "is_warp_array", "quiet_warp", "resolve_device", "silenced_stderr_fd"]
 
 _init_lock = threading.Lock()
 _initialized = False
@@ -66,3 +68,33 @@ def resolve_device(device=None, *arrays):
             raise DeviceError(f"device {device!r} was asked for but the Warp inputs live on {found}")
         return found
     return wanted if wanted is not None else wp.get_device()
+
+
+@contextlib.contextmanager
+def silenced_stderr_fd():
+    """Point file descriptor 2 at /dev/null while the block runs: Warp's CUDA driver probe writes its
+    warning there from native code, past Python's sys.stderr."""
+    try:
+        saved = os.dup(2)
+    except OSError:
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def quiet_warp():
+    """Initialize Warp for a process warp_skin owns (the command line, its own Dask workers): no banner, no
+    per-module load lines, no driver warning. Only such a process may set ``wp.config``; the library never
+    does it for its host.
+    """
+    import warp as wp
+
+    wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no banner, no module-load lines
+    with silenced_stderr_fd():
+        return init_warp()

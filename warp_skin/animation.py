@@ -27,11 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import make_folders
 from .capture import Capture
 from .checks import finite_number
 from .deformer import Deformer
 from .errors import UsageError
-from .files import make_folders
+from .formats import USD_SUFFIXES
 from .rig import Rig
 
 __all__ = [
@@ -52,7 +53,6 @@ __all__ = [
 ]
 
 _FRAME_TOKEN = re.compile(r"\$\{?(FF|F(\d*))\}?")
-_USD_SUFFIXES = (".usd", ".usda", ".usdc")
 
 
 def expand_frame_tokens(pattern: str, frame: float) -> str:
@@ -533,7 +533,7 @@ def write_frames(
         the files written.
     """
     output = Path(output)
-    if output.suffix.lower() in _USD_SUFFIXES:
+    if output.suffix.lower() in USD_SUFFIXES:
         from .usd import write_usd
 
         make_folders(output)

@@ -8,7 +8,6 @@ to a temporary name and renamed into place, so an existing output is never clobb
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
@@ -21,9 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
+from . import _runtime
 from .animation import expand_frame_tokens, has_frame_token
+from .atomic import make_folders
 from .errors import FileFormatError, GeometryFormatError, UsageError, WarpSkinError
-from .files import make_folders
+from .formats import GLTF_SUFFIXES, USD_SUFFIXES
 
 __all__ = ["main", "expand_frame_tokens", "parse_frame_range", "parse_group"]
 
@@ -107,38 +108,6 @@ class _OneLineParser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
-@contextlib.contextmanager
-def _silenced_stderr_fd():
-    """Point file descriptor 2 at /dev/null while the block runs: Warp's CUDA driver probe writes its
-    warning there from native code, past Python's sys.stderr."""
-    try:
-        saved = os.dup(2)
-    except OSError:
-        yield
-        return
-    try:
-        with open(os.devnull, "w") as devnull:
-            os.dup2(devnull.fileno(), 2)
-            yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-
-
-def _quiet_warp():
-    """Initialize Warp for the command line: no banner, no per-module load lines, no driver warning.
-
-    The command line owns its process, so it may set ``wp.config``; the library never does.
-    """
-    import warp as wp
-
-    from . import _runtime
-
-    wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no banner, no module-load lines
-    with _silenced_stderr_fd():
-        return _runtime.init_warp()
-
-
 MAX_FRAMES = 10_000_000
 """Frames one command may take (a farm splits longer shots into --frames ranges)."""
 
@@ -209,17 +178,11 @@ def parse_group(text: str, point_count: int) -> np.ndarray:
 
 
 def _device_name(requested: str) -> str:
-    wp = _quiet_warp()
+    wp = _runtime.quiet_warp()
     if requested == "auto":
         return "cuda:0" if wp.get_cuda_device_count() > 0 else "cpu"
-    from . import _runtime
-
-    with _silenced_stderr_fd():  # Warp's driver prints its own CUDA lines when asked for a missing GPU
+    with _runtime.silenced_stderr_fd():  # Warp's driver prints its own CUDA lines when asked for a missing GPU
         return str(_runtime.resolve_device(requested))
-
-
-_GLTF_SUFFIXES = (".glb", ".gltf")
-_USD_SUFFIXES = (".usd", ".usda", ".usdc")
 
 
 def _mesh_output(path: str, inputs: list, frame_count: int, chunked: bool = False) -> Path:
@@ -228,11 +191,11 @@ def _mesh_output(path: str, inputs: list, frame_count: int, chunked: bool = Fals
 
     output = Path(path)
     suffix = output.suffix.lower()
-    if not mesh_suffix_ok(output) and suffix not in _USD_SUFFIXES + (".npz",):
+    if not mesh_suffix_ok(output) and suffix not in USD_SUFFIXES + (".npz",):
         raise UsageError(f"-o {path}: the output must end in .obj, .ply, .geo, .bgeo, .bgeo.sc or .usd/.usda/.usdc")
     if suffix == ".npz" and not chunked:
         raise UsageError(f"-o {path}: .npz point caches are written by chunked runs (add --chunk or --scheduler)")
-    if suffix not in _USD_SUFFIXES and frame_count > 1 and not has_frame_token(path):
+    if suffix not in USD_SUFFIXES and frame_count > 1 and not has_frame_token(path):
         raise UsageError(f"-o {path}: {frame_count} frames need $F or $F4 in the output name (or a .usd file)")
     for name in inputs:
         if name and Path(name).exists() and not has_frame_token(path) and output.resolve() == Path(name).resolve():
@@ -243,7 +206,7 @@ def _mesh_output(path: str, inputs: list, frame_count: int, chunked: bool = Fals
 def _check_frame_names(output: Path, frames: list) -> None:
     """Refuse a pattern that gives two frames one file (``$F4`` with fractional frames): one would
     overwrite the other."""
-    if output.suffix.lower() in _USD_SUFFIXES:
+    if output.suffix.lower() in USD_SUFFIXES:
         return
     seen: dict = {}
     for frame in frames:
@@ -520,7 +483,7 @@ def _cmd_deform(args) -> int:
         if args.frame not in poses:
             raise UsageError(f"--frame: {args.pose} has no frame {args.frame:g}")
         poses = {args.frame: poses[args.frame]}
-    if len(poses) > 1 and not has_frame_token(args.output) and Path(args.output).suffix.lower() not in _USD_SUFFIXES:
+    if len(poses) > 1 and not has_frame_token(args.output) and Path(args.output).suffix.lower() not in USD_SUFFIXES:
         raise UsageError(f"{args.pose} holds {len(poses)} frames: put $F or $F4 in -o, or pick one with --frame")
     output = _mesh_output(args.output, [args.mesh, args.capture, args.pose], len(poses))
     _check_frame_names(output, list(poses))
@@ -593,7 +556,7 @@ def _fps(value, default: float) -> float:
 def _cmd_animate(args) -> int:
     from .animation import GltfSource, RigSource
 
-    if Path(args.mesh).suffix.lower() in _GLTF_SUFFIXES:
+    if Path(args.mesh).suffix.lower() in GLTF_SUFFIXES:
         from .gltf import load_gltf
 
         for option in ("capture", "rig"):
@@ -642,10 +605,10 @@ def _check_velocity_output(output: Path, frames: list) -> None:
 def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
     """``animate`` in chunks of frames: over a Dask cluster (``--scheduler``), or here with resumable,
     manifest-recorded writes."""
+    from .atomic import atomic_write
     from .cluster import AnimateJob, animate_to_files, connect, disconnect
-    from .files import atomic_write
 
-    gltf = Path(args.mesh).suffix.lower() in _GLTF_SUFFIXES
+    gltf = Path(args.mesh).suffix.lower() in GLTF_SUFFIXES
     options = _method_options(args)
     device = options.pop("device")
     if device != "cpu" and args.scheduler:
@@ -789,7 +752,7 @@ def _convert_mesh(args) -> int:
 
 
 def _cmd_convert(args) -> int:
-    if Path(args.asset).suffix.lower() not in _GLTF_SUFFIXES:
+    if Path(args.asset).suffix.lower() not in GLTF_SUFFIXES:
         return _convert_mesh(args)
     if args.capture:
         raise UsageError("--capture: a .glb/.gltf carries its own")
@@ -852,7 +815,7 @@ def _posed_skeletons(args) -> tuple[dict, str]:
         except GeometryFormatError as error:
             raise FileFormatError(f"{source}: {error}") from None
         return {None: (names, xforms, parents)}, "rest skeleton"
-    if suffix in _GLTF_SUFFIXES:
+    if suffix in GLTF_SUFFIXES:
         from .animation import GltfSource
         from .gltf import load_gltf
 
@@ -917,7 +880,7 @@ def _weights_source(path: str, mesh_name: str | None, capture_path: str | None, 
     from .mesh import load_mesh
 
     suffix = Path(path).suffix.lower()
-    if suffix in _GLTF_SUFFIXES:
+    if suffix in GLTF_SUFFIXES:
         from .gltf import load_gltf
 
         asset = load_gltf(path)

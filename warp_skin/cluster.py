@@ -29,8 +29,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .animation import expand_frame_tokens, has_frame_token
+from .atomic import make_folders
 from .errors import UsageError, require
-from .files import make_folders
+from .formats import USD_SUFFIXES
 
 __all__ = ["AnimateJob", "Manifest", "animate_to_files", "connect", "disconnect"]
 
@@ -190,7 +191,7 @@ def _save_points(path: Path, frame) -> None:
     """One frame as ``.npz``: ``points`` (and ``normals``), float32, uncompressed, atomically."""
     import numpy as np
 
-    from .files import atomic_write
+    from .atomic import atomic_write
 
     arrays = {"points": np.asarray(frame.points, dtype=np.float32), "frame": np.float64(frame.frame)}
     if frame.normals is not None:
@@ -207,11 +208,8 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-_USD_SUFFIXES = (".usd", ".usda", ".usdc")
-
-
 def _is_usd(output: str) -> bool:
-    return Path(output).suffix.lower() in _USD_SUFFIXES
+    return Path(output).suffix.lower() in USD_SUFFIXES
 
 
 def clip_path(output, frames: list) -> Path:
@@ -291,7 +289,7 @@ def write_clip_stage(output, chunks: list[list], fps: float) -> None:
     require("pxr", "usd", "USD output")
     from pxr import Sdf, Usd, UsdGeom
 
-    from .files import atomic_path
+    from .atomic import atomic_path
 
     output = Path(output)
     chunks = sorted(chunks, key=min)
@@ -420,9 +418,9 @@ def render_chunk(
 # --- the driver -----------------------------------------------------------------------------------
 def _quiet_worker() -> None:
     """Initialize Warp in a worker process this package started, as the command line does its own."""
-    from .cli import _quiet_warp
+    from ._runtime import quiet_warp
 
-    _quiet_warp()
+    quiet_warp()
 
 
 def connect(scheduler: str):

@@ -9,17 +9,15 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
 import re
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_path, atomic_write
 from .capture import Capture
 from .checks import FLOAT32_MAX, finite_array, finite_number
 from .errors import CaptureError, FileFormatError, RigError, UsageError, WarpSkinError
@@ -37,76 +35,6 @@ __all__ = [
 
 _CAPTURE_KEYS = ("pCapt", "pCaptPath", "pCaptData", "pCaptSkelRoot", "pCaptFrame", "pCaptAlpha")
 _FORMAT_TAG = "warp_skin.capture"
-
-
-def _umask() -> int:
-    """The process's umask, read without changing it (``os.umask`` sets it, racing other threads)."""
-    try:
-        with open("/proc/self/status", encoding="ascii") as status:
-            for line in status:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except OSError:
-        pass
-    return 0o022
-
-
-@contextlib.contextmanager
-def atomic_path(path):
-    """A temporary file beside ``path`` to write to, renamed over ``path`` only when the block succeeds.
-
-    A failed or interrupted write leaves neither a partial file nor a clobbered old one. The temporary
-    name is short (any name legal for ``path`` works) and keeps ``path``'s suffix (USD picks its format
-    by it); the file ends with the permissions a plain ``open(path, "w")`` would give.
-
-    Raises:
-        FileFormatError: the folder does not exist.
-    """
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise FileFormatError(f"{path}: folder {folder} does not exist")
-    if path.is_dir():
-        raise FileFormatError(f"{path}: is a folder, not a file")
-    try:
-        handle, temporary = tempfile.mkstemp(prefix=".ws", suffix=f".tmp{path.suffix[:16]}", dir=folder)
-    except OSError as error:  # named by the path asked for, not by the temporary file beside it
-        raise FileFormatError(f"{path}: cannot write here ({error.strerror or error})") from None
-    os.close(handle)
-    try:
-        yield Path(temporary)
-        os.chmod(temporary, 0o666 & ~_umask())
-        os.replace(temporary, path)
-    except OSError as error:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
-        if error.filename is not None and Path(error.filename) != Path(temporary):
-            raise  # another file's fault: its own name says which
-        raise FileFormatError(f"{path}: cannot write ({error.strerror or error}); nothing was written") from None
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
-        raise
-
-
-def make_folders(path) -> None:
-    """Create the missing folders above an output file (as Houdini's ROPs do), or say which part of the path
-    is in the way."""
-    folder = Path(path).parent
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except (FileExistsError, NotADirectoryError):
-        blocker = next((p for p in [folder, *folder.parents] if p.exists() and not p.is_dir()), folder)
-        raise FileFormatError(f"{path}: cannot make its folder: {blocker} is a file, not a folder") from None
-    except OSError as error:
-        raise FileFormatError(f"{path}: cannot make its folder {folder} ({error.strerror or error})") from None
-
-
-@contextlib.contextmanager
-def atomic_write(path, mode: str = "wb"):
-    """Write through a stream on a temporary file, renamed over ``path`` on success (see :func:`atomic_path`)."""
-    with atomic_path(path) as temporary, open(temporary, mode) as stream:
-        yield stream
 
 
 def _suffix(path) -> str:

@@ -42,7 +42,9 @@ from pathlib import Path
 import numpy as np
 
 from .capture import Capture
-from .errors import FileFormatError, GeometryFormatError, RigError, UsageError, require
+from .checks import finite_array
+from .errors import FileFormatError, GeometryFormatError, RigError, UsageError, WarpSkinError, require
+from .formats import HOUDINI_SUFFIXES, has_suffix
 
 __all__ = [
     "CAPTURE_FORMS",
@@ -56,13 +58,14 @@ __all__ = [
     "load_skeleton_pose",
     "save_skeleton",
     "read_capture",
+    "read_mesh_fields",
     "read_geometry",
     "rest_skeleton",
     "skeleton_geometry",
     "write_geometry",
+    "write_mesh",
 ]
 
-HOUDINI_SUFFIXES = (".geo", ".bgeo", ".bgeo.sc", ".geo.gz", ".bgeo.gz", ".geo.sc")
 CAPTURE_FORMS = ("packed", "unpacked")
 """How a capture is written into a Houdini file: ``boneCapture`` (Houdini 12+), or the Capture Attribute Unpack
 SOP's point ``boneCapture_index``/``boneCapture_data`` and detail ``boneCapture_pCaptPath``/``_pCaptData``."""
@@ -90,7 +93,7 @@ _STORAGE_NAMES = {np.dtype(v): k for k, v in _STORAGE.items()}
 
 def is_houdini_path(path) -> bool:
     """Whether a file name ends in one of Houdini's geometry suffixes."""
-    return str(path).lower().endswith(HOUDINI_SUFFIXES)
+    return has_suffix(path, HOUDINI_SUFFIXES)
 
 
 class BoolArray(np.ndarray):
@@ -1175,7 +1178,7 @@ def read_geometry(path) -> GeometryFile:
 
 def write_geometry(path, geometry: GeometryFile) -> None:
     """Write the tree as ``.geo`` (ASCII), ``.bgeo`` (binary) or ``.bgeo.sc`` (blosc), ``.gz`` too; atomic."""
-    from .files import atomic_write
+    from .atomic import atomic_write
 
     path = Path(path)
     name = path.name.lower()
@@ -1201,6 +1204,82 @@ def write_geometry(path, geometry: GeometryFile) -> None:
     with atomic_write(path, "wb") as stream:
         for part in parts:
             stream.write(part)
+
+
+def read_mesh_fields(path) -> dict:
+    """A Houdini file as the fields of a :class:`warp_skin.Mesh`: ``P`` (float64), the polygons
+    fan-triangulated, normals from point or vertex ``N``, the capture, and the whole tree (``houdini``)."""
+    geometry = read_geometry(path)
+    try:
+        points = geometry.numeric("point", "P")
+        if points is None or points.shape[1] != 3:
+            raise GeometryFormatError("no point attribute P of 3 floats")
+        faces = geometry.triangles()
+        normals = normal_points = None
+        point_normals = geometry.numeric("point", "N")
+        if point_normals is not None:
+            normals, normal_points = point_normals.astype(np.float64), np.arange(geometry.point_count)
+        else:
+            vertex_normals = geometry.numeric("vertex", "N")
+            if vertex_normals is not None:
+                normals, normal_points = vertex_normals.astype(np.float64), geometry.vertex_points()
+        capture = geometry.capture()
+        points = finite_array("point attribute P", points, error=GeometryFormatError)
+    except GeometryFormatError as error:
+        raise GeometryFormatError(f"{path}: {error}") from None
+    except WarpSkinError as error:
+        raise type(error)(f"{path}: {error}") from None
+    except (ValueError, TypeError, IndexError, KeyError, AttributeError, OverflowError) as error:
+        # The tree is JSON of any shape: a damaged file can put a string where numbers go, and so on.
+        raise FileFormatError(f"{path}: damaged Houdini geometry ({type(error).__name__}: {error})") from None
+    return dict(
+        points=points.astype(np.float64),
+        faces=faces,
+        normals=normals,
+        normal_points=normal_points,
+        capture=capture,
+        houdini=geometry,
+    )
+
+
+def write_mesh(
+    path,
+    geometry: GeometryFile | None,
+    faces,
+    points,
+    *,
+    normals=None,
+    capture: Capture | None = None,
+    own_capture: Capture | None = None,
+    velocities=None,
+    capture_form: str | None = None,
+    attributes: dict | None = None,
+) -> None:
+    """Write a mesh as Houdini geometry: a file read in (``geometry``) whole with only the new values, or a
+    new file of ``faces`` (triangles). ``capture`` replaces the capture; ``own_capture`` (the mesh's) is
+    written into a new file, or into a read-in one when ``capture_form`` asks for a form; ``attributes``:
+    ``{(klass, name): values or None}`` replaced or removed."""
+    points = np.asarray(points, dtype=np.float32)
+    new_file = geometry is None
+    geometry = GeometryFile.from_mesh(points, faces) if new_file else geometry.copy()
+    geometry.set_numeric("point", "P", points)
+    if normals is not None and len(normals):
+        klass = "point" if len(normals) == len(points) else "vertex"
+        if klass == "vertex" and len(normals) != geometry.vertex_count:
+            klass = None  # an OBJ's vn list fits neither points nor this file's vertices
+        if klass is not None:
+            geometry.set_numeric(klass, "N", np.asarray(normals, dtype=np.float32), type_info="normal")
+    for (klass, name), values in (attributes or {}).items():
+        if values is None:
+            geometry.remove_attribute(klass, name)
+        else:
+            geometry.set_numeric(klass, name, np.asarray(values, dtype=np.float32))
+    if velocities is not None:
+        geometry.set_numeric("point", "v", np.asarray(velocities, dtype=np.float32), type_info="vector")
+    chosen = capture if capture is not None else (own_capture if new_file or capture_form is not None else None)
+    if chosen is not None:
+        geometry.set_capture(chosen, form=capture_form or "packed")
+    write_geometry(path, geometry)
 
 
 def read_capture(path) -> Capture | None:

@@ -16,21 +16,17 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write
 from .checks import finite_array
-from .errors import FileFormatError, GeometryFormatError, UsageError, WarpSkinError
-from .files import atomic_write
+from .errors import FileFormatError, UsageError
+from .formats import HOUDINI_SUFFIXES, MESH_SUFFIXES, has_suffix, suffix_of
 
-__all__ = ["Mesh", "load_mesh", "save_mesh"]
-
-MESH_SUFFIXES = (".obj", ".ply")
-"""Suffixes read and written through trimesh or the OBJ reader; Houdini's are in :mod:`warp_skin.houdini`."""
+__all__ = ["Mesh", "load_mesh", "mesh_suffix_ok", "save_mesh"]
 
 
 def mesh_suffix_ok(path) -> bool:
     """Whether ``path`` names a mesh format warp_skin reads and writes (OBJ, PLY, Houdini geometry)."""
-    from .houdini import is_houdini_path
-
-    return Path(path).suffix.lower() in MESH_SUFFIXES or is_houdini_path(path)
+    return has_suffix(path, MESH_SUFFIXES)
 
 
 _PLY_POSITION = ("x", "y", "z")
@@ -87,19 +83,11 @@ class Mesh:
 def load_mesh(path) -> Mesh:
     """Read an OBJ, PLY or Houdini (``.geo``, ``.bgeo``, ``.bgeo.sc``) mesh, its points exactly the file's
     (count and order); a Houdini file's capture comes with it as ``mesh.capture``."""
-    from .houdini import is_houdini_path
-
     path = Path(path)
     if not path.is_file():
         raise FileFormatError(f"{path}: no such mesh file")
-    suffix = path.suffix.lower()
-    if is_houdini_path(path):
-        return _load_houdini(path)
-    if suffix == ".obj":
-        return _load_obj(path)
-    if suffix == ".ply":
-        return _load_ply(path)
-    raise FileFormatError(f"{path}: meshes are .obj, .ply, .geo, .bgeo or .bgeo.sc, not {suffix or 'no extension'!r}")
+    reader, _ = _mesh_format(path, "meshes are")
+    return reader(path)
 
 
 def save_mesh(
@@ -140,29 +128,58 @@ def save_mesh(
     if points.shape[0] != mesh.point_count:
         raise UsageError(f"{path}: {points.shape[0]} points for a mesh of {mesh.point_count}")
     normals = mesh.normals if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-    suffix = path.suffix.lower()
-    from .houdini import is_houdini_path
-
+    _, writer = _mesh_format(path, "meshes are written as", error=UsageError)
     if velocities is not None:
         velocities = finite_array("velocities", velocities, shape=(mesh.point_count, 3), error=UsageError)
-        if suffix == ".obj":
-            raise UsageError(f"{path}: OBJ files cannot hold velocities (write .ply, .usd or a Houdini file)")
-        per_axis = {f"v{axis}": velocities[:, i] for i, axis in enumerate("xyz")}
-        point_attributes = {**(point_attributes or {}), **per_axis}
-    if is_houdini_path(path):
-        _save_houdini(path, mesh, points, normals, capture, velocities, capture_form, houdini_attributes)
-    elif capture_form is not None or houdini_attributes:
-        raise UsageError(f"{path}: capture_form and houdini_attributes are for Houdini files, not {suffix!r}")
-    elif suffix == ".obj":
-        text = _obj_text(mesh, points, normals)
-        with atomic_write(path, "w") as stream:
-            stream.write(text)
-    elif suffix == ".ply":
-        data = _ply_bytes(mesh, points, normals, colors, point_attributes or {})
-        with atomic_write(path, "wb") as stream:
-            stream.write(data)
-    else:
-        raise UsageError(f"{path}: meshes are written as .obj, .ply, .geo, .bgeo or .bgeo.sc, not {suffix or 'none'!r}")
+    houdini = has_suffix(path, HOUDINI_SUFFIXES)
+    if not houdini and (capture_form is not None or houdini_attributes):
+        raise UsageError(f"{path}: capture_form and houdini_attributes are for Houdini files")
+    writer(
+        path, mesh, points, normals=normals, colors=colors, point_attributes=point_attributes or {}, capture=capture,
+        velocities=velocities, capture_form=capture_form, houdini_attributes=houdini_attributes,
+    )  # fmt: skip
+
+
+def _save_obj(path: Path, mesh: Mesh, points, *, normals, velocities, **_) -> None:
+    if velocities is not None:
+        raise UsageError(f"{path}: OBJ files cannot hold velocities (write .ply, .usd or a Houdini file)")
+    text = _obj_text(mesh, points, normals)
+    with atomic_write(path, "w") as stream:
+        stream.write(text)
+
+
+def _save_ply(path: Path, mesh: Mesh, points, *, normals, colors, point_attributes, velocities, **_) -> None:
+    if velocities is not None:
+        point_attributes = {**point_attributes, **{f"v{axis}": velocities[:, i] for i, axis in enumerate("xyz")}}
+    data = _ply_bytes(mesh, points, normals, colors, point_attributes)
+    with atomic_write(path, "wb") as stream:
+        stream.write(data)
+
+
+def _load_houdini(path: Path) -> Mesh:
+    from .houdini import read_mesh_fields
+
+    return Mesh(**read_mesh_fields(path), source=path)
+
+
+def _save_houdini(
+    path: Path, mesh: Mesh, points, *, normals, capture, velocities, capture_form, houdini_attributes, **_
+):
+    from .houdini import write_mesh
+
+    write_mesh(
+        path, mesh.houdini, mesh.faces, points, normals=normals, capture=capture, own_capture=mesh.capture,
+        velocities=velocities, capture_form=capture_form, attributes=houdini_attributes,
+    )  # fmt: skip
+
+
+def _mesh_format(path: Path, what: str, error=FileFormatError):
+    """(reader, writer) of a mesh file by its suffix (the one registry ``load_mesh``/``save_mesh`` use)."""
+    suffix = suffix_of(path, _MESH_FORMATS)
+    if suffix is None:
+        found = Path(path).suffix.lower() or "no extension"
+        raise error(f"{path}: {what} .obj, .ply, .geo, .bgeo or .bgeo.sc, not {found!r}")
+    return _MESH_FORMATS[suffix]
 
 
 # --- OBJ ------------------------------------------------------------------------------------------
@@ -471,68 +488,10 @@ def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> b
     return export_ply(shape, encoding="binary", vertex_normal=per_point_normals, include_attributes=True)
 
 
-# --- Houdini geometry -----------------------------------------------------------------------------
-def _load_houdini(path: Path) -> Mesh:
-    from .houdini import read_geometry
-
-    geometry = read_geometry(path)
-    try:
-        points = geometry.numeric("point", "P")
-        if points is None or points.shape[1] != 3:
-            raise GeometryFormatError("no point attribute P of 3 floats")
-        faces = geometry.triangles()
-        normals = normal_points = None
-        point_normals = geometry.numeric("point", "N")
-        if point_normals is not None:
-            normals, normal_points = point_normals.astype(np.float64), np.arange(geometry.point_count)
-        else:
-            vertex_normals = geometry.numeric("vertex", "N")
-            if vertex_normals is not None:
-                normals, normal_points = vertex_normals.astype(np.float64), geometry.vertex_points()
-        capture = geometry.capture()
-        points = finite_array("point attribute P", points, error=GeometryFormatError)
-    except GeometryFormatError as error:
-        raise FileFormatError(f"{path}: {error}") from None
-    except WarpSkinError as error:
-        raise type(error)(f"{path}: {error}") from None
-    except (ValueError, TypeError, IndexError, KeyError, AttributeError, OverflowError) as error:
-        # The tree is JSON of any shape: a damaged file can put a string where numbers go, and so on.
-        raise FileFormatError(f"{path}: damaged Houdini geometry ({type(error).__name__}: {error})") from None
-    return Mesh(
-        points=points.astype(np.float64),
-        faces=faces,
-        normals=normals,
-        normal_points=normal_points,
-        source=path,
-        capture=capture,
-        houdini=geometry,
-    )
-
-
-def _save_houdini(
-    path: Path, mesh: Mesh, points, normals, capture, velocities=None, capture_form=None, attributes=None
-) -> None:
-    from .houdini import GeometryFile, write_geometry
-
-    # A file read in is written back whole, with only the new values; a mesh from elsewhere starts afresh.
-    geometry = mesh.houdini.copy() if mesh.houdini is not None else GeometryFile.from_mesh(points, mesh.faces)
-    geometry.set_numeric("point", "P", np.asarray(points, dtype=np.float32))
-    if normals is not None and len(normals):
-        klass = "point" if len(normals) == mesh.point_count else "vertex"
-        if klass == "vertex" and len(normals) != geometry.vertex_count:
-            klass = None  # an OBJ's vn list fits neither points nor this file's vertices
-        if klass is not None:
-            geometry.set_numeric(klass, "N", np.asarray(normals, dtype=np.float32), type_info="normal")
-    for (klass, name), values in (attributes or {}).items():
-        if values is None:
-            geometry.remove_attribute(klass, name)
-        else:
-            geometry.set_numeric(klass, name, np.asarray(values, dtype=np.float32))
-    if velocities is not None:
-        geometry.set_numeric("point", "v", np.asarray(velocities, dtype=np.float32), type_info="vector")
-    chosen = capture
-    if chosen is None and (mesh.houdini is None or capture_form is not None):
-        chosen = mesh.capture
-    if chosen is not None:
-        geometry.set_capture(chosen, form=capture_form or "packed")
-    write_geometry(path, geometry)
+# The one mesh-format registry: suffix -> (reader, writer). Houdini's compound suffixes (.bgeo.sc, .geo.gz)
+# are matched whole; the container (gzip, blosc) is the Houdini module's business.
+_MESH_FORMATS = {
+    ".obj": (_load_obj, _save_obj),
+    ".ply": (_load_ply, _save_ply),
+    **{suffix: (_load_houdini, _save_houdini) for suffix in HOUDINI_SUFFIXES},
+}

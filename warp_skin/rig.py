@@ -429,7 +429,7 @@ class Rig:
 
     def save(self, path) -> None:
         """Write the rig file atomically."""
-        from .files import atomic_write
+        from .atomic import atomic_write
 
         with atomic_write(path, "w") as stream:
             json.dump(self.to_json(), stream, indent=1)

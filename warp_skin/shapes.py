@@ -392,7 +392,7 @@ def _npz_document(path: Path) -> dict:
 
 def save_shapes(path, shapes: BlendShapes) -> Path:
     """Write blend shapes as ``.json`` or ``.npz`` (atomically); the file :func:`load_shapes` reads."""
-    from .files import atomic_write
+    from .atomic import atomic_write
 
     path = Path(path)
 
