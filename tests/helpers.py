@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from reference import random_affine, random_capture_arrays, to_pcapt
+from reference import random_affine, random_capture_arrays, random_rigid, to_pcapt
 
 import warp_skin as ws
 from warp_skin import demo
@@ -137,3 +137,52 @@ def test_a_file_written_by_hand_in_the_documented_layout(tmp_path):
     again = ws.load_mesh(tmp_path / "hand.bgeo")
     np.testing.assert_array_equal(again.points, expected_p)
     np.testing.assert_array_equal(again.capture.indices, indices)
+
+
+# --- the Delta Mush cases: a tube, an elbow capture, its poses ------------------------------------
+def tube(rings=25, segments=12, length=2.0, radius=0.25, offset=(0.0, 0.0, 0.0)):
+    """An open tube along x (boundary rings at both ends): points ring by ring, triangles between rings."""
+    x = np.linspace(0.0, length, rings)
+    angles = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    points = np.array([[xi, radius * np.cos(a), radius * np.sin(a)] for xi in x for a in angles]) + offset
+    faces = []
+    for r in range(rings - 1):
+        for s in range(segments):
+            a, b = r * segments + s, r * segments + (s + 1) % segments
+            c, d = a + segments, b + segments
+            faces += [(a, b, d), (a, d, c)]
+    return points, np.array(faces)
+
+
+def elbow_capture(points, blend_width=0.3):
+    """Two regions, upper (rest at x = 0) and lower (rest at x = 1, the elbow), blended across the elbow."""
+    t = np.clip((points[:, 0] - (1.0 - blend_width)) / (2 * blend_width), 0.0, 1.0)
+    pairs = np.stack([np.zeros(len(points)), 1.0 - t, np.ones(len(points)), t], axis=1)
+    rest_world = np.stack([np.eye(4), np.eye(4)])
+    rest_world[1, 3, 0] = 1.0
+    data = np.concatenate([np.linalg.inv(rest_world).reshape(2, 16), np.ones((2, 4))], axis=1).ravel()
+    capture = ws.Capture.from_attributes(pCapt=pairs, pCaptPath=["upper/cregion 0", "lower/cregion 0"], pCaptData=data)
+    return capture, rest_world
+
+
+def rotation_about(axis: str, degrees: float, pivot) -> np.ndarray:
+    """Row-vector 4x4: rotate about an axis through ``pivot``."""
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    r = {"x": [[1, 0, 0], [0, c, s], [0, -s, c]], "z": [[c, s, 0], [-s, c, 0], [0, 0, 1]]}[axis]
+    to, back, m = np.eye(4), np.eye(4), np.eye(4)
+    to[3, :3], back[3, :3], m[:3, :3] = -np.asarray(pivot), pivot, r
+    return to @ m @ back
+
+
+def posed(rest_world, axis, degrees):
+    lower = rest_world[1] @ rotation_about(axis, degrees, [1.0, 0.0, 0.0])
+    return np.stack([rest_world[0], lower])
+
+
+def rigid_case(rng, n, k, r, pad_fraction=0.3):
+    cap, points, _, indices, weights = random_case(rng, n, k, r, pad_fraction=pad_fraction)
+    rest_world = np.stack([random_rigid(rng) for _ in range(r)])
+    attributes = cap.to_attributes()
+    attributes["pCaptData"] = np.concatenate([np.linalg.inv(rest_world).reshape(r, 16), np.ones((r, 4))], 1).ravel()
+    cap = ws.Capture.from_attributes(**attributes)
+    return cap, points, np.stack([random_rigid(rng) for _ in range(r)]), indices, weights

@@ -5,49 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import assert_one_line_error, run_cli
+from helpers import assert_one_line_error, elbow_capture, posed, run_cli, tube
 from reference import delta_mush, lbs_vectorized
 
 import warp_skin as ws
-
-
-def tube(rings=25, segments=12, length=2.0, radius=0.25, offset=(0.0, 0.0, 0.0)):
-    """An open tube along x (boundary rings at both ends): points ring by ring, triangles between rings."""
-    x = np.linspace(0.0, length, rings)
-    angles = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
-    points = np.array([[xi, radius * np.cos(a), radius * np.sin(a)] for xi in x for a in angles]) + offset
-    faces = []
-    for r in range(rings - 1):
-        for s in range(segments):
-            a, b = r * segments + s, r * segments + (s + 1) % segments
-            c, d = a + segments, b + segments
-            faces += [(a, b, d), (a, d, c)]
-    return points, np.array(faces)
-
-
-def elbow_capture(points, blend_width=0.3):
-    """Two regions, upper (rest at x = 0) and lower (rest at x = 1, the elbow), blended across the elbow."""
-    t = np.clip((points[:, 0] - (1.0 - blend_width)) / (2 * blend_width), 0.0, 1.0)
-    pairs = np.stack([np.zeros(len(points)), 1.0 - t, np.ones(len(points)), t], axis=1)
-    rest_world = np.stack([np.eye(4), np.eye(4)])
-    rest_world[1, 3, 0] = 1.0
-    data = np.concatenate([np.linalg.inv(rest_world).reshape(2, 16), np.ones((2, 4))], axis=1).ravel()
-    capture = ws.Capture.from_attributes(pCapt=pairs, pCaptPath=["upper/cregion 0", "lower/cregion 0"], pCaptData=data)
-    return capture, rest_world
-
-
-def rotation_about(axis: str, degrees: float, pivot) -> np.ndarray:
-    """Row-vector 4x4: rotate about an axis through ``pivot``."""
-    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
-    r = {"x": [[1, 0, 0], [0, c, s], [0, -s, c]], "z": [[c, s, 0], [-s, c, 0], [0, 0, 1]]}[axis]
-    to, back, m = np.eye(4), np.eye(4), np.eye(4)
-    to[3, :3], back[3, :3], m[:3, :3] = -np.asarray(pivot), pivot, r
-    return to @ m @ back
-
-
-def posed(rest_world, axis, degrees):
-    lower = rest_world[1] @ rotation_about(axis, degrees, [1.0, 0.0, 0.0])
-    return np.stack([rest_world[0], lower])
 
 
 def ring_area(points, ring, segments=12) -> float:
@@ -149,7 +110,7 @@ def test_cli_delta_mush(tmp_path):
 CHILD = """
 import sys, numpy as np, warp_skin as ws
 sys.path.insert(0, sys.argv[2])
-from test_delta_mush import elbow_capture, posed, tube
+from helpers import elbow_capture, posed, tube
 points, faces = tube(rings=700, segments=100, length=2.0)  # 70,000 points: 4 chunks of 16,384 or more
 capture, rest_world = elbow_capture(points)
 poses = np.stack([posed(rest_world, "z", 70.0), posed(rest_world, "x", 120.0)])

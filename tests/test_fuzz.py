@@ -187,7 +187,7 @@ def test_mesh_files(mesh_files, tmp_path, suffix, data):
 @pytest.fixture(scope="module")
 def morph_glb(tmp_path_factory):
     pytest.importorskip("pygltflib", reason="the gltf extra is not installed")
-    from test_gltf import two_joint_file
+    from gltf_files import two_joint_file
 
     return two_joint_file(tmp_path_factory.mktemp("fuzzglb"), byte_weights=False, morph="CUBICSPLINE").read_bytes()
 

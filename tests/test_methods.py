@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import assert_close, random_case
+from helpers import assert_close, random_case, rigid_case
 from reference import (
     dqs,
     lbs,
@@ -17,15 +17,6 @@ from reference import (
 
 import warp_skin as ws
 from warp_skin import demo
-
-
-def rigid_case(rng, n, k, r, pad_fraction=0.3):
-    cap, points, _, indices, weights = random_case(rng, n, k, r, pad_fraction=pad_fraction)
-    rest_world = np.stack([random_rigid(rng) for _ in range(r)])
-    attributes = cap.to_attributes()
-    attributes["pCaptData"] = np.concatenate([np.linalg.inv(rest_world).reshape(r, 16), np.ones((r, 4))], 1).ravel()
-    cap = ws.Capture.from_attributes(**attributes)
-    return cap, points, np.stack([random_rigid(rng) for _ in range(r)]), indices, weights
 
 
 @pytest.mark.parametrize("k, r", [(1, 3), (2, 6), (4, 16), (8, 10)])

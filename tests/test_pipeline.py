@@ -130,17 +130,6 @@ def test_error_kinds_stand_side_by_side_under_warp_skin_error(tmp_path):
         )
 
 
-@pytest.fixture
-def arm_rig_files(tmp_path):
-    mesh = tmp_path / "arm.obj"
-    mesh.write_text(demo.arm_obj_text(rings=21, segments=8))
-    rig = ws.Rig.load(__import__("helpers").ROOT / "examples" / "arm_rig.json")
-    capture = ws.capture_regions(ws.load_mesh(mesh).points, rig, max_influences=2)
-    ws.save_capture(capture, tmp_path / "cap.npz")
-    rig.save(tmp_path / "rig.json")
-    return tmp_path, rig, capture
-
-
 def test_output_folders_are_created(arm_rig_files):
     folder, rig, capture = arm_rig_files
     result = run_cli(

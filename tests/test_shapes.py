@@ -6,10 +6,8 @@ import contextlib
 
 import numpy as np
 import pytest
-from helpers import assert_close, random_case
+from helpers import assert_close, random_case, rigid_case
 from reference import blended_linear_3x3, dqs, lbs_vectorized
-from test_methods import rigid_case
-from test_pipeline import arm_rig_files  # noqa: F401 (a fixture)
 
 import warp_skin as ws
 from warp_skin import _runtime

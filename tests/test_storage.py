@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import ROBOT, assert_close, random_case, shared_asset
+from helpers import ROBOT, assert_close, random_case, rigid_case, shared_asset
 from reference import blended_linear_3x3, dqs, lbs_vectorized
-from test_methods import rigid_case
 
 import warp_skin as ws
 from warp_skin import skinning

@@ -10,28 +10,8 @@ from reference import random_rigid
 import warp_skin as ws
 
 pxr = pytest.importorskip("pxr", reason="usd-core is not installed")
-from pxr import Gf, UsdSkel, Vt  # noqa: E402
-
-
-def usdskel_skin(method, points, capture, xforms):
-    """UsdSkel skinning with jointXforms = C . X (row vectors, as GfMatrix4d) and normalized weights."""
-    used = capture.indices >= 0
-    weights = np.where(used, capture.weights, 0.0).astype(np.float64)
-    weights /= weights.sum(axis=1, keepdims=True)
-    indices = np.where(used, capture.indices, 0)
-    skinning = capture.rest_inverse @ xforms
-    out = Vt.Vec3fArray.FromNumpy(np.asarray(points, dtype=np.float32))
-    ok = UsdSkel.SkinPoints(
-        method,
-        Gf.Matrix4d(1.0),
-        Vt.Matrix4dArray.FromNumpy(skinning),
-        Vt.IntArray(indices.reshape(-1).tolist()),
-        Vt.FloatArray(weights.astype(np.float32).reshape(-1).tolist()),
-        capture.max_influences,
-        out,
-    )
-    assert ok
-    return np.asarray(out)
+from pxr import UsdSkel  # noqa: E402
+from usd_reference import usdskel_skin  # noqa: E402
 
 
 @pytest.mark.parametrize("k, r", [(1, 4), (4, 64), (8, 10)])

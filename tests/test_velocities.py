@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from helpers import assert_one_line_error, run_cli
 from reference import lbs_vectorized
-from test_pipeline import arm_rig_files  # noqa: F401 (a fixture)
 
 import warp_skin as ws
 
