@@ -69,3 +69,11 @@ def test_shared_kernels_compile_for_cuda(nvrtc, cubin_dir):
     # The plain @wp.kernel functions (blend matrices, dual quaternions, capture weights, the loss).
     artifacts = nvrtc.compile_aot_module("warp_skin.kernels", arch=ARCH, module_dir=cubin_dir, use_ptx=False)
     assert [path.name.endswith(f".sm{ARCH}.cubin") and path.stat().st_size > 0 for path in artifacts] == [True]
+
+
+def test_weight_tool_kernels_compile_for_cuda(nvrtc, cubin_dir):
+    # ws.weights: the Laplacian step, the hash-grid nearest point and the closest point on a wp.Mesh.
+    from warp_skin import weights  # noqa: F401  (defines the module's kernels)
+
+    artifacts = nvrtc.compile_aot_module("warp_skin.weights", arch=ARCH, module_dir=cubin_dir, use_ptx=False)
+    assert [path.name.endswith(f".sm{ARCH}.cubin") and path.stat().st_size > 0 for path in artifacts] == [True]
