@@ -118,6 +118,25 @@ def reference_skin(gltf, node_index, primitive_index, animation=None, time=0.0):
     return np.einsum("nij,nj->ni", blended, homogeneous)[:, :3]
 
 
+def reference_rigid(gltf, node_index, primitive_index, animation=None, time=0.0):
+    """A node-parented mesh: its POSITIONs by the node's world matrix (column vectors)."""
+    attributes = gltf.meshes[gltf.nodes[node_index].mesh].primitives[primitive_index].attributes
+    positions = raw_accessor(gltf, attributes.POSITION)
+    world = reference_worlds(gltf, animation, time)[node_index]
+    return (np.concatenate([positions, np.ones((len(positions), 1))], axis=1) @ world.T)[:, :3]
+
+
+def reference_scene(gltf, animation=None, time=0.0):
+    """Every primitive a viewer draws, in node order: skinned by the spec, rigid by the node's world."""
+    out = []
+    for i, node in enumerate(gltf.nodes):
+        if node.mesh is None:
+            continue
+        reference = reference_skin if node.skin is not None else reference_rigid
+        out += [reference(gltf, i, p, animation, time) for p in range(len(gltf.meshes[node.mesh].primitives))]
+    return out
+
+
 # --- the real asset ----------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def robot():
@@ -126,12 +145,17 @@ def robot():
     return ws.load_gltf(ROBOT), pygltflib.GLTF2().load(str(ROBOT))
 
 
-def test_robot_loads_its_skinned_hands(robot):
+def test_robot_loads_every_mesh_a_viewer_draws(robot):
     asset, _ = robot
-    assert [m.name for m in asset.meshes] == ["Hand.R/0", "Hand.R/1", "Hand.L/0", "Hand.L/1"]
-    assert [len(m.rest_points) for m in asset.meshes] == [256, 298, 256, 298]  # 554 points a hand
+    skinned = [m for m in asset.meshes if m.skinned]
+    assert [m.name for m in skinned] == ["Hand.R/0", "Hand.R/1", "Hand.L/0", "Hand.L/1"]
+    assert [len(m.rest_points) for m in skinned] == [256, 298, 256, 298]  # 554 points a hand
+    assert len(asset.meshes) == 19 and sum(len(m.rest_points) for m in asset.meshes) == 7214
+    rigid = [m for m in asset.meshes if not m.skinned]
+    assert {m.name for m in rigid} >= {"Torso/0", "Head/2", "Foot.L", "LowerLeg.R"} and len(rigid) == 15
+    assert all(m.capture.region_count == 1 and (m.capture.indices == 0).all() for m in rigid)
     assert len(asset.animations) == 14 and "Wave" in asset.animations and asset.durations["Wave"] > 1.0
-    for mesh in asset.meshes:
+    for mesh in skinned:
         assert mesh.capture.region_count == 43 and len(set(mesh.capture.paths)) == 43
         np.testing.assert_allclose(mesh.capture.weight_sums(), 1.0, atol=1e-6)
         assert mesh.renormalized_points > 0  # this asset's weights sum to up to 1.75: renormalized, reported
@@ -143,8 +167,7 @@ def test_robot_loads_its_skinned_hands(robot):
 def test_robot_deforms_as_the_gltf_spec_says(robot, device, animation, time):
     asset, gltf = robot
     deformed = asset.deform(animation, time, device=device)
-    hand_nodes = [i for i, n in enumerate(gltf.nodes) if n.skin is not None]
-    expected = [reference_skin(gltf, node, p, animation, time) for node in hand_nodes for p in range(2)]
+    expected = reference_scene(gltf, animation, time)
     size = np.ptp(np.concatenate(expected), axis=0).max()
     for out, ref in zip(deformed, expected, strict=True):
         np.testing.assert_allclose(out, ref, atol=1e-5 * size)
@@ -156,7 +179,7 @@ def test_robot_matches_usdskel_on_the_same_joint_matrices(robot):
     from usd_reference import usdskel_skin
 
     asset, _ = robot
-    for mesh in asset.meshes:
+    for mesh in (m for m in asset.meshes if m.skinned):
         xforms = mesh.region_xforms("Wave", 0.9)
         out = ws.deform(mesh.rest_points, mesh.capture, xforms, device="cpu")
         expected = usdskel_skin(UsdSkel.Tokens.classicLinear, mesh.rest_points, mesh.capture, xforms)
@@ -286,8 +309,9 @@ def test_joints_1_set_and_missing_inverse_bind(tmp_path):
 
 
 def test_bad_gltf_files(tmp_path):
-    with pytest.raises(ws.WarpSkinError, match="no skinned mesh"):
-        ws.load_gltf(two_joint_file(tmp_path, skin=False, name="noskin.glb"))
+    # A mesh node without a skin is a rigid mesh on its node, not an error.
+    rigid = ws.load_gltf(two_joint_file(tmp_path, skin=False, name="noskin.glb"))
+    assert [m.skinned for m in rigid.meshes] == [False] and rigid.meshes[0].capture.region_count == 1
     with pytest.raises(ws.WarpSkinError, match="inverseBindMatrices: accessor .* is VEC4, expected MAT4"):
         ws.load_gltf(two_joint_file(tmp_path, ibm_type="VEC4", name="vec4.glb"))
     truncated = tmp_path / "truncated.glb"
@@ -341,7 +365,8 @@ def test_cli_convert_then_deform_matches_the_asset(tmp_path, robot):
         cwd=tmp_path,
     )
     assert result.returncode == 0, result.stderr
-    expected = asset.deform("Wave", 9 / 24.0, device="cpu")[1]
+    hand = next(i for i, m in enumerate(asset.meshes) if m.name == "Hand.R/1")
+    expected = asset.deform("Wave", 9 / 24.0, device="cpu")[hand]
     np.testing.assert_allclose(ws.load_mesh(tmp_path / "wave10.ply").points, expected, atol=1e-5)
 
 
@@ -373,3 +398,32 @@ def test_cli_animate_gltf_to_usd_and_ply(tmp_path, robot):
     assert result.returncode == 0 and (tmp_path / "w.0002.ply").is_file(), result.stderr
     bad = run_cli("animate", ROBOT, "--animation", "Moonwalk", "-o", "x.usd", cwd=tmp_path)
     assert bad.returncode == 2 and bad.stderr.startswith("warp-skin: error: --animation: no clip 'Moonwalk'")
+
+
+THREEJS = __import__("helpers").ROOT / "tests" / "data" / "robot_threejs.json"
+
+
+def test_the_whole_robot_matches_threejs(robot):
+    """Every mesh a viewer draws (skinned hands, rigid body parts, the head's morph targets) against
+    three.js's own positions (tools/threejs_reference.mjs, three 0.170: GLTFLoader, AnimationMixer,
+    getVertexPosition), every 7th point of each, at two clip times."""
+    asset, _ = robot
+    reference = json.loads(THREEJS.read_text())
+    step = reference["step"]
+    assert len(reference["meshes"]) == len(asset.meshes) == 19
+    for p, pose in enumerate(reference["poses"]):
+        clip, time = pose.split(":")
+        ours = asset.deform(clip, float(time), device="cpu")
+        unmatched = list(range(len(asset.meshes)))
+        for theirs in reference["meshes"]:
+            rest = np.asarray(theirs["rest"])
+            match = next(
+                i for i in unmatched
+                if len(asset.meshes[i].rest_points) == theirs["count"]
+                and np.allclose(asset.meshes[i].rest_points[::step], rest, atol=2e-6)
+            )  # fmt: skip
+            unmatched.remove(match)
+            assert asset.meshes[match].skinned == theirs["skinned"]
+            expected = np.asarray(theirs["posed"][p])
+            np.testing.assert_allclose(ours[match][::step], expected, atol=2e-5 * np.abs(expected).max() + 2e-6)
+        assert unmatched == []

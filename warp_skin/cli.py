@@ -395,12 +395,59 @@ def _houdini_summary(path) -> tuple[dict, object]:
     return summary, read_capture(path) if summary["capture_form"] else None
 
 
+def _gltf_summary(path) -> dict:
+    """A glTF scene at a glance: its meshes (skinned or rigid), joints and clips."""
+    from .gltf import load_gltf
+
+    asset = load_gltf(path)
+    joints = sorted({j for m in asset.meshes if m.skinned for j in m.joint_nodes})
+    return {
+        "meshes": [
+            {
+                "name": m.name,
+                "points": len(m.rest_points),
+                "triangles": len(m.faces),
+                "kind": "skinned" if m.skinned else "rigid",
+                "node": asset.node_names[m.node],
+                "regions": m.capture.region_count,
+                "morph_targets": m.morph_targets,
+            }
+            for m in asset.meshes
+        ],  # fmt: skip
+        "points": sum(len(m.rest_points) for m in asset.meshes),
+        "joints": [asset.node_names[j] for j in joints],
+        "clips": {name: round(seconds, 6) for name, seconds in asset.durations.items()},
+    }
+
+
+def _print_gltf_summary(path, summary: dict, regions: int) -> None:
+    meshes = summary["meshes"]
+    skinned = sum(m["kind"] == "skinned" for m in meshes)
+    print(f"scene        {path}")
+    print(f"meshes       {len(meshes)} ({skinned} skinned, {len(meshes) - skinned} rigid), {summary['points']} points")
+    for mesh in meshes:
+        extra = f", {mesh['morph_targets']} morph targets" if mesh["morph_targets"] else ""
+        print(f"  {mesh['kind']:7s}  {mesh['name']:24s} {mesh['points']:7d} points  node {mesh['node']}{extra}")
+    shown = ", ".join(summary["joints"][:regions])
+    more = f" and {len(summary['joints']) - regions} more" if len(summary["joints"]) > regions else ""
+    print(f"joints       {len(summary['joints'])}: {shown}{more}")
+    clips = ", ".join(f"{name} ({seconds:g} s)" for name, seconds in summary["clips"].items())
+    print(f"clips        {len(summary['clips'])}: {clips or 'none'}")
+
+
 def _cmd_info(args) -> int:
     from .files import load_capture
     from .houdini import is_houdini_path
 
     if args.regions < 0:
         raise UsageError(f"--regions: {args.regions} (a count, 0 or more)")
+    if Path(args.capture).suffix.lower() in GLTF_SUFFIXES:
+        summary = _gltf_summary(args.capture)
+        if args.json:
+            print(json.dumps(summary, indent=2))
+        else:
+            _print_gltf_summary(args.capture, summary, args.regions)
+        return 0
     geometry, capture = None, None
     if is_houdini_path(args.capture):
         geometry, capture = _houdini_summary(args.capture)
@@ -786,7 +833,8 @@ def _cmd_convert(args) -> int:
                 "and were renormalized"
             )
     print(
-        f"warp-skin: wrote {written} files for {len(asset.meshes)} skinned meshes and "
+        f"warp-skin: wrote {written} files for {len(asset.meshes)} meshes "
+        f"({sum(m.skinned for m in asset.meshes)} skinned) and "
         f"{len(asset.animations)} clips at {fps:g} fps to {folder}"
     )
     return 0
@@ -1041,8 +1089,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_OneLineParser)
 
-    info = commands.add_parser("info", help="summarize a capture, or a Houdini file's geometry and capture")
-    info.add_argument("capture", help="capture file (.json, .npz) or Houdini geometry (its capture, if any)")
+    info = commands.add_parser(
+        "info", help="summarize a capture, a Houdini file's geometry and capture, or a glTF scene"
+    )
+    info.add_argument(
+        "capture", help="capture file (.json, .npz), Houdini geometry (its capture, if any) or a .glb/.gltf scene"
+    )
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
     info.add_argument("--regions", type=int, default=20, help="list at most this many regions")
     info.set_defaults(run=_cmd_info)

@@ -176,7 +176,8 @@ class _Sampler:
 # --- the model ------------------------------------------------------------------------------------
 @dataclass(eq=False)
 class GltfMesh:
-    """One skinned mesh primitive of a glTF asset.
+    """One mesh primitive of a glTF asset: skinned (its node has a skin), or rigid (its node's world
+    transform moves it: a capture of one region, the node, weight 1, identity rest matrix).
 
     Attributes:
         name: ``"<mesh name>"``, with ``"/<primitive index>"`` when the mesh has several primitives.
@@ -185,11 +186,13 @@ class GltfMesh:
         normals: shape [point_count, 3] or None; uvs: shape [point_count, 2] or None.
         tangents: shape [point_count, 4] (xyz + handedness w) or None: ``Deformer.deform_vectors(tangents,
             xforms, kind="tangent", normals=normals)`` deforms them.
-        capture: the skin as Houdini capture attributes (regions = the skin's joints).
+        capture: the skin as Houdini capture attributes (regions = the skin's joints; a rigid mesh's one
+            region is its own node).
+        skinned: whether the node has a skin (False: a rigid, node-parented mesh).
         renormalized_points: how many points' weights did not sum to 1 and were renormalized.
         morph_targets: how many morph targets the primitive has.
         shapes: its morph targets as :class:`~warp_skin.BlendShapes`, or None.
-        node: the skinned mesh node (whose ``weights`` channels animate the targets).
+        node: the mesh's node (whose ``weights`` channels animate the targets).
         default_shape_weights: shape [morph_targets], the node's (or mesh's) default weights.
     """
 
@@ -206,6 +209,7 @@ class GltfMesh:
     shapes: object = None
     node: int = -1
     default_shape_weights: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    skinned: bool = True
     _asset: GltfAsset | None = field(default=None, repr=False)
 
     def shape_weights(self, animation: str | None = None, time: float = 0.0) -> np.ndarray | None:
@@ -263,7 +267,7 @@ class GltfAsset:
         self.meshes = self._read_meshes()
         self._deformers: dict[str, list] = {}
         if not self.meshes:
-            raise FileFormatError(f"{path}: no skinned mesh (no node with both a mesh and a skin, JOINTS_0, WEIGHTS_0)")
+            raise FileFormatError(f"{path}: no mesh (no node with a mesh)")
 
     # --- nodes ---
     def _topological_order(self) -> list[int]:
@@ -410,16 +414,25 @@ class GltfAsset:
         gltf, reader = self._gltf, self._reader
         meshes = []
         for node_index, node in enumerate(gltf.nodes or []):
-            if node.mesh is None or node.skin is None:
+            if node.mesh is None:
                 continue
             skins, mesh_list = gltf.skins or [], gltf.meshes or []
             name = node.name or "node"
-            if not isinstance(node.skin, int) or not 0 <= node.skin < len(skins):
-                raise FileFormatError(f"{self.path}: node {name!r}: skin {node.skin!r} of {len(skins)} does not exist")
             if not isinstance(node.mesh, int) or not 0 <= node.mesh < len(mesh_list):
                 raise FileFormatError(
                     f"{self.path}: node {name!r}: mesh {node.mesh!r} of {len(mesh_list)} does not exist"
                 )
+            if node.skin is None:  # a rigid mesh: one region, its node, weight 1 (the node's world moves it)
+                mesh = gltf.meshes[node.mesh]
+                for p, primitive in enumerate(mesh.primitives):
+                    meshes.append(
+                        self._read_primitive(
+                            mesh, p, primitive, [node_index], [self.node_names[node_index]], np.eye(4)[None], node_index
+                        )
+                    )
+                continue
+            if not isinstance(node.skin, int) or not 0 <= node.skin < len(skins):
+                raise FileFormatError(f"{self.path}: node {name!r}: skin {node.skin!r} of {len(skins)} does not exist")
             skin = skins[node.skin]
             joints = list(skin.joints or [])
             if any(not isinstance(j, int) or not 0 <= j < len(self.node_names) for j in joints):
@@ -455,7 +468,10 @@ class GltfAsset:
             index_sets.append(np.asarray(reader.accessor(present[f"JOINTS_{n}"], ("VEC4",), f"JOINTS_{n}"), np.int64))
             weight_sets.append(np.asarray(reader.accessor(present[f"WEIGHTS_{n}"], ("VEC4",), f"WEIGHTS_{n}"), float))
             n += 1
-        if not index_sets:
+        skinned = self._gltf.nodes[node_index].skin is not None
+        if not skinned:  # rigid: every point wholly on its node (JOINTS/WEIGHTS of an unskinned node unused)
+            index_sets, weight_sets = [np.zeros((len(points), 1), np.int64)], [np.ones((len(points), 1))]
+        elif not index_sets:
             raise FileFormatError(f"{self.path}: mesh {name!r} is skinned but has no JOINTS_0/WEIGHTS_0")
         indices = np.concatenate(index_sets, axis=1)
         weights = np.concatenate(weight_sets, axis=1)
@@ -513,6 +529,7 @@ class GltfAsset:
             shapes=shapes,
             node=node_index,
             default_shape_weights=defaults,
+            skinned=skinned,
             _asset=self,
         )
 
