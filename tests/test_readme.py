@@ -86,9 +86,9 @@ def test_command_runs(after_quick_start, line):
         [sys.executable, "-m", "warp_skin.cli", *arguments], cwd=after_quick_start, capture_output=True, text=True
     )
     assert result.returncode == 0, result.stderr
-    assert result.stdout.startswith(("warp-skin: ", "capture", "geometry")), result.stdout
+    assert result.stdout.startswith(("warp-skin: ", "capture", "geometry", "scene")), result.stdout
 
 
 def test_the_readme_has_its_snippets():
     # The two quick-start commands, then Python, command-line and rig-file blocks below them.
-    assert README.count("```bash") >= 7 and len(blocks("python")) == 4 and len(command_lines()) == 20
+    assert README.count("```bash") >= 7 and len(blocks("python")) == 4 and len(command_lines()) == 21
