@@ -15,10 +15,9 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
-import time
 
 import numpy as np
+from bench_io import median_seconds  # the same median as the other tables
 
 import warp_skin as ws
 from warp_skin import weights
@@ -51,16 +50,6 @@ def capture_of(points: np.ndarray, regions: int, influences: int, seed: int = 0)
     return ws.Capture(
         indices=indices, weights=weights_, paths=paths, rest_inverse=rest, region_shapes=np.ones((regions, 4))
     )
-
-
-def median_seconds(run, repeats: int) -> float:
-    run()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:

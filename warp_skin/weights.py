@@ -318,7 +318,10 @@ def smooth(
         dense = current.numpy()
     held = moving == 0
     out_k = max(k, capture.max_influences) if held.any() else k
-    indices, weights = top_pairs(dense, out_k)
+    indices, weights = top_pairs(dense, k)  # the smoothed points: their K heaviest
+    if out_k > k:
+        pad = ((0, 0), (0, out_k - k))
+        indices, weights = np.pad(indices, pad, constant_values=-1), np.pad(weights, pad, constant_values=-1.0)
     if held.any():  # points outside the group: their own pairs, as they were
         original = ordered_pairs(np.where(capture.indices >= 0, capture.indices, 0), _used_weights(capture))
         pad = ((0, 0), (0, out_k - capture.max_influences))
