@@ -171,13 +171,6 @@ class Capture:
         """Number of capture regions R (``pCaptPath`` entries)."""
         return len(self.paths)
 
-    def region_index(self, path: str) -> int:
-        """Index of a ``pCaptPath`` entry; a CaptureError names an unknown one."""
-        try:
-            return self._path_lookup()[path]
-        except KeyError:
-            raise CaptureError(f"pCaptPath: no region {path!r} in this capture") from None
-
     def region_full_paths(self, skin_path: str | None = None) -> list[str]:
         """Every ``pCaptPath`` entry resolved against ``pCaptSkelRoot`` (see :func:`resolve_region_path`)."""
         return [resolve_region_path(self.skel_root, path, skin_path) for path in self.paths]
