@@ -37,10 +37,14 @@ def mesh_neighbours(faces: np.ndarray, point_count: int) -> tuple[np.ndarray, np
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if faces.size and (faces.min() < 0 or faces.max() >= point_count):
         raise UsageError(f"faces: a corner is past the mesh's {point_count} points")
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    edges = np.concatenate([edges, edges[:, ::-1]])
-    edges = edges[edges[:, 0] != edges[:, 1]]
-    keys = np.unique(edges[:, 0] * point_count + edges[:, 1]) if len(edges) else np.zeros(0, np.int64)
+    a, b, c = faces.T
+    sources = np.concatenate([a, b, c, b, c, a])  # every edge both ways
+    targets = np.concatenate([b, c, a, a, b, c])
+    keep = sources != targets
+    # Sorted, then repeats dropped: np.unique does the same but is many times slower on 10M+ keys.
+    keys = np.sort(sources[keep] * point_count + targets[keep], kind="stable")
+    if len(keys):
+        keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]
     sources, targets = keys // max(point_count, 1), keys % max(point_count, 1)
     starts = np.concatenate([[0], np.cumsum(np.bincount(sources, minlength=point_count))])
     return starts.astype(np.int32), targets.astype(np.int32)
@@ -57,8 +61,11 @@ def surface_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     ):
         a, b, c = (pose_points[faces[:, k]] for k in range(3))
         face_normals = np.cross(b - a, c - a)
-        for k in range(3):
-            np.add.at(pose_normals, faces[:, k], face_normals)
+        corners = faces.reshape(-1)  # each face's normal onto its three corners (bincount: no np.add.at loop)
+        for axis in range(3):
+            pose_normals[:, axis] = np.bincount(
+                corners, weights=np.repeat(face_normals[:, axis], 3), minlength=len(pose_points)
+            )
     lengths = np.linalg.norm(normals, axis=-1, keepdims=True)
     fallback = np.broadcast_to([0.0, 0.0, 1.0], normals.shape)
     return np.where(lengths > 0, normals / np.where(lengths > 0, lengths, 1.0), fallback)

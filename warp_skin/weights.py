@@ -178,10 +178,11 @@ def _used_weights(capture: Capture) -> np.ndarray:
 def dense_weights(capture: Capture) -> np.ndarray:
     """shape [point_count, region_count], float32: every point's weight of every region, normalized where
     the point has weights (a point with none keeps a row of zeros)."""
-    dense = np.zeros((capture.point_count, capture.region_count), dtype=np.float64)
     rows = np.repeat(np.arange(capture.point_count), capture.max_influences).reshape(capture.indices.shape)
     used = capture.indices >= 0
-    np.add.at(dense, (rows[used], capture.indices[used]), capture.weights[used])
+    cells = rows[used] * capture.region_count + capture.indices[used]  # a region twice in a point adds up
+    size = capture.point_count * capture.region_count
+    dense = np.bincount(cells, weights=capture.weights[used], minlength=size).reshape(capture.point_count, -1)
     sums = dense.sum(axis=1, keepdims=True)
     return (dense / np.where(sums > 0, sums, 1.0)).astype(np.float32)
 
