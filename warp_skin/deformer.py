@@ -112,6 +112,8 @@ class Deformer:
         self.threads = threads or _default_threads()
         self.blend = self._upload_blend(blend) if blend is not None else None
         self.shapes = self._check_shapes(shapes)
+        # The blend shapes' device tables belong to this Deformer (made once here), not to the host model.
+        self._shape_tables = None if self.shapes is None else self.shapes.upload(self.device)
         self.faces = None if faces is None else np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         self._mush = None
         self.staged_matrices: bool | None = None
@@ -201,7 +203,7 @@ class Deformer:
         if self.shapes is None:
             raise UsageError("shape_weights: the deformer has no blend shapes (Deformer(..., shapes=...))")
         wp = _runtime.init_warp()
-        tables = self.shapes.device_tables(self.device)
+        tables = self._shape_tables
         if _runtime.is_warp_array(shape_weights):
             weights = shape_weights.reshape((1, -1)) if shape_weights.ndim == 1 else shape_weights
             if weights.dtype != wp.float32 or weights.shape[1] != self.shapes.shape_count:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +69,6 @@ class BlendShapes:
 
     point_count: int
     shapes: tuple[Shape, ...]
-    _device_tables: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def names(self) -> list[str]:
@@ -236,23 +235,20 @@ class BlendShapes:
         starts = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
         return starts, targets_all, deltas_all
 
-    def device_tables(self, device):
-        """The tables as Warp arrays on ``device``, uploaded once a device."""
-        key = str(device)
-        if key not in self._device_tables:
-            from . import _runtime
+    def upload(self, device) -> dict:
+        """The tables as Warp arrays on ``device`` (a fresh upload: the Deformer that uses them holds them)."""
+        from . import _runtime
 
-            wp = _runtime.init_warp()
-            table = self.target_table()
-            arrays = {name: wp.array(values, device=device) for name, values in table.items()}
-            for kind, normals in (("points", False), ("normals", True)):
-                starts, targets, deltas = self.point_table(normals)
-                arrays[f"{kind}_starts"] = wp.array(starts, dtype=wp.int32, device=device)
-                arrays[f"{kind}_targets"] = wp.array(targets, dtype=wp.int32, device=device)
-                arrays[f"{kind}_deltas"] = wp.array(deltas, dtype=wp.vec3, device=device)
-            arrays["target_count"] = len(table["shape"])
-            self._device_tables[key] = arrays
-        return self._device_tables[key]
+        wp = _runtime.init_warp()
+        table = self.target_table()
+        arrays = {name: wp.array(values, device=device) for name, values in table.items()}
+        for kind, normals in (("points", False), ("normals", True)):
+            starts, targets, deltas = self.point_table(normals)
+            arrays[f"{kind}_starts"] = wp.array(starts, dtype=wp.int32, device=device)
+            arrays[f"{kind}_targets"] = wp.array(targets, dtype=wp.int32, device=device)
+            arrays[f"{kind}_deltas"] = wp.array(deltas, dtype=wp.vec3, device=device)
+        arrays["target_count"] = len(table["shape"])
+        return arrays
 
 
 def _shape(name: str, spec, point_count: int, where: str) -> Shape:

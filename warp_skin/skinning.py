@@ -630,7 +630,7 @@ def apply_shapes(tables: dict, shape_weights, base, out, *, normals: bool = Fals
     """Blend shapes into ``out``: each pose's ``base`` plus its weighted offsets (normals: renormalized).
 
     Args:
-        tables: :meth:`warp_skin.shapes.BlendShapes.device_tables` on the device.
+        tables: :meth:`warp_skin.shapes.BlendShapes.upload` on the device (held by the Deformer).
         shape_weights: shape [pose_count, shape_count], Warp float32 (with ``requires_grad`` under a tape).
         base: shape [point_count], Warp vec3: the rest points (or normals).
         out: shape [pose_count, point_count], Warp vec3.
