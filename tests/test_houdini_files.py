@@ -372,8 +372,8 @@ def test_typed_vectors_are_deformed_and_rotations_dropped(grid, tmp_path, rng):
         "deform", "skin.bgeo.sc", "--pose", "pose.bgeo", "-o", "out.bgeo.sc", "--device", "cpu", cwd=tmp_path
     )
     assert result.returncode == 0, result.stderr
-    assert "deformed point plast, point pprevious, point v, point vprevious" in result.stderr
-    assert "dropped point orient" in result.stderr
+    assert "deformed point plast, point pprevious, point v, point vprevious" in result.stdout
+    assert "dropped point orient" in result.stdout and result.stderr == ""
     written = houdini.read_geometry(tmp_path / "out.bgeo.sc")
     assert written.attribute("point", "orient") is None
     xforms32 = xforms.astype(np.float32)
@@ -445,7 +445,7 @@ def test_chunked_runs_deform_vectors_and_write_the_capture_form_as_one_process_d
     )
     for result in (one, chunked):
         assert result.returncode == 0, result.stderr
-        assert "deformed point up; dropped point orient" in result.stderr
+        assert "deformed point up; dropped point orient" in result.stdout and result.stderr == ""
     for frame in range(1, 6):
         a = houdini.read_geometry(tmp_path / "one" / f"s.{frame:04d}.bgeo.sc")
         b = houdini.read_geometry(tmp_path / "chunked" / f"s.{frame:04d}.bgeo.sc")

@@ -295,8 +295,6 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
     from .houdini import is_houdini_path
 
     changes = houdini_attribute_changes(source.skins) if is_houdini_path(output) else None
-    if changes is not None and changes.notice(source.skins[0].name):
-        print(f"warp-skin: {changes.notice(source.skins[0].name)}", file=sys.stderr)
     frame_iter = animate_frames(source, frames, group=group, attributes=changes is not None, **options)
     if getattr(args, "velocities", False):
         from .animation import with_velocities
@@ -330,6 +328,8 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
         if progress is not None:
             progress.close()
     _print_written(written, frames)
+    if changes is not None and changes.notice(source.skins[0].name):  # after the run: stderr is for errors
+        print(f"warp-skin: {changes.notice(source.skins[0].name)}")
     return 0
 
 
@@ -656,6 +656,7 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
     from .cluster import AnimateJob, animate_to_files, connect, disconnect
 
     gltf = Path(args.mesh).suffix.lower() in GLTF_SUFFIXES
+    houdini_attributes = _houdini_attribute_changes(args, output, gltf)
     options = _method_options(args)
     device = options.pop("device")
     if device != "cpu" and args.scheduler:
@@ -680,7 +681,7 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
         shape_weights=tuple(sorted((parse_shape_weights(args.shape_weights) or {}).items())) or None,
         velocities=args.velocities,
         capture_form=_capture_form(args),
-        houdini_attributes=_houdini_attributes_notice(args, output, gltf),
+        houdini_attributes=houdini_attributes is not None,
         **options,
     )
     client = connect(args.scheduler) if args.scheduler else None
@@ -712,20 +713,19 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
             json.dump(manifest.to_json(), stream, indent=1)
             stream.write("\n")
     print(f"warp-skin: {manifest.summary()}")
+    if houdini_attributes is not None and houdini_attributes.notice(args.mesh):
+        print(f"warp-skin: {houdini_attributes.notice(args.mesh)}")
     return 1 if manifest.failed else 0
 
 
-def _houdini_attributes_notice(args, output: Path, gltf: bool) -> bool:
-    """Whether a chunked run deforms a Houdini skin's other attributes (a Houdini skin into Houdini
-    files); says which on stderr, as a run in one process does."""
+def _houdini_attribute_changes(args, output: Path, gltf: bool):
+    """What a chunked run of a Houdini skin into Houdini files does to the skin's other attributes
+    (:class:`warp_skin.houdini.AttributeChanges`), or None for any other run."""
     from .houdini import deformable_attributes, is_houdini_path, read_geometry
 
     if gltf or not (is_houdini_path(output) and is_houdini_path(args.mesh)):
-        return False
-    notice = deformable_attributes(read_geometry(args.mesh)).notice(args.mesh)
-    if notice:
-        print(f"warp-skin: {notice}", file=sys.stderr)
-    return True
+        return None
+    return deformable_attributes(read_geometry(args.mesh))
 
 
 def _point_total(args, gltf: bool) -> int:
