@@ -229,11 +229,7 @@ def test_max_influences_is_capped_at_the_region_count(arm):
         ws.capture_regions(points, rig, max_influences=100_000, device="cpu"),
         ws.capture_proximity(points, rig, max_influences=100_000, device="cpu"),
     ):
-        assert capture.max_influences == rig_region_count(rig) == 2
-
-
-def rig_region_count(rig) -> int:
-    return len(rig.regions)
+        assert capture.max_influences == len(rig.regions) == 2
 
 
 # --- every option of every command, in this process -------------------------------------------------

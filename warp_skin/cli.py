@@ -392,7 +392,7 @@ def _houdini_summary(path) -> tuple[dict, object]:
         }
     except GeometryFormatError as error:
         raise FileFormatError(f"{path}: {error}") from None
-    return summary, read_capture(path) if summary["capture_form"] else None
+    return summary, read_capture(path, geometry) if summary["capture_form"] else None
 
 
 def _gltf_summary(path) -> dict:
@@ -895,7 +895,7 @@ def _posed_skeletons(args) -> tuple[dict, str]:
 
 
 def _cmd_skeleton(args) -> int:
-    from .houdini import is_houdini_path, skeleton_geometry, write_geometry
+    from .houdini import Skeleton, is_houdini_path, save_skeleton
 
     output = Path(args.output)
     if not is_houdini_path(output):
@@ -912,7 +912,7 @@ def _cmd_skeleton(args) -> int:
     for frame, (names, xforms, parents) in poses.items():
         target = Path(expand_frame_tokens(args.output, frame)) if frame is not None else output
         make_folders(target)
-        write_geometry(target, skeleton_geometry(names, xforms, parents))
+        save_skeleton(target, Skeleton(names, xforms, parents))
         written.append(target)
     joints = len(next(iter(poses.values()))[0])
     where = written[0] if len(written) == 1 else f"{written[0]} .. {written[-1]}"

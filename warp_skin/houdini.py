@@ -1282,13 +1282,14 @@ def write_mesh(
     write_geometry(path, geometry)
 
 
-def read_capture(path) -> Capture | None:
+def read_capture(path, geometry: GeometryFile | None = None) -> Capture | None:
     """A Houdini file's capture (packed or unpacked) without decoding its primitives; None without one.
+    ``geometry``: the file's tree when the caller has read it already (not read again).
 
     Raises:
         FileFormatError: the file or its capture attributes are damaged (named).
     """
-    geometry = read_geometry(path)
+    geometry = read_geometry(path) if geometry is None else geometry
     try:
         return geometry.capture()
     except GeometryFormatError as error:
