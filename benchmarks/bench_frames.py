@@ -21,9 +21,9 @@ from pathlib import Path
 
 import warp_skin as ws
 from warp_skin import demo
-from warp_skin.animation import RigSource, animate_frames
-from warp_skin.cluster import AnimateJob, animate_to_files, connect, disconnect
-from warp_skin.mesh import _ply_bytes as ply_bytes  # the encoder save_mesh uses, timed alone
+from warp_skin.io.mesh import _ply_bytes as ply_bytes  # the encoder save_mesh uses, timed alone
+from warp_skin.pipeline.animation import RigSource, animate_frames
+from warp_skin.pipeline.cluster import AnimateJob, animate_to_files, connect, disconnect
 
 RIG = Path(__file__).resolve().parents[1] / "examples" / "arm_rig.json"
 

@@ -20,7 +20,7 @@ import numpy as np
 from bench_io import median_seconds  # the same median as the other tables
 
 import warp_skin as ws
-from warp_skin import weights
+from warp_skin.device import weights
 
 
 def grid(point_count: int):

@@ -21,8 +21,8 @@ from pathlib import Path
 
 from bench_frames import write_arm_job  # the same arm job files as bench_frames (benchmarks/ is on the path)
 
-from warp_skin import cluster
-from warp_skin.cluster import animate_to_files
+from warp_skin.pipeline import cluster
+from warp_skin.pipeline.cluster import animate_to_files
 
 UNBOUNDED = 1 << 62
 

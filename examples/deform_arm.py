@@ -22,7 +22,7 @@ import warp as wp
 
 import warp_skin as ws
 from warp_skin import demo
-from warp_skin.animation import weight_colors
+from warp_skin.pipeline.animation import weight_colors
 
 RIG_FILE = Path(__file__).with_name("arm_rig.json")
 

@@ -61,8 +61,10 @@ def main() -> None:
             xforms = demo.arm_region_xforms(angle)
             cells = []
             for method in methods:
-                options = {"smooth_iterations": args.smooth_iterations} if method == "delta_mush" else {}
-                points = deformer.deform(xforms, method=method, **options)
+                if method == "delta_mush":
+                    points = deformer.deform_delta_mush(xforms, iterations=args.smooth_iterations)
+                else:
+                    points = deformer.deform(xforms, method=method)
                 ws.save_mesh(out / f"elbow_{angle:03.0f}_{method}.ply", mesh, points)
                 cells.append(ring_area(points, ELBOW_RING) / rest_area)
                 results[method] = points

@@ -17,7 +17,8 @@ import numpy as np
 import warp as wp
 
 import warp_skin as ws
-from warp_skin import demo, kernels
+from warp_skin import demo
+from warp_skin.device import skinning
 
 
 def main() -> None:
@@ -50,13 +51,7 @@ def main() -> None:
             tape = wp.Tape()
             with tape:
                 deformed = deformer.deform(xforms)
-                wp.launch(
-                    kernels.squared_distance_loss,
-                    dim=deformer.point_count,
-                    inputs=[deformed, target_wp],
-                    outputs=[loss],
-                    device=deformer.device,
-                )
+                skinning.squared_distance(deformed, target_wp, loss)
             tape.backward(loss)
             residual = float(np.sqrt(loss.numpy()[0] / deformer.point_count))
             if step % max(1, args.num_frames // 10) == 0 or step == args.num_frames:

@@ -212,7 +212,7 @@ def dqs(points, indices, weights, rest_inverse, xforms, object_xform=None, norma
 
 # --- Delta Mush -------------------------------------------------------------------------------------
 def delta_mush(rest, skinned, faces, iterations, step, pinned=None):
-    """float64 Delta Mush as warp_skin.mush defines it: Laplacian smoothing over edge neighbours
+    """float64 Delta Mush as warp_skin.device.mush defines it: Laplacian smoothing over edge neighbours
     (pinned points and points with none held), rest offsets in the smoothed frame (area-weighted face
     normal; tangent toward the lowest-numbered neighbour, else the world x axis, or y where the normal is
     mostly along x), added back in the posed smoothed frame; pinned points keep ``skinned``."""

@@ -9,7 +9,7 @@ import pytest
 from reference import random_affine, random_capture_arrays, to_pcapt
 
 import warp_skin as ws
-from warp_skin.capture import CAPTURE_DATA_STRIDE, REGION_SHAPE_NAMES
+from warp_skin.model.capture import CAPTURE_DATA_STRIDE, REGION_SHAPE_NAMES
 
 
 def make_attributes(rng, n=50, k=4, r=6, alpha=True):

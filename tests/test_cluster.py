@@ -15,7 +15,7 @@ from reference import lbs_vectorized
 
 import warp_skin as ws
 from warp_skin import demo
-from warp_skin.cluster import AnimateJob, animate_to_files
+from warp_skin.pipeline.cluster import AnimateJob, animate_to_files
 
 distributed = pytest.importorskip("distributed", reason="the cluster extra (dask[distributed]) is not installed")
 pytestmark = pytest.mark.slow

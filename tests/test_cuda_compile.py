@@ -12,12 +12,14 @@ kernel has a new hash, so it is always compiled anew. The first run takes about 
 
 from __future__ import annotations
 
+import importlib
 import sys
 from pathlib import Path
 
 import pytest
 
-from warp_skin import _runtime, kernels
+from warp_skin import _runtime
+from warp_skin.device import skinning, vectors
 
 ARCH = 90
 
@@ -41,21 +43,25 @@ def nvrtc():
 def staged_variants():
     """The staged kernel's layouts that the package picks for a few (R, poses, points)."""
     layouts = {
-        kernels.staged_layout(r, p, n)
+        skinning.staged_layout(r, p, n)
         for r, p, n in [(64, 1, 1_000_000), (64, 1, 16_000_000), (64, 64, 1_000_000), (200, 3, 5000), (500, 1, 10)]
     }
     return [(k, True, grouped, *layout) for layout in sorted(layouts) for k, grouped in ((4, False), (16, True))]
 
 
 CASES = [
-    ("gather, linear", kernels.skin_points_linear_kernel, (4, True, False, True, True, ("uint8", "float32"))),
-    ("gather, linear, grouped, taped", kernels.skin_points_linear_kernel, (8, False, True, False, True)),
-    ("gather, linear, unorm16", kernels.skin_points_linear_kernel, (4, True, False, True, True, ("uint16", "unorm16"))),
-    ("gather, dual quaternion", kernels.skin_points_kernel, (4, kernels.METHOD_DUAL_QUATERNION, True, False)),
-    ("gather, blend", kernels.skin_points_kernel, (4, kernels.METHOD_BLEND, True, True, ("uint8", "float16"))),
-    ("vectors", kernels.deform_vectors_kernel, (4, kernels.METHOD_DUAL_QUATERNION, True)),
-    ("quaternions", kernels.deform_quaternions_kernel, (4, kernels.METHOD_LINEAR, True)),
-] + [(f"staged {args}", kernels.skin_points_staged_kernel, args) for args in staged_variants()]
+    ("gather, linear", skinning.skin_points_linear_kernel, (4, True, False, True, True, ("uint8", "float32"))),
+    ("gather, linear, grouped, taped", skinning.skin_points_linear_kernel, (8, False, True, False, True)),
+    (
+        "gather, linear, unorm16",
+        skinning.skin_points_linear_kernel,
+        (4, True, False, True, True, ("uint16", "unorm16")),
+    ),  # noqa: E501
+    ("gather, dual quaternion", skinning.skin_points_kernel, (4, skinning.METHOD_DUAL_QUATERNION, True, False)),
+    ("gather, blend", skinning.skin_points_kernel, (4, skinning.METHOD_BLEND, True, True, ("uint8", "float16"))),
+    ("vectors", vectors.deform_vectors_kernel, (4, skinning.METHOD_DUAL_QUATERNION, True)),
+    ("quaternions", vectors.deform_quaternions_kernel, (4, skinning.METHOD_LINEAR, True)),
+] + [(f"staged {args}", skinning.skin_points_staged_kernel, args) for args in staged_variants()]
 
 
 @pytest.mark.parametrize("factory, args", [case[1:] for case in CASES], ids=[case[0] for case in CASES])
@@ -65,15 +71,18 @@ def test_kernel_compiles_for_cuda(nvrtc, cubin_dir, factory, args):
     assert [path.name.endswith(f".sm{ARCH}.cubin") and path.stat().st_size > 0 for path in artifacts] == [True]
 
 
-def test_shared_kernels_compile_for_cuda(nvrtc, cubin_dir):
-    # The plain @wp.kernel functions (blend matrices, dual quaternions, capture weights, the loss).
-    artifacts = nvrtc.compile_aot_module("warp_skin.kernels", arch=ARCH, module_dir=cubin_dir, use_ptx=False)
-    assert [path.name.endswith(f".sm{ARCH}.cubin") and path.stat().st_size > 0 for path in artifacts] == [True]
+FEATURE_MODULES = {
+    "warp_skin.device.skinning": "blend matrices, dual quaternions, the fitting loss",
+    "warp_skin.device.shapes": "blend shape target weights and offsets",
+    "warp_skin.device.mush": "Delta Mush smoothing, face normals, frames",
+    "warp_skin.device.capturing": "Capture SOP and Capture Proximity weights",
+    "warp_skin.device.weights": "the Laplacian step, the hash-grid nearest point, the closest point on a wp.Mesh",
+}
 
 
-def test_weight_tool_kernels_compile_for_cuda(nvrtc, cubin_dir):
-    # ws.weights: the Laplacian step, the hash-grid nearest point and the closest point on a wp.Mesh.
-    from warp_skin import weights  # noqa: F401  (defines the module's kernels)
-
-    artifacts = nvrtc.compile_aot_module("warp_skin.weights", arch=ARCH, module_dir=cubin_dir, use_ptx=False)
+@pytest.mark.parametrize("module", sorted(FEATURE_MODULES))
+def test_each_feature_modules_plain_kernels_compile_for_cuda(nvrtc, cubin_dir, module):
+    # The plain @wp.kernel functions of a feature module: one Warp module named as the Python module.
+    importlib.import_module(module)  # defines the module's kernels
+    artifacts = nvrtc.compile_aot_module(module, arch=ARCH, module_dir=cubin_dir, use_ptx=False)
     assert [path.name.endswith(f".sm{ARCH}.cubin") and path.stat().st_size > 0 for path in artifacts] == [True]

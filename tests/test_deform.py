@@ -8,14 +8,15 @@ from helpers import assert_close, random_case
 from reference import blended_linear_3x3, lbs, random_affine
 
 import warp_skin as ws
-from warp_skin import _runtime, kernels
+from warp_skin import _runtime
+from warp_skin.device import skinning
 
 
 def staged_layout(deformer, pose_count):
     """The staged kernel's (capacity, pose chunk, points a thread) for an LBS call, or None (gather kernel)."""
     if not deformer.staged_matrices:
         return None
-    return kernels.staged_layout(deformer.region_count, pose_count, deformer.point_count)
+    return skinning.staged_layout(deformer.region_count, pose_count, deformer.point_count)
 
 
 @pytest.mark.parametrize("k, r", [(1, 3), (2, 5), (4, 64), (8, 12), (16, 20)])
@@ -207,7 +208,7 @@ def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, k, r, po
     wp = _runtime.init_warp()
     monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
     if four_points_a_thread:
-        monkeypatch.setattr(kernels, "STAGED_FOUR_POINTS_FROM", 0)
+        monkeypatch.setattr(skinning, "STAGED_FOUR_POINTS_FROM", 0)
     n = 2 * 256 * 4 + 37  # blocks full and one partial
     cap, points, _, indices, weights = random_case(rng, n, k, r)
     poses = np.stack([np.stack([random_affine(rng) for _ in range(r)]) for _ in range(pose_count)])
@@ -222,15 +223,15 @@ def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, k, r, po
 def test_the_default_kernel_follows_the_measurements(rng):
     # On CUDA: staged for many poses or scattered influences, gather for one pose of a mesh-ordered skin;
     # the CPU always gathers. A capture where point i reads region i % m gives min(m, 32) regions a warp.
-    assert not kernels.prefer_staged(False, 64, True)
-    assert kernels.prefer_staged(True, 2, False) and kernels.prefer_staged(True, 1, True)
-    assert not kernels.prefer_staged(True, 1, False)
+    assert not skinning.prefer_staged(False, 64, True)
+    assert skinning.prefer_staged(True, 2, False) and skinning.prefer_staged(True, 1, True)
+    assert not skinning.prefer_staged(True, 1, False)
     for m, expected in ((1, 1), (12, 12), (16, 16), (17, 17), (40, 32)):
         indices = np.stack([np.arange(4096) % m, np.full(4096, -1)], axis=1)
-        assert kernels.regions_per_warp(indices) == expected
-        assert (kernels.regions_per_warp(indices) > kernels.SCATTERED_REGIONS_PER_WARP) == (m > 16)
+        assert skinning.regions_per_warp(indices) == expected
+        assert (skinning.regions_per_warp(indices) > skinning.SCATTERED_REGIONS_PER_WARP) == (m > 16)
     cap, points, _, _, _ = random_case(rng, 5000, 4, 64)
-    assert kernels.regions_per_warp(cap.indices) > 40  # random influences: scattered
+    assert skinning.regions_per_warp(cap.indices) > 40  # random influences: scattered
     deformer = ws.Deformer(cap, points, device="cpu")
     assert deformer.staged_matrices is None and not deformer._staged(8)  # the CPU gathers
 

@@ -28,7 +28,7 @@ def test_delta_mush_matches_the_reference(device, rng, iterations, step):
     pinned = np.zeros(len(points), dtype=bool)
     pinned[rng.choice(len(points), 5, replace=False)] = True
     deformer = ws.Deformer(capture, points, device=device, faces=faces)
-    out = deformer.deform(xforms, method="delta_mush", smooth_iterations=iterations, smooth_step=step, pinned=pinned)
+    out = deformer.deform_delta_mush(xforms, iterations=iterations, step=step, pinned=pinned)
     skinned = lbs_vectorized(points, capture.indices, capture.weights, capture.rest_inverse, xforms)
     np.testing.assert_allclose(out, delta_mush(points, skinned, faces, iterations, step, pinned), atol=1e-4)
     np.testing.assert_allclose(out[pinned], skinned[pinned], atol=1e-5)
@@ -45,7 +45,7 @@ def test_delta_mush_keeps_volume_where_linear_blending_loses_it(axis, degrees):
     lbs = deformer.deform(xforms)
     # 40 steps spread the smoothing over the blend (about 7 rings); kept area here, elbow / 150 / 180 degrees:
     # LBS 0.71 / 0.07 / 0.0, Delta Mush with 10 steps 0.82 / 0.15 / 0.26, 40 steps 0.95 / 0.83 / 0.92.
-    mush = deformer.deform(xforms, method="delta_mush", smooth_iterations=40, smooth_step=0.5)
+    mush = deformer.deform_delta_mush(xforms, iterations=40, step=0.5)
     lbs_kept, mush_kept = ring_area(lbs, elbow_ring) / rest_area, ring_area(mush, elbow_ring) / rest_area
     assert lbs_kept < 0.8  # linear blending collapses the cross-section
     assert abs(1.0 - mush_kept) < 0.5 * abs(1.0 - lbs_kept), (lbs_kept, mush_kept)
@@ -64,9 +64,9 @@ def test_rest_pose_islands_and_boundaries():
     pairs[len(first) :] = [0, 1.0, 1, 0.0]  # the second island and the loose point: only the upper region
     capture = ws.Capture.from_attributes(**{**weights, "pCapt": pairs})
     deformer = ws.Deformer(capture, points, device="cpu", faces=faces)
-    rest = deformer.deform(rest_world, method="delta_mush", smooth_iterations=15)
+    rest = deformer.deform_delta_mush(rest_world, iterations=15)
     np.testing.assert_allclose(rest, points, atol=1e-5)  # the rest pose comes back
-    bent = deformer.deform(posed(rest_world, "z", 80.0), method="delta_mush", smooth_iterations=15)
+    bent = deformer.deform_delta_mush(posed(rest_world, "z", 80.0), iterations=15)
     assert np.all(np.isfinite(bent))
     # The upper region does not move: the second island and the loose point stay exactly where they were,
     # whatever the first island does.
@@ -79,10 +79,10 @@ def test_delta_mush_errors(rng):
     with pytest.raises(ws.UsageError, match="needs the mesh's faces"):
         ws.Deformer(capture, points).deform(rest_world, method="delta_mush")
     deformer = ws.Deformer(capture, points, faces=faces)
-    with pytest.raises(ws.UsageError, match="smooth_iterations: -1"):
-        deformer.deform(rest_world, method="delta_mush", smooth_iterations=-1)
-    with pytest.raises(ws.UsageError, match="smooth_step: 1.5"):
-        deformer.deform(rest_world, method="delta_mush", smooth_step=1.5)
+    with pytest.raises(ws.UsageError, match="iterations: -1"):
+        deformer.deform_delta_mush(rest_world, iterations=-1)
+    with pytest.raises(ws.UsageError, match="step: 1.5"):
+        deformer.deform_delta_mush(rest_world, step=1.5)
     with pytest.raises(ws.UsageError, match="moves points, not vectors"):
         deformer.deform_vectors(np.zeros((len(points), 3)), rest_world, method="delta_mush")
 
@@ -116,8 +116,8 @@ capture, rest_world = elbow_capture(points)
 poses = np.stack([posed(rest_world, "z", 70.0), posed(rest_world, "x", 120.0)])
 threaded = ws.Deformer(capture, points, device="cpu", threads=4, faces=faces)
 one = ws.Deformer(capture, points, device="cpu", threads=1, faces=faces)
-a = threaded.deform(poses, method="delta_mush", smooth_iterations=6)
-b = one.deform(poses, method="delta_mush", smooth_iterations=6)
+a = threaded.deform_delta_mush(poses, iterations=6)
+b = one.deform_delta_mush(poses, iterations=6)
 np.save(sys.argv[1], np.stack([a, b]))
 """
 

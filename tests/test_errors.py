@@ -2,7 +2,7 @@
 naming it, with no traceback, no warning text, nothing written and nothing clobbered.
 
 The cases of issue 27 each run the CLI in a subprocess, as a user does; the sweep of every option of every
-command runs ``warp_skin.cli.main`` in this process (hundreds of cases), with stderr captured.
+command runs ``warp_skin.cli.commands.main`` in this process (hundreds of cases), with stderr captured.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ import pytest
 from helpers import ROOT, assert_one_line_error, run_cli
 
 import warp_skin as ws
-from warp_skin import cli, demo
+from warp_skin import demo
+from warp_skin.cli import commands as cli
 
 RIG = ROOT / "examples" / "arm_rig.json"
 

@@ -18,7 +18,7 @@ from helpers import ROOT, SHARED_ASSETS
 
 import warp_skin as ws
 from warp_skin import demo
-from warp_skin.files import load_pose_frames
+from warp_skin.io.files import load_pose_frames
 
 hypothesis = pytest.importorskip("hypothesis", reason="hypothesis is not installed (the test extra)")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
@@ -196,7 +196,7 @@ def morph_glb(tmp_path_factory):
 def test_gltf_with_morph_targets(morph_glb, tmp_path, data):
     def read(path):
         asset = ws.load_gltf(path)
-        asset.deform("bend", 0.7)
+        ws.deform_gltf(asset, "bend", 0.7)
 
     target = tmp_path / "mutated.glb"
     target.write_bytes(mutations(data, morph_glb))
@@ -247,7 +247,7 @@ def array_attribute_files(tmp_path_factory):
     """A small skin in binary and ASCII with the unpacked capture and a KineFX capture's array attributes."""
     import numpy as np
 
-    from warp_skin import houdini
+    from warp_skin.io import houdini
 
     folder = tmp_path_factory.mktemp("fuzzarrays")
     (folder / "arm.obj").write_text(demo.arm_obj_text(rings=4, segments=3))

@@ -15,6 +15,7 @@ from helpers import ROBOT, run_cli
 from reference import blended_linear_3x3, lbs_vectorized
 
 import warp_skin as ws
+from warp_skin.pipeline.animation import deform_gltf
 
 pygltflib = pytest.importorskip("pygltflib", reason="pygltflib is not installed (the gltf extra)")
 from gltf_files import MORPH_DELTAS, MORPH_KEYS, MORPH_NORMALS, MORPH_TANGENTS, two_joint_file  # noqa: E402
@@ -166,7 +167,7 @@ def test_robot_loads_every_mesh_a_viewer_draws(robot):
 )
 def test_robot_deforms_as_the_gltf_spec_says(robot, device, animation, time):
     asset, gltf = robot
-    deformed = asset.deform(animation, time, device=device)
+    deformed = deform_gltf(asset, animation, time, device=device)
     expected = reference_scene(gltf, animation, time)
     size = np.ptp(np.concatenate(expected), axis=0).max()
     for out, ref in zip(deformed, expected, strict=True):
@@ -189,7 +190,7 @@ def test_robot_matches_usdskel_on_the_same_joint_matrices(robot):
 def test_bad_animation_and_time(robot):
     asset, _ = robot
     with pytest.raises(ws.WarpSkinError, match="no animation 'Moonwalk'"):
-        asset.deform("Moonwalk", 0.0)
+        deform_gltf(asset, "Moonwalk", 0.0)
     with pytest.raises(ws.WarpSkinError, match="time: expected a number, got 'soon'"):
         asset.meshes[0].region_xforms("Wave", "soon")
 
@@ -223,7 +224,7 @@ def test_morph_targets_apply_before_skinning(tmp_path, interpolation, time):
     shaped = mesh.rest_points + np.einsum("s,sij->ij", weights, MORPH_DELTAS)
     xforms = mesh.region_xforms(animation, time or 0.0)
     expected = lbs_vectorized(shaped, mesh.capture.indices, mesh.capture.weights, mesh.capture.rest_inverse, xforms)
-    np.testing.assert_allclose(asset.deform(animation, time or 0.0)[0], expected, atol=1e-5)
+    np.testing.assert_allclose(deform_gltf(asset, animation, time or 0.0)[0], expected, atol=1e-5)
 
 
 def test_morph_normals_and_animate_cli(tmp_path):
@@ -241,7 +242,7 @@ def test_morph_normals_and_animate_cli(tmp_path):
     result = run_cli("animate", path, "--animation", "bend", "--fps", "2", "-o", "m.$F.ply", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     frame2 = ws.load_mesh(tmp_path / "m.2.ply").points  # frame 2 = t 0.5 s
-    np.testing.assert_allclose(frame2, ws.load_gltf(path).deform("bend", 0.5)[0], atol=1e-5)
+    np.testing.assert_allclose(frame2, deform_gltf(ws.load_gltf(path), "bend", 0.5)[0], atol=1e-5)
 
 
 def test_bad_morph_targets(tmp_path):
@@ -269,26 +270,26 @@ def test_synthetic_skin_decodes_weights_names_and_matrices(tmp_path):
     np.testing.assert_allclose(mesh.capture.weight_sums(), 1.0, atol=1e-6)
     np.testing.assert_allclose(mesh.capture.rest_inverse[1][3, :3], [-10, -1, 0])
     # At rest the skin sits where it was bound; the skinned node's own transform (5, 5, 5) is ignored.
-    np.testing.assert_allclose(asset.deform(None, 0.0)[0], mesh.rest_points, atol=1e-6)
+    np.testing.assert_allclose(deform_gltf(asset, None, 0.0)[0], mesh.rest_points, atol=1e-6)
 
 
 def test_synthetic_linear_animation_bends_the_tip_joint(tmp_path):
     asset = ws.load_gltf(two_joint_file(tmp_path, byte_weights=False))
-    out = asset.deform("bend", 1.0)[0]
+    out = deform_gltf(asset, "bend", 1.0)[0]
     # Joint 2 (at (10, 1)) turned 90 degrees about z: the point at (10, 2), fully on it, goes to (9, 1).
     np.testing.assert_allclose(out[2], [9, 1, 0], atol=1e-5)
     np.testing.assert_allclose(
-        asset.deform("bend", 0.5)[0][2], [10 - np.sin(np.pi / 4), 1 + np.cos(np.pi / 4), 0], atol=1e-5
+        deform_gltf(asset, "bend", 0.5)[0][2], [10 - np.sin(np.pi / 4), 1 + np.cos(np.pi / 4), 0], atol=1e-5
     )  # slerp: 45 degrees at the middle
-    np.testing.assert_allclose(asset.deform("bend", 5.0)[0], asset.deform("bend", 2.0)[0])  # clamped
+    np.testing.assert_allclose(deform_gltf(asset, "bend", 5.0)[0], deform_gltf(asset, "bend", 2.0)[0])  # clamped
 
 
 def test_step_and_cubicspline_samplers(tmp_path):
     step = ws.load_gltf(two_joint_file(tmp_path, byte_weights=False, interpolation="STEP", name="step.glb"))
-    np.testing.assert_allclose(step.deform("bend", 0.99)[0][2], [10, 2, 0], atol=1e-5)  # holds the first key
-    np.testing.assert_allclose(step.deform("bend", 1.0)[0][2], [9, 1, 0], atol=1e-5)
+    np.testing.assert_allclose(deform_gltf(step, "bend", 0.99)[0][2], [10, 2, 0], atol=1e-5)  # holds the first key
+    np.testing.assert_allclose(deform_gltf(step, "bend", 1.0)[0][2], [9, 1, 0], atol=1e-5)
     cubic = ws.load_gltf(two_joint_file(tmp_path, byte_weights=False, interpolation="CUBICSPLINE", name="c.glb"))
-    np.testing.assert_allclose(cubic.deform("bend", 1.0)[0][2], [9, 1, 0], atol=1e-5)  # at a key: its value
+    np.testing.assert_allclose(deform_gltf(cubic, "bend", 1.0)[0][2], [9, 1, 0], atol=1e-5)  # at a key: its value
     # Between keys 0 and 1: the Hermite curve of the values and the (dt-scaled) out/in tangents, normalized.
     u = 0.5
     p0, p1 = np.array([0, 0, 0, 1.0]), np.array([0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
@@ -296,7 +297,9 @@ def test_step_and_cubicspline_samplers(tmp_path):
     q = (2 * u**3 - 3 * u**2 + 1) * p0 + (u**3 - 2 * u**2 + u) * m0 + (-2 * u**3 + 3 * u**2) * p1 + (u**3 - u**2) * m1
     q /= np.linalg.norm(q)
     angle = 2 * np.arctan2(q[2], q[3])
-    np.testing.assert_allclose(cubic.deform("bend", 0.5)[0][2], [10 - np.sin(angle), 1 + np.cos(angle), 0], atol=1e-5)
+    np.testing.assert_allclose(
+        deform_gltf(cubic, "bend", 0.5)[0][2], [10 - np.sin(angle), 1 + np.cos(angle), 0], atol=1e-5
+    )
 
 
 def test_joints_1_set_and_missing_inverse_bind(tmp_path):
@@ -329,7 +332,7 @@ def test_write_usd_reads_back_every_frame(tmp_path):
 
     asset = ws.load_gltf(two_joint_file(tmp_path, byte_weights=False))
     mesh = asset.meshes[0].to_mesh()
-    frames = [(f, asset.deform("bend", (f - 1) / 24.0)[0]) for f in range(1, 50)]
+    frames = [(f, deform_gltf(asset, "bend", (f - 1) / 24.0)[0]) for f in range(1, 50)]
     assert ws.write_usd(tmp_path / "anim.usda", mesh, frames, fps=24.0) == 49
     stage = Usd.Stage.Open(str(tmp_path / "anim.usda"))
     assert (stage.GetStartTimeCode(), stage.GetEndTimeCode(), stage.GetTimeCodesPerSecond()) == (1, 49, 24)
@@ -366,7 +369,7 @@ def test_cli_convert_then_deform_matches_the_asset(tmp_path, robot):
     )
     assert result.returncode == 0, result.stderr
     hand = next(i for i, m in enumerate(asset.meshes) if m.name == "Hand.R/1")
-    expected = asset.deform("Wave", 9 / 24.0, device="cpu")[hand]
+    expected = deform_gltf(asset, "Wave", 9 / 24.0, device="cpu")[hand]
     np.testing.assert_allclose(ws.load_mesh(tmp_path / "wave10.ply").points, expected, atol=1e-5)
 
 
@@ -393,7 +396,9 @@ def test_cli_animate_gltf_to_usd_and_ply(tmp_path, robot):
     assert result.returncode == 0, result.stderr
     stage = Usd.Stage.Open(str(tmp_path / "wave.usd"))
     points = UsdGeom.Mesh(stage.GetDefaultPrim()).GetPointsAttr()
-    np.testing.assert_allclose(np.asarray(points.Get(5)), np.concatenate(asset.deform("Wave", 4 / 12.0)), atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(points.Get(5)), np.concatenate(deform_gltf(asset, "Wave", 4 / 12.0)), atol=1e-5
+    )
     result = run_cli("animate", ROBOT, "--animation", "Wave", "--frames", "1-2", "-o", "w.$F4.ply", cwd=tmp_path)
     assert result.returncode == 0 and (tmp_path / "w.0002.ply").is_file(), result.stderr
     bad = run_cli("animate", ROBOT, "--animation", "Moonwalk", "-o", "x.usd", cwd=tmp_path)
@@ -413,7 +418,7 @@ def test_the_whole_robot_matches_threejs(robot):
     assert len(reference["meshes"]) == len(asset.meshes) == 19
     for p, pose in enumerate(reference["poses"]):
         clip, time = pose.split(":")
-        ours = asset.deform(clip, float(time), device="cpu")
+        ours = deform_gltf(asset, clip, float(time), device="cpu")
         unmatched = list(range(len(asset.meshes)))
         for theirs in reference["meshes"]:
             rest = np.asarray(theirs["rest"])

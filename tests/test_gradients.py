@@ -8,7 +8,8 @@ from helpers import random_case
 from reference import lbs
 
 import warp_skin as ws
-from warp_skin import _runtime, kernels
+from warp_skin import _runtime
+from warp_skin.device import skinning
 
 
 def taped_loss(deformer, xforms_wp, targets_wp, normalize):
@@ -17,13 +18,7 @@ def taped_loss(deformer, xforms_wp, targets_wp, normalize):
     tape = wp.Tape()
     with tape:
         out = deformer.deform(xforms_wp, normalize=normalize)
-        wp.launch(
-            kernels.squared_distance_loss,
-            dim=out.shape[0],
-            inputs=[out, targets_wp],
-            outputs=[loss],
-            device=deformer.device,
-        )
+        skinning.squared_distance(out, targets_wp, loss)
     tape.backward(loss)
     return tape, loss
 

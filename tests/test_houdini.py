@@ -11,7 +11,8 @@ from helpers import SHARED_ASSETS, assert_one_line_error, hand_written_geo, run_
 from reference import lbs_vectorized, random_affine
 
 import warp_skin as ws
-from warp_skin import demo, houdini
+from warp_skin import demo
+from warp_skin.io import houdini
 
 SAMPLE = SHARED_ASSETS / "houdini" / "grid_capture.bgeo.sc"
 FORMATS = ["bgeo.sc", "bgeo", "geo", "geo.gz", "bgeo.gz"]

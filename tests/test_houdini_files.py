@@ -12,7 +12,7 @@ import pytest
 from helpers import SHARED_ASSETS, hand_written_geo, shared_asset
 
 import warp_skin as ws
-from warp_skin import houdini
+from warp_skin.io import houdini
 
 SAMPLES = SHARED_ASSETS / "houdini"
 MiB = 1 << 20

@@ -84,7 +84,7 @@ def test_bad_mesh_files(tmp_path):
 def test_the_fast_obj_reader_agrees_with_the_line_reader(tmp_path):
     # Random OBJ files of every corner form, with UVs, normals, groups, comments and odd spacing: the
     # numpy reader gives what the line-by-line reader gives, or steps aside (None) for the line reader.
-    from warp_skin import mesh as mesh_module
+    from warp_skin.io import mesh as mesh_module
 
     rng = np.random.default_rng(5)
     forms = ["{p}", "{p}/{t}", "{p}/{t}/{n}", "{p}//{n}"]
@@ -135,7 +135,7 @@ def test_the_fast_obj_reader_agrees_with_the_line_reader(tmp_path):
     ids=["crlf", "tab", "bare v", "u2028"],
 )
 def test_the_fast_obj_reader_hands_unusual_files_to_the_line_reader(tmp_path, text, reason):
-    from warp_skin import mesh as mesh_module
+    from warp_skin.io import mesh as mesh_module
 
     path = tmp_path / "odd.obj"
     path.write_text(text, newline="")

@@ -16,6 +16,7 @@ from reference import lbs, lbs_vectorized, random_affine
 
 import warp_skin as ws
 from warp_skin import _runtime, demo
+from warp_skin.pipeline.animation import deform_gltf, gltf_deformers
 
 
 @pytest.mark.parametrize("point_count", [500, 40_000])  # one chunk, and two CPU chunks
@@ -100,7 +101,7 @@ def test_the_library_leaves_the_host_as_it_found_it():
 def test_no_function_module_name_clash():
     import importlib
 
-    module = importlib.import_module("warp_skin.deformer")
+    module = importlib.import_module("warp_skin.device.deformer")
     assert module.Deformer is ws.Deformer and callable(ws.deform) and module.deform is ws.deform
     with pytest.raises(ModuleNotFoundError):
         importlib.import_module("warp_skin.deform")
@@ -166,7 +167,7 @@ def test_every_animate_option_is_honoured_for_gltf(tmp_path, robot):
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     frame3 = ws.load_mesh(tmp_path / "robot.0003.ply")
-    expected = np.concatenate(robot.deform("Wave", 2 / 24.0, device="cpu"))
+    expected = np.concatenate(deform_gltf(robot, "Wave", 2 / 24.0, device="cpu"))
     # --group 0-5: only those points move; the rest stay at rest. --no-normalize: the asset's weights
     # sum to 1 (renormalized on load), so the moved points match the normalized reference.
     np.testing.assert_allclose(frame3.points[:6], expected[:6], atol=1e-5)
@@ -179,7 +180,7 @@ def test_every_animate_option_is_honoured_for_gltf(tmp_path, robot):
     )  # fmt: skip
     assert dq.returncode == 0, dq.stderr
     moved = ws.load_mesh(tmp_path / "dq.ply").points
-    linear = np.concatenate(robot.deform("Wave", 1 / 24.0, device="cpu"))
+    linear = np.concatenate(deform_gltf(robot, "Wave", 1 / 24.0, device="cpu"))
     assert np.abs(moved - linear).max() < 0.05 * np.ptp(linear)  # DQS near LBS on a rigid-ish robot, not equal
     blend = run_cli(
         "animate", ROBOT, "--animation", "Wave", "--frames", "2", "-o", "b.ply", "--method", "blend", cwd=tmp_path
@@ -190,12 +191,13 @@ def test_every_animate_option_is_honoured_for_gltf(tmp_path, robot):
     assert not list(tmp_path.glob("b.*"))
 
 
-def test_gltf_asset_reuses_its_deformers(robot):
-    first = robot.deform("Wave", 0.5, device="cpu")
-    deformers = robot._deformers["cpu"]
-    second = robot.deform("Wave", 0.5, device="cpu")
-    assert robot._deformers["cpu"] is deformers
-    for a, b in zip(first, second, strict=True):
+def test_gltf_deformers_made_once_give_what_fresh_ones_give(robot):
+    deformers = gltf_deformers(robot, device="cpu")
+    first = deform_gltf(robot, "Wave", 0.5, deformers=deformers)
+    second = deform_gltf(robot, "Wave", 0.7, deformers=deformers)
+    for a, b in zip(first, deform_gltf(robot, "Wave", 0.5, device="cpu"), strict=True):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(second, deform_gltf(robot, "Wave", 0.7, device="cpu"), strict=True):
         np.testing.assert_array_equal(a, b)
 
 
@@ -220,30 +222,30 @@ def test_pose_file_sequence_goes_through_the_pipeline(tmp_path):
 
 
 def test_method_codes_match_the_kernels():
-    from warp_skin import kernels, skinning
+    from warp_skin.device import skinning
 
-    assert skinning.method_code("linear") == kernels.METHOD_LINEAR
-    assert skinning.method_code("dual_quaternion") == kernels.METHOD_DUAL_QUATERNION
-    assert skinning.method_code("blend") == kernels.METHOD_BLEND
+    assert skinning.method_code("linear") == skinning.METHOD_LINEAR
+    assert skinning.method_code("dual_quaternion") == skinning.METHOD_DUAL_QUATERNION
+    assert skinning.method_code("blend") == skinning.METHOD_BLEND
 
 
 def test_region_shape_order_is_one_constant(monkeypatch):
     # REGION_SHAPE_NAMES says where each shape float sits in pCaptData 16..19; the rig's regions follow it.
-    from warp_skin import capture as capture_module
+    from warp_skin.model import capture as capture_module
 
     rig = ws.Rig.from_json({"bones": [{"name": "b", "regions": [{"top_height": 0.7, "bottom_height": 0.2}]}]})
     assert rig.regions[0].shape_floats()[:2].tolist() == [0.7, 0.2]
     swapped = ("bottom_height", "top_height", "top_bottom_x_ratio", "top_bottom_z_ratio")
     monkeypatch.setattr(capture_module, "REGION_SHAPE_NAMES", swapped)
-    monkeypatch.setattr(sys.modules["warp_skin.rig"], "REGION_SHAPE_NAMES", swapped)
+    monkeypatch.setattr(sys.modules["warp_skin.model.rig"], "REGION_SHAPE_NAMES", swapped)
     assert rig.regions[0].shape_floats()[:2].tolist() == [0.2, 0.7]
 
 
 def test_real_skins_are_mesh_ordered(robot):
-    from warp_skin import kernels
+    from warp_skin.device import skinning
 
     for mesh in robot.meshes:  # 5-6 regions per 32 consecutive points: the gather kernel's case
-        assert kernels.regions_per_warp(mesh.capture.indices) < kernels.SCATTERED_REGIONS_PER_WARP
+        assert skinning.regions_per_warp(mesh.capture.indices) < skinning.SCATTERED_REGIONS_PER_WARP
 
 
 def test_two_frames_onto_one_name_are_refused(arm_rig_files):

@@ -13,8 +13,8 @@ from reference import lbs
 
 import warp_skin as ws
 from warp_skin import demo
-from warp_skin.capturing import region_weights
-from warp_skin.rig import euler_matrix
+from warp_skin.device.capturing import region_weights
+from warp_skin.model.rig import euler_matrix
 
 EXAMPLE_RIG = Path(__file__).resolve().parents[1] / "examples" / "arm_rig.json"
 
@@ -240,7 +240,7 @@ def test_cli_capture_then_animate(tmp_path):
 
 
 def test_skel_root_resolution_absolute_and_relative():
-    from warp_skin.capture import resolve_region_path
+    from warp_skin.model.capture import resolve_region_path
 
     assert resolve_region_path("/obj", "upper/cregion 0") == "/obj/upper/cregion 0"
     assert resolve_region_path("../..", "arm/upper/cregion 2", "/obj/skin/deform1") == "/obj/arm/upper/cregion 2"

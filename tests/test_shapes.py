@@ -11,6 +11,7 @@ from reference import blended_linear_3x3, dqs, lbs_vectorized
 
 import warp_skin as ws
 from warp_skin import _runtime
+from warp_skin.device import skinning
 
 
 def dense_offsets(point_count, spec) -> np.ndarray:
@@ -173,7 +174,7 @@ def test_gradients_reach_the_shape_weights():
         loss = wp.zeros(1, dtype=wp.float32, requires_grad=True)
         with tape or contextlib.nullcontext():
             out = deformer.deform(xforms_wp, shape_weights=shape_weights)
-            wp.launch(ws.skinning._kernels().squared_distance_loss, dim=n, inputs=[out, targets], outputs=[loss])
+            skinning.squared_distance(out, targets, loss)
         return loss, shape_weights
 
     tape = wp.Tape()

@@ -1,6 +1,6 @@
 """Compact capture storage: lossless index types, and unorm16 / float16 weights within their stated bound.
 
-The bound (warp_skin.skinning.capture_storage): with non-negative weights w_k quantized to w_k + e_k, a
+The bound (warp_skin.device.skinning.capture_storage): with non-negative weights w_k quantized to w_k + e_k, a
 normalized point moves by at most 2 (sum_k |e_k|) max_k |x_k - p| / sum_k (w_k + e_k), where x_k is the
 point under influence k alone and p the exact result; unnormalized by at most sum_k |e_k| |x_k - rest|.
 Every number here comes from the float64 reference, not from the kernels.
@@ -14,7 +14,7 @@ from helpers import ROBOT, assert_close, random_case, rigid_case, shared_asset
 from reference import blended_linear_3x3, dqs, lbs_vectorized
 
 import warp_skin as ws
-from warp_skin import skinning
+from warp_skin.device import skinning
 
 UNORM16_HALF_STEP = 0.5 / 65535.0
 

@@ -10,7 +10,7 @@ from helpers import ROOT, assert_one_line_error, run_cli
 
 import warp_skin as ws
 from warp_skin import demo
-from warp_skin import weights as wt
+from warp_skin.device import weights as wt
 
 
 def random_capture(rng, points, regions, k, paths=None):

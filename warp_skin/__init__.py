@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import importlib
 
-from .capture import Capture
-from .deformer import METHODS, Deformer, deform, deform_normals, deform_vectors
 from .errors import (
     CaptureError,
     DeviceError,
@@ -22,36 +20,43 @@ from .errors import (
     UsageError,
     WarpSkinError,
 )
+from .model.capture import Capture
 
 __version__ = "0.1.0"
 
 # Public name -> the module that defines it; imported on first access (PEP 562).
 _LAZY = {
-    "load_capture": "files",
-    "save_capture": "files",
-    "load_pose": "files",
-    "save_pose": "files",
-    "Rig": "rig",
-    "capture_regions": "capturing",
-    "capture_proximity": "capturing",
-    "animate": "animation",
-    "weight_colors": "animation",
-    "load_gltf": "gltf",
-    "put_capture": "skinning",
-    "BlendShapes": "shapes",
-    "Crowd": "crowd",
-    "load_shapes": "shapes",
-    "save_shapes": "shapes",
-    "animate_to_files": "cluster",
-    "AnimateJob": "cluster",
-    "SkinModel": "skinning",
-    "write_usd": "usd",
-    "Mesh": "mesh",
-    "load_mesh": "mesh",
-    "save_mesh": "mesh",
-    "Skeleton": "houdini",
-    "load_skeleton": "houdini",
-    "save_skeleton": "houdini",
+    "METHODS": "device.options",
+    "Deformer": "device.deformer",
+    "deform": "device.deformer",
+    "deform_normals": "device.deformer",
+    "deform_vectors": "device.deformer",
+    "load_capture": "io.files",
+    "save_capture": "io.files",
+    "load_pose": "io.files",
+    "save_pose": "io.files",
+    "Rig": "model.rig",
+    "capture_regions": "device.capturing",
+    "capture_proximity": "device.capturing",
+    "animate": "pipeline.animation",
+    "weight_colors": "pipeline.animation",
+    "load_gltf": "io.gltf",
+    "deform_gltf": "pipeline.animation",
+    "put_capture": "device.skinning",
+    "BlendShapes": "model.shapes",
+    "Crowd": "device.crowd",
+    "load_shapes": "io.shape_files",
+    "save_shapes": "io.shape_files",
+    "animate_to_files": "pipeline.cluster",
+    "AnimateJob": "pipeline.cluster",
+    "SkinModel": "device.skinning",
+    "write_usd": "io.usd",
+    "Mesh": "io.mesh",
+    "load_mesh": "io.mesh",
+    "save_mesh": "io.mesh",
+    "Skeleton": "io.houdini",
+    "load_skeleton": "io.houdini",
+    "save_skeleton": "io.houdini",
 }
 
 __all__ = [
@@ -77,12 +82,12 @@ __all__ = [
 
 
 # Public submodules, imported on first access (``ws.weights.limit(...)``).
-_SUBMODULES = ("weights",)
+_SUBMODULES = {"weights": "device.weights"}
 
 
 def __getattr__(name: str):
     if name in _SUBMODULES:
-        module = importlib.import_module(f".{name}", __name__)
+        module = importlib.import_module(f".{_SUBMODULES[name]}", __name__)
         globals()[name] = module
         return module
     module_name = _LAZY.get(name)

@@ -1,14 +1,17 @@
-"""Atomic writes: every file warp_skin writes goes to a temporary file beside it, renamed into place only
-when complete, so that a failed or interrupted write leaves neither a partial file nor a clobbered one."""
+"""The file primitives every layer uses. Atomic writes: every file warp_skin writes goes to a temporary
+file beside it, renamed into place only when complete, so that a failed or interrupted write leaves
+neither a partial file nor a clobbered one. And the one checked read of a JSON document."""
 
 import contextlib
+import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
 from .errors import FileFormatError
 
-__all__ = ["atomic_path", "atomic_write", "make_folders"]
+__all__ = ["atomic_path", "atomic_write", "make_folders", "read_json_document"]
 
 
 def _umask() -> int:
@@ -79,3 +82,26 @@ def atomic_write(path, mode: str = "wb"):
     """Write through a stream on a temporary file, renamed over ``path`` on success (see :func:`atomic_path`)."""
     with atomic_path(path) as temporary, open(temporary, mode) as stream:
         yield stream
+
+
+_JSON_LITERAL = re.compile(rb"\b(?:true|false|null)\b")
+
+
+def read_json_document(path, *, literals: list | None = None) -> object:
+    """A JSON file's document; a FileFormatError names the file when it is missing, not JSON or nested
+    too deeply. ``literals``: a list that gets True appended when the text holds a ``true``, ``false``
+    or ``null`` token (numpy would read a boolean among numbers as 0 or 1 without a word)."""
+    try:
+        with open(path, "rb") as stream:
+            data = stream.read()
+        if literals is not None:
+            literals.append(_JSON_LITERAL.search(data) is not None)  # one pass over the bytes, ~1 ms a MB
+        return json.loads(data.decode("utf-8"))
+    except FileNotFoundError:
+        raise FileFormatError(f"{path}: no such file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise FileFormatError(f"{path}: not valid JSON (truncated or foreign file?): {error}") from None
+    except ValueError as error:  # a number of thousands of digits (Python's int conversion limit)
+        raise FileFormatError(f"{path}: a number too long to read ({str(error).split(':')[0]})") from None
+    except RecursionError:
+        raise FileFormatError(f"{path}: JSON nested too deeply") from None

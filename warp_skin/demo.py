@@ -9,8 +9,8 @@ import math
 
 import numpy as np
 
-from .capture import Capture
-from .xforms import rotation_x, rotation_z, translation
+from .model.capture import Capture
+from .model.xforms import rotation_x, rotation_z, translation
 
 __all__ = [
     "ARM_LENGTH",

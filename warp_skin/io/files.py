@@ -11,16 +11,15 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path, atomic_write
-from .capture import Capture
-from .checks import FLOAT32_MAX, finite_array, finite_number
-from .errors import CaptureError, FileFormatError, RigError, UsageError, WarpSkinError
+from ..atomic import atomic_path, atomic_write, read_json_document
+from ..errors import CaptureError, FileFormatError, RigError, UsageError, WarpSkinError
+from ..model.capture import Capture
+from ..model.checks import FLOAT32_MAX, finite_array, finite_number
 
 __all__ = [
     "Pose",
@@ -189,29 +188,6 @@ def json_capture_fault(document: dict) -> str | None:
     if not isinstance(document.get("pCaptSkelRoot", ""), str):
         return f"pCaptSkelRoot: expected a string, got {json.dumps(document['pCaptSkelRoot'])[:40]}"
     return None
-
-
-_JSON_LITERAL = re.compile(rb"\b(?:true|false|null)\b")
-
-
-def read_json_document(path, *, literals: list | None = None) -> object:
-    """A JSON file's document; a FileFormatError names the file when it is missing, not JSON or nested
-    too deeply. ``literals``: a list that gets True appended when the text holds a ``true``, ``false``
-    or ``null`` token (numpy would read a boolean among numbers as 0 or 1 without a word)."""
-    try:
-        with open(path, "rb") as stream:
-            data = stream.read()
-        if literals is not None:
-            literals.append(_JSON_LITERAL.search(data) is not None)  # one pass over the bytes, ~1 ms a MB
-        return json.loads(data.decode("utf-8"))
-    except FileNotFoundError:
-        raise FileFormatError(f"{path}: no such file") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise FileFormatError(f"{path}: not valid JSON (truncated or foreign file?): {error}") from None
-    except ValueError as error:  # a number of thousands of digits (Python's int conversion limit)
-        raise FileFormatError(f"{path}: a number too long to read ({str(error).split(':')[0]})") from None
-    except RecursionError:
-        raise FileFormatError(f"{path}: JSON nested too deeply") from None
 
 
 def _read_json(path: Path) -> dict:

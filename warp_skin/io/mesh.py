@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write
-from .checks import finite_array
-from .errors import FileFormatError, UsageError
-from .formats import HOUDINI_SUFFIXES, MESH_SUFFIXES, has_suffix, suffix_of
+from ..atomic import atomic_write
+from ..errors import FileFormatError, UsageError
+from ..formats import HOUDINI_SUFFIXES, MESH_SUFFIXES, has_suffix, suffix_of
+from ..model.checks import finite_array
 
 __all__ = ["Mesh", "load_mesh", "mesh_suffix_ok", "save_mesh"]
 

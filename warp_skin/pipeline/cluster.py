@@ -28,10 +28,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from ..atomic import make_folders
+from ..errors import UsageError, require
+from ..formats import USD_SUFFIXES
 from .animation import expand_frame_tokens, has_frame_token
-from .atomic import make_folders
-from .errors import UsageError, require
-from .formats import USD_SUFFIXES
 
 __all__ = ["AnimateJob", "Manifest", "animate_to_files", "connect", "disconnect"]
 
@@ -160,14 +160,14 @@ def _source(job: AnimateJob):
     with _SOURCES_LOCK:
         if key not in _SOURCES:
             if job.gltf:
-                from .gltf import load_gltf
+                from ..io.gltf import load_gltf
 
                 source = GltfSource(load_gltf(job.gltf), job.clip, job.fps)
             else:
+                from ..io.files import load_capture, load_pose_frames
+                from ..io.mesh import load_mesh
+                from ..model.rig import Rig
                 from .animation import PoseSequenceSource
-                from .files import load_capture, load_pose_frames
-                from .mesh import load_mesh
-                from .rig import Rig
 
                 mesh = load_mesh(job.mesh)
                 capture = load_capture(job.capture) if job.capture else mesh.capture
@@ -179,7 +179,7 @@ def _source(job: AnimateJob):
                     source = PoseSequenceSource(
                         mesh, capture, load_pose_frames(job.poses), name=f"pose file {job.poses}"
                     )
-                from .shapes import shapes_of
+                from ..io.shape_files import shapes_of
 
                 source.skins[0].shapes = shapes_of(mesh.points, job.shapes, job.shape_targets)
             _SOURCES.clear()  # one job at a time a worker: keep memory to one source
@@ -191,7 +191,7 @@ def _save_points(path: Path, frame) -> None:
     """One frame as ``.npz``: ``points`` (and ``normals``), float32, uncompressed, atomically."""
     import numpy as np
 
-    from .atomic import atomic_write
+    from ..atomic import atomic_write
 
     arrays = {"points": np.asarray(frame.points, dtype=np.float32), "frame": np.float64(frame.frame)}
     if frame.normals is not None:
@@ -238,8 +238,8 @@ def _deformed(job: AnimateJob, source, frames: list, neighbours: dict | None) ->
 
 def _render_usd_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool, neighbours=None) -> dict:
     """A chunk of a USD output: one value-clip layer with the chunk's time samples."""
+    from ..io.usd import write_usd
     from .animation import combined_mesh
-    from .usd import write_usd
 
     target = clip_path(output, frames)
     if skip_existing and target.is_file():
@@ -289,7 +289,7 @@ def write_clip_stage(output, chunks: list[list], fps: float) -> None:
     require("pxr", "usd", "USD output")
     from pxr import Sdf, Usd, UsdGeom
 
-    from .atomic import atomic_path
+    from ..atomic import atomic_path
 
     output = Path(output)
     chunks = sorted(chunks, key=min)
@@ -418,7 +418,7 @@ def render_chunk(
 # --- the driver -----------------------------------------------------------------------------------
 def _quiet_worker() -> None:
     """Initialize Warp in a worker process this package started, as the command line does its own."""
-    from ._runtime import quiet_warp
+    from .._runtime import quiet_warp
 
     quiet_warp()
 

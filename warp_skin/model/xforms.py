@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .errors import RigError
+from ..errors import RigError
 
 __all__ = [
     "ROTATE_ORDERS",

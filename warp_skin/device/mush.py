@@ -17,14 +17,13 @@ on the Deformer's worker threads (the step's chunks all finish before the next s
 skinning does; the face normals (a scatter) and the rest offsets run in one launch.
 """
 
-from __future__ import annotations
-
 import numpy as np
+import warp as wp
 
-from . import _runtime
-from .checks import finite_number
-from .errors import UsageError
-from .skinning import _kernels
+from .. import _runtime
+from ..errors import UsageError
+from ..model.checks import finite_number
+from .launching import launch_point_chunks
 
 __all__ = ["DeltaMush", "mesh_neighbours", "surface_normals"]
 
@@ -71,17 +70,139 @@ def surface_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.where(lengths > 0, normals / np.where(lengths > 0, lengths, 1.0), fallback)
 
 
-def check_settings(iterations, step) -> tuple[int, float]:
-    """(iterations, step), checked: a whole number 0..10000 and a finite step in (0, 1]."""
+def check_settings(iterations, step, names: tuple[str, str] = ("iterations", "step")) -> tuple[int, float]:
+    """(iterations, step), checked: a whole number 0..10000 and a finite step in (0, 1]; a message names
+    the caller's parameter (``names``)."""
     whole = isinstance(iterations, (int, np.integer)) and not isinstance(iterations, bool)
     if not whole or not 0 <= iterations <= MAX_ITERATIONS:
-        raise UsageError(f"smooth_iterations: {iterations!r} (a whole number, 0 to {MAX_ITERATIONS})")
-    step = finite_number("smooth_step", step, error=UsageError)
+        raise UsageError(f"{names[0]}: {iterations!r} (a whole number, 0 to {MAX_ITERATIONS})")
+    step = finite_number(names[1], step, error=UsageError)
     if not 0.0 < step <= 1.0:
-        raise UsageError(f"smooth_step: {step:g} (greater than 0, at most 1)")
+        raise UsageError(f"{names[1]}: {step:g} (greater than 0, at most 1)")
     return int(iterations), step
 
 
+# --- the kernels ----------------------------------------------------------------------------------
+# --- Delta Mush -------------------------------------------------------------------------------------
+@wp.kernel
+def smooth_point_chunk(
+    points: wp.array(dtype=wp.vec3),
+    neighbour_starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+    pinned: wp.array(dtype=wp.int32),
+    step: float,
+    point_offset: int,
+    # outputs
+    smoothed: wp.array(dtype=wp.vec3),
+):
+    """One Laplacian step for one pose's points ``point_offset .. + dim``: p + step (mean of the
+    neighbours - p); pinned points and points with no neighbour stay. ``points`` and ``smoothed`` are
+    the pose's whole rows, ``pinned`` [point_count] or empty. Launch: ``dim = count`` (a CPU chunk, with
+    ``block_dim=1``; or every point)."""
+    point = wp.tid() + point_offset
+    p = points[point]
+    start = neighbour_starts[point]
+    end = neighbour_starts[point + 1]
+    held = end == start
+    if pinned.shape[0] > 0:
+        held = held or pinned[point] != 0
+    if held:
+        smoothed[point] = p
+        return
+    total = wp.vec3(0.0)
+    for entry in range(start, end):
+        total += points[neighbours[entry]]
+    smoothed[point] = p + step * (total / float(end - start) - p)
+
+
+@wp.kernel
+def accumulate_face_normals(
+    points: wp.array2d(dtype=wp.vec3),
+    faces: wp.array(dtype=wp.vec3i),
+    # outputs
+    normals: wp.array2d(dtype=wp.vec3),
+):
+    """Each triangle's area-weighted normal added to its three corners (``normals`` zeroed first).
+    Launch: ``dim = (pose_count, face_count)``."""
+    pose, face = wp.tid()
+    corners = faces[face]
+    a = points[pose, corners[0]]
+    normal = wp.cross(points[pose, corners[1]] - a, points[pose, corners[2]] - a)
+    for k in range(3):
+        wp.atomic_add(normals, pose, corners[k], normal)
+
+
+@wp.func
+def mush_frame(
+    points: wp.array2d(dtype=wp.vec3),
+    pose: int,
+    point: int,
+    normal: wp.vec3,
+    neighbour_starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+):
+    """A point's orthonormal frame on the smoothed surface, as rows (tangent, bitangent, normal): the
+    normal is the area-weighted face normal, the tangent points to the first neighbour (projected off
+    the normal); a point with no faces gets the identity, one with no usable neighbour the world axis
+    least along its normal."""
+    length = wp.length(normal)
+    if length <= 0.0:
+        return wp.identity(n=3, dtype=float)
+    n = normal / length
+    axis = wp.vec3(1.0, 0.0, 0.0)
+    if wp.abs(n[0]) > 0.57:
+        axis = wp.vec3(0.0, 1.0, 0.0)
+    start = neighbour_starts[point]
+    if neighbour_starts[point + 1] > start:
+        edge = points[pose, neighbours[start]] - points[pose, point]
+        projected = edge - wp.dot(edge, n) * n
+        if wp.length(projected) > 1e-6 * wp.length(edge):
+            axis = projected
+    tangent = wp.normalize(axis - wp.dot(axis, n) * n)
+    return wp.matrix_from_rows(tangent, wp.cross(n, tangent), n)
+
+
+@wp.kernel
+def mush_rest_deltas(
+    rest_points: wp.array(dtype=wp.vec3),
+    smoothed: wp.array2d(dtype=wp.vec3),
+    normals: wp.array2d(dtype=wp.vec3),
+    neighbour_starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+    # outputs
+    deltas: wp.array(dtype=wp.vec3),
+):
+    """Each rest point's offset from its smoothed self, in the smoothed point's frame (row 0 of
+    ``smoothed`` and ``normals``). Launch: ``dim = point_count``."""
+    point = wp.tid()
+    frame = mush_frame(smoothed, 0, point, normals[0, point], neighbour_starts, neighbours)
+    deltas[point] = frame @ (rest_points[point] - smoothed[0, point])
+
+
+@wp.kernel
+def mush_apply_deltas(
+    skinned: wp.array2d(dtype=wp.vec3),
+    smoothed: wp.array2d(dtype=wp.vec3),
+    normals: wp.array2d(dtype=wp.vec3),
+    neighbour_starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+    deltas: wp.array(dtype=wp.vec3),
+    pinned: wp.array(dtype=wp.int32),
+    # outputs
+    deformed: wp.array2d(dtype=wp.vec3),
+):
+    """Delta Mush's result: the smoothed posed point plus its rest delta in the posed frame; pinned
+    points keep the skinned position. Launch: ``dim = (pose_count, point_count)``."""
+    pose, point = wp.tid()
+    if pinned.shape[0] > 0:
+        if pinned[point] != 0:
+            deformed[pose, point] = skinned[pose, point]
+            return
+    frame = mush_frame(smoothed, pose, point, normals[pose, point], neighbour_starts, neighbours)
+    deformed[pose, point] = smoothed[pose, point] + wp.transpose(frame) @ deltas[point]
+
+
+# --- the launches ---------------------------------------------------------------------------------
 class DeltaMush:
     """Delta Mush for one mesh on one device (see the module docstring).
 
@@ -103,28 +224,33 @@ class DeltaMush:
         self.no_pins = wp.zeros(0, dtype=wp.int32, device=self.device)
         self._deltas: dict = {}
 
-    def _smoothed(self, points, iterations: int, step: float, pinned, model=None, workspace=None, pool=None):
+    def _smoothed(self, points, iterations: int, step: float, pinned, cache=None, pool=None):
         """``points`` ([P, N] vec3) after the smoothing steps, and the smoothed surface's normals; with a
-        CPU pool (and the deformer's model and the thread's workspace), each step in point chunks."""
-        wp, kernels = _runtime.init_warp(), _kernels()
+        CPU pool (and the calling thread's launch cache), each step in point chunks."""
+        _runtime.init_warp()
         current, spare = points, wp.empty_like(points)
         if iterations:
             current = wp.clone(points)
-        chunked = pool is not None and workspace is not None and self.device.is_cpu
+        chunked = pool is not None and cache is not None and self.device.is_cpu
         for _ in range(iterations):
             if chunked:
-                from .skinning import _launch_point_chunks
 
                 def params_for(pose, first, count, source=current, target=spare):
                     return [source[pose], self.starts, self.neighbours, pinned, step, first, target[pose]]
 
-                _launch_point_chunks(
-                    kernels.smooth_point_chunk, model, int(points.shape[0]), params_for, workspace=workspace, pool=pool
+                launch_point_chunks(
+                    smooth_point_chunk,
+                    self.device,
+                    self.point_count,
+                    int(points.shape[0]),
+                    params_for,
+                    cache=cache,
+                    pool=pool,
                 )
             else:
                 for pose in range(int(points.shape[0])):
                     wp.launch(
-                        kernels.smooth_point_chunk,
+                        smooth_point_chunk,
                         dim=self.point_count,
                         inputs=[current[pose], self.starts, self.neighbours, pinned, step, 0],
                         outputs=[spare[pose]],
@@ -134,7 +260,7 @@ class DeltaMush:
         normals = wp.zeros_like(points)
         if self.faces.shape[0]:
             wp.launch(
-                kernels.accumulate_face_normals,
+                accumulate_face_normals,
                 dim=(points.shape[0], self.faces.shape[0]),
                 inputs=[current, self.faces],
                 outputs=[normals],
@@ -146,12 +272,12 @@ class DeltaMush:
         """shape [point_count] vec3: each rest point's offset in its smoothed frame (computed once)."""
         key = (iterations, step, pinned_key)
         if key not in self._deltas:
-            wp, kernels = _runtime.init_warp(), _kernels()
+            _runtime.init_warp()
             rest = self.rest_points.reshape((1, self.point_count))
             smoothed, normals = self._smoothed(rest, iterations, step, pinned)
             deltas = wp.empty(self.point_count, dtype=wp.vec3, device=self.device)
             wp.launch(
-                kernels.mush_rest_deltas,
+                mush_rest_deltas,
                 dim=self.point_count,
                 inputs=[self.rest_points, smoothed, normals, self.starts, self.neighbours],
                 outputs=[deltas],
@@ -161,21 +287,20 @@ class DeltaMush:
         return self._deltas[key]
 
     def apply(
-        self, skinned, out, iterations: int, step: float, pinned=None, pinned_key=None, *, model=None, workspace=None,
-        pool=None,
-    ) -> None:  # fmt: skip
+        self, skinned, out, iterations: int, step: float, pinned=None, pinned_key=None, *, cache=None, pool=None
+    ) -> None:
         """Delta Mush of the skinned points ([P, N] vec3) into ``out`` ([P, N] vec3).
 
         ``pinned``: [point_count] Warp int32, 1 = pinned, or None; ``pinned_key`` identifies it (the
-        rest offsets are cached per key). ``model``, ``workspace``, ``pool``: the Deformer's, for CPU
-        chunks of the smoothing steps.
+        rest offsets are cached per key). ``cache``, ``pool``: the calling thread's launch cache and the
+        Deformer's pool, for CPU chunks of the smoothing steps.
         """
-        wp, kernels = _runtime.init_warp(), _kernels()
+        _runtime.init_warp()
         pins = self.no_pins if pinned is None else pinned
         deltas = self.rest_deltas(iterations, step, pins, pinned_key)
-        smoothed, normals = self._smoothed(skinned, iterations, step, pins, model, workspace, pool)
+        smoothed, normals = self._smoothed(skinned, iterations, step, pins, cache, pool)
         wp.launch(
-            kernels.mush_apply_deltas,
+            mush_apply_deltas,
             dim=skinned.shape,
             inputs=[skinned, smoothed, normals, self.starts, self.neighbours, deltas, pins],
             outputs=[out],

@@ -27,13 +27,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import make_folders
-from .capture import Capture
-from .checks import finite_number
-from .deformer import Deformer
-from .errors import UsageError
-from .formats import USD_SUFFIXES
-from .rig import Rig
+from ..atomic import make_folders
+from ..errors import UsageError
+from ..formats import USD_SUFFIXES
+from ..model.capture import Capture
+from ..model.checks import finite_number
+from ..model.rig import Rig
 
 __all__ = [
     "Frame",
@@ -157,11 +156,47 @@ class GltfSource:
         return [m.shape_weights(self.clip, (frame - 1.0) / self.fps) for m in self.asset.meshes]
 
 
+def gltf_deformers(asset, *, device=None) -> list:
+    """One :class:`~warp_skin.Deformer` per mesh of a glTF asset (skinned or rigid), with its morph
+    targets: made once and passed to :func:`deform_gltf` call after call."""
+    from ..device.deformer import Deformer
+
+    return [Deformer(m.capture, m.rest_points, device=device, shapes=m.shapes) for m in asset.meshes]
+
+
+def deform_gltf(asset, animation: str | None = None, time: float = 0.0, *, device=None, deformers=None) -> list:
+    """Every mesh of a glTF asset deformed at ``time`` seconds of a clip (None: the rest pose of the nodes).
+
+    Args:
+        asset: from :func:`warp_skin.load_gltf`.
+        animation: a clip's name, or None.
+        time: seconds into the clip.
+        device: Warp device (for the Deformers made here).
+        deformers: from :func:`gltf_deformers`, reused; None makes them for this call.
+
+    Returns:
+        a list of shape [point_count, 3] arrays, one per mesh in the asset's order.
+    """
+    from ..errors import WarpSkinError
+
+    if deformers is None:
+        deformers = gltf_deformers(asset, device=device)
+    try:
+        worlds = asset.node_worlds(animation, time)
+        return [
+            d.deform(worlds[m.joint_nodes], shape_weights=m.shape_weights(animation, time))
+            for d, m in zip(deformers, asset.meshes, strict=True)
+        ]
+    except WarpSkinError as error:  # e.g. transforms that overflow as the hierarchy composes them
+        message = str(error)
+        raise type(error)(message if str(asset.path) in message else f"{asset.path}: {message}") from None
+
+
 class PoseSequenceSource:
     """A mesh and its capture, posed by a pose file's frames (``{frame: Pose}``)."""
 
     def __init__(self, mesh, capture: Capture, poses: dict, *, name: str = "pose file"):
-        from .errors import WarpSkinError
+        from ..errors import WarpSkinError
 
         capture.check_point_count(mesh.point_count, what=f"mesh {getattr(mesh, 'source', None) or 'mesh'}")
         for frame, pose in poses.items():
@@ -188,7 +223,7 @@ class PoseSequenceSource:
 def combined_mesh(skins: list[Skin]):
     """The skins' meshes as one (points, faces, normals concatenated), for one file per frame; a single
     skin's own mesh as it is (an OBJ keeps its file structure)."""
-    from .mesh import Mesh
+    from ..io.mesh import Mesh
 
     if len(skins) == 1:
         return skins[0].mesh
@@ -284,7 +319,7 @@ def animate_frames(
         normals: deform the meshes' normals (when every skin has them).
         batch: frames deformed per call (a pose axis): the fixed cost of a call is paid once a batch.
         device: Warp device; threads: CPU chunks (see :class:`~warp_skin.Deformer`).
-        smooth_iterations, smooth_step, pinned: Delta Mush's settings (see :meth:`Deformer.deform`);
+        smooth_iterations, smooth_step, pinned: Delta Mush's settings (see :meth:`Deformer.deform_delta_mush`);
             ``pinned`` like ``group``, over all skins' points.
         shape_weights: blend shape weights for every frame (a mapping name -> weight, or one a shape),
             for skins with blend shapes whose source does not animate them (a glTF clip does).
@@ -306,9 +341,9 @@ def animate_frames(
     if pinned is not None and not mush:
         raise UsageError(f"pinned: given, but method is {method!r} (it is for method='delta_mush')")
     if mush:
-        from .mush import check_settings
+        from ..device.mush import check_settings
 
-        check_settings(smooth_iterations, smooth_step)
+        check_settings(smooth_iterations, smooth_step, ("smooth_iterations", "smooth_step"))
     blends = _blend_values(blend, skins, source.name) if method == "blend" else [None] * len(skins)
     if method != "blend" and blend is not None:
         raise UsageError(f"blend: given, but method is {method!r} (it is for method='blend')")
@@ -319,6 +354,8 @@ def animate_frames(
         if skin.shapes is not None and shape_weights is not None:
             skin.shapes.resolve_weights(shape_weights)  # an unknown name fails before any frame
     _check_poses(source, frame_list)
+    from ..device.deformer import Deformer  # imports Warp: not at this module's import (the CLI's start-up)
+
     deformers = [
         Deformer(
             skin.capture,
@@ -359,12 +396,10 @@ def animate_frames(
                         [skin.shapes.resolve_weights(weights[i]) for weights in per_frame_shapes]
                     )
                 if mush:
-                    mush_options = dict(
-                        smooth_iterations=smooth_iterations,
-                        smooth_step=smooth_step,
-                        pinned=None if pins is None else pins[i],
-                    )
-                    points.append(deformer.deform(xforms, **options, **mush_options))
+                    del options["method"]
+                    held = None if pins is None else pins[i]
+                    mush_options = dict(iterations=smooth_iterations, step=smooth_step, pinned=held)
+                    points.append(deformer.deform_delta_mush(xforms, **options, **mush_options))
                     if deform_normals:
                         normal_parts.append(_surface_normals(skin.mesh, points[-1]))
                     continue
@@ -396,12 +431,12 @@ def houdini_attribute_changes(skins: list[Skin]):
     (:class:`warp_skin.houdini.AttributeChanges`), or None when the source is not one Houdini skin."""
     if len(skins) != 1 or getattr(skins[0].mesh, "houdini", None) is None:
         return None
-    from .houdini import deformable_attributes
+    from ..io.houdini import deformable_attributes
 
     return deformable_attributes(skins[0].mesh.houdini)
 
 
-def _deformed_attributes(deformer: Deformer, mesh, changes, xforms: np.ndarray, points, options: dict) -> dict:
+def _deformed_attributes(deformer, mesh, changes, xforms: np.ndarray, points, options: dict) -> dict:
     """``{(klass, name): [batch, count, 3] or None}``: a Houdini skin's typed vectors deformed with its
     points (positions typed as points move with their point's blended transform), rotations dropped."""
     geometry = mesh.houdini
@@ -426,8 +461,8 @@ def _deformed_attributes(deformer: Deformer, mesh, changes, xforms: np.ndarray, 
 def _check_poses(source, frames: list) -> None:
     """Every frame's poses evaluated and checked before the first frame is deformed, so that a sequence
     never stops half-way with frames written (a glTF clip with a NaN key, a channel that overflows)."""
-    from .checks import finite_array
-    from .errors import RigError, WarpSkinError
+    from ..errors import RigError, WarpSkinError
+    from ..model.checks import finite_array
 
     for frame in frames:
         try:
@@ -452,7 +487,7 @@ def _source_shape_weights(source, frame: float) -> list:
 def _surface_normals(mesh, points: np.ndarray) -> np.ndarray:
     """shape [batch, normal_count, 3]: normals of the deformed surface (Delta Mush's), per point, taken
     through the mesh's normal-to-point map (an OBJ's ``vn`` lines get their point's)."""
-    from .mush import surface_normals
+    from ..device.mush import surface_normals
 
     normals = surface_normals(points, mesh.faces).astype(np.float32)
     used = mesh.normal_points >= 0
@@ -461,7 +496,7 @@ def _surface_normals(mesh, points: np.ndarray) -> np.ndarray:
     return out
 
 
-def _deformed_normals(deformer: Deformer, mesh, xforms: np.ndarray, options: dict) -> np.ndarray:
+def _deformed_normals(deformer, mesh, xforms: np.ndarray, options: dict) -> np.ndarray:
     """shape [batch, normal_count, 3]: the mesh's normals deformed (unused OBJ ``vn`` lines copied)."""
     used = mesh.normal_points >= 0
     out = np.broadcast_to(mesh.normals, (len(xforms), *mesh.normals.shape)).astype(np.float32)
@@ -534,7 +569,7 @@ def write_frames(
     """
     output = Path(output)
     if output.suffix.lower() in USD_SUFFIXES:
-        from .usd import write_usd
+        from ..io.usd import write_usd
 
         make_folders(output)
         frames = iter(frames)
@@ -567,7 +602,7 @@ def write_frames(
 def save_frame(target, mesh, frame: Frame, *, colors=None, capture_form: str | None = None) -> None:
     """One frame's file (OBJ, PLY, Houdini): points, normals, velocities and, for Houdini files, the
     attributes the deformation changed; ``capture_form`` rewrites a Houdini file's capture in that form."""
-    from .mesh import save_mesh
+    from ..io.mesh import save_mesh
 
     houdini_only = {}
     if capture_form is not None:
@@ -593,7 +628,7 @@ def animate(
         device: Warp device.
         **options: ``method``, ``blend``, ``normalize``, ``group``, as for :meth:`Deformer.deform`.
     """
-    from .mesh import Mesh
+    from ..io.mesh import Mesh
 
     unknown = sorted(set(options) - {"method", "blend", "normalize", "group", "threads"})
     if unknown:

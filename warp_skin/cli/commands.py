@@ -20,11 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _runtime
-from .animation import expand_frame_tokens, has_frame_token
-from .atomic import make_folders
-from .errors import FileFormatError, GeometryFormatError, UsageError, WarpSkinError
-from .formats import GLTF_SUFFIXES, USD_SUFFIXES
+from .. import _runtime
+from ..atomic import make_folders
+from ..errors import FileFormatError, GeometryFormatError, UsageError, WarpSkinError
+from ..formats import GLTF_SUFFIXES, USD_SUFFIXES
+from ..pipeline.animation import expand_frame_tokens, has_frame_token
 
 __all__ = ["main", "expand_frame_tokens", "parse_frame_range", "parse_group"]
 
@@ -187,7 +187,7 @@ def _device_name(requested: str) -> str:
 
 def _mesh_output(path: str, inputs: list, frame_count: int, chunked: bool = False) -> Path:
     """The output pattern, checked: a known format, a frame token for many frames, not onto an input."""
-    from .mesh import mesh_suffix_ok
+    from ..io.mesh import mesh_suffix_ok
 
     output = Path(path)
     suffix = output.suffix.lower()
@@ -266,7 +266,7 @@ def _shape_targets(args) -> list[tuple[str, str]]:
 
 def _attach_shapes(args, source) -> None:
     """--shapes / --shape-target: the blend shapes of a one-mesh source's skin."""
-    from .shapes import shapes_of
+    from ..io.shape_files import shapes_of
 
     if not (args.shapes or args.shape_target) and args.shape_weights:
         raise UsageError("--shape-weights: give the shapes too (--shapes FILE or --shape-target NAME=MESH)")
@@ -276,7 +276,7 @@ def _attach_shapes(args, source) -> None:
 
 def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
     """Deform and write a source's frames: the one path every frame-producing command takes."""
-    from .animation import animate_frames, combined_mesh, weight_colors, write_frames
+    from ..pipeline.animation import animate_frames, combined_mesh, weight_colors, write_frames
 
     mesh = combined_mesh(source.skins)
     colors = None
@@ -291,13 +291,13 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
     shape_weights = parse_shape_weights(args.shape_weights)
     if shape_weights is not None:
         options["shape_weights"] = shape_weights
-    from .animation import houdini_attribute_changes
-    from .houdini import is_houdini_path
+    from ..io.houdini import is_houdini_path
+    from ..pipeline.animation import houdini_attribute_changes
 
     changes = houdini_attribute_changes(source.skins) if is_houdini_path(output) else None
     frame_iter = animate_frames(source, frames, group=group, attributes=changes is not None, **options)
     if getattr(args, "velocities", False):
-        from .animation import with_velocities
+        from ..pipeline.animation import with_velocities
 
         frame_iter = with_velocities(frame_iter, fps)
     progress = None
@@ -377,7 +377,7 @@ def _add_method_options(parser: argparse.ArgumentParser) -> None:
 def _houdini_summary(path) -> tuple[dict, object]:
     """A Houdini file's geometry at a glance (counts, primitive kinds, attributes) and its capture or None;
     its primitives need not be polygons."""
-    from .houdini import read_capture, read_geometry
+    from ..io.houdini import read_capture, read_geometry
 
     geometry = read_geometry(path)
     try:
@@ -397,7 +397,7 @@ def _houdini_summary(path) -> tuple[dict, object]:
 
 def _gltf_summary(path) -> dict:
     """A glTF scene at a glance: its meshes (skinned or rigid), joints and clips."""
-    from .gltf import load_gltf
+    from ..io.gltf import load_gltf
 
     asset = load_gltf(path)
     joints = sorted({j for m in asset.meshes if m.skinned for j in m.joint_nodes})
@@ -436,8 +436,8 @@ def _print_gltf_summary(path, summary: dict, regions: int) -> None:
 
 
 def _cmd_info(args) -> int:
-    from .files import load_capture
-    from .houdini import is_houdini_path
+    from ..io.files import load_capture
+    from ..io.houdini import is_houdini_path
 
     if args.regions < 0:
         raise UsageError(f"--regions: {args.regions} (a count, 0 or more)")
@@ -492,8 +492,8 @@ def _cmd_info(args) -> int:
 
 def _mesh_and_capture(args):
     """The mesh, and its capture: ``--capture``, else the one a Houdini mesh file carries."""
-    from .files import load_capture
-    from .mesh import load_mesh
+    from ..io.files import load_capture
+    from ..io.mesh import load_mesh
 
     mesh = load_mesh(args.mesh)
     if args.capture:
@@ -505,8 +505,8 @@ def _mesh_and_capture(args):
 
 def _poses(args, capture) -> dict:
     """``--pose``: a pose file (one pose or a sequence), or KineFX skeleton files (``skel.$F4.bgeo.sc``)."""
-    from .files import Pose, load_pose, load_pose_frames
-    from .houdini import is_houdini_path
+    from ..io.files import Pose, load_pose, load_pose_frames
+    from ..io.houdini import is_houdini_path
 
     if not is_houdini_path(args.pose):
         return load_pose_frames(args.pose)
@@ -522,7 +522,7 @@ def _poses(args, capture) -> dict:
 
 
 def _cmd_deform(args) -> int:
-    from .animation import PoseSequenceSource
+    from ..pipeline.animation import PoseSequenceSource
 
     mesh, capture = _mesh_and_capture(args)
     poses = _poses(args, capture)
@@ -548,10 +548,10 @@ def _cmd_deform(args) -> int:
 
 
 def _cmd_capture(args) -> int:
-    from .capturing import capture_proximity, capture_regions, outside_count
-    from .files import save_capture
-    from .mesh import load_mesh
-    from .rig import Rig
+    from ..device.capturing import capture_proximity, capture_regions, outside_count
+    from ..io.files import save_capture
+    from ..io.mesh import load_mesh
+    from ..model.rig import Rig
 
     output = Path(args.output)
     if output.suffix.lower() not in (".json", ".npz"):
@@ -601,10 +601,10 @@ def _fps(value, default: float) -> float:
 
 
 def _cmd_animate(args) -> int:
-    from .animation import GltfSource, RigSource
+    from ..pipeline.animation import GltfSource, RigSource
 
     if Path(args.mesh).suffix.lower() in GLTF_SUFFIXES:
-        from .gltf import load_gltf
+        from ..io.gltf import load_gltf
 
         for option in ("capture", "rig"):
             if getattr(args, option):
@@ -617,7 +617,7 @@ def _cmd_animate(args) -> int:
         if args.shapes or args.shape_target or args.shape_weights:
             raise UsageError("--shapes/--shape-target/--shape-weights: a glTF carries its morph targets and weights")
     else:
-        from .rig import Rig
+        from ..model.rig import Rig
 
         if not args.rig:
             raise UsageError("animate: a mesh needs --rig (and --capture, unless the mesh file carries one)")
@@ -652,8 +652,8 @@ def _check_velocity_output(output: Path, frames: list) -> None:
 def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
     """``animate`` in chunks of frames: over a Dask cluster (``--scheduler``), or here with resumable,
     manifest-recorded writes."""
-    from .atomic import atomic_write
-    from .cluster import AnimateJob, animate_to_files, connect, disconnect
+    from ..atomic import atomic_write
+    from ..pipeline.cluster import AnimateJob, animate_to_files, connect, disconnect
 
     gltf = Path(args.mesh).suffix.lower() in GLTF_SUFFIXES
     houdini_attributes = _houdini_attribute_changes(args, output, gltf)
@@ -721,7 +721,7 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
 def _houdini_attribute_changes(args, output: Path, gltf: bool):
     """What a chunked run of a Houdini skin into Houdini files does to the skin's other attributes
     (:class:`warp_skin.houdini.AttributeChanges`), or None for any other run."""
-    from .houdini import deformable_attributes, is_houdini_path, read_geometry
+    from ..io.houdini import deformable_attributes, is_houdini_path, read_geometry
 
     if gltf or not (is_houdini_path(output) and is_houdini_path(args.mesh)):
         return None
@@ -731,10 +731,10 @@ def _houdini_attribute_changes(args, output: Path, gltf: bool):
 def _point_total(args, gltf: bool) -> int:
     """All the source's points (for --group): a mesh's, or every skinned mesh's of a glTF asset."""
     if gltf:
-        from .gltf import load_gltf
+        from ..io.gltf import load_gltf
 
         return sum(len(m.rest_points) for m in load_gltf(args.mesh).meshes)
-    from .mesh import load_mesh
+    from ..io.mesh import load_mesh
 
     return load_mesh(args.mesh).point_count
 
@@ -751,7 +751,7 @@ def _print_written(written: list[Path], frames: list[float]) -> None:
 def _export_capture(args) -> int:
     """``convert SKIN -o cap.json``: a mesh file's capture (a Houdini skin's, packed or unpacked) as a
     capture file."""
-    from .files import load_capture, save_capture
+    from ..io.files import load_capture, save_capture
 
     if args.capture:
         raise UsageError(f"--capture: -o {args.output} is a capture file; it is written from {args.asset}'s own")
@@ -768,8 +768,8 @@ def _export_capture(args) -> int:
 
 
 def _convert_mesh(args) -> int:
-    from .files import load_capture
-    from .mesh import load_mesh, mesh_suffix_ok, save_mesh
+    from ..io.files import load_capture
+    from ..io.mesh import load_mesh, mesh_suffix_ok, save_mesh
 
     output = Path(args.output)
     if output.suffix.lower() in (".json", ".npz"):
@@ -783,7 +783,7 @@ def _convert_mesh(args) -> int:
     _mesh_output(args.output, [args.asset, args.capture], 1)
     make_folders(output)
     if _capture_form(args) is not None:
-        from .houdini import is_houdini_path
+        from ..io.houdini import is_houdini_path
 
         if not is_houdini_path(output):
             raise UsageError(f"--capture-form: -o {args.output} is not a Houdini file")
@@ -803,10 +803,10 @@ def _cmd_convert(args) -> int:
         return _convert_mesh(args)
     if args.capture:
         raise UsageError("--capture: a .glb/.gltf carries its own")
-    from .animation import GltfSource
-    from .files import save_capture, save_pose
-    from .gltf import load_gltf
-    from .mesh import save_mesh
+    from ..io.files import save_capture, save_pose
+    from ..io.gltf import load_gltf
+    from ..io.mesh import save_mesh
+    from ..pipeline.animation import GltfSource
 
     fps = _fps(args.fps, 24.0)
     asset = load_gltf(args.asset)
@@ -850,7 +850,7 @@ def _skeleton_frames(args, default: list[float]) -> list[float]:
 
 def _posed_skeletons(args) -> tuple[dict, str]:
     """``skeleton``'s poses, ``{frame or None: (names, xforms, parents)}``, and what they are."""
-    from .houdini import is_houdini_path, read_geometry, rest_skeleton
+    from ..io.houdini import is_houdini_path, read_geometry, rest_skeleton
 
     source = Path(args.source)
     suffix = source.suffix.lower()
@@ -864,8 +864,8 @@ def _posed_skeletons(args) -> tuple[dict, str]:
             raise FileFormatError(f"{source}: {error}") from None
         return {None: (names, xforms, parents)}, "rest skeleton"
     if suffix in GLTF_SUFFIXES:
-        from .animation import GltfSource
-        from .gltf import load_gltf
+        from ..io.gltf import load_gltf
+        from ..pipeline.animation import GltfSource
 
         asset = load_gltf(source)
         if not args.animation:
@@ -880,7 +880,7 @@ def _posed_skeletons(args) -> tuple[dict, str]:
             poses[frame] = (names, worlds[joints], parents)
         return poses, f"clip {args.animation}"
     if suffix == ".json":
-        from .rig import Rig
+        from ..model.rig import Rig
 
         if args.animation:
             raise UsageError("--animation: picks a glTF clip; a rig's channels are its animation")
@@ -895,7 +895,7 @@ def _posed_skeletons(args) -> tuple[dict, str]:
 
 
 def _cmd_skeleton(args) -> int:
-    from .houdini import Skeleton, is_houdini_path, save_skeleton
+    from ..io.houdini import Skeleton, is_houdini_path, save_skeleton
 
     output = Path(args.output)
     if not is_houdini_path(output):
@@ -923,13 +923,13 @@ def _cmd_skeleton(args) -> int:
 def _weights_source(path: str, mesh_name: str | None, capture_path: str | None, *, need_mesh: bool):
     """(mesh or None, capture) of a ``weights`` command's input: a capture file, a Houdini skin, a mesh with
     ``--capture``, or one skinned mesh of a glTF (``--mesh NAME`` where it has several)."""
-    from .files import load_capture
-    from .houdini import is_houdini_path
-    from .mesh import load_mesh
+    from ..io.files import load_capture
+    from ..io.houdini import is_houdini_path
+    from ..io.mesh import load_mesh
 
     suffix = Path(path).suffix.lower()
     if suffix in GLTF_SUFFIXES:
-        from .gltf import load_gltf
+        from ..io.gltf import load_gltf
 
         asset = load_gltf(path)
         names = [m.name for m in asset.meshes]
@@ -958,9 +958,9 @@ def _weights_source(path: str, mesh_name: str | None, capture_path: str | None, 
 
 def _write_weights(output: str, mesh, capture, inputs: list) -> None:
     """A ``weights`` result: a capture file, or a Houdini file of the mesh with the new capture."""
-    from .files import save_capture
-    from .houdini import is_houdini_path
-    from .mesh import save_mesh
+    from ..io.files import save_capture
+    from ..io.houdini import is_houdini_path
+    from ..io.mesh import save_mesh
 
     target = Path(output)
     for name in inputs:
@@ -994,7 +994,7 @@ def _parse_renames(texts) -> list | None:
 
 
 def _cmd_weights(args) -> int:
-    from . import weights
+    from ..device import weights
 
     tool = args.tool
     need_mesh = tool in ("smooth", "mirror", "transfer")
@@ -1018,7 +1018,7 @@ def _cmd_weights(args) -> int:
             device=_device_name(args.device),
         )  # fmt: skip
     else:
-        from .mesh import load_mesh
+        from ..io.mesh import load_mesh
 
         target = load_mesh(args.to)
         result = weights.transfer(

@@ -17,10 +17,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from . import _runtime
-from .capture import Capture
+from .. import _runtime
+from ..errors import RigError, UsageError
+from ..model.capture import Capture
 from .deformer import Deformer
-from .errors import RigError, UsageError
 
 __all__ = ["Crowd"]
 

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path
-from .errors import UsageError, require
+from ..atomic import atomic_path
+from ..errors import UsageError, require
 
 __all__ = ["write_usd"]
 

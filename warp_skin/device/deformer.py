@@ -2,14 +2,14 @@
 :func:`deform_vectors`.
 
 A Deformer checks its inputs, converts numpy to Warp and back, and calls the launch functions of
-:mod:`warp_skin.skinning` with every per-call fact as an argument. It keeps no per-call state: a call's
-buffers live in the calling thread's workspace, and each call returns a fresh array unless the caller
-passes ``out=``, so one Deformer can be called from several threads at once.
+:mod:`warp_skin.device.skinning`, :mod:`~warp_skin.device.vectors`, :mod:`~warp_skin.device.shapes` and
+:mod:`~warp_skin.device.mush` with every per-call fact as an argument. It keeps no per-call state on
+itself: a call's device data is the calling thread's :class:`~warp_skin.device.skinning.PoseData` for its
+pose count (made once) and its launch cache, and each call returns a fresh array unless the caller passes
+``out=``, so one Deformer can be called from several threads at once.
 
 numpy in gives numpy out; a Warp array in gives a Warp array out, on its device, without a host copy.
 """
-
-from __future__ import annotations
 
 import os
 import threading
@@ -17,14 +17,17 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from . import _runtime, skinning
-from .capture import Capture
-from .checks import finite_array
-from .errors import RigError, ShapeError, UsageError
+from .. import _runtime
+from ..errors import RigError, ShapeError, UsageError
+from ..model.capture import Capture
+from ..model.checks import finite_array
+from . import skinning
+from .launching import CpuPool, LaunchCache
+from .options import METHODS, method_code
+from .shapes import apply_shapes, put_shapes
+from .vectors import skin_quaternions, skin_vectors
 
 __all__ = ["METHODS", "Deformer", "deform", "deform_normals", "deform_vectors"]
-
-METHODS = (*skinning.METHODS, "delta_mush")
 
 
 def _single_pose(xforms) -> bool:
@@ -60,25 +63,25 @@ class Deformer:
         requires_grad: make the uploaded weights and rest points differentiable (``deformer.weights.grad``).
         blend: shape [point_count], 0 = linear ... 1 = dual quaternion, for ``method="blend"``; or the
             name of a per-point attribute kept in ``capture.extra``.
-        storage: how indices and weights are kept on the device (:func:`warp_skin.skinning.capture_storage`):
+        storage: how indices and weights are kept on the device (:func:`warp_skin.device.options.capture_storage`):
             ``"auto"`` (default, lossless: uint8/uint16 indices, float32 weights), ``"full"`` (int32 and
             float32), or the compact lossy ``"unorm16"`` / ``"float16"`` weights, with a stated bound.
             ``requires_grad`` always keeps ``"full"``.
-        shapes: a :class:`~warp_skin.shapes.BlendShapes` of this mesh, applied before skinning when a call
+        shapes: a :class:`~warp_skin.BlendShapes` of this mesh, applied before skinning when a call
             passes ``shape_weights``.
-        faces: shape [face_count, 3], the mesh's triangles: needed by ``method="delta_mush"``.
+        faces: shape [face_count, 3], the mesh's triangles: needed by Delta Mush (:meth:`deform_delta_mush`).
 
     Attributes:
-        model: the :class:`~warp_skin.skinning.SkinModel` on the device.
+        model: the :class:`~warp_skin.device.skinning.SkinModel` on the device.
         staged_matrices: None (default): the faster kernel for each call's layout, as measured on an
-            H100 (:func:`warp_skin.kernels.prefer_staged`): on CUDA the staged kernel for many poses and
+            H100 (:func:`warp_skin.device.skinning.prefer_staged`): on CUDA the staged kernel for many poses and
             for scattered influences, the gather kernel for one pose of a mesh-ordered skin; always the
             gather kernel on the CPU. False: the gather kernel (each thread reads its blend matrices from
             global memory, one launch per pose). True: the staged kernel wherever it can run (linear
             blending, no tape, up to 512 regions): each block stages its matrices in shared memory and
             deforms up to 8 poses a launch (on the CPU far slower, there for tests).
         scattered: whether the capture's influences are scattered (more than
-            :data:`~warp_skin.kernels.SCATTERED_REGIONS_PER_WARP` regions per 32 consecutive points);
+            :data:`~warp_skin.device.skinning.SCATTERED_REGIONS_PER_WARP` regions per 32 consecutive points);
             measured once, on CUDA only.
 
     A Deformer owns its CPU worker threads: ``close()``, a ``with`` block or garbage collection ends them.
@@ -113,17 +116,15 @@ class Deformer:
         self.blend = self._upload_blend(blend) if blend is not None else None
         self.shapes = self._check_shapes(shapes)
         # The blend shapes' device tables belong to this Deformer (made once here), not to the host model.
-        self._shape_tables = None if self.shapes is None else self.shapes.upload(self.device)
+        self._shape_tables = None if self.shapes is None else put_shapes(self.shapes, self.device)
         self.faces = None if faces is None else np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         self._mush = None
         self.staged_matrices: bool | None = None
         self.scattered = False
         if self.device.is_cuda:
-            from . import kernels
-
-            self.scattered = kernels.regions_per_warp(capture.indices) > kernels.SCATTERED_REGIONS_PER_WARP
+            self.scattered = skinning.regions_per_warp(capture.indices) > skinning.SCATTERED_REGIONS_PER_WARP
         self._local = threading.local()
-        self._pool = skinning.CpuPool(self.threads) if self.device.is_cpu and self.threads > 1 else None
+        self._pool = CpuPool(self.threads) if self.device.is_cpu and self.threads > 1 else None
         if self._pool is not None:
             self._pool.close_with(self)
         self._warp_points = _runtime.is_warp_array(rest_points)
@@ -168,22 +169,26 @@ class Deformer:
         if self._pool is not None:
             self._pool.close()
 
-    def __enter__(self) -> Deformer:
+    def __enter__(self) -> "Deformer":
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def _workspace(self) -> skinning.Workspace:
-        """The calling thread's buffers and recorded launches (never another thread's)."""
-        workspace = getattr(self._local, "workspace", None)
-        if workspace is None:
-            workspace = self._local.workspace = skinning.Workspace()
-        return workspace
+    def _thread_data(self, pose_count: int) -> tuple[LaunchCache, skinning.PoseData]:
+        """The calling thread's launch cache and its pose data for ``pose_count`` poses (never another
+        thread's), made on first use."""
+        local = self._local
+        if not hasattr(local, "cache"):
+            local.cache, local.poses = LaunchCache(), {}
+        data = local.poses.get(pose_count)
+        if data is None:
+            data = local.poses[pose_count] = skinning.make_pose_data(self.model, pose_count)
+        return local.cache, data
 
     # --- inputs -----------------------------------------------------------------------------------
     def _check_shapes(self, shapes):
-        from .shapes import BlendShapes
+        from ..model.shapes import BlendShapes
 
         if shapes is None:
             return None
@@ -195,7 +200,7 @@ class Deformer:
             )
         return shapes
 
-    def _shaped(self, shape_weights, pose_count: int, workspace, normals=None):
+    def _shaped(self, shape_weights, data: skinning.PoseData, normals=None):
         """Each pose's rest points (or normals, given a Warp vec3 array of them) with the blend shapes
         applied: shape [pose_count, point_count] Warp vec3; None without ``shape_weights``."""
         if shape_weights is None:
@@ -203,7 +208,7 @@ class Deformer:
         if self.shapes is None:
             raise UsageError("shape_weights: the deformer has no blend shapes (Deformer(..., shapes=...))")
         wp = _runtime.init_warp()
-        tables = self._shape_tables
+        pose_count = data.pose_count
         if _runtime.is_warp_array(shape_weights):
             weights = shape_weights.reshape((1, -1)) if shape_weights.ndim == 1 else shape_weights
             if weights.dtype != wp.float32 or weights.shape[1] != self.shapes.shape_count:
@@ -217,15 +222,11 @@ class Deformer:
             host = self.shapes.resolve_weights(shape_weights, pose_count)
             weights = wp.array(host, dtype=wp.float32, device=self.device)
         base = self.model.rest_points if normals is None else normals
-        shape = (pose_count, int(base.shape[0]))
-        if workspace is None:
-            shaped = wp.empty(shape, dtype=wp.vec3, device=self.device, requires_grad=True)
-        else:
-            key = ("shaped", normals is not None, shape)
-            if key not in workspace.scratch:
-                workspace.scratch[key] = wp.empty(shape, dtype=wp.vec3, device=self.device)
-            shaped = workspace.scratch[key]
-        skinning.apply_shapes(tables, weights, base, shaped, normals=normals is not None, workspace=workspace)
+        purpose = "shaped points" if normals is None else "shaped normals"
+        shaped = data.buffer(purpose, int(base.shape[0]), wp.vec3)
+        tables = self._shape_tables
+        target_weights = data.buffer("target weights", tables.target_count, wp.float32)
+        apply_shapes(tables, weights, base, shaped, normals=normals is not None, target_weights=target_weights)
         return shaped
 
     def _upload_blend(self, blend):
@@ -272,8 +273,9 @@ class Deformer:
             mask[numbers] = 1
         return mask
 
-    def _region_xforms(self, xforms, workspace):
-        """Region world transforms as a Warp mat44 array of shape [pose_count, region_count]."""
+    def _region_xforms(self, xforms):
+        """The call's region world transforms: a Warp mat44 array [pose_count, region_count] of the
+        caller's, or a numpy float64 array [pose_count, region_count, 4, 4]."""
         wp = _runtime.init_warp()
         regions = self.region_count
         if _runtime.is_warp_array(xforms):
@@ -289,30 +291,17 @@ class Deformer:
         pose_count = array.shape[0] if array.ndim == 4 else 1
         if self.capture.region_count == 0:  # the one unused region of a capture of none
             array = np.tile(np.eye(4), (pose_count, 1, 1, 1))
-        array = array.reshape(pose_count, regions, 4, 4)
-        if workspace is None:  # under a tape: a fresh array
-            return wp.array(array.astype(np.float32), dtype=wp.mat44, device=self.device)
-        # One upload buffer per pose count, refilled each call: no allocation, and launches recorded
-        # against it stay valid.
-        if pose_count not in workspace.upload_buffers:
-            buffer = wp.empty((pose_count, regions), dtype=wp.mat44, device=self.device)
-            host_view = buffer.numpy().reshape(array.shape) if self.device.is_cpu else None
-            workspace.upload_buffers[pose_count] = (buffer, host_view)
-        buffer, host_view = workspace.upload_buffers[pose_count]
-        if host_view is not None:
-            host_view[...] = array
-        else:
-            buffer.assign(array.astype(np.float32))
-        return buffer
+        return array.reshape(pose_count, regions, 4, 4)
 
-    def _object_xforms(self, object_xform, pose_count: int, workspace):
-        """(object transforms, their inverses) as Warp mat44 arrays of length pose_count."""
+    def _set_object_xforms(self, data: skinning.PoseData, object_xform) -> None:
+        """``data``'s object transforms and their inverses: its identities, or this call's, uploaded."""
         wp = _runtime.init_warp()
         if object_xform is None:
-            identities = skinning.identity_xforms(self.model, pose_count, workspace)
-            return identities, identities
+            data.object_xforms = data.object_inverses = data.identities
+            return
         if _runtime.is_warp_array(object_xform):
             raise UsageError("object_xform: pass a numpy 4x4 (or one per pose); it is uploaded with its inverse")
+        pose_count = data.pose_count
         matrices = finite_array("object_xform", object_xform, error=RigError)
         if matrices.shape == (4, 4):
             matrices = np.broadcast_to(matrices, (pose_count, 4, 4))
@@ -321,10 +310,8 @@ class Deformer:
         if np.any(np.abs(np.linalg.det(matrices)) < 1e-12):
             raise RigError("object_xform: singular matrix")
         inverses = np.linalg.inv(matrices)
-        return (
-            wp.array(matrices.astype(np.float32), dtype=wp.mat44, device=self.device),
-            wp.array(inverses.astype(np.float32), dtype=wp.mat44, device=self.device),
-        )
+        data.object_xforms = wp.array(matrices.astype(np.float32), dtype=wp.mat44, device=self.device)
+        data.object_inverses = wp.array(inverses.astype(np.float32), dtype=wp.mat44, device=self.device)
 
     def _differentiable(self, *arrays) -> bool:
         """Whether a tape may differentiate this call (then: fresh buffers, plain launches, one chunk)."""
@@ -335,16 +322,31 @@ class Deformer:
         )
 
     def _poses(self, xforms, object_xform, method: str, differentiable: bool):
-        """The call's workspace (None under a tape) and its :class:`~warp_skin.skinning.PoseArrays`."""
-        skinning.method_code(method)  # an unknown method fails before anything is uploaded
-        workspace = None if differentiable else self._workspace()
-        region_xforms = self._region_xforms(xforms, workspace)
+        """The call's launch cache (None under a tape) and its :class:`~warp_skin.device.skinning.PoseData`,
+        its blend data formed for ``method``."""
+        method_code(method)  # an unknown method fails before anything is uploaded
+        wp = _runtime.init_warp()
+        region_xforms = self._region_xforms(xforms)
         pose_count = int(region_xforms.shape[0])
-        object_xforms, object_inverses = self._object_xforms(object_xform, pose_count, workspace)
-        poses = skinning.pose_arrays(
-            self.model, region_xforms, object_xforms, object_inverses, method=method, workspace=workspace
-        )
-        return workspace, poses
+        if differentiable:
+            cache, data = None, skinning.make_pose_data(self.model, pose_count, differentiable=True)
+        else:
+            cache, data = self._thread_data(pose_count)
+        if _runtime.is_warp_array(region_xforms):
+            data.region_xforms = region_xforms
+        elif differentiable:  # under a tape: a fresh array
+            data.region_xforms = wp.array(region_xforms.astype(np.float32), dtype=wp.mat44, device=self.device)
+        else:
+            # The thread's one upload buffer for this pose count, refilled each call: no allocation, and
+            # launches recorded against it stay valid.
+            if data.upload_host is not None:
+                data.upload_host[...] = region_xforms
+            else:
+                data.upload.assign(region_xforms.astype(np.float32))
+            data.region_xforms = data.upload
+        self._set_object_xforms(data, object_xform)
+        skinning.pose_arrays(self.model, data, method=method, cache=cache)
+        return cache, data
 
     def _blend_for(self, method: str, blend):
         if method != "blend":
@@ -354,7 +356,7 @@ class Deformer:
             raise UsageError('blend: method="blend" needs a per-point blend array or attribute name')
         return chosen
 
-    def _output(self, out, pose_count: int, items: int, dtype, warp_out: bool, differentiable: bool, workspace):
+    def _output(self, out, data: skinning.PoseData, items: int, dtype, warp_out: bool):
         """(the Warp array the kernel writes, what the call returns after it: a numpy array or None).
 
         ``out`` given: a Warp array is written in place; a numpy array is written in place on the CPU and
@@ -362,6 +364,7 @@ class Deformer:
         """
         wp = _runtime.init_warp()
         width = dtype._length_
+        pose_count, differentiable = data.pose_count, data.differentiable
         if out is not None:
             if _runtime.is_warp_array(out):
                 if out.dtype != dtype or out.size != pose_count * items or str(out.device) != str(self.device):
@@ -378,22 +381,14 @@ class Deformer:
                 raise UsageError("out: the numpy array must be C-contiguous")
             if self.device.is_cpu:
                 return _host_view(out, dtype, pose_count, items), out
-            return self._scratch(workspace, pose_count, items, dtype), out
+            return data.buffer("result", items, dtype), out
         if warp_out or differentiable:
             array = wp.empty((pose_count, items), dtype=dtype, device=self.device, requires_grad=differentiable)
             return array, (None if warp_out else "copy")
         host = np.empty((pose_count, items, width), dtype=np.float32)
         if self.device.is_cpu:
             return _host_view(host, dtype, pose_count, items), host
-        return self._scratch(workspace, pose_count, items, dtype), host
-
-    def _scratch(self, workspace, pose_count: int, items: int, dtype):
-        """A device buffer the thread reuses for results that go to the host (copied out before return)."""
-        wp = _runtime.init_warp()
-        key = (dtype, pose_count, items)
-        if key not in workspace.scratch:
-            workspace.scratch[key] = wp.empty((pose_count, items), dtype=dtype, device=self.device)
-        return workspace.scratch[key]
+        return data.buffer("result", items, dtype), host
 
     @staticmethod
     def _result(array, host, single: bool, out):
@@ -415,9 +410,7 @@ class Deformer:
         """Whether this call may take the staged kernel (``staged_matrices``, or the measured choice)."""
         if self.staged_matrices is not None:
             return bool(self.staged_matrices)
-        from . import kernels
-
-        return kernels.prefer_staged(self.device.is_cuda, pose_count, self.scattered)
+        return skinning.prefer_staged(self.device.is_cuda, pose_count, self.scattered)
 
     # --- the work ---------------------------------------------------------------------------------
     def deform(
@@ -431,9 +424,6 @@ class Deformer:
         group=None,
         out=None,
         shape_weights=None,
-        smooth_iterations: int = 10,
-        smooth_step: float = 0.5,
-        pinned=None,
     ):
         """Deform the rest points by region world transforms.
 
@@ -444,8 +434,8 @@ class Deformer:
             object_xform: the skin object's world transform (4x4, or one per pose); None is the identity.
             normalize: divide weights by their sum (Houdini's "Normalize Weights"); off keeps the residual
                 weight at the rest position.
-            method: ``"linear"``, ``"dual_quaternion"``, ``"blend"`` or ``"delta_mush"`` (linear blending,
-                then Delta Mush: :mod:`warp_skin.mush`; needs the deformer's ``faces``).
+            method: ``"linear"``, ``"dual_quaternion"``, ``"blend"``, or ``"delta_mush"``: linear blending,
+                then Delta Mush at its default settings (:meth:`deform_delta_mush` takes the settings).
             blend: shape [point_count] for ``method="blend"`` (overrides the deformer's own), or an
                 attribute name.
             group: only these points move (a boolean mask of shape [point_count] or point numbers); the
@@ -456,9 +446,6 @@ class Deformer:
             shape_weights: blend shape weights, applied before skinning (the deformer's ``shapes``):
                 shape [shape_count] or [pose_count, shape_count], a mapping name -> weight (others 0),
                 or a Warp float32 array (``requires_grad``: a tape reaches them).
-            smooth_iterations, smooth_step: Delta Mush's smoothing: steps (0..10000) and step size (0, 1].
-            pinned: Delta Mush: points held during smoothing that keep their linear-blend position (a
-                boolean mask or point numbers).
 
         Returns:
             shape [point_count, 3] (or [pose_count, point_count, 3] for a pose axis): ``out`` if given;
@@ -467,61 +454,79 @@ class Deformer:
         """
         wp = _runtime.init_warp()
         if method == "delta_mush":
-            return self._deform_mush(
-                xforms, object_xform, normalize, group, out, shape_weights, smooth_iterations, smooth_step, pinned
-            )
+            if shape_weights is not None:
+                raise UsageError(
+                    'method="delta_mush" does not take shape_weights (its rest offsets are of the rest mesh)'
+                )
+            return self.deform_delta_mush(xforms, object_xform=object_xform, normalize=normalize, group=group, out=out)
         differentiable = self._differentiable(xforms, shape_weights)
         single = _single_pose(xforms)
-        workspace, poses = self._poses(xforms, object_xform, method, differentiable)
-        shaped = self._shaped(shape_weights, poses.pose_count, workspace)
+        cache, data = self._poses(xforms, object_xform, method, differentiable)
+        shaped = self._shaped(shape_weights, data)
         warp_out = _runtime.is_warp_array(xforms) or self._warp_points
-        array, host = self._output(
-            out, poses.pose_count, self.point_count, wp.vec3, warp_out, differentiable, workspace
-        )
+        array, host = self._output(out, data, self.point_count, wp.vec3, warp_out)
         skinning.skin_points(
             self.model,
-            poses,
+            data,
             array,
             method=method,
             normalize=normalize,
             point_mask=self._upload_group(group),
             blend=self._blend_for(method, blend),
-            staged=self._staged(poses.pose_count),
+            staged=self._staged(data.pose_count),
             rest_points=shaped,
-            workspace=workspace,
+            cache=cache,
             pool=self._pool,
         )
         return self._result(array, host, single, out)
 
-    def _deform_mush(self, xforms, object_xform, normalize, group, out, shape_weights, iterations, step, pinned):
-        """Linear blending, then Delta Mush (see :meth:`deform`)."""
+    def deform_delta_mush(
+        self,
+        xforms,
+        *,
+        iterations: int = 10,
+        step: float = 0.5,
+        pinned=None,
+        object_xform=None,
+        normalize: bool = True,
+        group=None,
+        out=None,
+    ):
+        """Linear blending, then Delta Mush (:mod:`warp_skin.device.mush`): the posed mesh smoothed and the
+        rest mesh's detail put back in the smoothed frames. Needs the deformer's ``faces``.
+
+        Args:
+            xforms, object_xform, normalize, group, out: as for :meth:`deform`.
+            iterations, step: the smoothing: Laplacian steps (0..10000) and their size (0, 1]. The rest
+                offsets are computed once for each setting.
+            pinned: points held during smoothing that keep their linear-blend position (a boolean mask or
+                point numbers).
+
+        Returns:
+            as for :meth:`deform`.
+        """
         from .mush import DeltaMush, check_settings
 
         wp = _runtime.init_warp()
         if self.faces is None:
             raise UsageError('method="delta_mush" needs the mesh\'s faces: Deformer(..., faces=mesh.faces)')
-        if self._differentiable(xforms, shape_weights):
+        if self._differentiable(xforms):
             raise UsageError('method="delta_mush" is not differentiable (no tape through its smoothing)')
-        if shape_weights is not None:
-            raise UsageError('method="delta_mush" does not take shape_weights (its rest offsets are of the rest mesh)')
         iterations, step = check_settings(iterations, step)
         if self._mush is None:
             self._mush = DeltaMush(self.model.rest_points, self.faces)
         single = _single_pose(xforms)
-        workspace, poses = self._poses(xforms, object_xform, "linear", False)
+        cache, data = self._poses(xforms, object_xform, "linear", False)
         mask = self._upload_group(group)
-        key = ("delta mush skinned", poses.pose_count, self.point_count)  # apart from _scratch's output buffers
-        if key not in workspace.scratch:
-            workspace.scratch[key] = wp.empty(key[1:], dtype=wp.vec3, device=self.device)
-        skinned = workspace.scratch[key]
+        skinned = data.buffer("delta mush linear", self.point_count, wp.vec3)  # apart from the result buffer
         skinning.skin_points(
             self.model,
-            poses,
+            data,
             skinned,
             normalize=normalize,
             point_mask=mask,
-            staged=self._staged(poses.pose_count),
-            workspace=workspace,
+            staged=self._staged(data.pose_count),
+            cache=cache,
             pool=self._pool,
         )
         # Pinned points and points outside the group (they stay at rest), from the host masks: no copy
@@ -535,10 +540,8 @@ class Deformer:
         pins = wp.array(held.astype(np.int32), dtype=wp.int32, device=self.device) if held.any() else None
         pins_key = hash(np.packbits(held).tobytes()) if held.any() else None
         warp_out = _runtime.is_warp_array(xforms) or self._warp_points
-        array, host = self._output(out, poses.pose_count, self.point_count, wp.vec3, warp_out, False, workspace)
-        self._mush.apply(
-            skinned, array, iterations, step, pins, pins_key, model=self.model, workspace=workspace, pool=self._pool
-        )
+        array, host = self._output(out, data, self.point_count, wp.vec3, warp_out)
+        self._mush.apply(skinned, array, iterations, step, pins, pins_key, cache=cache, pool=self._pool)
         return self._result(array, host, single, out)
 
     def deform_vectors(
@@ -581,7 +584,7 @@ class Deformer:
         if method == "delta_mush":
             raise UsageError(
                 'method="delta_mush" moves points, not vectors: take the deformed surface\'s normals '
-                "(warp_skin.mush.surface_normals(points, faces))"
+                "(warp_skin.device.mush.surface_normals(points, faces))"
             )
         if kind not in ("normal", "vector", "tangent"):
             raise UsageError(f"kind: {kind!r} is not 'normal', 'vector' or 'tangent'")
@@ -610,17 +613,17 @@ class Deformer:
             raise UsageError("vector_points: one point number per vector, each in range")
         differentiable = self._differentiable(xforms, vectors, shape_weights)
         single = _single_pose(xforms)
-        workspace, poses = self._poses(xforms, object_xform, method, differentiable)
+        cache, data = self._poses(xforms, object_xform, method, differentiable)
         with_normal_offsets = self.shapes is not None and self.shapes.has_normal_offsets
         if shape_weights is not None and kind == "normal" and with_normal_offsets:
             if vector_count != self.point_count or not np.array_equal(owners, np.arange(self.point_count)):
                 raise UsageError("shape_weights: normal offsets need one normal a point, in point order")
-            vector_array = self._shaped(shape_weights, poses.pose_count, workspace, normals=vector_array)
+            vector_array = self._shaped(shape_weights, data, normals=vector_array)
         warp_out = warp_in or _runtime.is_warp_array(xforms)
-        array, host = self._output(out, poses.pose_count, vector_count, wp.vec3, warp_out, differentiable, workspace)
-        skinning.skin_vectors(
+        array, host = self._output(out, data, vector_count, wp.vec3, warp_out)
+        skin_vectors(
             self.model,
-            poses,
+            data,
             vector_array,
             wp.array(owners.astype(np.int32), dtype=wp.int32, device=self.device),
             array,
@@ -646,19 +649,19 @@ class Deformer:
         single = _single_pose(xforms)
         # The normals as the tangents will meet them: deformed by the caller's shapes first, if any.
         vector_points = options.pop("vector_points")
-        workspace, poses = self._poses(xforms, options["object_xform"], options["method"], False)
+        _, data = self._poses(xforms, options["object_xform"], options["method"], False)
         normal_array = wp.array(rest_normals, dtype=wp.vec3, device=self.device)
         if shape_weights is not None and self.shapes is not None and self.shapes.has_normal_offsets:
             if len(values) != self.point_count or vector_points is not None:
                 raise UsageError("shape_weights: normal offsets need one normal a point, in point order")
-            normal_array = self._shaped(shape_weights, poses.pose_count, workspace, normals=normal_array)
+            normal_array = self._shaped(shape_weights, data, normals=normal_array)
         owners = np.arange(len(values)) if vector_points is None else np.asarray(vector_points, np.int64).reshape(-1)
         if owners.shape != (len(values),) or (owners.size and (owners.min() < 0 or owners.max() >= self.point_count)):
             raise UsageError("vector_points: one point number per vector, each in range")
-        out = wp.empty((poses.pose_count, len(values)), dtype=wp.vec3, device=self.device)
-        skinning.skin_vectors(
+        out = wp.empty((data.pose_count, len(values)), dtype=wp.vec3, device=self.device)
+        skin_vectors(
             self.model,
-            poses,
+            data,
             wp.array(values[:, :3].astype(np.float32), dtype=wp.vec3, device=self.device),
             wp.array(owners.astype(np.int32), dtype=wp.int32, device=self.device),
             out,
@@ -700,11 +703,11 @@ class Deformer:
             "quaternions", quaternions, dtype=np.float32, shape=(self.point_count, 4), error=UsageError
         )
         single = _single_pose(xforms)
-        workspace, poses = self._poses(xforms, object_xform, method, False)
-        array, host = self._output(out, poses.pose_count, self.point_count, wp.quat, False, False, workspace)
-        skinning.skin_quaternions(
+        _, data = self._poses(xforms, object_xform, method, False)
+        array, host = self._output(out, data, self.point_count, wp.quat, False)
+        skin_quaternions(
             self.model,
-            poses,
+            data,
             wp.array(values, dtype=wp.quat, device=self.device),
             array,
             method=method,

@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .capture import Capture, ordered_pairs
-from .checks import FLOAT32_MAX, finite_number
-from .errors import FileFormatError, RigError, UsageError, WarpSkinError, require
-from .xforms import hermite, slerp, trs_matrix
+from ..errors import FileFormatError, RigError, UsageError, WarpSkinError, require
+from ..model.capture import Capture, ordered_pairs
+from ..model.checks import FLOAT32_MAX, finite_number
+from ..model.xforms import hermite, slerp, trs_matrix
 
 __all__ = ["GltfAsset", "GltfMesh", "load_gltf"]
 
@@ -265,7 +265,6 @@ class GltfAsset:
         for name, animation in zip(names, gltf.animations or [], strict=True):
             self._clips[name] = self._read_clip(name, animation)
         self.meshes = self._read_meshes()
-        self._deformers: dict[str, list] = {}
         if not self.meshes:
             raise FileFormatError(f"{path}: no mesh (no node with a mesh)")
 
@@ -535,7 +534,7 @@ class GltfAsset:
 
     def _read_morph_targets(self, mesh, name: str, primitive, point_count: int, node_index: int):
         """(BlendShapes or None, default weights [target_count]) of a primitive's morph targets."""
-        from .shapes import BlendShapes
+        from ..model.shapes import BlendShapes
 
         targets = list(primitive.targets or [])
         if not targets:
@@ -571,30 +570,6 @@ class GltfAsset:
                 f"{self.path}: mesh {name!r}: default weights {defaults.tolist()} for {len(targets)} morph targets"
             )
         return blend_shapes, defaults
-
-    # --- deformation ---
-    def deform(self, animation: str | None = None, time: float = 0.0, *, device=None) -> list[np.ndarray]:
-        """Every skinned mesh deformed at ``time`` seconds of a clip: a list of shape [point_count, 3].
-
-        The meshes' Deformers are made on the first call for a device and reused by later ones.
-        """
-        from . import _runtime
-        from .deformer import Deformer
-
-        key = str(_runtime.resolve_device(device))
-        if key not in self._deformers:
-            self._deformers[key] = [
-                Deformer(m.capture, m.rest_points, device=key, shapes=m.shapes) for m in self.meshes
-            ]
-        try:
-            worlds = self.node_worlds(animation, time)
-            return [
-                d.deform(worlds[m.joint_nodes], shape_weights=m.shape_weights(animation, time))
-                for d, m in zip(self._deformers[key], self.meshes, strict=True)
-            ]
-        except WarpSkinError as error:  # e.g. transforms that overflow as the hierarchy composes them
-            message = str(error)
-            raise type(error)(message if str(self.path) in message else f"{self.path}: {message}") from None
 
 
 def _unique_pairs(pairs: list) -> list:

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_write, read_json_document
+from ..errors import CaptureError, FileFormatError, RigError, WarpSkinError
 from .capture import REGION_SHAPE_NAMES, resolve_region_path
 from .checks import finite_array, finite_number
-from .errors import CaptureError, FileFormatError, RigError, WarpSkinError
 from .xforms import ROTATE_ORDERS, euler_matrix, hermite, srt_matrix
 
 __all__ = ["ROTATE_ORDERS", "Bone", "Channel", "Region", "Rig", "euler_matrix", "srt_matrix"]
@@ -297,8 +298,6 @@ class Rig:
         path = Path(path)
         if not path.is_file():
             raise FileFormatError(f"{path}: no such rig file")
-        from .files import read_json_document
-
         document = read_json_document(path)
         try:
             return cls.from_json(document)
@@ -429,8 +428,6 @@ class Rig:
 
     def save(self, path) -> None:
         """Write the rig file atomically."""
-        from .atomic import atomic_write
-
         with atomic_write(path, "w") as stream:
             json.dump(self.to_json(), stream, indent=1)
             stream.write("\n")

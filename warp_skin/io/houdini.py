@@ -41,10 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .capture import Capture
-from .checks import finite_array
-from .errors import FileFormatError, GeometryFormatError, RigError, UsageError, WarpSkinError, require
-from .formats import HOUDINI_SUFFIXES, has_suffix
+from ..errors import FileFormatError, GeometryFormatError, RigError, UsageError, WarpSkinError, require
+from ..formats import HOUDINI_SUFFIXES, has_suffix
+from ..model.capture import Capture
+from ..model.checks import finite_array
 
 __all__ = [
     "CAPTURE_FORMS",
@@ -1178,7 +1178,7 @@ def read_geometry(path) -> GeometryFile:
 
 def write_geometry(path, geometry: GeometryFile) -> None:
     """Write the tree as ``.geo`` (ASCII), ``.bgeo`` (binary) or ``.bgeo.sc`` (blosc), ``.gz`` too; atomic."""
-    from .atomic import atomic_write
+    from ..atomic import atomic_write
 
     path = Path(path)
     name = path.name.lower()

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 
-from .errors import CaptureError
+from ..errors import CaptureError
 
 __all__ = ["FLOAT32_MAX", "finite_array", "finite_number"]
 

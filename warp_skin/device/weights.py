@@ -26,10 +26,10 @@ import re
 import numpy as np
 import warp as wp
 
-from . import _runtime
-from .capture import Capture, ordered_pairs, top_pairs
-from .checks import finite_array, finite_number
-from .errors import CaptureError, UsageError, require
+from .. import _runtime
+from ..errors import CaptureError, UsageError, require
+from ..model.capture import Capture, ordered_pairs, top_pairs
+from ..model.checks import finite_array, finite_number
 
 __all__ = [
     "SIDE_PATTERNS",

@@ -11,21 +11,78 @@ region instead. :func:`outside_count` counts them; ``warp-skin capture`` and ``C
 report the count.
 """
 
-from __future__ import annotations
-
 import numpy as np
+import warp as wp
 
-from . import _runtime
-from .capture import Capture, top_pairs
-from .checks import finite_array
-from .errors import UsageError
-from .rig import Rig
+from .. import _runtime
+from ..errors import UsageError
+from ..model.capture import Capture, top_pairs
+from ..model.checks import finite_array
+from ..model.rig import Rig
 
 __all__ = ["capture_proximity", "capture_regions", "outside_count", "region_weights"]
 
 _CHUNK_POINTS = 1 << 18  # dense weights are computed this many points at a time: bounded memory
 
 
+# --- the kernels ----------------------------------------------------------------------------------
+@wp.kernel
+def capture_region_weights(
+    points: wp.array(dtype=wp.vec3),
+    rest_inverse: wp.array(dtype=wp.mat44),
+    heights: wp.array(dtype=wp.vec2),
+    top_caps: wp.array(dtype=wp.vec3),
+    bottom_caps: wp.array(dtype=wp.vec3),
+    weight_ranges: wp.array(dtype=wp.vec2),
+    # outputs
+    weights: wp.array2d(dtype=wp.float32),
+):
+    """Capture SOP weight of each (point, region): lerp(max, min, d) inside the capped tube, 0 outside."""
+    point, region = wp.tid()
+    p = points[point]
+    local = wp.vec4(p[0], p[1], p[2], 1.0) @ rest_inverse[region]
+    x, y, z = local[0], local[1], local[2]
+    top = heights[region][0]
+    bottom = heights[region][1]
+    top_cap = top_caps[region]
+    bottom_cap = bottom_caps[region]
+    # Tube part: the elliptic cross-section's radii run linearly from the bottom cap to the top cap.
+    along = wp.clamp((z + bottom) / wp.max(top + bottom, 1e-12), 0.0, 1.0)
+    rx = bottom_cap[0] + (top_cap[0] - bottom_cap[0]) * along
+    ry = bottom_cap[1] + (top_cap[1] - bottom_cap[1]) * along
+    distance = wp.sqrt((x / rx) * (x / rx) + (y / ry) * (y / ry))
+    if z > top:
+        q = wp.vec3(x / top_cap[0], y / top_cap[1], (z - top) / top_cap[2])
+        distance = wp.length(q)
+    elif z < -bottom:
+        q = wp.vec3(x / bottom_cap[0], y / bottom_cap[1], (z + bottom) / bottom_cap[2])
+        distance = wp.length(q)
+    high = weight_ranges[region][0]
+    low = weight_ranges[region][1]
+    weights[point, region] = wp.where(distance <= 1.0, high + (low - high) * distance, 0.0)
+
+
+@wp.kernel
+def capture_proximity_weights(
+    points: wp.array(dtype=wp.vec3),
+    segment_starts: wp.array(dtype=wp.vec3),
+    segment_ends: wp.array(dtype=wp.vec3),
+    dropoff: float,
+    min_distance: float,
+    # outputs
+    weights: wp.array2d(dtype=wp.float32),
+):
+    """Capture Proximity weight of each (point, region): 1 / max(d, eps)^dropoff, d to the centre segment."""
+    point, region = wp.tid()
+    p = points[point]
+    a = segment_starts[region]
+    ab = segment_ends[region] - a
+    u = wp.clamp(wp.dot(p - a, ab) / wp.max(wp.dot(ab, ab), 1e-20), 0.0, 1.0)
+    distance = wp.length(p - (a + u * ab))
+    weights[point, region] = 1.0 / wp.pow(wp.max(distance, min_distance), dropoff)
+
+
+# --- the launches ---------------------------------------------------------------------------------
 def _points(points) -> np.ndarray:
     return finite_array("points", points, shape=(None, 3), error=UsageError)
 
@@ -83,8 +140,6 @@ def _segments(rig: Rig, rest_frame) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _proximity_dense(points, rig, rest_frame, dropoff, device):
-    from . import kernels
-
     wp = _runtime.init_warp()
     starts, ends = _segments(rig, rest_frame)
     scale = max(float(np.ptp(points, axis=0).max()) if len(points) else 1.0, 1e-12)
@@ -97,7 +152,7 @@ def _proximity_dense(points, rig, rest_frame, dropoff, device):
             1e-6 * scale,
         ]
 
-    inverse_distances = _dense(inputs, points, len(rig.regions), kernels.capture_proximity_weights, device)
+    inverse_distances = _dense(inputs, points, len(rig.regions), capture_proximity_weights, device)
     # w = 1 / d^dropoff, scaled per point by its nearest region's d^dropoff (the same weights once
     # normalized): (d_nearest / d)^dropoff lies in [0, 1], 1 for the nearest, so no dropoff overflows; a
     # dropoff so large that every other region's weight underflows to 0 leaves the point to its nearest
@@ -113,8 +168,6 @@ def region_weights(points, rig: Rig, *, rest_frame: float | None = None, device=
     ``lerp(max_weight, min_weight, d)`` with ``d`` the normalized distance inside the capped tube (0 on the
     centre line, 1 at the surface), 0 outside; before the K largest are kept and normalized.
     """
-    from . import kernels
-
     wp = _runtime.init_warp()
     device = _runtime.resolve_device(device)
     points = _points(points)
@@ -135,7 +188,7 @@ def region_weights(points, rig: Rig, *, rest_frame: float | None = None, device=
             upload([[r.max_weight, r.min_weight] for r in regions], wp.vec2),
         ]
 
-    return _dense(inputs, points, len(regions), kernels.capture_region_weights, device)
+    return _dense(inputs, points, len(regions), capture_region_weights, device)
 
 
 def capture_regions(

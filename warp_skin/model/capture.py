@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import CaptureError, RigError
 from .checks import finite_array
-from .errors import CaptureError, RigError
 
 __all__ = [
     "CAPTURE_DATA_STRIDE",

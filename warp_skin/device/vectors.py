@@ -1,0 +1,204 @@
+"""Per-point vectors on a device: normals, directions and tangents by each point's blended 3x3, and
+quaternion attributes by its rotation; the kernels beside the functions that launch them.
+
+A normal moves by the inverse transpose (renormalized), a direction by the 3x3, a tangent by the 3x3
+and is then made orthogonal to its deformed normal and unit (glTF's TANGENT). The blended transform is
+the skinning method's own (:mod:`warp_skin.device.skinning`), so vectors follow the points exactly.
+"""
+
+import functools
+
+import warp as wp
+
+from ..errors import UsageError
+from .skinning import (
+    FULL_STORAGE,
+    METHOD_LINEAR,
+    PoseData,
+    SkinModel,
+    _point_transform_func,
+    _specialized,
+    blend_array,
+    method_code,
+    skin_state,
+    skin_state_struct,
+    upper3,
+)
+
+__all__ = ["VECTOR_KINDS", "deform_quaternions_kernel", "deform_vectors_kernel", "skin_quaternions", "skin_vectors"]
+
+VECTOR_NORMAL = 0
+VECTOR_DIRECTION = 1
+VECTOR_TANGENT = 2
+
+VECTOR_KINDS = {"normal": VECTOR_NORMAL, "vector": VECTOR_DIRECTION, "tangent": VECTOR_TANGENT}
+"""The kinds of vector :func:`skin_vectors` moves, and the kernel's code for each."""
+
+
+@wp.func
+def deformed_normal(linear: wp.mat33, normal: wp.vec3):
+    """A unit normal moved by a point's 3x3 (row vectors): the renormalized inverse transpose; unchanged
+    where the 3x3 collapses it."""
+    # n' = n . (A^-1)^T = n . cofactor(A) / det(A); the rows of the cofactor matrix are cross products of
+    # A's rows. Only det's sign matters after renormalizing, and a degenerate A stays finite this way.
+    cofactor = wp.matrix_from_rows(
+        wp.cross(linear[1], linear[2]), wp.cross(linear[2], linear[0]), wp.cross(linear[0], linear[1])
+    )
+    moved = wp.where(wp.determinant(linear) < 0.0, -1.0, 1.0) * (normal @ cofactor)
+    moved_length = wp.length(moved)
+    safe_length = wp.where(moved_length > 0.0, moved_length, 1.0)
+    return wp.where(moved_length > 0.0, moved / safe_length, normal)
+
+
+@functools.cache
+def deform_vectors_kernel(
+    influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True, storage: tuple = FULL_STORAGE
+):
+    """The vector-deforming kernel for K, method and storage: normals by the inverse transpose,
+    directions by the 3x3, tangents by the 3x3 and then made orthogonal to the deformed normal
+    (Gram-Schmidt) and unit.
+
+    Launch: ``dim = (pose_count, vector_count)``; ``vectors`` (and, for tangents, ``normals``: the same
+    items' rest normals) have one row for all poses or one a pose.
+    """
+    point_transform = _point_transform_func(influence_count, method, normalize, storage)
+    state_type = skin_state_struct(influence_count, *storage)
+
+    def deform_vectors(
+        vectors: wp.array2d(dtype=wp.vec3),
+        vector_points: wp.array(dtype=wp.int32),
+        state: state_type,
+        vector_kind: int,
+        normals: wp.array2d(dtype=wp.vec3),
+        # outputs
+        deformed: wp.array2d(dtype=wp.vec3),
+    ):
+        """Deform each (pose, vector) by its point's 3x3 as a VECTOR_NORMAL, _DIRECTION or _TANGENT."""
+        pose, item = wp.tid()
+        point = vector_points[item]
+        vector = vectors[wp.min(pose, vectors.shape[0] - 1), item]  # one row for every pose, or a row a pose
+        if state.point_mask.shape[0] > 0:
+            if state.point_mask[point] == 0:
+                deformed[pose, item] = vector
+                return
+        linear = upper3(point_transform(state, pose, point))
+        if vector_kind == VECTOR_NORMAL:
+            deformed[pose, item] = deformed_normal(linear, vector)
+        elif vector_kind == VECTOR_TANGENT:
+            normal = deformed_normal(linear, normals[wp.min(pose, normals.shape[0] - 1), item])
+            moved = vector @ linear
+            moved = moved - wp.dot(moved, normal) * normal
+            moved_length = wp.length(moved)
+            deformed[pose, item] = wp.where(
+                moved_length > 0.0, moved / wp.where(moved_length > 0.0, moved_length, 1.0), vector
+            )
+        else:
+            deformed[pose, item] = vector @ linear
+
+    return _specialized(deform_vectors)
+
+
+@functools.cache
+def deform_quaternions_kernel(
+    influence_count: int, method: int = METHOD_LINEAR, normalize: bool = True, storage: tuple = FULL_STORAGE
+):
+    """The quaternion-attribute kernel (each rotated by its point's blended rotation) for K, method and
+    storage.
+
+    Launch: ``dim = (pose_count, point_count)``.
+    """
+    point_transform = _point_transform_func(influence_count, method, normalize, storage)
+    state_type = skin_state_struct(influence_count, *storage)
+
+    def deform_quaternions(
+        quaternions: wp.array(dtype=wp.quat),
+        state: state_type,
+        # outputs
+        deformed: wp.array2d(dtype=wp.quat),
+    ):
+        """Rotate each (pose, point) quaternion by the rotation of the point's blended 3x3 (polar part)."""
+        pose, point = wp.tid()
+        orient = quaternions[point]
+        if state.point_mask.shape[0] > 0:
+            if state.point_mask[point] == 0:
+                deformed[pose, point] = orient
+                return
+        u, sigma, v = wp.svd3(wp.transpose(upper3(point_transform(state, pose, point))))
+        deformed[pose, point] = wp.normalize(wp.quat_from_matrix(u @ wp.transpose(v)) * orient)
+
+    return _specialized(deform_quaternions)
+
+
+def skin_vectors(
+    model: SkinModel,
+    data: PoseData,
+    vectors,
+    vector_points,
+    out,
+    *,
+    kind: str = "normal",
+    method: str = "linear",
+    normalize: bool = True,
+    point_mask=None,
+    blend=None,
+    normals=None,
+) -> None:
+    """Deform per-point vectors into ``out``: normals by the inverse transpose (renormalized), directions
+    by the 3x3, tangents by the 3x3 then orthogonalized against the deformed ``normals`` and made unit.
+
+    Args:
+        vectors: shape [vector_count] or [1 or pose_count, vector_count], Warp vec3: the same vectors for
+            every pose, or each pose's own (normals with blend shapes applied).
+        vector_points: shape [vector_count], Warp int32: the point each vector belongs to.
+        out: shape [pose_count, vector_count], Warp vec3.
+        kind: ``"normal"``, ``"vector"`` or ``"tangent"``.
+        normals: for tangents: shape like ``vectors``, Warp vec3, the same items' rest normals.
+        model, data, method, normalize, point_mask, blend: as for :func:`~warp_skin.device.skinning.skin_points`.
+    """
+    if kind not in VECTOR_KINDS:
+        raise UsageError(f"kind: {kind!r} is not 'normal', 'vector' or 'tangent'")
+    if kind == "tangent" and normals is None:
+        raise UsageError('kind="tangent" needs the normals (re-orthogonalized against their deformed selves)')
+    code = method_code(method)
+    state = skin_state(model, data, blend_array(method, blend), point_mask)
+    if vectors.ndim == 1:
+        vectors = vectors.reshape((1, vectors.shape[0]))
+    if normals is None:
+        normals = wp.zeros((1, 0), dtype=wp.vec3, device=model.device)
+    elif normals.ndim == 1:
+        normals = normals.reshape((1, normals.shape[0]))
+    wp.launch(
+        deform_vectors_kernel(model.influence_count, code, bool(normalize), model.storage),
+        dim=(data.pose_count, int(vectors.shape[1])),
+        inputs=[vectors, vector_points, state, VECTOR_KINDS[kind], normals],
+        outputs=[out],
+        device=model.device,
+    )
+
+
+def skin_quaternions(
+    model: SkinModel,
+    data: PoseData,
+    quaternions,
+    out,
+    *,
+    method: str = "linear",
+    normalize: bool = True,
+    point_mask=None,
+    blend=None,
+) -> None:
+    """Rotate per-point quaternions (x, y, z, w) by each point's blended rotation into ``out``.
+
+    Args:
+        quaternions: shape [point_count], Warp quat.
+        out: shape [pose_count, point_count], Warp quat.
+        model, data, method, normalize, point_mask, blend: as for :func:`~warp_skin.device.skinning.skin_points`.
+    """
+    state = skin_state(model, data, blend_array(method, blend), point_mask)
+    wp.launch(
+        deform_quaternions_kernel(model.influence_count, method_code(method), bool(normalize), model.storage),
+        dim=(data.pose_count, model.point_count),
+        inputs=[quaternions, state],
+        outputs=[out],
+        device=model.device,
+    )
