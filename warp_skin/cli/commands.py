@@ -24,7 +24,8 @@ from .. import _runtime
 from ..atomic import make_folders
 from ..errors import FileFormatError, GeometryFormatError, UsageError, WarpSkinError
 from ..formats import GLTF_SUFFIXES, USD_SUFFIXES
-from ..pipeline.animation import expand_frame_tokens, has_frame_token
+from ..model.checks import positive_number
+from ..pipeline.animation import check_velocity_output, expand_frame_tokens, has_frame_token
 
 __all__ = ["main", "expand_frame_tokens", "parse_frame_range", "parse_group"]
 
@@ -541,7 +542,7 @@ def _cmd_deform(args) -> int:
             raise UsageError(f"--frames: {args.pose} has no frame {missing[0]:g}")
         poses = {f: poses[f] for f in wanted}
     if args.velocities:
-        _check_velocity_output(output, list(poses))
+        check_velocity_output(output, list(poses))
     source = PoseSequenceSource(mesh, capture, poses, name=f"pose file {args.pose}")
     _attach_shapes(args, source)
     return _run_frames(source, list(poses), output, args, fps=_fps(args.fps, 24.0))
@@ -593,11 +594,7 @@ def _safe_name(name: str) -> str:
 
 
 def _fps(value, default: float) -> float:
-    if value is None:
-        return default
-    if not (math.isfinite(value) and value > 0):
-        raise UsageError(f"--fps: {value:g} (a positive number)")
-    return value
+    return default if value is None else positive_number("fps", value, error=UsageError)
 
 
 def _cmd_animate(args) -> int:
@@ -633,20 +630,10 @@ def _cmd_animate(args) -> int:
     output = _mesh_output(args.output, [args.mesh, args.capture, args.rig], len(frames), chunked)
     _check_frame_names(output, frames)
     if args.velocities:
-        _check_velocity_output(output, frames)
+        check_velocity_output(output, frames)
     if chunked:
         return _animate_chunks(args, frames, output, fps)
     return _run_frames(source, frames, output, args, fps)
-
-
-def _check_velocity_output(output: Path, frames: list) -> None:
-    """--velocities: refused before anything is written where it cannot be done."""
-    if output.suffix.lower() == ".obj":
-        raise UsageError(
-            f"--velocities: OBJ files cannot hold velocities (-o {output}); write .ply, .usd or a Houdini file"
-        )
-    if len(frames) < 2 or any(b <= a for a, b in zip(frames, frames[1:], strict=False)):
-        raise UsageError("--velocities: needs two or more frames, in increasing order")
 
 
 def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:

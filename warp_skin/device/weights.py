@@ -29,7 +29,7 @@ import warp as wp
 from .. import _runtime
 from ..errors import CaptureError, UsageError, require
 from ..model.capture import Capture, ordered_pairs, top_pairs
-from ..model.checks import finite_array, finite_number
+from ..model.checks import finite_array, finite_number, whole_number
 
 __all__ = [
     "SIDE_PATTERNS",
@@ -199,9 +199,7 @@ def _faces(name: str, faces, point_count: int) -> np.ndarray:
 
 
 def _whole(name: str, value, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        raise UsageError(f"{name}: {value!r} (a whole number, at least {low})")
-    return int(value)
+    return whole_number(name, value, low, error=UsageError)
 
 
 def _device(device):

@@ -12,9 +12,28 @@ import numpy as np
 
 from ..errors import CaptureError
 
-__all__ = ["FLOAT32_MAX", "finite_array", "finite_number"]
+__all__ = ["FLOAT32_MAX", "finite_array", "finite_number", "positive_number", "whole_number"]
 
 FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def positive_number(where: str, value, *, error=CaptureError) -> float:
+    """``value`` as a finite float above 0 (an fps, a size); ``error`` names ``where`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise error(f"{where}: {value!r} (a positive number)")
+    if not (math.isfinite(value) and value > 0):
+        raise error(f"{where}: {value:g} (a positive number)")
+    return float(value)
+
+
+def whole_number(where: str, value, low: int, high: int | None = None, *, error=CaptureError) -> int:
+    """``value`` as an int in [low, high] (booleans and floats refused); ``error`` names ``where`` otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+        bound = f"at least {low}" if high is None else f"{low} to {high}"
+        raise error(f"{where}: {value!r} (a whole number, {bound})")
+    if high is not None and value > high:
+        raise error(f"{where}: {value!r} (a whole number, {low} to {high})")
+    return int(value)
 
 
 def finite_number(where: str, value, *, error=CaptureError) -> float:

@@ -21,7 +21,7 @@ import numpy as np
 from ..atomic import atomic_write, read_json_document
 from ..errors import CaptureError, FileFormatError, RigError, WarpSkinError
 from .capture import REGION_SHAPE_NAMES, resolve_region_path
-from .checks import finite_array, finite_number
+from .checks import finite_array, finite_number, positive_number
 from .xforms import ROTATE_ORDERS, euler_matrix, hermite, srt_matrix
 
 __all__ = ["ROTATE_ORDERS", "Bone", "Channel", "Region", "Rig", "euler_matrix", "srt_matrix"]
@@ -372,9 +372,7 @@ class Rig:
         skel_root = document.get("skel_root", "/obj")
         if not isinstance(skel_root, str):
             raise RigError(f"skel_root: expected a path, got {skel_root!r}")
-        fps = _number("fps", document.get("fps"), 24.0)
-        if not fps > 0:
-            raise RigError(f"fps: {fps:g} (a positive number)")
+        fps = positive_number("fps", _number("fps", document.get("fps"), 24.0), error=RigError)
         return cls(bones, channels, skel_root=skel_root, fps=fps)
 
     @staticmethod

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import math
 import re
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -31,7 +30,7 @@ from ..atomic import make_folders
 from ..errors import UsageError
 from ..formats import USD_SUFFIXES
 from ..model.capture import Capture
-from ..model.checks import finite_number
+from ..model.checks import finite_number, positive_number
 from ..model.rig import Rig
 
 __all__ = [
@@ -135,8 +134,7 @@ class GltfSource:
     def __init__(self, asset, clip: str, fps: float = 24.0):
         if clip not in asset.durations:
             raise UsageError(f"clip: no clip {clip!r} (clips: {', '.join(asset.animations) or 'none'})")
-        if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
-            raise UsageError(f"fps: {fps!r} (a positive number)")
+        fps = positive_number("fps", fps, error=UsageError)
         self.name = f"glTF {Path(asset.path).name}"
         self.asset = asset
         self.clip = clip
@@ -507,6 +505,15 @@ def _deformed_normals(deformer, mesh, xforms: np.ndarray, options: dict) -> np.n
     return out
 
 
+def check_velocity_output(output, frames: list) -> None:
+    """Velocities for ``output``: refused before anything is written where they cannot be had (an OBJ
+    holds none; they need two or more frames, in increasing order)."""
+    if str(output).lower().endswith(".obj"):
+        raise UsageError(f"velocities: OBJ files cannot hold velocities ({output}); write .ply, .usd or a Houdini file")
+    if len(frames) < 2 or any(b <= a for a, b in zip(frames, frames[1:], strict=False)):
+        raise UsageError("velocities: needs two or more frames, in increasing order")
+
+
 def with_velocities(frames: Iterable[Frame], fps: float) -> Iterator[Frame]:
     """The frames with point velocities, in model units per second at ``fps`` frames per second.
 
@@ -518,8 +525,7 @@ def with_velocities(frames: Iterable[Frame], fps: float) -> Iterator[Frame]:
     Raises:
         UsageError: fewer than two frames, or frame numbers that do not increase.
     """
-    if not (isinstance(fps, int | float) and math.isfinite(fps) and fps > 0):
-        raise UsageError(f"fps: {fps!r} (a positive number)")
+    fps = positive_number("fps", fps, error=UsageError)
 
     def finished(before: Frame, frame: Frame, after: Frame) -> Frame:
         seconds = (after.frame - before.frame) / fps

@@ -508,10 +508,9 @@ def animate_to_files(
         raise UsageError("color: PLY vertex colours; a USD output has none")
     neighbours = None
     if job.velocities:
-        if len(frames) < 2 or any(b <= a for a, b in zip(frames, frames[1:], strict=False)):
-            raise UsageError("velocities: needs two or more frames, in increasing order")
-        if output.lower().endswith(".obj"):
-            raise UsageError(f"velocities: OBJ files cannot hold velocities ({output})")
+        from .animation import check_velocity_output
+
+        check_velocity_output(output, frames)
         neighbours = {f: (frames[i - 1] if i else None, frames[i + 1] if i + 1 < len(frames) else None)
                       for i, f in enumerate(frames)}  # fmt: skip
     chunks = [frames[i : i + chunk] for i in range(0, len(frames), chunk)]
