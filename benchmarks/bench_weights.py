@@ -21,6 +21,7 @@ from bench_io import median_seconds  # the same median as the other tables
 
 import warp_skin as ws
 from warp_skin.device import weights
+from warp_skin.model.capture import top_pairs
 
 
 def grid(point_count: int):
@@ -45,7 +46,7 @@ def capture_of(points: np.ndarray, regions: int, influences: int, seed: int = 0)
         chunk = points[start : start + (1 << 16)]
         d = np.linalg.norm(chunk[:, None, :] - centres[None], axis=2)
         dense[start : start + len(chunk)] = 1.0 / np.maximum(d, 1e-3) ** 4
-    indices, weights_ = ws.capture.top_pairs(dense, influences)
+    indices, weights_ = top_pairs(dense, influences)
     rest = np.tile(np.eye(4), (regions, 1, 1))
     return ws.Capture(
         indices=indices, weights=weights_, paths=paths, rest_inverse=rest, region_shapes=np.ones((regions, 4))
