@@ -27,6 +27,7 @@ THREADS = 8  # chunks a launch: 8 x 16384 points at least, so the mesh below fil
 POINTS = 8 * 16384 + 1000
 REGIONS = 16
 VARIANTS = [(k, normalize) for k in (2, 3, 4, 5) for normalize in (True, False)]
+VECTOR_VARIANTS = [(4, True), (4, False)]  # normals and directions: their kernel on the pool too
 
 CHILD = f"""
 import sys, numpy as np, warp_skin as ws
@@ -37,8 +38,22 @@ for k, normalize in {VARIANTS}:
                                          pCaptData=data["pCaptData"])
     deformer = ws.Deformer(capture, data["points"], device="cpu", threads={THREADS})
     results.append(deformer.deform(data["poses"], normalize=normalize))
+    if (k, normalize) in {VECTOR_VARIANTS}:
+        for kind in ("normal", "vector"):
+            results.append(deformer.deform_vectors(data["normals"], data["poses"], kind=kind, normalize=normalize))
 np.save(sys.argv[2], np.stack(results))
 """
+
+
+def blended_3x3(indices, weights, rest_inverse, xforms, normalize):
+    """shape [N, 3, 3]: each point's blended upper 3x3 (float64, vectorized; unused pairs weigh 0)."""
+    skin = (rest_inverse @ xforms)[:, :3, :3]
+    used = np.where(indices >= 0, weights, 0.0)
+    total = np.einsum("nk,nkij->nij", used, skin[np.maximum(indices, 0)])
+    sums = used.sum(axis=1)[:, None, None]
+    if normalize:
+        return np.where(sums > 0, total / np.where(sums > 0, sums, 1.0), np.eye(3))
+    return total + (1.0 - sums) * np.eye(3)
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +64,8 @@ def case(tmp_path_factory):
     rest_inverse = np.linalg.inv(rest_world)
     data = np.concatenate([rest_inverse.reshape(REGIONS, 16), np.ones((REGIONS, 4))], axis=1)
     points = rng.normal(size=(POINTS, 3)).astype(np.float32)
+    normals = rng.normal(size=(POINTS, 3))
+    normals = (normals / np.linalg.norm(normals, axis=1, keepdims=True)).astype(np.float32)
     poses = np.stack([np.stack([random_affine(rng) for _ in range(REGIONS)]) for _ in range(2)])
     folder = tmp_path_factory.mktemp("threads")
     pcapt = to_pcapt(indices, weights)
@@ -59,22 +76,31 @@ def case(tmp_path_factory):
         pCaptData=data.reshape(-1),
         points=points,
         poses=poses,
+        normals=normals,
     )
-    expected = np.stack(
-        [
+    expected = []
+    for k, normalize in VARIANTS:
+        expected.append(
             np.stack(
                 [lbs_vectorized(points, indices[:, :k], weights[:, :k], rest_inverse, p, normalize) for p in poses]
             )
-            for k, normalize in VARIANTS
-        ]
-    )
+        )
+        if (k, normalize) in VECTOR_VARIANTS:
+            linear = [blended_3x3(indices[:, :k], weights[:, :k], rest_inverse, p, normalize) for p in poses]
+            moved = np.stack([np.einsum("ni,nji->nj", normals, np.linalg.inv(a)) for a in linear])
+            expected.append(moved / np.linalg.norm(moved, axis=2, keepdims=True))
+            expected.append(np.stack([np.einsum("ni,nij->nj", normals, a) for a in linear]))
+    expected = np.stack(expected)
     # Compile every variant here once, so the children only load them from Warp's disk cache.
     for k, _ in VARIANTS:
         capture = ws.Capture.from_attributes(
             pCapt=pcapt[:, : 2 * k], pCaptPath=[f"b{i}/cregion 0" for i in range(REGIONS)], pCaptData=data.reshape(-1)
         )
         for normalize in (True, False):
-            ws.Deformer(capture, points, device="cpu", threads=1).deform(poses[0], normalize=normalize)
+            deformer = ws.Deformer(capture, points, device="cpu", threads=1)
+            deformer.deform(poses[0], normalize=normalize)
+            if (k, normalize) in VECTOR_VARIANTS:
+                deformer.deform_vectors(normals[:10], poses[0], kind="normal", vector_points=np.arange(10))
     return folder, expected
 
 
@@ -94,6 +120,20 @@ def test_fresh_processes_never_crash_and_match_the_reference(case):
     scale = max(1.0, float(np.abs(expected).max()))
     for run in range(RUNS):
         np.testing.assert_allclose(np.load(folder / f"out{run}.npy"), expected, rtol=0, atol=2e-5 * scale)
+
+
+def test_vectorized_3x3_reference_equals_the_loop_reference(rng):
+    from reference import blended_linear_3x3
+
+    indices, weights = random_capture_arrays(rng, 200, 4, 7, unnormalized=True)
+    rest_inverse = np.stack([np.linalg.inv(random_affine(rng)) for _ in range(7)])
+    xforms = np.stack([random_affine(rng) for _ in range(7)])
+    for normalize in (True, False):
+        np.testing.assert_allclose(
+            blended_3x3(indices, weights, rest_inverse, xforms, normalize),
+            blended_linear_3x3(indices, weights, rest_inverse, xforms, normalize),
+            atol=1e-10,
+        )
 
 
 def test_vectorized_reference_equals_the_loop_reference(rng):

@@ -632,6 +632,8 @@ class Deformer:
             normalize=normalize,
             point_mask=self._upload_group(group),
             blend=self._blend_for(method, blend),
+            cache=cache,
+            pool=self._pool,
         )
         return self._result(array, host, single, out)
 

@@ -11,6 +11,7 @@ import functools
 import warp as wp
 
 from ..errors import UsageError
+from .launching import LaunchCache, launch_point_chunks
 from .skinning import (
     FULL_STORAGE,
     METHOD_LINEAR,
@@ -58,8 +59,10 @@ def deform_vectors_kernel(
     directions by the 3x3, tangents by the 3x3 and then made orthogonal to the deformed normal
     (Gram-Schmidt) and unit.
 
-    Launch: ``dim = (pose_count, vector_count)``; ``vectors`` (and, for tangents, ``normals``: the same
-    items' rest normals) have one row for all poses or one a pose.
+    Launch: ``dim = count`` (1-D), one pose (``pose``) over the vectors ``item_offset .. item_offset +
+    count``; on the CPU with ``block_dim=1``, one launch per chunk of vectors, chunks run concurrently on
+    the Deformer's pool (as the points do). ``vectors`` (and, for tangents, ``normals``: the same items'
+    rest normals) have one row for all poses or one a pose.
     """
     point_transform = _point_transform_func(influence_count, method, normalize, storage)
     state_type = skin_state_struct(influence_count, *storage)
@@ -70,11 +73,13 @@ def deform_vectors_kernel(
         state: state_type,
         vector_kind: int,
         normals: wp.array2d(dtype=wp.vec3),
+        pose: int,
+        item_offset: int,
         # outputs
         deformed: wp.array2d(dtype=wp.vec3),
     ):
-        """Deform each (pose, vector) by its point's 3x3 as a VECTOR_NORMAL, _DIRECTION or _TANGENT."""
-        pose, item = wp.tid()
+        """Deform one pose's vectors by their points' 3x3 as a VECTOR_NORMAL, _DIRECTION or _TANGENT."""
+        item = wp.tid() + item_offset
         point = vector_points[item]
         vector = vectors[wp.min(pose, vectors.shape[0] - 1), item]  # one row for every pose, or a row a pose
         if state.point_mask.shape[0] > 0:
@@ -142,6 +147,8 @@ def skin_vectors(
     point_mask=None,
     blend=None,
     normals=None,
+    cache: LaunchCache | None = None,
+    pool=None,
 ) -> None:
     """Deform per-point vectors into ``out``: normals by the inverse transpose (renormalized), directions
     by the 3x3, tangents by the 3x3 then orthogonalized against the deformed ``normals`` and made unit.
@@ -153,7 +160,8 @@ def skin_vectors(
         out: shape [pose_count, vector_count], Warp vec3.
         kind: ``"normal"``, ``"vector"`` or ``"tangent"``.
         normals: for tangents: shape like ``vectors``, Warp vec3, the same items' rest normals.
-        model, data, method, normalize, point_mask, blend: as for :func:`~warp_skin.device.skinning.skin_points`.
+        model, data, method, normalize, point_mask, blend, cache, pool: as for
+            :func:`~warp_skin.device.skinning.skin_points` (CPU chunks of vectors on the pool).
     """
     if kind not in VECTOR_KINDS:
         raise UsageError(f"kind: {kind!r} is not 'normal', 'vector' or 'tangent'")
@@ -167,13 +175,14 @@ def skin_vectors(
         normals = wp.zeros((1, 0), dtype=wp.vec3, device=model.device)
     elif normals.ndim == 1:
         normals = normals.reshape((1, normals.shape[0]))
-    wp.launch(
-        deform_vectors_kernel(model.influence_count, code, bool(normalize), model.storage),
-        dim=(data.pose_count, int(vectors.shape[1])),
-        inputs=[vectors, vector_points, state, VECTOR_KINDS[kind], normals],
-        outputs=[out],
-        device=model.device,
-    )
+    kernel = deform_vectors_kernel(model.influence_count, code, bool(normalize), model.storage)
+    fixed = [vectors, vector_points, state, VECTOR_KINDS[kind], normals]
+
+    def params_for(pose, first, count):
+        return [*fixed, pose, first, out]
+
+    item_count = int(vectors.shape[1])
+    launch_point_chunks(kernel, model.device, item_count, data.pose_count, params_for, cache=cache, pool=pool)
 
 
 def skin_quaternions(
