@@ -30,9 +30,9 @@ def shaped_reference(points, shapes: dict, weights) -> np.ndarray:
     result = np.array(points, dtype=np.float64)
     for weight, spec in zip(weights, shapes.values(), strict=True):
         spec = spec if isinstance(spec, dict) else {"offsets": spec}
-        knots = [(0.0, np.zeros_like(result))]
-        knots += sorted((ib["weight"], dense_offsets(len(result), ib)) for ib in spec.get("inbetweens", []))
-        knots += [(1.0, dense_offsets(len(result), spec))]
+        knots = [(0.0, np.zeros_like(result)), (1.0, dense_offsets(len(result), spec))]
+        knots += [(ib["weight"], dense_offsets(len(result), ib)) for ib in spec.get("inbetweens", [])]
+        knots.sort(key=lambda knot: knot[0])  # the rest at 0 among them, wherever the in-betweens are
         segment = 0
         while segment + 2 < len(knots) and weight > knots[segment + 1][0]:
             segment += 1
@@ -43,7 +43,8 @@ def shaped_reference(points, shapes: dict, weights) -> np.ndarray:
 
 
 def random_shapes(rng, point_count, inbetweens=True) -> dict:
-    """A dense shape, a sparse one and a sparse one with two in-betweens (sharing its points)."""
+    """A dense shape, a sparse one, a sparse one with two in-betweens (sharing its points), and with
+    in-betweens one with them past 1 and below 0 (as OpenUSD's own test scene has them)."""
     sparse = rng.choice(point_count, size=point_count // 3, replace=False)
     moved = rng.choice(point_count, size=point_count // 4, replace=False)
     shapes = {
@@ -56,10 +57,21 @@ def random_shapes(rng, point_count, inbetweens=True) -> dict:
             {"weight": 0.7, "indices": moved, "offsets": rng.normal(size=(len(moved), 3))},
             {"weight": 0.3, "indices": moved, "offsets": rng.normal(size=(len(moved), 3))},
         ]
+        shapes["wide"] = {
+            "offsets": rng.normal(scale=0.3, size=(point_count, 3)),
+            "inbetweens": [
+                {"weight": 1.5, "offsets": rng.normal(scale=0.3, size=(point_count, 3))},
+                {"weight": -0.499, "offsets": rng.normal(scale=0.3, size=(point_count, 3))},
+                {"weight": 0.5, "offsets": rng.normal(scale=0.3, size=(point_count, 3))},
+            ],
+        }
     return shapes
 
 
-SHAPE_WEIGHTS = np.array([[0.0, 0.0, 0.0], [0.4, 1.0, 0.5], [1.3, -0.6, 0.2], [-0.5, 0.25, 1.7], [0.9, 0.1, -0.4]])
+# Per row: dense, sparse, tiered, and the "wide" shape's weight (in each of its segments and past both ends).
+SHAPE_WEIGHTS = np.array(
+    [[0.0, 0.0, 0.0, -0.8], [0.4, 1.0, 0.5, -0.2], [1.3, -0.6, 0.2, 0.3], [-0.5, 0.25, 1.7, 1.2], [0.9, 0.1, -0.4, 2.0]]
+)
 
 
 @pytest.mark.parametrize("method", ["linear", "dual_quaternion"])
@@ -77,8 +89,12 @@ def test_shapes_then_skinning_match_the_reference(device, rng, method, storage):
         shaped = shaped_reference(points, spec, shape_weights)
         assert_close(out[pose], skin(shaped, indices, weights, cap.rest_inverse, xforms), rtol=2e-5)
     # One pose, by name (shapes left out weigh 0), equals the same row given in full.
-    one = deformer.deform(xforms, shape_weights={"sparse": -0.6, "dense": 1.3, "tiered": 0.2}, method=method)
+    one = deformer.deform(
+        xforms, shape_weights={"sparse": -0.6, "dense": 1.3, "tiered": 0.2, "wide": 0.3}, method=method
+    )
     np.testing.assert_allclose(one, out[2], atol=1e-5)
+    alone = deformer.deform(xforms, shape_weights={"dense": 1.3}, method=method)
+    np.testing.assert_allclose(alone, deformer.deform(xforms, shape_weights=[1.3, 0, 0, 0], method=method), atol=1e-6)
 
 
 def test_shapes_on_many_threads_and_chunks(rng):
@@ -86,9 +102,9 @@ def test_shapes_on_many_threads_and_chunks(rng):
     cap, points, xforms, indices, weights = random_case(rng, n, 4, 9)
     spec = random_shapes(rng, n, inbetweens=False)
     deformer = ws.Deformer(cap, points, device="cpu", threads=4, shapes=ws.BlendShapes.from_offsets(n, spec))
-    out = deformer.deform(np.stack([xforms, xforms]), shape_weights=SHAPE_WEIGHTS[1:3])
+    out = deformer.deform(np.stack([xforms, xforms]), shape_weights=SHAPE_WEIGHTS[1:3, :3])
     for pose in range(2):
-        shaped = shaped_reference(points, spec, SHAPE_WEIGHTS[1 + pose])
+        shaped = shaped_reference(points, spec, SHAPE_WEIGHTS[1 + pose, :3])
         assert_close(out[pose], lbs_vectorized(shaped, indices, weights, cap.rest_inverse, xforms))
 
 
@@ -167,7 +183,7 @@ def test_gradients_reach_the_shape_weights():
     target = rng.normal(size=(n, 3)).astype(np.float32)
     targets = wp.array(target, dtype=wp.vec3)
     xforms_wp = wp.array(xforms.astype(np.float32), dtype=wp.mat44)
-    start = np.array([[0.4, 0.6, 0.45]], dtype=np.float32)  # inside segments: the loss is smooth there
+    start = np.array([[0.4, 0.6, 0.45, 1.2]], dtype=np.float32)  # inside segments: the loss is smooth there
 
     def loss_at(values, tape=None):
         shape_weights = wp.array(values, dtype=wp.float32, requires_grad=tape is not None)
@@ -182,7 +198,7 @@ def test_gradients_reach_the_shape_weights():
     tape.backward(loss)
     gradient = shape_weights.grad.numpy()[0]
     eps = 1e-2
-    for s in range(3):
+    for s in range(4):
         up, down = start.copy(), start.copy()
         up[0, s] += eps
         down[0, s] -= eps
@@ -201,7 +217,7 @@ def test_shape_files_round_trip(tmp_path, rng):
     for suffix in ("json", "npz"):
         path = ws.save_shapes(tmp_path / f"shapes.{suffix}", shapes)
         loaded = ws.load_shapes(path, point_count=n)
-        assert loaded.names == ["dense", "sparse", "tiered"] and loaded.has_normal_offsets
+        assert loaded.names == ["dense", "sparse", "tiered", "wide"] and loaded.has_normal_offsets
         got = ws.Deformer(cap, points, shapes=loaded).deform(xforms, shape_weights=SHAPE_WEIGHTS[2])
         np.testing.assert_allclose(got, expected, atol=1e-6)
 
@@ -215,10 +231,12 @@ def test_bad_shapes_are_one_clear_error(tmp_path, rng):
         ws.BlendShapes.from_offsets(n, {"a": np.full((10, 3), np.nan)})
     with pytest.raises(ws.ShapeError, match=r"shape 'a'.indices: point 12 is past the mesh's 10 points"):
         ws.BlendShapes.from_offsets(n, {"a": {"indices": [1, 12], "offsets": np.zeros((2, 3))}})
-    with pytest.raises(ws.ShapeError, match=r"inbetweens\[0\].weight: 1.5 is not strictly between 0 and 1"):
-        ws.BlendShapes.from_offsets(
-            n, {"a": {"offsets": np.zeros((10, 3)), "inbetweens": [{"weight": 1.5, "offsets": np.zeros((10, 3))}]}}
-        )
+    for weight in (0.0, 1.0):
+        with pytest.raises(ws.ShapeError, match=rf"inbetweens\[0\].weight: {weight:g} is where the rest shape"):
+            ws.BlendShapes.from_offsets(
+                n,
+                {"a": {"offsets": np.zeros((10, 3)), "inbetweens": [{"weight": weight, "offsets": np.zeros((10, 3))}]}},
+            )
     shapes = ws.BlendShapes.from_offsets(n, {"smile": np.zeros((n, 3))})
     deformer = ws.Deformer(cap, points, shapes=shapes)
     with pytest.raises(ws.ShapeError, match="no blend shape 'frown' \\(shapes: smile\\)"):

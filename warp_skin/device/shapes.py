@@ -63,9 +63,10 @@ def blend_shape_target_weights(
 ):
     """Each target's weight from its shape's weight: UsdSkel's piecewise-linear in-betweens, extrapolated.
 
-    Launch: ``dim = (pose_count, target_count)``. A target at ``position`` rises from its previous
-    neighbour (``lower``; the rest shape at 0 for the first) and falls to the next (``upper``); below 0
-    the first segment and past 1 the last one continue linearly (flags: 1 first, 2 last, 4 next is last).
+    Launch: ``dim = (pose_count, target_count)``. A target at ``position`` rises from its lower neighbour
+    (``lower``: a target or the rest shape at 0) and falls to its upper one; below the shape's lowest
+    point and above its highest the end segment continues linearly (flags: 1 lower is the lowest, 2 the
+    target is the highest, 4 upper is the highest, 8 the target is the lowest).
     """
     pose, target = wp.tid()
     w = shape_weights[pose, target_shape[target]]
@@ -73,13 +74,14 @@ def blend_shape_target_weights(
     position = target_position[target]
     upper = target_upper[target]
     flags = target_flags[target]
-    first = (flags & 1) != 0
-    last = (flags & 2) != 0
-    next_is_last = (flags & 4) != 0
-    rising = (w - lower) / (position - lower)
+    lower_is_lowest = (flags & 1) != 0
+    highest = (flags & 2) != 0
+    upper_is_highest = (flags & 4) != 0
+    lowest = (flags & 8) != 0
+    rising = (w - lower) / wp.max(position - lower, 1e-12)
     falling = (upper - w) / wp.max(upper - position, 1e-12)
-    below = wp.where(first or w >= lower, rising, 0.0)
-    above = wp.where(last, rising, wp.where(w <= upper or next_is_last, falling, 0.0))
+    below = wp.where(lowest, falling, wp.where(lower_is_lowest or w >= lower, rising, 0.0))
+    above = wp.where(highest, rising, wp.where(w <= upper or upper_is_highest, falling, 0.0))
     target_weights[pose, target] = wp.where(w <= position, below, above)
 
 

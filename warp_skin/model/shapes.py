@@ -1,10 +1,11 @@
 """Blend shapes (morph targets) applied before skinning: ``P' = P + sum_s w_s d_s``, then LBS or DQS.
 
 A :class:`BlendShapes` holds S named shapes of one mesh. Each shape has a primary target (its offsets at
-weight 1) and, optionally, in-between targets at weights strictly between 0 and 1, as UsdSkel defines
-them: for a shape weight w the offsets are interpolated piecewise linearly between neighbouring targets
-(the rest shape, with zero offsets, at weight 0), and outside [0, 1] extrapolated from the first or the
-last segment. With no in-betweens that is ``w * d``, for any w.
+weight 1) and, optionally, in-between targets at other weights (any but 0 and 1: UsdSkel's own test
+scenes put them at 0.5, 1.5 and -0.499), as UsdSkel defines them: for a shape weight w the offsets are
+interpolated piecewise linearly between neighbouring targets, the rest shape (zero offsets) at weight 0
+among them, and below the lowest or above the highest extrapolated from the end segment. With no
+in-betweens that is ``w * d``, for any w.
 
 Offsets are sparse (point numbers + deltas) or dense (one delta a point); optional normal offsets are
 added to the normals, which are then renormalized (glTF's morphed NORMAL). On the device everything is
@@ -32,7 +33,7 @@ class ShapeTarget:
     """One target of a shape: its offsets at ``weight`` (1 for the primary target).
 
     Attributes:
-        weight: where the target applies; 1.0 for the primary, strictly between 0 and 1 for an in-between.
+        weight: where the target applies; 1.0 for the primary, any other weight but 0 for an in-between.
         offsets: shape [count, 3], the point deltas (model units).
         indices: shape [count], the points they move; None: dense, one delta for every point.
         normal_offsets: shape [count, 3] or None, deltas of the normals at the same points.
@@ -95,7 +96,7 @@ class BlendShapes:
 
         Raises:
             ShapeError: naming the shape and field at fault: shapes, point numbers past the mesh, NaN,
-                an in-between weight outside (0, 1) or repeated, a name used twice.
+                an in-between at weight 0 or 1 or repeated, a name used twice.
         """
         if isinstance(point_count, bool) or not isinstance(point_count, (int, np.integer)) or point_count < 0:
             raise ShapeError(f"{where}: point_count: expected a whole number, got {point_count!r}")
@@ -176,28 +177,33 @@ class BlendShapes:
 
     # --- the device tables ------------------------------------------------------------------------
     def target_table(self) -> dict[str, np.ndarray]:
-        """Per target (all shapes' targets in order): its shape, its weight and its neighbours' weights
-        along the shape (``lower``: the previous target's, 0 for the first; ``upper``: the next one's, or
-        the target's own for the last), and whether the next target is the shape's last (extrapolation
-        past 1 continues the last segment)."""
-        shape_of, lower, position, upper, first, last, next_last = [], [], [], [], [], [], []
+        """Per target (all shapes' targets in order): its shape, its weight, and its neighbours' weights
+        along the shape, the rest shape at 0 counted among them (``lower``: the next lower point's weight,
+        ``upper``: the next higher one's; the target's own where there is none), with flags: 1 the lower
+        neighbour is the shape's lowest point, 2 the target is its highest, 4 the upper neighbour is its
+        highest, 8 the target is its lowest (below the lowest and above the highest point the end segment
+        continues)."""
+        shape_of, lower, position, upper, flags = [], [], [], [], []
         for s, shape in enumerate(self.shapes):
-            weights = [t.weight for t in shape.targets]
-            for j, weight in enumerate(weights):
+            points = sorted([0.0, *(t.weight for t in shape.targets)])  # the rest shape among the targets
+            for target in shape.targets:
+                i = points.index(target.weight)
                 shape_of.append(s)
-                position.append(weight)
-                lower.append(weights[j - 1] if j else 0.0)
-                upper.append(weights[j + 1] if j + 1 < len(weights) else weight)
-                first.append(j == 0)
-                last.append(j + 1 == len(weights))
-                next_last.append(j + 2 == len(weights))
-        flags = np.asarray(first, np.int32) | (np.asarray(last, np.int32) << 1) | (np.asarray(next_last, np.int32) << 2)
+                position.append(target.weight)
+                lower.append(points[i - 1] if i > 0 else target.weight)
+                upper.append(points[i + 1] if i + 1 < len(points) else target.weight)
+                flags.append(
+                    (1 if i == 1 else 0)
+                    | (2 if i == len(points) - 1 else 0)
+                    | (4 if i == len(points) - 2 else 0)
+                    | (8 if i == 0 else 0)
+                )
         return {
             "shape": np.asarray(shape_of, np.int32),
             "lower": np.asarray(lower, np.float32),
             "position": np.asarray(position, np.float32),
             "upper": np.asarray(upper, np.float32),
-            "flags": flags.astype(np.int32),
+            "flags": np.asarray(flags, np.int32),
         }
 
     def point_table(self, normals: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -247,8 +253,8 @@ def _shape(name: str, spec, point_count: int, where: str) -> Shape:
         if not isinstance(inbetween, Mapping) or "weight" not in inbetween or "offsets" not in inbetween:
             raise ShapeError(f"{here}: expected an object with weight and offsets")
         weight = finite_number(f"{here}.weight", inbetween["weight"], error=ShapeError)
-        if not 0.0 < weight < 1.0:
-            raise ShapeError(f"{here}.weight: {weight:g} is not strictly between 0 and 1")
+        if weight in (0.0, 1.0):
+            raise ShapeError(f"{here}.weight: {weight:g} is where the rest shape (0) or the primary target (1) is")
         targets.append(_target(weight, inbetween, point_count, here))
     targets.sort(key=lambda t: t.weight)
     weights = [t.weight for t in targets]
