@@ -17,13 +17,14 @@ import sys
 
 import numpy as np
 import pytest
-from helpers import ROOT, assert_one_line_error, run_cli
+from helpers import ROOT, SHARED_ASSETS, assert_one_line_error, run_cli
 
 import warp_skin as ws
 from warp_skin import demo
 from warp_skin.cli import commands as cli
 
 RIG = ROOT / "examples" / "arm_rig.json"
+USD_SCENE = SHARED_ASSETS / "usd" / "openusd_lbs.usda"
 
 
 @pytest.fixture(scope="module")
@@ -243,6 +244,7 @@ BASE = {
                 "-o", "sweep/a.$F4.ply", "--device", "cpu"],
     "convert": ["convert", "arm.obj", "-o", "sweep/m.ply"],
     "skeleton": ["skeleton", str(RIG), "--frame", "1", "-o", "sweep/s.bgeo"],
+    "bake": ["bake", str(USD_SCENE), "-o", "sweep/b.usdc", "--device", "cpu"],
     "weights limit": ["weights", "limit", "cap.json", "--max-influences", "1", "-o", "sweep/l.json"],
     "weights prune": ["weights", "prune", "cap.json", "--threshold", "0.2", "-o", "sweep/p.json"],
     "weights normalize": ["weights", "normalize", "cap.json", "-o", "sweep/n.json"],
@@ -286,6 +288,10 @@ def run_main(argv, capsys) -> tuple[int, str]:
 @pytest.mark.parametrize("command, flag, value", list(option_cases()))
 def test_every_option_with_a_bad_value_is_one_line(arm, capsys, monkeypatch, command, flag, value):
     monkeypatch.chdir(arm)
+    if command == "bake" and not USD_SCENE.is_file():
+        pytest.skip(f"{USD_SCENE} is not here (../shared/assets/usd)")
+    if command == "bake":
+        pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
     argv = list(BASE[command])
     if flag in argv:  # the base command's own value replaced
         argv[argv.index(flag) + 1] = value
@@ -324,6 +330,10 @@ MUST_FAIL = [
 @pytest.mark.parametrize("command, flag, value", MUST_FAIL, ids=[" ".join(c) for c in MUST_FAIL])
 def test_values_that_cannot_be_right_are_refused_by_name(arm, capsys, monkeypatch, command, flag, value):
     monkeypatch.chdir(arm)
+    if command == "bake" and not USD_SCENE.is_file():
+        pytest.skip(f"{USD_SCENE} is not here (../shared/assets/usd)")
+    if command == "bake":
+        pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
     argv = list(BASE[command])
     if command == "deform" and flag in ("--smooth-step", "--smooth-iterations"):
         argv += ["--method", "delta_mush"]

@@ -41,6 +41,7 @@ _LAZY = {
     "animate": "pipeline.animation",
     "weight_colors": "pipeline.animation",
     "load_gltf": "io.gltf",
+    "load_usd": "io.usd_scene",
     "deform_gltf": "pipeline.animation",
     "put_capture": "device.skinning",
     "BlendShapes": "model.shapes",

@@ -980,6 +980,36 @@ def _parse_renames(texts) -> list | None:
     return pairs
 
 
+def _cmd_bake(args) -> int:
+    from ..pipeline.bake import bake_usd
+
+    output = Path(args.output)
+    if Path(args.scene).resolve() == output.resolve():
+        raise UsageError(f"-o {args.output}: is the scene itself; write the baked stage somewhere else")
+    frames = parse_frame_range(args.frames) if args.frames is not None else None
+    progress = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+
+        progress = tqdm(unit="frame", desc="warp-skin bake", leave=False)
+
+    def frame_done(done: int, total: int) -> None:
+        if progress is not None:
+            progress.total = total
+            progress.update(1)
+
+    try:
+        report = bake_usd(args.scene, output, frames=frames, device=_device_name(args.device), progress=frame_done)
+    finally:
+        if progress is not None:
+            progress.close()
+    print(
+        f"baked {len(report.point_prims)} point prims and {len(report.xform_prims)} rigid transforms at "
+        f"{len(report.frames)} frames to {report.output}"
+    )
+    return 0
+
+
 def _cmd_weights(args) -> int:
     from ..device import weights
 
@@ -1190,6 +1220,15 @@ def build_parser() -> argparse.ArgumentParser:
     skeleton.add_argument("--animation", help="glTF clip to play (for .glb/.gltf)")
     skeleton.add_argument("--fps", type=float, help="frames per second of a glTF clip (default 24)")
     skeleton.set_defaults(run=_cmd_skeleton)
+
+    bake = commands.add_parser(
+        "bake", help="bake a UsdSkel stage's skinning into point caches, as UsdSkel.BakeSkinning does"
+    )
+    bake.add_argument("scene", help="a UsdSkel stage (.usd, .usda, .usdc, .usdz)")
+    bake.add_argument("-o", "--output", required=True, help="the baked stage (.usd, .usda, .usdc)")
+    bake.add_argument("--frames", help="time codes to bake, e.g. 1-48 (default: the stage's whole range)")
+    bake.add_argument("--device", default="auto", help="cpu, cuda, cuda:N, or auto (CUDA when present)")
+    bake.set_defaults(run=_cmd_bake)
     _add_weights_parser(commands)
     return parser
 

@@ -11,8 +11,8 @@ What is per point (the skinned points and normals) is the kernels'.
 
 A skinned point-based prim's result is in skeleton space; written into the prim's own space it is
 ``p_skel . S(t) . M(t)^-1`` (row vectors), S the skeleton's local-to-world and M the prim's: the
-:meth:`UsdScene.to_prim` transform. A rigid gprim with no points (a Sphere, a Cube) gets a new local
-transform per time instead.
+:meth:`UsdScene.to_prim` transform. A rigidly bound prim (a Sphere, a Cube, a mesh of constant
+influences without blend shapes) gets a new local transform per time instead, as BakeSkinning gives it.
 """
 
 from dataclasses import dataclass, field
@@ -44,7 +44,8 @@ class UsdSkin:
     Attributes:
         path: the prim's path (``/Root/Mesh``).
         kind: ``"points"`` for a point-based prim (Mesh, BasisCurves, Points), whose points are skinned;
-            ``"xform"`` for a rigid gprim without points (Sphere, Cube, Cylinder), whose transform is.
+            ``"xform"`` for a rigidly bound prim (a Sphere, a Cube, or a mesh of constant influences and
+            no blend shapes), whose transform is, as BakeSkinning bakes them.
         mesh: the rest points in the prim's space, before ``geom_bind`` ([point_count, 3]), with the
             mesh's triangles (none for curves) and its normals (``normal_points``: the point of each, for
             faceVarying ones); None for ``"xform"``.
@@ -93,9 +94,24 @@ class UsdScene:
         self._xform_cache = UsdGeom.XformCache()
 
     def frames(self) -> list[float]:
-        """Every whole time code of the stage's range (``startTimeCode`` .. ``endTimeCode``)."""
-        first, last = int(np.ceil(self.start - 1e-9)), int(np.floor(self.end + 1e-9))
-        return [float(f) for f in range(first, last + 1)] or [self.start]
+        """The stage's frames as time codes: ``startTimeCode`` + k . (timeCodesPerSecond /
+        framesPerSecond) up to ``endTimeCode`` (whole time codes when the two rates agree)."""
+        frames_per_second = float(self.stage.GetFramesPerSecond()) or self.fps
+        step = self.fps / frames_per_second if frames_per_second > 0 else 1.0
+        count = int(np.floor((self.end - self.start) / step + 1e-9)) + 1
+        return [self.start + k * step for k in range(max(count, 1))]
+
+    def sample_times(self) -> list[float]:
+        """Where a bake writes samples, as ``UsdSkel.BakeSkinning`` does: every frame (:meth:`frames`)
+        and every time the skeletons' animations are sampled at within the stage's range, so that a
+        reader between two frames interpolates the same samples UsdSkel would."""
+        times = set(self.frames())
+        for skin in self.skins:
+            anim = skin._skeleton.GetAnimQuery()
+            if anim:
+                times.update(anim.GetJointTransformTimeSamples())
+                times.update(anim.GetBlendShapeWeightTimeSamples())
+        return sorted(float(t) for t in times if self.start - 1e-9 <= t <= self.end + 1e-9)
 
     def skinning_xforms(self, skin: UsdSkin, time: float) -> np.ndarray:
         """shape [region_count, 4, 4]: the joints' skinning transforms at ``time``, in the prim's joint order."""
@@ -106,7 +122,11 @@ class UsdScene:
             raise FileFormatError(f"{self.path}: {skin.path}: its skeleton gives no skinning transforms at {time:g}")
         mapper = skin._query.GetJointMapper()
         if mapper is not None and not mapper.IsIdentity():
-            xforms = mapper.RemapTransforms(xforms)
+            from pxr import Vt
+
+            # The prim's skel:joints order; a joint the skeleton lacks keeps the identity, as UsdSkel does.
+            identities = Vt.Matrix4dArray.FromNumpy(np.tile(np.eye(4), (skin.capture.region_count, 1, 1)))
+            xforms = mapper.RemapTransforms(xforms, identities)
         return _matrices(xforms)
 
     def to_prim(self, skin: UsdSkin, time: float) -> np.ndarray:
@@ -265,16 +285,20 @@ def _skin(path: Path, stage, query, skeleton, UsdGeom) -> UsdSkin:
                         f"{where}.normals: {len(normals)} for {len(normal_points)} {interpolation} items"
                     )
         mesh = Mesh(points=points, faces=faces, normals=normals, normal_points=normal_points, source=path)
+    shapes = _blend_shapes(where, stage, query, len(points)) if point_based and query.HasBlendShapes() else None
+    rigid = bool(query.IsRigidlyDeformed())
+    # As BakeSkinning: a rigidly bound prim moves by its transform, unless blend shapes move its points.
+    kind = "points" if point_based and (not rigid or shapes is not None or not has_joints) else "xform"
     return UsdSkin(
         path=str(prim.GetPath()),
-        kind="points" if point_based else "xform",
+        kind=kind,
         mesh=mesh,
         capture=capture,
         geom_bind=_matrices(query.GetGeomBindTransform(Usd.TimeCode.Default()))[0],
         method=method,
-        rigid=bool(query.IsRigidlyDeformed()),
+        rigid=rigid,
         skinned=has_joints,
-        shapes=_blend_shapes(where, stage, query, len(points)) if point_based and query.HasBlendShapes() else None,
+        shapes=shapes,
         normals_interpolation=interpolation,
         _query=query,
         _skeleton=skeleton,

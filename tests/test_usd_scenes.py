@@ -1,0 +1,164 @@
+"""UsdSkel scenes: ``bake_usd`` / ``warp-skin bake`` against ``UsdSkel.BakeSkinning`` itself, in world
+space at every whole frame, on OpenUSD's and usd-wg's test files and on scenes built with usd-core that
+use each feature (tests/usd_scenes.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import SHARED_ASSETS, assert_one_line_error, run_cli
+
+import warp_skin as ws
+
+pxr = pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
+from pxr import Usd, UsdGeom, UsdSkel  # noqa: E402
+from usd_scenes import (  # noqa: E402
+    blend_shape_scene,
+    features_scene,
+    package_usdz,
+    several_roots_scene,
+)
+
+from warp_skin.pipeline.bake import bake_usd  # noqa: E402
+
+USD_ASSETS = SHARED_ASSETS / "usd"
+SHARED_FILES = ["openusd_lbs.usda", "openusd_blendshapes.usda", "RiggedSimple.usdz"]
+
+
+def baked_by_usd(source):
+    """The stage as UsdSkel.BakeSkinning leaves it (on a flattened copy, in memory)."""
+    stage = Usd.Stage.Open(Usd.Stage.Open(str(source)).Flatten())
+    assert UsdSkel.BakeSkinning(stage.Traverse())
+    return stage
+
+
+def world_points(stage, path, time):
+    prim = stage.GetPrimAtPath(path)
+    cache = UsdGeom.XformCache(Usd.TimeCode(time))
+    matrix = np.asarray(cache.GetLocalToWorldTransform(prim))
+    geometry = UsdGeom.PointBased(prim)
+    points = np.asarray(geometry.GetPointsAttr().Get(time), dtype=np.float64)
+    world = np.c_[points, np.ones(len(points))] @ matrix
+    normals = geometry.GetNormalsAttr().Get(time)
+    if normals is not None and len(normals):
+        normals = np.asarray(normals, dtype=np.float64) @ np.linalg.inv(matrix[:3, :3]).T
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    else:
+        normals = None
+    return world[:, :3], normals, matrix
+
+
+def assert_bakes_agree(source, tmp_path, *, suffix=".usdc", device="cpu"):
+    """Ours and BakeSkinning's agree in world space within 1e-5 of the scene's size at every whole frame:
+    points, normals (to 1e-4 in direction) and rigid transforms. Returns the report."""
+    report = bake_usd(source, tmp_path / f"ours{suffix}", device=device)
+    ours = Usd.Stage.Open(str(report.output))
+    reference = baked_by_usd(source)
+    assert report.point_prims or report.xform_prims
+    for path in report.point_prims:  # the same samples: a reader between them interpolates the same
+        theirs = UsdGeom.PointBased(reference.GetPrimAtPath(path)).GetPointsAttr().GetTimeSamples()
+        assert UsdGeom.PointBased(ours.GetPrimAtPath(path)).GetPointsAttr().GetTimeSamples() == theirs
+    whole = np.arange(np.ceil(ours.GetStartTimeCode()), np.floor(ours.GetEndTimeCode()) + 1)
+    for time in sorted(set(report.frames) | {float(f) for f in whole}):
+        for path in report.point_prims:
+            mine, my_normals, _ = world_points(ours, path, time)
+            theirs, their_normals, _ = world_points(reference, path, time)
+            size = max(1e-9, float(np.ptp(theirs, axis=0).max()))
+            np.testing.assert_allclose(mine, theirs, rtol=0, atol=1e-5 * size, err_msg=f"{path} at {time}")
+            if their_normals is not None:
+                np.testing.assert_allclose(my_normals, their_normals, atol=1e-4, err_msg=f"{path} normals at {time}")
+        for path in report.xform_prims:
+            _, _, mine = world_points_or_xform(ours, path, time)
+            _, _, theirs = world_points_or_xform(reference, path, time)
+            np.testing.assert_allclose(mine, theirs, atol=1e-5 * max(1.0, np.abs(theirs).max()))
+    # The bindings are off, as BakeSkinning leaves them: no SkelRoot, no baked prim binding a skeleton.
+    assert not [p for p in ours.Traverse() if p.IsA(UsdSkel.Root)]
+    for path in report.point_prims + report.xform_prims:
+        assert not UsdSkel.BindingAPI(ours.GetPrimAtPath(path)).GetSkeletonRel().GetTargets()
+    return report
+
+
+def world_points_or_xform(stage, path, time):
+    prim = stage.GetPrimAtPath(path)
+    matrix = np.asarray(UsdGeom.XformCache(Usd.TimeCode(time)).GetLocalToWorldTransform(prim))
+    return None, None, matrix
+
+
+@pytest.mark.parametrize("name", SHARED_FILES)
+def test_shared_usd_files_bake_as_usdskel_does(name, tmp_path):
+    source = USD_ASSETS / name
+    if not source.is_file():
+        pytest.skip(f"{source} is not here (../shared/assets/usd)")
+    report = assert_bakes_agree(source, tmp_path)
+    if name == "openusd_lbs.usda":  # meshes with vertex and faceVarying normals, curves, implicit gprims
+        assert len(report.point_prims) == 4 and len(report.xform_prims) == 3
+        assert len(report.frames) == 30
+
+
+@pytest.mark.parametrize("method", ["classicLinear", "dualQuaternion"])
+def test_a_scene_of_every_binding_feature_bakes_as_usdskel_does(method, tmp_path):
+    # Element size 3, a skel:joints subset in its own order, geomBindTransform, the mesh's, the
+    # skeleton's and the root's own (animated) transforms, an inherited skel:skeleton, a rigid mesh
+    # and a rigid Sphere, samples between frames, 30 time codes a second. Dual quaternions get
+    # rigid joint animation (UsdSkel's DQS and ours split scale apart differently).
+    source = features_scene(tmp_path / "features.usda", method=method, rigid_anim=method == "dualQuaternion")
+    report = assert_bakes_agree(source, tmp_path)
+    assert report.point_prims == ("/World/Character/Body",)
+    assert report.xform_prims == ("/World/Character/Plate", "/World/Character/Ball")  # rigid, as BakeSkinning
+    scene = ws.load_usd(source)
+    assert scene.fps == 30.0 and [s.rigid for s in scene.skins] == [False, True, True]
+    assert scene.skins[0].capture.max_influences == 3 and scene.skins[0].capture.paths[0] == "hip/knee/ankle"
+
+
+def test_blend_shapes_with_inbetweens_and_negative_weights_bake_as_usdskel_does(tmp_path):
+    source = blend_shape_scene(tmp_path / "face.usda")
+    assert_bakes_agree(source, tmp_path)
+    skin = ws.load_usd(source).skins[0]
+    assert skin.shapes.names == ["idle", "dense", "sparse"]
+    assert [t.weight for t in skin.shapes.shapes[2].targets] == [0.5, 1.0, 1.5]
+
+
+def test_several_skel_roots_and_crate_and_usdz_sources(tmp_path):
+    crate = several_roots_scene(tmp_path / "two.usdc")
+    report = assert_bakes_agree(crate, tmp_path, suffix=".usda")
+    assert report.point_prims == ("/Left/Mesh", "/Right/Mesh")
+    package_usdz(crate, tmp_path / "two.usdz")
+    assert_bakes_agree(tmp_path / "two.usdz", tmp_path)
+
+
+def test_a_blend_shape_weight_sample_of_the_wrong_length_is_refused_by_name(tmp_path):
+    source = blend_shape_scene(tmp_path / "bad.usda", weights_per_time={1: (0.5, 0.5), 3: (0.5,)})
+    with pytest.raises(ws.ShapeError, match=r"/Face/Skel/Anim.blendShapeWeights: 1 weights at time 3 for 2"):
+        bake_usd(source, tmp_path / "out.usdc", device="cpu")
+    assert not (tmp_path / "out.usdc").exists()
+    result = run_cli("bake", source, "-o", "out.usdc", "--device", "cpu", cwd=tmp_path)
+    assert_one_line_error(result, "blendShapeWeights: 1 weights at time 3 for 2")
+    assert not (tmp_path / "out.usdc").exists()
+
+
+def test_the_bake_command(tmp_path):
+    source = features_scene(tmp_path / "features.usda")
+    result = run_cli("bake", source, "-o", "baked.usda", "--frames", "2-4", "--device", "cpu", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert result.stderr == ""
+    assert "baked 1 point prims and 2 rigid transforms at 3 frames" in result.stdout
+    stage = Usd.Stage.Open(str(tmp_path / "baked.usda"))
+    points = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Character/Body")).GetPointsAttr()
+    assert points.GetTimeSamples() == [2.0, 3.0, 4.0]
+    for bad, message in [
+        (("missing.usda", "-o", "x.usdc"), "missing.usda: no such file"),
+        ((source, "-o", "x.ply"), "--output: x.ply: a baked stage is .usd, .usda, .usdc"),
+        ((source, "-o", str(source)), "is the scene itself"),
+    ]:
+        assert_one_line_error(run_cli("bake", *bad, cwd=tmp_path), message)
+
+
+def test_load_usd_errors(tmp_path):
+    (tmp_path / "plain.usda").write_text('#usda 1.0\ndef Xform "A" {}\n')
+    with pytest.raises(ws.FileFormatError, match="plain.usda: no skinned prim"):
+        ws.load_usd(tmp_path / "plain.usda")
+    (tmp_path / "broken.usda").write_text("#usda 1.0\ndef Xform {{{\n")
+    with pytest.raises(ws.FileFormatError, match="broken.usda: not a USD stage"):
+        ws.load_usd(tmp_path / "broken.usda")
+    with pytest.raises(ws.UsageError, match="USD scenes are"):
+        ws.load_usd(tmp_path / "scene.obj")

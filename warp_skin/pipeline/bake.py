@@ -1,0 +1,242 @@
+"""UsdSkel baked to point caches, a drop-in for ``UsdSkel.BakeSkinning``: the same stage, flattened, with
+every skinned prim's ``points`` (and ``normals`` where it has them, and ``extent``) time-sampled at each
+frame in the prim's own space, rigid gprims' transforms baked, and the skinning bindings taken off, as
+BakeSkinning leaves them (SkelRoots become Xforms, skinned prims bind no skeleton).
+
+Per joint everything comes from usd-core (:mod:`warp_skin.io.usd_scene`); per point, the Deformer's kernels.
+For linear blending the skeleton-to-prim transform ``S . M^-1`` is folded into the joints' transforms
+(one matrix product a joint); for dual quaternions it is applied to the skinned points after, so that
+the blend stays UsdSkel's.
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic import atomic_path
+from ..errors import UsageError, require
+from ..io.usd_scene import USD_SCENE_SUFFIXES, UsdScene, UsdSkin, load_usd
+
+__all__ = ["BakeReport", "bake_usd"]
+
+_OUTPUT_SUFFIXES = (".usd", ".usda", ".usdc")
+
+
+@dataclass(frozen=True)
+class BakeReport:
+    """What a bake wrote: the output file, the frames, and the prims whose points or transforms it baked."""
+
+    output: Path
+    frames: tuple[float, ...]
+    point_prims: tuple[str, ...]
+    xform_prims: tuple[str, ...]
+
+
+class _SkinBaker:
+    """One skinned prim's Deformer and its per-frame results (points, normals) in the prim's space."""
+
+    def __init__(self, scene: UsdScene, skin: UsdSkin, device, threads):
+        from ..device.deformer import Deformer
+        from ..model.shapes import BlendShapes
+
+        self.scene, self.skin = scene, skin
+        bind = skin.geom_bind
+        points = skin.mesh.points
+        rest = points @ bind[:3, :3] + bind[3, :3]  # geomBindTransform first, as UsdSkel applies it
+        shapes = None
+        if skin.shapes is not None:
+            shapes = _transformed_shapes(skin.shapes, bind[:3, :3], BlendShapes)
+        self.normal_points = None
+        self.rest_normals = None
+        if skin.mesh.normals is not None:
+            inverse_transpose = np.linalg.inv(bind[:3, :3]).T
+            moved = skin.mesh.normals @ inverse_transpose
+            lengths = np.linalg.norm(moved, axis=1, keepdims=True)
+            self.rest_normals = np.where(lengths > 0, moved / np.where(lengths > 0, lengths, 1.0), moved)
+            self.normal_points = skin.mesh.normal_points
+        self.deformer = Deformer(skin.capture, rest, device=device, threads=threads, shapes=shapes)
+
+    def frame(self, time: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """(points [point_count, 3], normals [normal_count, 3] or None) at ``time``, in the prim's space."""
+        skin, scene = self.skin, self.scene
+        xforms = scene.skinning_xforms(skin, time)
+        to_prim = scene.to_prim(skin, time)
+        weights = scene.shape_weights(skin, time)
+        options = {"shape_weights": weights} if weights is not None else {}
+        linear = skin.method == "linear"
+        if linear:
+            xforms = xforms @ to_prim  # p . X_k . T for every k: the same sum
+        points = self.deformer.deform(xforms, method=skin.method, **options)
+        if not linear:
+            points = points @ to_prim[:3, :3].astype(np.float32) + to_prim[3, :3].astype(np.float32)
+        normals = None
+        if self.rest_normals is not None:
+            with_offsets = options if skin.shapes is not None and skin.shapes.has_normal_offsets else {}
+            if linear:
+                # UsdSkel's linear normals: sum_k w_k n . (M_k^-1)^T, then unit length. As directions
+                # blended by the joints' inverse transposes, that is the vector kernel's sum.
+                inverse_transposes = np.zeros_like(xforms)
+                inverse_transposes[:, :3, :3] = np.linalg.inv(xforms[:, :3, :3]).transpose(0, 2, 1)
+                inverse_transposes[:, 3, 3] = 1.0
+                moved = self.deformer.deform_vectors(
+                    self.rest_normals,
+                    inverse_transposes,
+                    kind="vector",
+                    vector_points=self.normal_points,
+                    **with_offsets,
+                )
+            else:
+                moved = self.deformer.deform_vectors(
+                    self.rest_normals,
+                    xforms,
+                    kind="normal",
+                    vector_points=self.normal_points,
+                    method=skin.method,
+                    **with_offsets,
+                )
+                moved = moved @ np.linalg.inv(to_prim[:3, :3]).T.astype(np.float32)
+            lengths = np.linalg.norm(moved, axis=1, keepdims=True)
+            normals = moved / np.where(lengths > 0, lengths, 1.0)
+        return points, normals
+
+    def close(self) -> None:
+        self.deformer.close()
+
+
+def _transformed_shapes(shapes, linear: np.ndarray, BlendShapes):
+    """``shapes`` with every offset moved by the geomBindTransform's 3x3 (row vectors) and every normal
+    offset by its inverse transpose, so that they add to the bound rest points and normals."""
+    inverse_transpose = np.linalg.inv(linear).T
+    pairs = []
+    for shape in shapes.shapes:
+        primary, inbetweens = None, []
+        for target in shape.targets:
+            entry = {"offsets": target.offsets @ linear}
+            if target.indices is not None:
+                entry["indices"] = target.indices
+            if target.normal_offsets is not None:
+                entry["normal_offsets"] = target.normal_offsets @ inverse_transpose
+            if target.weight == 1.0:
+                primary = entry
+            else:
+                inbetweens.append({"weight": target.weight, **entry})
+        if inbetweens:
+            primary["inbetweens"] = inbetweens
+        pairs.append((shape.name, primary))
+    return BlendShapes.from_offsets(shapes.point_count, pairs)
+
+
+def bake_usd(
+    source,
+    output,
+    *,
+    frames=None,
+    device=None,
+    threads: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> BakeReport:
+    """Bake a UsdSkel stage's skinning into a new USD file, as ``UsdSkel.BakeSkinning`` would.
+
+    Args:
+        source: a ``.usd``/``.usda``/``.usdc``/``.usdz`` stage.
+        output: the baked file, ``.usd``, ``.usda`` or ``.usdc`` (written atomically).
+        frames: time codes to bake; None: every frame of the stage's range and every time its
+            animations are sampled at (:meth:`~warp_skin.io.usd_scene.UsdScene.sample_times`), as
+            BakeSkinning bakes.
+        device: Warp device for the kernels; threads: CPU chunks (see :class:`~warp_skin.Deformer`).
+        progress: called with (frames done, frames in all) after each frame.
+
+    Raises:
+        MissingPackageError: usd-core is not installed.
+        FileFormatError, ShapeError: what :func:`warp_skin.io.usd_scene.load_usd` and the blend shape
+            weights refuse, naming the file and the prim or attribute.
+    """
+    require("pxr", "usd", "USD baking")
+    from pxr import Sdf, Usd, UsdGeom, Vt
+
+    output = Path(output)
+    if output.suffix.lower() not in _OUTPUT_SUFFIXES:
+        raise UsageError(f"output: {output}: a baked stage is {', '.join(_OUTPUT_SUFFIXES)}")
+    if Path(source).suffix.lower() not in USD_SCENE_SUFFIXES:
+        raise UsageError(f"source: {source}: USD scenes are {', '.join(USD_SCENE_SUFFIXES)}")
+    scene = load_usd(source)
+    times = [float(f) for f in (scene.sample_times() if frames is None else frames)]
+    if not times:
+        raise UsageError("frames: none to bake")
+    baked = Usd.Stage.Open(scene.stage.Flatten())
+    points_skins = [s for s in scene.skins if s.kind == "points"]
+    xform_skins = [s for s in scene.skins if s.kind == "xform"]
+    bakers = [_SkinBaker(scene, skin, device, threads) for skin in points_skins]
+    try:
+        targets = []
+        for skin in points_skins:
+            prim = baked.GetPrimAtPath(skin.path)
+            geometry = UsdGeom.PointBased(prim)
+            normals_attr = geometry.GetNormalsAttr() if skin.mesh.normals is not None else None
+            targets.append((geometry.GetPointsAttr(), normals_attr, geometry.GetExtentAttr()))
+        for skin in xform_skins:
+            xformable = UsdGeom.Xformable(baked.GetPrimAtPath(skin.path))
+            xformable.ClearXformOpOrder()
+            xformable.AddTransformOp()
+        for done, time in enumerate(times, 1):
+            code = Usd.TimeCode(time)
+            results = [baker.frame(time) for baker in bakers]
+            with Sdf.ChangeBlock():
+                for (points, normals), (points_attr, normals_attr, extent_attr) in zip(results, targets, strict=True):
+                    points_attr.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points, dtype=np.float32)), code)
+                    if normals_attr is not None and normals is not None:
+                        normals_attr.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(normals, dtype=np.float32)), code)
+                    box = np.stack([points.min(axis=0), points.max(axis=0)]) if len(points) else np.zeros((2, 3))
+                    extent_attr.Set(Vt.Vec3fArray.FromNumpy(box.astype(np.float32)), code)
+                for skin in xform_skins:
+                    matrix = scene.rigid_xform(skin, time)
+                    op = UsdGeom.Xformable(baked.GetPrimAtPath(skin.path)).GetOrderedXformOps()[0]
+                    op.Set(_gf_matrix(matrix), code)
+            if progress is not None:
+                progress(done, len(times))
+    finally:
+        for baker in bakers:
+            baker.close()
+    _unbind(baked, scene)
+    if len(times) > 1:
+        baked.SetStartTimeCode(min(times[0], baked.GetStartTimeCode()))
+        baked.SetEndTimeCode(max(times[-1], baked.GetEndTimeCode()))
+    with atomic_path(output) as temporary:
+        # The temporary name keeps the output's suffix, so the layer is written in its format.
+        baked.GetRootLayer().Export(str(temporary), args={"format": _format(output)})
+    return BakeReport(
+        output=output,
+        frames=tuple(times),
+        point_prims=tuple(s.path for s in points_skins),
+        xform_prims=tuple(s.path for s in xform_skins),
+    )
+
+
+def _format(output: Path) -> str:
+    """The Sdf file format a baked file is written in (``.usd`` is crate, as usd-core writes it)."""
+    return "usda" if output.suffix.lower() == ".usda" else "usdc"
+
+
+def _gf_matrix(matrix: np.ndarray):
+    from pxr import Gf
+
+    return Gf.Matrix4d(*(float(v) for v in np.asarray(matrix, dtype=np.float64).reshape(-1)))
+
+
+def _unbind(stage, scene: UsdScene) -> None:
+    """Take the skinning off, as BakeSkinning does: SkelRoots become Xforms, baked prims bind no skeleton."""
+    from pxr import Usd, UsdSkel
+
+    for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
+        if prim.IsA(UsdSkel.Root) and not prim.IsInstanceProxy():
+            prim.SetTypeName("Xform")
+    for skin in scene.skins:
+        prim = stage.GetPrimAtPath(skin.path)
+        if prim and not prim.IsInstanceProxy():
+            relationship = prim.GetRelationship("skel:skeleton")
+            if relationship:
+                relationship.SetTargets([])
+            else:
+                prim.CreateRelationship("skel:skeleton").SetTargets([])
