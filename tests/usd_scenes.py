@@ -187,47 +187,6 @@ def blend_shape_scene(path, *, weights_per_time=None):
     return path
 
 
-def big_scene(path, *, point_count: int, joint_count: int = 64, frames: int = 48, influences: int = 4):
-    """The benchmark's scene: one mesh of ``point_count`` points (a grid), ``joint_count`` joints in a
-    chain, ``frames`` animated frames, ``influences`` joints a point."""
-    rng = np.random.default_rng(3)
-    stage = Usd.Stage.CreateNew(str(path))
-    stage.SetStartTimeCode(1)
-    stage.SetEndTimeCode(frames)
-    UsdSkel.Root.Define(stage, "/Crowd")
-    joints = ["j0"]
-    for i in range(1, joint_count):
-        joints.append(f"{joints[-1]}/j{i}")
-    skel = skeleton(stage, "/Crowd/Skel", joints, spacing=10.0 / joint_count)
-    anim = animation(stage, "/Crowd/Skel/Anim", joints, list(range(1, frames + 1)), seed=9)
-    UsdSkel.BindingAPI.Apply(skel.GetPrim()).CreateAnimationSourceRel().SetTargets([anim.GetPath()])
-    side = int(np.ceil(np.sqrt(point_count)))
-    xs, ys = np.meshgrid(np.linspace(-1, 1, side), np.linspace(0, 10, side))
-    points = np.stack([xs.ravel(), ys.ravel(), np.zeros(side * side)], axis=1)[:point_count]
-    rows = side - 1
-    quads = np.array([(r * side + c, r * side + c + 1, (r + 1) * side + c + 1, (r + 1) * side + c)
-                      for r in range(min(rows, 4)) for c in range(rows)])  # fmt: skip
-    mesh = UsdGeom.Mesh.Define(stage, "/Crowd/Skin")
-    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
-    mesh.CreateFaceVertexCountsAttr(Vt.IntArray([4] * len(quads)))
-    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(quads.reshape(-1).astype(np.int32)))
-    nearest = np.clip((points[:, 1] / 10.0 * joint_count).astype(int), 0, joint_count - 1)
-    offsets = np.arange(influences) - influences // 2
-    indices = np.clip(nearest[:, None] + offsets[None, :], 0, joint_count - 1)
-    weights = rng.uniform(0.2, 1.0, size=indices.shape)
-    weights /= weights.sum(axis=1, keepdims=True)
-    binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
-    binding.CreateJointIndicesPrimvar(False, influences).Set(
-        Vt.IntArray.FromNumpy(indices.reshape(-1).astype(np.int32))
-    )
-    binding.CreateJointWeightsPrimvar(False, influences).Set(
-        Vt.FloatArray.FromNumpy(weights.reshape(-1).astype(np.float32))
-    )
-    binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
-    stage.GetRootLayer().Save()
-    return path
-
-
 def several_roots_scene(path):
     """Two SkelRoots, each with its own skeleton, animation and mesh."""
     rng = np.random.default_rng(2)

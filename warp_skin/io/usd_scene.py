@@ -174,9 +174,10 @@ class UsdScene:
         return skinned @ skeleton_world @ np.linalg.inv(parent_world)
 
 
-def load_usd(path) -> UsdScene:
+def load_usd(path, *, faces: bool = True) -> UsdScene:
     """Read a UsdSkel stage (``.usd``, ``.usda``, ``.usdc``, ``.usdz``): every skinned prim under every
-    SkelRoot, instances included, in traversal order.
+    SkelRoot, instances included, in traversal order. ``faces=False`` leaves the meshes' triangles out
+    (a bake writes points only).
 
     Raises:
         MissingPackageError: usd-core is not installed (the ``usd`` extra).
@@ -209,13 +210,13 @@ def load_usd(path) -> UsdScene:
                 continue
             skeletons.add(str(binding.GetSkeleton().GetPrim().GetPath()))
             for query in binding.GetSkinningTargets():
-                skins.append(_skin(path, stage, query, skeleton, UsdGeom))
+                skins.append(_skin(path, stage, query, skeleton, UsdGeom, faces))
     if not skins:
         raise FileFormatError(f"{path}: no skinned prim (no SkelRoot binds a skeleton to a mesh)")
     return UsdScene(path, stage, skins, len(skeletons))
 
 
-def _skin(path: Path, stage, query, skeleton, UsdGeom) -> UsdSkin:
+def _skin(path: Path, stage, query, skeleton, UsdGeom, with_faces: bool = True) -> UsdSkin:
     """One skinning target as a UsdSkin."""
     from pxr import Usd
 
@@ -269,7 +270,8 @@ def _skin(path: Path, stage, query, skeleton, UsdGeom) -> UsdSkin:
             geometry = UsdGeom.Mesh(prim)
             counts = np.asarray(geometry.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
             corners = np.asarray(geometry.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
-            faces = _fan(counts, corners)
+            if with_faces:
+                faces = _fan(counts, corners)
             authored = geometry.GetNormalsAttr()
             if authored.HasAuthoredValue():
                 normals = np.asarray(authored.Get(Usd.TimeCode.Default()), dtype=np.float64).reshape(-1, 3)
@@ -306,16 +308,17 @@ def _skin(path: Path, stage, query, skeleton, UsdGeom) -> UsdSkin:
 
 
 def _fan(counts: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Polygons (face vertex counts and indices) fan-triangulated: shape [triangle_count, 3]."""
-    if counts.size == 0:
+    """Polygons (face vertex counts and indices) fan-triangulated: shape [triangle_count, 3] (no loop:
+    a polygon of c corners starting at s gives (s, s + j, s + j + 1) for j = 1 .. c - 2)."""
+    triangles_per_face = np.maximum(counts - 2, 0)
+    total = int(triangles_per_face.sum())
+    if total == 0 or corners.size < counts.sum():
         return np.zeros((0, 3), dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    triangles = [
-        np.stack([corners[s].repeat(c - 2), corners[s + 1 : s + c - 1], corners[s + 2 : s + c]], axis=1)
-        for s, c in zip(starts, counts, strict=True)
-        if c >= 3
-    ]
-    return np.concatenate(triangles).astype(np.int64) if triangles else np.zeros((0, 3), dtype=np.int64)
+    first = np.repeat(starts, triangles_per_face)
+    before = np.concatenate([[0], np.cumsum(triangles_per_face)[:-1]])
+    j = np.arange(total) - np.repeat(before, triangles_per_face) + 1
+    return np.stack([corners[first], corners[first + j], corners[first + j + 1]], axis=1).astype(np.int64)
 
 
 def _blend_shapes(where: str, stage, query, point_count: int) -> BlendShapes | None:

@@ -58,8 +58,9 @@ class _SkinBaker:
             self.normal_points = skin.mesh.normal_points
         self.deformer = Deformer(skin.capture, rest, device=device, threads=threads, shapes=shapes)
 
-    def frame(self, time: float) -> tuple[np.ndarray, np.ndarray | None]:
-        """(points [point_count, 3], normals [normal_count, 3] or None) at ``time``, in the prim's space."""
+    def frame(self, time: float, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """(points [point_count, 3], normals [normal_count, 3] or None) at ``time``, in the prim's space;
+        the points written into ``out`` (float32 [point_count, 3]) when given."""
         skin, scene = self.skin, self.scene
         xforms = scene.skinning_xforms(skin, time)
         to_prim = scene.to_prim(skin, time)
@@ -68,9 +69,12 @@ class _SkinBaker:
         linear = skin.method == "linear"
         if linear:
             xforms = xforms @ to_prim  # p . X_k . T for every k: the same sum
-        points = self.deformer.deform(xforms, method=skin.method, **options)
-        if not linear:
-            points = points @ to_prim[:3, :3].astype(np.float32) + to_prim[3, :3].astype(np.float32)
+        if linear:
+            points = self.deformer.deform(xforms, method=skin.method, out=out, **options)
+        else:
+            points = self.deformer.deform(xforms, method=skin.method, **options)
+            moved = points @ to_prim[:3, :3].astype(np.float32) + to_prim[3, :3].astype(np.float32)
+            points = moved if out is None else np.copyto(out, moved) or out
         normals = None
         if self.rest_normals is not None:
             with_offsets = options if skin.shapes is not None and skin.shapes.has_normal_offsets else {}
@@ -161,7 +165,7 @@ def bake_usd(
         raise UsageError(f"output: {output}: a baked stage is {', '.join(_OUTPUT_SUFFIXES)}")
     if Path(source).suffix.lower() not in USD_SCENE_SUFFIXES:
         raise UsageError(f"source: {source}: USD scenes are {', '.join(USD_SCENE_SUFFIXES)}")
-    scene = load_usd(source)
+    scene = load_usd(source, faces=False)  # a bake writes points, never the topology
     times = [float(f) for f in (scene.sample_times() if frames is None else frames)]
     if not times:
         raise UsageError("frames: none to bake")
@@ -182,14 +186,17 @@ def bake_usd(
             xformable.AddTransformOp()
         for done, time in enumerate(times, 1):
             code = Usd.TimeCode(time)
-            results = [baker.frame(time) for baker in bakers]
+            arrays = [_vt_points(baker.skin.mesh.point_count) for baker in bakers]
+            results = [baker.frame(time, out=view) for baker, (_, view) in zip(bakers, arrays, strict=True)]
             with Sdf.ChangeBlock():
-                for (points, normals), (points_attr, normals_attr, extent_attr) in zip(results, targets, strict=True):
-                    points_attr.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points, dtype=np.float32)), code)
+                for (values, _), (_, normals), (points_attr, normals_attr, extent_attr) in zip(
+                    arrays, results, targets, strict=True
+                ):
+                    points_attr.Set(values, code)
                     if normals_attr is not None and normals is not None:
                         normals_attr.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(normals, dtype=np.float32)), code)
-                    box = np.stack([points.min(axis=0), points.max(axis=0)]) if len(points) else np.zeros((2, 3))
-                    extent_attr.Set(Vt.Vec3fArray.FromNumpy(box.astype(np.float32)), code)
+                    # usd-core's own extent, one pass in C++ (numpy's min over axis 0 of [N, 3] is 10x slower).
+                    extent_attr.Set(UsdGeom.PointBased.ComputeExtent(values), code)
                 for skin in xform_skins:
                     matrix = scene.rigid_xform(skin, time)
                     op = UsdGeom.Xformable(baked.GetPrimAtPath(skin.path)).GetOrderedXformOps()[0]
@@ -212,6 +219,23 @@ def bake_usd(
         point_prims=tuple(s.path for s in points_skins),
         xform_prims=tuple(s.path for s in xform_skins),
     )
+
+
+def _vt_points(count: int):
+    """(a fresh Vt.Vec3fArray of ``count`` points, a writable float32 numpy view [count, 3] of its
+    storage): the kernel writes the frame straight into the array USD keeps, no copy (FromNumpy copies
+    at ~0.7 GB/s). Safe because the array is new and not yet shared: Vt's arrays are copy-on-write, and
+    once set on an attribute this one is never written again."""
+    import ctypes
+
+    from pxr import Vt
+
+    values = Vt.Vec3fArray(count)
+    if count == 0:
+        return values, np.zeros((0, 3), dtype=np.float32)
+    address = np.asarray(values).__array_interface__["data"][0]
+    view = np.ctypeslib.as_array((ctypes.c_float * (3 * count)).from_address(address)).reshape(count, 3)
+    return values, view
 
 
 def _format(output: Path) -> str:
