@@ -162,3 +162,55 @@ def test_load_usd_errors(tmp_path):
         ws.load_usd(tmp_path / "broken.usda")
     with pytest.raises(ws.UsageError, match="USD scenes are"):
         ws.load_usd(tmp_path / "scene.obj")
+
+
+@pytest.mark.parametrize("name", SHARED_FILES)
+def test_animate_writes_the_scene_in_world_space_as_usdskel_poses_it(name, tmp_path):
+    source = USD_ASSETS / name
+    if not source.is_file():
+        pytest.skip(f"{source} is not here (../shared/assets/usd)")
+    result = run_cli("animate", source, "--frames", "1-3", "-o", "out/x.$F4.ply", "--device", "cpu", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    reference = baked_by_usd(source)
+    scene = ws.load_usd(source)
+    point_prims = [s.path for s in scene.skins if s.mesh is not None]
+    for frame in (1, 2, 3):
+        written = ws.load_mesh(tmp_path / "out" / f"x.{frame:04d}.ply").points
+        expected = []
+        for path in point_prims:
+            prim = reference.GetPrimAtPath(path)
+            if UsdGeom.PointBased(prim).GetPointsAttr().GetNumTimeSamples():
+                expected.append(world_points(reference, path, frame)[0])
+            else:  # rigid: BakeSkinning moved its transform, not its points
+                matrix = np.asarray(UsdGeom.XformCache(Usd.TimeCode(frame)).GetLocalToWorldTransform(prim))
+                rest = np.asarray(UsdGeom.PointBased(prim).GetPointsAttr().Get(), dtype=np.float64)
+                expected.append((np.c_[rest, np.ones(len(rest))] @ matrix)[:, :3])
+        expected = np.concatenate(expected)
+        size = float(np.ptp(expected, axis=0).max())
+        np.testing.assert_allclose(written, expected, atol=1e-5 * size)
+
+
+def test_animate_a_usd_scene_in_chunks_and_to_houdini(tmp_path):
+    source = features_scene(tmp_path / "features.usda")
+    plain = run_cli("animate", source, "--frames", "1-4", "-o", "a/x.$F4.bgeo.sc", "--device", "cpu", cwd=tmp_path)
+    chunked = run_cli(
+        "animate", source, "--frames", "1-4", "--chunk", "2", "-o", "b/x.$F4.bgeo.sc", "--device", "cpu", cwd=tmp_path
+    )
+    assert plain.returncode == 0 and chunked.returncode == 0, plain.stderr + chunked.stderr
+    for frame in range(1, 5):
+        a = ws.load_mesh(tmp_path / "a" / f"x.{frame:04d}.bgeo.sc").points
+        b = ws.load_mesh(tmp_path / "b" / f"x.{frame:04d}.bgeo.sc").points
+        np.testing.assert_array_equal(a, b)
+    bad = run_cli("animate", source, "--rig", "r.json", "-o", "c.ply", cwd=tmp_path)
+    assert_one_line_error(bad, "--rig: a USD stage carries its own skinning")
+
+
+def test_info_lists_a_stages_skinned_prims_and_time_range(tmp_path):
+    source = features_scene(tmp_path / "features.usda")
+    result = run_cli("info", source, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "skinned      3 prims" in result.stdout and "1 skeletons" in result.stdout
+    assert "/World/Character/Body" in result.stdout and "K=3 of 3 joints" in result.stdout
+    assert "time         1 to 6 (5 frames, 30 time codes a second)" in result.stdout  # 24 frames a second
+    summary = __import__("json").loads(run_cli("info", source, "--json", cwd=tmp_path).stdout)
+    assert [p["kind"] for p in summary["prims"]] == ["points", "rigid", "rigid"]

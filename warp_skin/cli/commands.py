@@ -436,12 +436,66 @@ def _print_gltf_summary(path, summary: dict, regions: int) -> None:
     print(f"clips        {len(summary['clips'])}: {clips or 'none'}")
 
 
+def _usd_summary(path) -> dict:
+    """A UsdSkel stage's skinned prims, skeletons and time range, for ``info``."""
+    from ..io.usd_scene import load_usd
+
+    scene = load_usd(path, faces=False)
+    prims = []
+    for skin in scene.skins:
+        prims.append(
+            {
+                "path": skin.path,
+                "kind": "rigid" if skin.kind == "xform" else "points",
+                "points": 0 if skin.mesh is None else skin.mesh.point_count,
+                "influences": skin.capture.max_influences if skin.skinned else 0,
+                "joints": skin.capture.region_count if skin.skinned else 0,
+                "method": skin.method,
+                "blend_shapes": [] if skin.shapes is None else skin.shapes.names,
+                "normals": skin.normals_interpolation,
+            }
+        )
+    return {
+        "prims": prims,
+        "skeletons": scene.skeleton_count,
+        "points": sum(p["points"] for p in prims),
+        "start": scene.start,
+        "end": scene.end,
+        "time_codes_per_second": scene.fps,
+        "frames": len(scene.frames()),
+    }
+
+
+def _print_usd_summary(path, summary: dict) -> None:
+    prims = summary["prims"]
+    print(f"stage        {path}")
+    print(f"skinned      {len(prims)} prims, {summary['points']} points, {summary['skeletons']} skeletons")
+    for prim in prims:
+        shapes = f", blend shapes {', '.join(prim['blend_shapes'])}" if prim["blend_shapes"] else ""
+        normals = f", {prim['normals']} normals" if prim["normals"] else ""
+        print(
+            f"  {prim['kind']:6s}  {prim['path']:36s} {prim['points']:7d} points  K={prim['influences']} of "
+            f"{prim['joints']} joints  {prim['method']}{normals}{shapes}"
+        )
+    print(
+        f"time         {summary['start']:g} to {summary['end']:g} ({summary['frames']} frames, "
+        f"{summary['time_codes_per_second']:g} time codes a second)"
+    )
+
+
 def _cmd_info(args) -> int:
     from ..io.files import load_capture
     from ..io.houdini import is_houdini_path
 
     if args.regions < 0:
         raise UsageError(f"--regions: {args.regions} (a count, 0 or more)")
+    if _is_usd_scene(args.capture):
+        summary = _usd_summary(args.capture)
+        if args.json:
+            print(json.dumps(summary, indent=2))
+        else:
+            _print_usd_summary(args.capture, summary)
+        return 0
     if Path(args.capture).suffix.lower() in GLTF_SUFFIXES:
         summary = _gltf_summary(args.capture)
         if args.json:
@@ -600,7 +654,19 @@ def _fps(value, default: float) -> float:
 def _cmd_animate(args) -> int:
     from ..pipeline.animation import GltfSource, RigSource
 
-    if Path(args.mesh).suffix.lower() in GLTF_SUFFIXES:
+    if _is_usd_scene(args.mesh):
+        from ..io.usd_scene import load_usd
+        from ..pipeline.animation import UsdSource
+
+        for option in ("capture", "rig", "animation", "shapes", "shape_target", "shape_weights"):
+            if getattr(args, option):
+                flag = "--" + option.replace("_", "-")
+                raise UsageError(f"{flag}: a USD stage carries its own skinning and animation; leave {flag} out")
+        source = UsdSource(load_usd(args.mesh))
+        if not source.skins:
+            raise UsageError(f"{args.mesh}: no skinned prim with points to write ({', '.join(source.skipped)})")
+        fps = _fps(args.fps, source.fps)
+    elif Path(args.mesh).suffix.lower() in GLTF_SUFFIXES:
         from ..io.gltf import load_gltf
 
         for option in ("capture", "rig"):
@@ -636,6 +702,11 @@ def _cmd_animate(args) -> int:
     return _run_frames(source, frames, output, args, fps)
 
 
+def _is_usd_scene(path: str) -> bool:
+    """Whether an input is a USD stage (read as a UsdSkel scene)."""
+    return Path(path).suffix.lower() in USD_SUFFIXES + (".usdz",)
+
+
 def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
     """``animate`` in chunks of frames: over a Dask cluster (``--scheduler``), or here with resumable,
     manifest-recorded writes."""
@@ -652,11 +723,13 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
     if args.pin is not None:
         options["pinned"] = tuple(int(p) for p in parse_group(args.pin, _point_total(args, gltf)))
     workers = int(args.scheduler.split(":")[1]) if (args.scheduler or "").startswith("local:") else 1
+    usd = _is_usd_scene(args.mesh)
     job = AnimateJob(
-        mesh=None if gltf else args.mesh,
+        mesh=None if gltf or usd else args.mesh,
         capture=args.capture,
         rig=args.rig,
         gltf=args.mesh if gltf else None,
+        usd=args.mesh if usd else None,
         clip=args.animation,
         fps=fps,
         group=None if group is None else tuple(int(g) for g in group),
@@ -721,6 +794,10 @@ def _point_total(args, gltf: bool) -> int:
         from ..io.gltf import load_gltf
 
         return sum(len(m.rest_points) for m in load_gltf(args.mesh).meshes)
+    if _is_usd_scene(args.mesh):
+        from ..io.usd_scene import load_usd
+
+        return sum(s.mesh.point_count for s in load_usd(args.mesh, faces=False).skins if s.mesh is not None)
     from ..io.mesh import load_mesh
 
     return load_mesh(args.mesh).point_count

@@ -142,6 +142,15 @@ class UsdScene:
         prim_world = _matrices(self._xform_cache.GetLocalToWorldTransform(prim))[0]
         return skeleton_world @ np.linalg.inv(prim_world)
 
+    def to_world(self, skin: UsdSkin, time: float) -> np.ndarray:
+        """shape [4, 4]: skeleton space to world space at ``time`` (the skeleton's local-to-world; the
+        prim's own for a prim without joint influences)."""
+        from pxr import Usd
+
+        self._xform_cache.SetTime(Usd.TimeCode(time))
+        prim = skin._skeleton.GetPrim() if skin.skinned else self.stage.GetPrimAtPath(skin.path)
+        return _matrices(self._xform_cache.GetLocalToWorldTransform(prim))[0]
+
     def shape_weights(self, skin: UsdSkin, time: float) -> np.ndarray | None:
         """shape [shape_count]: the prim's blend shape weights at ``time`` in its ``skel:blendShapes``
         order (0 for a shape the animation does not drive); None without blend shapes."""

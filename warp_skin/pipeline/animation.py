@@ -79,12 +79,15 @@ class Skin:
         mesh: its rest mesh (:class:`warp_skin.Mesh`): points, faces, normals, point attributes.
         capture: its capture, made for the mesh's points.
         shapes: its blend shapes (:class:`~warp_skin.BlendShapes`), applied before skinning, or None.
+        method: the skinning method its file asks for (a USD prim's ``skinningMethod``), used where a
+            run's method is the default ``"linear"``; None: the run's.
     """
 
     name: str
     mesh: object
     capture: Capture
     shapes: object = None
+    method: str | None = None
 
 
 @dataclass(eq=False)
@@ -152,6 +155,87 @@ class GltfSource:
     def shape_weights(self, frame: float) -> list[np.ndarray | None]:
         """Each skin's morph weights at the frame (None for a skin without morph targets)."""
         return [m.shape_weights(self.clip, (frame - 1.0) / self.fps) for m in self.asset.meshes]
+
+
+class UsdSource:
+    """Every point-based skinned prim of a UsdSkel stage (:func:`warp_skin.load_usd`), posed by its
+    animations; frame F is time code F. Points come out in world space (the skeleton's local-to-world
+    folded into the joints' transforms: exact for linear blending, and for dual quaternions under a
+    rigid or uniformly scaled skeleton transform); a prim with blend shapes and no joints moves by its
+    own transform. Implicit gprims (a Sphere) have no points to write and are left out by name."""
+
+    def __init__(self, scene):
+        self.scene = scene
+        self.name = f"USD {Path(scene.path).name}"
+        self.fps = float(scene.stage.GetFramesPerSecond() or scene.fps)
+        self.usd_skins = [s for s in scene.skins if s.mesh is not None]
+        self.skipped = [s.path for s in scene.skins if s.mesh is None]
+        self.skins = [
+            Skin(s.path, _bound_mesh(s), s.capture, None if s.shapes is None else _bound_shapes(s), s.method)
+            for s in self.usd_skins
+        ]
+
+    def default_frames(self) -> list[float]:
+        return self.scene.frames()
+
+    def poses(self, frame: float) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        poses = []
+        for skin in self.usd_skins:
+            xforms = self.scene.skinning_xforms(skin, frame)
+            poses.append((xforms @ self.scene.to_world(skin, frame), None))
+        return poses
+
+    def shape_weights(self, frame: float) -> list[np.ndarray | None]:
+        return [self.scene.shape_weights(skin, frame) for skin in self.usd_skins]
+
+
+def _bound_mesh(skin):
+    """A USD prim's rest mesh with its geomBindTransform applied (what the skinning transforms move)."""
+    from ..io.mesh import Mesh
+
+    bind = skin.geom_bind
+    mesh = skin.mesh
+    normals = None
+    if mesh.normals is not None:
+        moved = mesh.normals @ np.linalg.inv(bind[:3, :3]).T
+        normals = moved / np.maximum(np.linalg.norm(moved, axis=1, keepdims=True), 1e-30)
+    return Mesh(
+        points=mesh.points @ bind[:3, :3] + bind[3, :3],
+        faces=mesh.faces,
+        normals=normals,
+        normal_points=mesh.normal_points,
+        source=mesh.source,
+    )
+
+
+def _bound_shapes(skin):
+    """The prim's blend shapes with their offsets moved by the geomBindTransform's 3x3."""
+    from ..model.shapes import BlendShapes
+
+    return transformed_shapes(skin.shapes, skin.geom_bind[:3, :3], BlendShapes)
+
+
+def transformed_shapes(shapes, linear: np.ndarray, BlendShapes):
+    """``shapes`` with every offset moved by ``linear`` (a 3x3, row vectors) and every normal offset by
+    its inverse transpose, so that they add to transformed rest points and normals."""
+    inverse_transpose = np.linalg.inv(linear).T
+    pairs = []
+    for shape in shapes.shapes:
+        primary, inbetweens = None, []
+        for target in shape.targets:
+            entry = {"offsets": target.offsets @ linear}
+            if target.indices is not None:
+                entry["indices"] = target.indices
+            if target.normal_offsets is not None:
+                entry["normal_offsets"] = target.normal_offsets @ inverse_transpose
+            if target.weight == 1.0:
+                primary = entry
+            else:
+                inbetweens.append({"weight": target.weight, **entry})
+        if inbetweens:
+            primary["inbetweens"] = inbetweens
+        pairs.append((shape.name, primary))
+    return BlendShapes.from_offsets(shapes.point_count, pairs)
 
 
 def gltf_deformers(asset, *, device=None) -> list:
@@ -386,7 +470,7 @@ def animate_frames(
                 options = dict(
                     object_xform=object_xform,
                     normalize=normalize,
-                    method=method,
+                    method=skin.method if method == "linear" and skin.method else method,
                     group=None if masks is None else masks[i],
                 )
                 if skin.shapes is not None and not mush and per_frame_shapes[0][i] is not None:

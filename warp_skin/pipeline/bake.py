@@ -18,6 +18,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..errors import UsageError, require
 from ..io.usd_scene import USD_SCENE_SUFFIXES, UsdScene, UsdSkin, load_usd
+from .animation import transformed_shapes
 
 __all__ = ["BakeReport", "bake_usd"]
 
@@ -47,7 +48,7 @@ class _SkinBaker:
         rest = points @ bind[:3, :3] + bind[3, :3]  # geomBindTransform first, as UsdSkel applies it
         shapes = None
         if skin.shapes is not None:
-            shapes = _transformed_shapes(skin.shapes, bind[:3, :3], BlendShapes)
+            shapes = transformed_shapes(skin.shapes, bind[:3, :3], BlendShapes)
         self.normal_points = None
         self.rest_normals = None
         if skin.mesh.normals is not None:
@@ -107,29 +108,6 @@ class _SkinBaker:
 
     def close(self) -> None:
         self.deformer.close()
-
-
-def _transformed_shapes(shapes, linear: np.ndarray, BlendShapes):
-    """``shapes`` with every offset moved by the geomBindTransform's 3x3 (row vectors) and every normal
-    offset by its inverse transpose, so that they add to the bound rest points and normals."""
-    inverse_transpose = np.linalg.inv(linear).T
-    pairs = []
-    for shape in shapes.shapes:
-        primary, inbetweens = None, []
-        for target in shape.targets:
-            entry = {"offsets": target.offsets @ linear}
-            if target.indices is not None:
-                entry["indices"] = target.indices
-            if target.normal_offsets is not None:
-                entry["normal_offsets"] = target.normal_offsets @ inverse_transpose
-            if target.weight == 1.0:
-                primary = entry
-            else:
-                inbetweens.append({"weight": target.weight, **entry})
-        if inbetweens:
-            primary["inbetweens"] = inbetweens
-        pairs.append((shape.name, primary))
-    return BlendShapes.from_offsets(shapes.point_count, pairs)
 
 
 def bake_usd(

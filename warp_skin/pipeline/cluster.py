@@ -41,7 +41,8 @@ class AnimateJob:
     """What to animate, as files (small enough to send to every worker).
 
     Either ``mesh`` + ``rig`` or ``mesh`` + ``poses`` (a pose file's frames), with ``capture`` (default the
-    mesh file's own, a Houdini file's ``boneCapture``); or ``gltf`` + ``clip`` (+ ``fps``). The
+    mesh file's own, a Houdini file's ``boneCapture``); or ``gltf`` + ``clip`` (+ ``fps``); or ``usd``, a
+    UsdSkel stage with its own animation. The
     deformation options are those of :func:`warp_skin.animation.animate_frames` (``houdini_attributes``
     is its ``attributes``); ``capture_form`` is :func:`warp_skin.save_mesh`'s, for Houdini outputs.
     """
@@ -51,6 +52,7 @@ class AnimateJob:
     rig: str | None = None
     poses: str | None = None
     gltf: str | None = None
+    usd: str | None = None
     clip: str | None = None
     fps: float = 24.0
     method: str = "linear"
@@ -74,12 +76,13 @@ class AnimateJob:
 
     def files(self) -> list[str]:
         targets = [path for _, path in self.shape_targets or ()]
-        return [p for p in (self.mesh, self.capture, self.rig, self.poses, self.gltf, self.shapes, *targets) if p]
+        inputs = (self.mesh, self.capture, self.rig, self.poses, self.gltf, self.usd, self.shapes, *targets)
+        return [p for p in inputs if p]
 
     def check(self) -> None:
         """Refuse an incomplete job before anything is sent anywhere."""
-        if bool(self.gltf) == bool(self.mesh):
-            raise UsageError("job: give either a mesh (with a rig) or a glTF asset (with a clip)")
+        if [bool(self.gltf), bool(self.mesh), bool(self.usd)].count(True) != 1:
+            raise UsageError("job: give one of a mesh (with a rig), a glTF asset (with a clip) or a USD stage")
         if self.mesh and bool(self.rig) == bool(self.poses):
             raise UsageError("job: a mesh needs a rig or a pose file (one of them)")
         if self.gltf and not self.clip:
@@ -163,6 +166,11 @@ def _source(job: AnimateJob):
                 from ..io.gltf import load_gltf
 
                 source = GltfSource(load_gltf(job.gltf), job.clip, job.fps)
+            elif job.usd:
+                from ..io.usd_scene import load_usd
+                from .animation import UsdSource
+
+                source = UsdSource(load_usd(job.usd))
             else:
                 from ..io.files import load_capture, load_pose_frames
                 from ..io.mesh import load_mesh
