@@ -65,8 +65,11 @@ def needs_robot(text: str, folder) -> None:
 def test_python_snippet_runs(after_quick_start, index):
     code = blocks("python")[index]
     needs_robot(code, after_quick_start)
-    if "write_usd" in code:
+    if "write_usd" in code or "usd" in code:
         pytest.importorskip("pxr", reason="usd-core is not installed")
+    for asset in re.findall(r"\.\./shared/assets/[\w./-]+", code):
+        if not (after_quick_start / asset).exists():
+            pytest.skip(f"{asset} is not here")
     result = subprocess.run([sys.executable, "-c", code], cwd=after_quick_start, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
 
@@ -79,7 +82,7 @@ def command_lines() -> list[str]:
 @pytest.mark.parametrize("line", command_lines())
 def test_command_runs(after_quick_start, line):
     needs_robot(line, after_quick_start)
-    if re.search(r"\.usda?c?\b", line.split(" -o ")[-1]):
+    if re.search(r"\.usd[acz]?\b", line):
         pytest.importorskip("pxr", reason="usd-core is not installed")
     arguments = shlex.split(line)[1:]
     result = subprocess.run(
@@ -91,4 +94,4 @@ def test_command_runs(after_quick_start, line):
 
 def test_the_readme_has_its_snippets():
     # The two quick-start commands, then Python, command-line and rig-file blocks below them.
-    assert README.count("```bash") >= 7 and len(blocks("python")) == 4 and len(command_lines()) == 21
+    assert README.count("```bash") >= 7 and len(blocks("python")) == 5 and len(command_lines()) == 24

@@ -141,7 +141,7 @@ def test_the_bake_command(tmp_path):
     result = run_cli("bake", source, "-o", "baked.usda", "--frames", "2-4", "--device", "cpu", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert result.stderr == ""
-    assert "baked 1 point prims and 2 rigid transforms at 3 frames" in result.stdout
+    assert "warp-skin: baked 1 point prims and 2 rigid transforms at 3 frames" in result.stdout
     stage = Usd.Stage.Open(str(tmp_path / "baked.usda"))
     points = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Character/Body")).GetPointsAttr()
     assert points.GetTimeSamples() == [2.0, 3.0, 4.0]

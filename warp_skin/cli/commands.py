@@ -468,7 +468,7 @@ def _usd_summary(path) -> dict:
 
 def _print_usd_summary(path, summary: dict) -> None:
     prims = summary["prims"]
-    print(f"stage        {path}")
+    print(f"scene        {path}")
     print(f"skinned      {len(prims)} prims, {summary['points']} points, {summary['skeletons']} skeletons")
     for prim in prims:
         shapes = f", blend shapes {', '.join(prim['blend_shapes'])}" if prim["blend_shapes"] else ""
@@ -1081,7 +1081,7 @@ def _cmd_bake(args) -> int:
         if progress is not None:
             progress.close()
     print(
-        f"baked {len(report.point_prims)} point prims and {len(report.xform_prims)} rigid transforms at "
+        f"warp-skin: baked {len(report.point_prims)} point prims and {len(report.xform_prims)} rigid transforms at "
         f"{len(report.frames)} frames to {report.output}"
     )
     return 0

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path
+from ..atomic import atomic_path, make_folders
 from ..errors import UsageError, require
 from ..io.usd_scene import USD_SCENE_SUFFIXES, UsdScene, UsdSkin, load_usd
 from .animation import transformed_shapes
@@ -144,6 +144,7 @@ def bake_usd(
     if Path(source).suffix.lower() not in USD_SCENE_SUFFIXES:
         raise UsageError(f"source: {source}: USD scenes are {', '.join(USD_SCENE_SUFFIXES)}")
     scene = load_usd(source, faces=False)  # a bake writes points, never the topology
+    make_folders(output)
     times = [float(f) for f in (scene.sample_times() if frames is None else frames)]
     if not times:
         raise UsageError("frames: none to bake")
