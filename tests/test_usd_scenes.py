@@ -214,3 +214,23 @@ def test_info_lists_a_stages_skinned_prims_and_time_range(tmp_path):
     assert "time         1 to 6 (5 frames, 30 time codes a second)" in result.stdout  # 24 frames a second
     summary = __import__("json").loads(run_cli("info", source, "--json", cwd=tmp_path).stdout)
     assert [p["kind"] for p in summary["prims"]] == ["points", "rigid", "rigid"]
+
+
+def test_instanced_skel_roots_are_baked_not_skipped(tmp_path):
+    from usd_scenes import instanced_scene
+
+    character = several_roots_scene(tmp_path / "character.usda")
+    instanced = instanced_scene(tmp_path / "instanced.usda", character)
+    plain = instanced_scene(tmp_path / "plain.usda", character, instanceable=False)
+    stage = Usd.Stage.Open(str(instanced))
+    meshes = [p for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.IsA(UsdGeom.Mesh)]
+    assert len(meshes) == 2 and all(p.IsInstanceProxy() for p in meshes)
+    report = bake_usd(instanced, tmp_path / "baked.usdc", device="cpu")
+    assert report.point_prims == ("/Crowd/P0/C/Mesh", "/Crowd/P1/C/Mesh")
+    ours = Usd.Stage.Open(str(report.output))
+    reference = baked_by_usd(plain)  # BakeSkinning skips instances: the same scene without them
+    for time in report.frames:
+        for path in report.point_prims:
+            np.testing.assert_allclose(
+                world_points(ours, path, time)[0], world_points(reference, path, time)[0], atol=1e-5
+            )

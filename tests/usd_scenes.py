@@ -213,3 +213,19 @@ def package_usdz(source, target) -> None:
     from pxr import UsdUtils
 
     assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(source)), str(target))
+
+
+def instanced_scene(path, character, *, instanceable: bool = True):
+    """Two instances of ``character``'s ``/Left`` SkelRoot (several_roots_scene), each under its own
+    translated Xform; ``instanceable=False`` gives the same scene without instancing."""
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(4)
+    for i in range(2):
+        outer = UsdGeom.Xform.Define(stage, f"/Crowd/P{i}")
+        outer.AddTranslateOp().Set(Gf.Vec3d(5.0 * i, 0, 0))
+        prim = stage.DefinePrim(f"/Crowd/P{i}/C")  # typeless: the reference makes it a SkelRoot
+        prim.GetReferences().AddReference(str(character), "/Left")
+        prim.SetInstanceable(instanceable)
+    stage.GetRootLayer().Save()
+    return path

@@ -129,6 +129,20 @@ class UsdScene:
             xforms = mapper.RemapTransforms(xforms, identities)
         return _matrices(xforms)
 
+    def skeleton_prim(self, skin: UsdSkin):
+        """The skin's skeleton prim as the stage places it: under an instance, the instance proxy (the
+        skeleton query names the prototype's, which has no place in the scene)."""
+        skeleton = skin._skeleton.GetPrim()
+        if not skeleton.IsInPrototype():
+            return skeleton
+        prim = self.stage.GetPrimAtPath(skin.path)
+        while prim and not prim.IsInstance():
+            prim = prim.GetParent()
+        if not prim:
+            return skeleton
+        prototype = prim.GetPrototype().GetPath()
+        return self.stage.GetPrimAtPath(skeleton.GetPath().ReplacePrefix(prototype, prim.GetPath()))
+
     def to_prim(self, skin: UsdSkin, time: float) -> np.ndarray:
         """shape [4, 4]: skeleton space to the prim's own space at ``time`` (``S . M^-1``, row vectors);
         the identity for a prim without joint influences."""
@@ -137,7 +151,7 @@ class UsdScene:
         if not skin.skinned:
             return np.eye(4)
         self._xform_cache.SetTime(Usd.TimeCode(time))
-        skeleton_world = _matrices(self._xform_cache.GetLocalToWorldTransform(skin._skeleton.GetPrim()))[0]
+        skeleton_world = _matrices(self._xform_cache.GetLocalToWorldTransform(self.skeleton_prim(skin)))[0]
         prim = self.stage.GetPrimAtPath(skin.path)
         prim_world = _matrices(self._xform_cache.GetLocalToWorldTransform(prim))[0]
         return skeleton_world @ np.linalg.inv(prim_world)
@@ -148,7 +162,7 @@ class UsdScene:
         from pxr import Usd
 
         self._xform_cache.SetTime(Usd.TimeCode(time))
-        prim = skin._skeleton.GetPrim() if skin.skinned else self.stage.GetPrimAtPath(skin.path)
+        prim = self.skeleton_prim(skin) if skin.skinned else self.stage.GetPrimAtPath(skin.path)
         return _matrices(self._xform_cache.GetLocalToWorldTransform(prim))[0]
 
     def shape_weights(self, skin: UsdSkin, time: float) -> np.ndarray | None:
@@ -177,7 +191,7 @@ class UsdScene:
         xforms = Vt.Matrix4dArray.FromNumpy(self.skinning_xforms(skin, time))
         skinned = _matrices(skin._query.ComputeSkinnedTransform(xforms, Usd.TimeCode(time)))[0]
         self._xform_cache.SetTime(Usd.TimeCode(time))
-        skeleton_world = _matrices(self._xform_cache.GetLocalToWorldTransform(skin._skeleton.GetPrim()))[0]
+        skeleton_world = _matrices(self._xform_cache.GetLocalToWorldTransform(self.skeleton_prim(skin)))[0]
         prim = self.stage.GetPrimAtPath(skin.path)
         parent_world = _matrices(self._xform_cache.GetParentToWorldTransform(prim))[0]
         return skinned @ skeleton_world @ np.linalg.inv(parent_world)

@@ -1,7 +1,9 @@
 """UsdSkel baked to point caches, a drop-in for ``UsdSkel.BakeSkinning``: the same stage, flattened, with
 every skinned prim's ``points`` (and ``normals`` where it has them, and ``extent``) time-sampled at each
 frame in the prim's own space, rigid gprims' transforms baked, and the skinning bindings taken off, as
-BakeSkinning leaves them (SkelRoots become Xforms, skinned prims bind no skeleton).
+BakeSkinning leaves them (SkelRoots become Xforms, skinned prims bind no skeleton). Instanced SkelRoots
+are baked too (BakeSkinning skips them): each instance that holds a skinned prim is made an ordinary
+prim in the output, so that its prims can hold their own samples.
 
 Per joint everything comes from usd-core (:mod:`warp_skin.io.usd_scene`); per point, the Deformer's kernels.
 For linear blending the skeleton-to-prim transform ``S . M^-1`` is folded into the joints' transforms
@@ -149,6 +151,7 @@ def bake_usd(
     if not times:
         raise UsageError("frames: none to bake")
     baked = Usd.Stage.Open(scene.stage.Flatten())
+    _uninstance(baked, [skin.path for skin in scene.skins])
     points_skins = [s for s in scene.skins if s.kind == "points"]
     xform_skins = [s for s in scene.skins if s.kind == "xform"]
     bakers = [_SkinBaker(scene, skin, device, threads) for skin in points_skins]
@@ -228,12 +231,29 @@ def _gf_matrix(matrix: np.ndarray):
     return Gf.Matrix4d(*(float(v) for v in np.asarray(matrix, dtype=np.float64).reshape(-1)))
 
 
+def _uninstance(stage, paths: list[str]) -> None:
+    """Make every instance that holds a skinned prim an ordinary prim, so that its prims can take the
+    baked samples (BakeSkinning skips instances; a bake should not)."""
+    for path in paths:
+        prim = stage.GetPrimAtPath(path)
+        while prim and prim.IsInstanceProxy():
+            ancestor = prim.GetParent()
+            while ancestor and not ancestor.IsInstance():
+                ancestor = ancestor.GetParent()
+            if not ancestor:
+                break
+            ancestor.SetInstanceable(False)
+            prim = stage.GetPrimAtPath(path)
+
+
 def _unbind(stage, scene: UsdScene) -> None:
     """Take the skinning off, as BakeSkinning does: SkelRoots become Xforms, baked prims bind no skeleton."""
     from pxr import Usd, UsdSkel
 
-    for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
-        if prim.IsA(UsdSkel.Root) and not prim.IsInstanceProxy():
+    roots = [p.GetPath() for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.IsA(UsdSkel.Root)]
+    for path in roots:  # collected first: retyping a prim recomposes the stage under a traversal
+        prim = stage.GetPrimAtPath(path)
+        if prim and not prim.IsInstanceProxy():
             prim.SetTypeName("Xform")
     for skin in scene.skins:
         prim = stage.GetPrimAtPath(skin.path)
