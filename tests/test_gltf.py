@@ -395,10 +395,11 @@ def test_cli_animate_gltf_to_usd_and_ply(tmp_path, robot):
     )
     assert result.returncode == 0, result.stderr
     stage = Usd.Stage.Open(str(tmp_path / "wave.usd"))
-    points = UsdGeom.Mesh(stage.GetDefaultPrim()).GetPointsAttr()
-    np.testing.assert_allclose(
-        np.asarray(points.Get(5)), np.concatenate(deform_gltf(asset, "Wave", 4 / 12.0)), atol=1e-5
-    )
+    # One prim a mesh, in the asset's mesh order, under the default prim.
+    prims = [p for p in Usd.PrimRange(stage.GetDefaultPrim()) if p.IsA(UsdGeom.Mesh)]
+    assert len(prims) == len(asset.meshes) and len({p.GetName() for p in prims}) == len(prims)
+    written = np.concatenate([np.asarray(UsdGeom.Mesh(p).GetPointsAttr().Get(5)) for p in prims])
+    np.testing.assert_allclose(written, np.concatenate(deform_gltf(asset, "Wave", 4 / 12.0)), atol=1e-5)
     result = run_cli("animate", ROBOT, "--animation", "Wave", "--frames", "1-2", "-o", "w.$F4.ply", cwd=tmp_path)
     assert result.returncode == 0 and (tmp_path / "w.0002.ply").is_file(), result.stderr
     bad = run_cli("animate", ROBOT, "--animation", "Moonwalk", "-o", "x.usd", cwd=tmp_path)

@@ -234,3 +234,30 @@ def test_instanced_skel_roots_are_baked_not_skipped(tmp_path):
             np.testing.assert_allclose(
                 world_points(ours, path, time)[0], world_points(reference, path, time)[0], atol=1e-5
             )
+
+
+def test_a_scenes_frames_keep_its_meshes_apart(tmp_path):
+    # USD: one prim a mesh (at its own prim path, in world space); Houdini: a name primitive attribute;
+    # OBJ: a group a mesh; PLY: each point's part number.
+    source = USD_ASSETS / "openusd_lbs.usda"
+    if not source.is_file():
+        pytest.skip(f"{source} is not here (../shared/assets/usd)")
+    for output in ("o/all.usda", "o/x.$F4.bgeo.sc", "o/x.$F4.obj", "o/x.$F4.ply"):
+        result = run_cli("animate", source, "--frames", "1-2", "-o", output, "--device", "cpu", cwd=tmp_path)
+        assert result.returncode == 0, result.stderr
+    reference = baked_by_usd(source)
+    stage = Usd.Stage.Open(str(tmp_path / "o" / "all.usda"))
+    paths = ["/Root/Mesh", "/Root/MeshWithFaceVaryingNormals", "/Root/MeshWithNormals", "/Root/Curves"]
+    assert [str(p.GetPath()) for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)] == paths
+    for path in paths:
+        written = np.asarray(UsdGeom.Mesh(stage.GetPrimAtPath(path)).GetPointsAttr().Get(2), dtype=np.float64)
+        np.testing.assert_allclose(written, world_points(reference, path, 2)[0], atol=1e-5)
+    from warp_skin.io.houdini import read_geometry
+
+    geometry = read_geometry(tmp_path / "o" / "x.0002.bgeo.sc")
+    names = geometry.string("primitive", "name")
+    assert sorted(set(names)) == sorted(paths[:3])  # the curves have no faces to name
+    obj = (tmp_path / "o" / "x.0002.obj").read_text()
+    assert [line for line in obj.splitlines() if line.startswith("g ")] == [f"g {p}" for p in paths]
+    ply = ws.load_mesh(tmp_path / "o" / "x.0002.ply")
+    assert np.bincount(ply.point_attributes["part"].astype(int)).tolist() == [40, 12, 12, 40]

@@ -1254,11 +1254,13 @@ def write_mesh(
     velocities=None,
     capture_form: str | None = None,
     attributes: dict | None = None,
+    primitive_names: list[str] | None = None,
 ) -> None:
     """Write a mesh as Houdini geometry: a file read in (``geometry``) whole with only the new values, or a
     new file of ``faces`` (triangles). ``capture`` replaces the capture; ``own_capture`` (the mesh's) is
     written into a new file, or into a read-in one when ``capture_form`` asks for a form; ``attributes``:
-    ``{(klass, name): values or None}`` replaced or removed."""
+    ``{(klass, name): values or None}`` replaced or removed; ``primitive_names``: one string a primitive,
+    written as the ``name`` primitive attribute (Houdini's way of telling pieces apart)."""
     points = np.asarray(points, dtype=np.float32)
     new_file = geometry is None
     geometry = GeometryFile.from_mesh(points, faces) if new_file else geometry.copy()
@@ -1276,6 +1278,8 @@ def write_mesh(
             geometry.set_numeric(klass, name, np.asarray(values, dtype=np.float32))
     if velocities is not None:
         geometry.set_numeric("point", "v", np.asarray(velocities, dtype=np.float32), type_info="vector")
+    if primitive_names is not None:
+        geometry.set_string("primitive", "name", primitive_names)
     chosen = capture if capture is not None else (own_capture if new_file or capture_form is not None else None)
     if chosen is not None:
         geometry.set_capture(chosen, form=capture_form or "packed")

@@ -46,6 +46,9 @@ class Mesh:
             the point of the first face corner that uses it; -1 for an unused ``vn``).
         point_attributes: further per-point PLY properties, name -> shape [point_count] or [point_count, c].
         colors: shape [point_count, 4] uint8 RGBA, or None.
+        parts: for a mesh made of several (a scene's meshes in one frame): ``((name, point_count), ...)``,
+            the meshes in point order. Writers keep them apart: one USD prim per part, an OBJ group, a
+            Houdini ``name`` primitive attribute, a PLY ``part`` vertex property (the part's number).
         source: the file it was read from.
         capture: the capture a Houdini file carries (``boneCapture``), or None.
         houdini: a Houdini file's whole tree (:class:`warp_skin.houdini.GeometryFile`), so that saving
@@ -61,6 +64,7 @@ class Mesh:
     source: Path | None = None
     capture: object = None
     houdini: object = field(default=None, repr=False)
+    parts: tuple | None = None
     _obj_lines: list | None = field(default=None, repr=False)
 
     @property
@@ -149,6 +153,8 @@ def _save_obj(path: Path, mesh: Mesh, points, *, normals, velocities, **_) -> No
 
 
 def _save_ply(path: Path, mesh: Mesh, points, *, normals, colors, point_attributes, velocities, **_) -> None:
+    if mesh.parts and "part" not in point_attributes:  # PLY has no strings: each point's part number
+        point_attributes = {**point_attributes, "part": part_of_points(mesh.parts).astype(np.int32)}
     if velocities is not None:
         point_attributes = {**point_attributes, **{f"v{axis}": velocities[:, i] for i, axis in enumerate("xyz")}}
     data = _ply_bytes(mesh, points, normals, colors, point_attributes)
@@ -167,9 +173,14 @@ def _save_houdini(
 ):
     from .houdini import write_mesh
 
+    names = None
+    if mesh.parts and mesh.houdini is None:  # each triangle named by the part it starts in, as Houdini's name
+        labels = [name for name, _ in mesh.parts]
+        first_corners = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)[:, 0]
+        names = [labels[i] for i in part_of_points(mesh.parts)[first_corners]]
     write_mesh(
         path, mesh.houdini, mesh.faces, points, normals=normals, capture=capture, own_capture=mesh.capture,
-        velocities=velocities, capture_form=capture_form, attributes=houdini_attributes,
+        velocities=velocities, capture_form=capture_form, attributes=houdini_attributes, primitive_names=names,
     )  # fmt: skip
 
 
@@ -382,6 +393,16 @@ def _records(kind: str, values: np.ndarray) -> str:
     return (f"{kind} %.9g %.9g %.9g\n" * len(rows)) % tuple(rows.ravel().tolist())
 
 
+def part_of_points(parts) -> np.ndarray:
+    """shape [point_count], int64: each point's part number (parts as :attr:`Mesh.parts`)."""
+    return np.repeat(np.arange(len(parts)), [count for _, count in parts])
+
+
+def obj_group_name(name: str) -> str:
+    """A part's name as one OBJ group name (no spaces: a ``g`` line's names are space-separated)."""
+    return "_".join(str(name).split()) or "part"
+
+
 def _face_records(faces: np.ndarray, with_normals: bool) -> str:
     """``f`` lines of triangles (0-based point numbers in, 1-based out; ``a//a`` corners with per-point
     normals), newline-terminated, as one string (one ``%`` of a repeated template)."""
@@ -396,7 +417,16 @@ def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> str
         # A mesh from a PLY (or built in code): plain v / vn / f records, one normal per point.
         per_point_normals = normals is not None and len(normals) == len(points)
         normal_block = _records("vn", normals) if per_point_normals else ""
-        return _records("v", points) + normal_block + _face_records(mesh.faces, per_point_normals)
+        if not mesh.parts:
+            return _records("v", points) + normal_block + _face_records(mesh.faces, per_point_normals)
+        # One group a part ("g name" before its faces), the faces sorted by the part they start in.
+        part_of = part_of_points(mesh.parts)[np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)[:, 0]]
+        order = np.argsort(part_of, kind="stable")
+        blocks = [_records("v", points), normal_block]
+        for number, (name, _) in enumerate(mesh.parts):
+            faces = np.asarray(mesh.faces)[order[part_of[order] == number]]
+            blocks.append(f"g {obj_group_name(name)}\n" + _face_records(faces, per_point_normals))
+        return "".join(blocks)
     # A mesh read from an OBJ: every line as it was but the v / vn records (a v line's tail kept).
     v_lines = _records("v", points).split("\n")
     vn_lines = _records("vn", normals).split("\n") if normals is not None and len(normals) else []

@@ -46,7 +46,7 @@ def write_usd(
         the number of frames written.
     """
     require("pxr", "usd", "USD output")
-    from pxr import Sdf, Usd, UsdGeom, Vt
+    from pxr import Usd, UsdGeom
 
     path = Path(path)
     if path.suffix.lower() not in (".usd", ".usda", ".usdc"):
@@ -57,20 +57,8 @@ def write_usd(
         UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
         stage.SetTimeCodesPerSecond(fps)
         stage.SetFramesPerSecond(fps)
-        geometry = UsdGeom.Mesh.Define(stage, Sdf.Path(prim_path))
-        stage.SetDefaultPrim(geometry.GetPrim())
-        faces = np.asarray(mesh.faces, dtype=np.int32)
-        geometry.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
-        geometry.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(faces.reshape(-1)))
-        geometry.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-        points_attr = geometry.CreatePointsAttr()
-        normals_attr = None
+        parts = _prims(stage, mesh, prim_path)
         normal_iter = iter(normals) if normals is not None else None
-        if normal_iter is not None:
-            normals_attr = geometry.CreateNormalsAttr()
-            geometry.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-        extent_attr = geometry.CreateExtentAttr()
-        velocities_attr = None
         first = last = None
         count = 0
         for item in frames:
@@ -78,18 +66,10 @@ def write_usd(
             points = np.asarray(points, dtype=np.float32)
             if points.shape != (len(mesh.points), 3):
                 raise UsageError(f"frame {time_code:g}: {points.shape[0]} points for a mesh of {len(mesh.points)}")
-            points_attr.Set(Vt.Vec3fArray.FromNumpy(points), time_code)
-            extent_attr.Set(Vt.Vec3fArray.FromNumpy(np.stack([points.min(0), points.max(0)])), time_code)
             frame_normals = next(normal_iter) if normal_iter is not None else extras.get("normals")
-            if frame_normals is not None:
-                if normals_attr is None:
-                    normals_attr = geometry.CreateNormalsAttr()
-                    geometry.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-                normals_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(frame_normals, dtype=np.float32)), time_code)
-            if extras.get("velocities") is not None:
-                if velocities_attr is None:
-                    velocities_attr = geometry.CreateVelocitiesAttr()  # units per second, UsdGeomPointBased
-                velocities_attr.Set(Vt.Vec3fArray.FromNumpy(np.asarray(extras["velocities"], np.float32)), time_code)
+            velocities = extras.get("velocities")
+            for part in parts:
+                part.write(time_code, points, frame_normals, velocities)
             first = time_code if first is None else min(first, time_code)
             last = time_code if last is None else max(last, time_code)
             count += 1
@@ -100,3 +80,69 @@ def write_usd(
         stage.GetRootLayer().Save()
         del stage
     return count
+
+
+class _Prim:
+    """One mesh prim of a point cache: its points ``first .. first + count`` of the whole mesh's."""
+
+    def __init__(self, stage, path: str, faces: np.ndarray, first: int, count: int):
+        from pxr import Sdf, UsdGeom, Vt
+
+        self.first, self.count = first, count
+        self.geometry = UsdGeom.Mesh.Define(stage, Sdf.Path(path))
+        local = np.asarray(faces, dtype=np.int32).reshape(-1, 3) - first
+        self.geometry.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(local), 3, dtype=np.int32)))
+        self.geometry.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(local.reshape(-1)))
+        self.geometry.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        self.points_attr = self.geometry.CreatePointsAttr()
+        self.extent_attr = self.geometry.CreateExtentAttr()
+        self.normals_attr = self.velocities_attr = None
+
+    def write(self, time_code, points, normals, velocities) -> None:
+        from pxr import UsdGeom, Vt
+
+        window = slice(self.first, self.first + self.count)
+        values = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points[window]))
+        self.points_attr.Set(values, time_code)
+        self.extent_attr.Set(UsdGeom.PointBased.ComputeExtent(values), time_code)
+        if normals is not None:
+            if self.normals_attr is None:
+                self.normals_attr = self.geometry.CreateNormalsAttr()
+                self.geometry.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+            part = np.ascontiguousarray(np.asarray(normals, dtype=np.float32)[window])
+            self.normals_attr.Set(Vt.Vec3fArray.FromNumpy(part), time_code)
+        if velocities is not None:
+            if self.velocities_attr is None:
+                self.velocities_attr = self.geometry.CreateVelocitiesAttr()  # units per second
+            part = np.ascontiguousarray(np.asarray(velocities, dtype=np.float32)[window])
+            self.velocities_attr.Set(Vt.Vec3fArray.FromNumpy(part), time_code)
+
+
+def _prims(stage, mesh, prim_path: str) -> list:
+    """The cache's mesh prims: one at ``prim_path``, or one a part of a mesh made of several
+    (``mesh.parts``): a part named by a prim path (a USD scene's) keeps it, any other goes under
+    ``prim_path`` as a valid, unique prim name. The default prim is the first part's root."""
+    from pxr import Sdf, Tf
+
+    faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+    if not mesh.parts:
+        prim = _Prim(stage, prim_path, faces, 0, len(mesh.points))
+        stage.SetDefaultPrim(prim.geometry.GetPrim())
+        return [prim]
+    counts = [count for _, count in mesh.parts]
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+    part_of_face = np.searchsorted(np.cumsum(counts), faces[:, 0], side="right") if len(faces) else faces[:, 0]
+    used, prims = set(), []
+    for number, ((name, count), first) in enumerate(zip(mesh.parts, starts, strict=True)):
+        path = str(name)
+        if not (path.startswith("/") and Sdf.Path.IsValidPathString(path)):
+            identifier = Tf.MakeValidIdentifier(str(name)) or "mesh"
+            path = f"{prim_path}/{identifier}"
+        base, k = path, 1
+        while path in used:
+            path, k = f"{base}_{k}", k + 1
+        used.add(path)
+        prims.append(_Prim(stage, path, faces[part_of_face == number], int(first), int(count)))
+    root = Sdf.Path(prims[0].geometry.GetPath()).GetPrefixes()[0]
+    stage.SetDefaultPrim(stage.GetPrimAtPath(root))
+    return prims

@@ -320,6 +320,7 @@ def combined_mesh(skins: list[Skin]):
         faces=np.concatenate([m.faces + offsets[i] for i, m in enumerate(meshes)]),
         normals=normals,
         normal_points=normal_points,
+        parts=tuple((skin.name, skin.mesh.point_count) for skin in skins),
     )
 
 

@@ -304,8 +304,9 @@ def write_clip_stage(output, chunks: list[list], fps: float) -> None:
     clips = [clip_path(output, frames) for frames in chunks]
     first_layer = Sdf.Layer.FindOrOpen(str(clips[0]))
     first_stage = Usd.Stage.Open(first_layer)
-    source_mesh = UsdGeom.Mesh(first_stage.GetDefaultPrim())
-    prim_path = source_mesh.GetPath()
+    root = first_stage.GetDefaultPrim()  # the mesh, or the root of a scene's meshes (one prim each)
+    prim_path = root.GetPath()
+    source_meshes = [p for p in Usd.PrimRange(root) if p.IsA(UsdGeom.Mesh)]
     manifest_path = clips[0].parent / f"{output.stem}.manifest.usda"
     manifest = Usd.ClipsAPI.GenerateClipManifestFromLayers([Sdf.Layer.FindOrOpen(str(c)) for c in clips], prim_path)
     with atomic_path(manifest_path) as temporary:
@@ -316,13 +317,15 @@ def write_clip_stage(output, chunks: list[list], fps: float) -> None:
         UsdGeom.SetStageMetersPerUnit(stage, UsdGeom.GetStageMetersPerUnit(first_stage))
         stage.SetTimeCodesPerSecond(fps)
         stage.SetFramesPerSecond(fps)
-        mesh = UsdGeom.Mesh.Define(stage, prim_path)
-        stage.SetDefaultPrim(mesh.GetPrim())
-        for name in ("faceVertexCounts", "faceVertexIndices", "subdivisionScheme"):
-            value = source_mesh.GetPrim().GetAttribute(name).Get()
-            if value is not None:
-                mesh.GetPrim().CreateAttribute(name, source_mesh.GetPrim().GetAttribute(name).GetTypeName()).Set(value)
-        api = Usd.ClipsAPI(mesh.GetPrim())
+        for source in source_meshes:  # the topology once, in the top stage
+            mesh = UsdGeom.Mesh.Define(stage, source.GetPath())
+            for name in ("faceVertexCounts", "faceVertexIndices", "subdivisionScheme"):
+                value = source.GetAttribute(name).Get()
+                if value is not None:
+                    mesh.GetPrim().CreateAttribute(name, source.GetAttribute(name).GetTypeName()).Set(value)
+        top = stage.GetPrimAtPath(prim_path) or stage.DefinePrim(prim_path)
+        stage.SetDefaultPrim(top)
+        api = Usd.ClipsAPI(top)
         relative = [Sdf.AssetPath(str(c.relative_to(output.parent))) for c in clips]
         api.SetClipAssetPaths(relative)
         api.SetClipPrimPath(str(prim_path))
