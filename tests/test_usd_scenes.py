@@ -261,3 +261,18 @@ def test_a_scenes_frames_keep_its_meshes_apart(tmp_path):
     assert [line for line in obj.splitlines() if line.startswith("g ")] == [f"g {p}" for p in paths]
     ply = ws.load_mesh(tmp_path / "o" / "x.0002.ply")
     assert np.bincount(ply.point_attributes["part"].astype(int)).tolist() == [40, 12, 12, 40]
+
+
+def test_convert_writes_each_prims_mesh_capture_and_poses(tmp_path):
+    source = features_scene(tmp_path / "features.usda")
+    result = run_cli("convert", source, "-o", "parts", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "for 2 skinned prims at 5 frames" in result.stdout and "left out 1 prims with no points" in result.stdout
+    body = "World_Character_Body"
+    again = run_cli(
+        "deform", f"parts/{body}.ply", "--capture", f"parts/{body}.capture.json", "--pose", f"parts/{body}.pose.json",
+        "--frame", "1", "-o", "body1.ply", "--device", "cpu", cwd=tmp_path,
+    )  # fmt: skip
+    assert again.returncode == 0, again.stderr
+    expected = world_points(baked_by_usd(source), "/World/Character/Body", 1.0)[0]
+    np.testing.assert_allclose(ws.load_mesh(tmp_path / "body1.ply").points, expected, atol=1e-5)

@@ -862,7 +862,46 @@ def _convert_mesh(args) -> int:
     return 0
 
 
+def _convert_usd(args) -> int:
+    """A UsdSkel stage as files: each skinned prim's bound rest mesh, its capture (one region a joint),
+    its poses at every frame (the joints' skinning transforms in world space) and its blend shapes."""
+    from ..io.files import save_capture, save_pose
+    from ..io.mesh import save_mesh
+    from ..io.shape_files import save_shapes
+    from ..io.usd_scene import load_usd
+    from ..pipeline.animation import UsdSource
+
+    if args.capture:
+        raise UsageError("--capture: a USD stage carries its own")
+    source = UsdSource(load_usd(args.asset))
+    folder = Path(args.output)
+    if folder.exists() and not folder.is_dir():
+        raise UsageError(f"-o {args.output}: exists and is not a folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    frames = source.default_frames()
+    poses = {frame: source.poses(frame) for frame in frames}
+    written = 0
+    for i, skin in enumerate(source.skins):
+        name = _safe_name(skin.name)
+        save_mesh(folder / f"{name}.{args.format}", skin.mesh)
+        save_capture(skin.capture, folder / f"{name}.capture.{args.capture_format}")
+        per_frame = {f: {"xforms": dict(zip(skin.capture.paths, poses[f][i][0], strict=True))} for f in frames}
+        save_pose(folder / f"{name}.pose.json", {}, frames=per_frame)
+        written += 3
+        if skin.shapes is not None:
+            save_shapes(folder / f"{name}.shapes.json", skin.shapes)
+            written += 1
+    left_out = f"; left out {len(source.skipped)} prims with no points" if source.skipped else ""
+    print(
+        f"warp-skin: wrote {written} files for {len(source.skins)} skinned prims at {len(frames)} frames to "
+        f"{folder}{left_out}"
+    )
+    return 0
+
+
 def _cmd_convert(args) -> int:
+    if _is_usd_scene(args.asset):
+        return _convert_usd(args)
     if Path(args.asset).suffix.lower() not in GLTF_SUFFIXES:
         return _convert_mesh(args)
     if args.capture:
@@ -1269,7 +1308,9 @@ def build_parser() -> argparse.ArgumentParser:
     convert = commands.add_parser(
         "convert", help="glTF skins to meshes, captures and pose files; or a mesh to another format"
     )
-    convert.add_argument("asset", help="skinned .glb/.gltf, or a mesh (.obj, .ply, .geo, .bgeo, .bgeo.sc)")
+    convert.add_argument(
+        "asset", help="skinned .glb/.gltf, a UsdSkel stage (.usd*), or a mesh (.obj, .ply, .geo, .bgeo, .bgeo.sc)"
+    )
     convert.add_argument(
         "-o",
         "--output",
