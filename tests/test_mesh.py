@@ -147,3 +147,33 @@ def test_the_fast_obj_reader_hands_unusual_files_to_the_line_reader(tmp_path, te
         mesh = ws.load_mesh(path)
         np.testing.assert_array_equal(mesh.faces, [[0, 1, 2]])
         np.testing.assert_array_equal(mesh.points[1], [1, 0, 0])
+
+
+@pytest.mark.parametrize("case", ["plain", "normals", "colors", "attributes", "float colors", "no faces"])
+def test_the_ply_encoder_writes_what_trimesh_writes(case, rng):
+    # The numpy encoder (the face element encoded once a sequence) against trimesh's export_ply, byte
+    # for byte, and what trimesh reads back.
+    import trimesh
+
+    from warp_skin.io.mesh import _ply_bytes, _trimesh_ply_bytes
+
+    n = 200
+    points = rng.normal(size=(n, 3))
+    faces = np.zeros((0, 3), dtype=np.int64) if case == "no faces" else rng.integers(0, n, size=(150, 3))
+    normals = rng.normal(size=(n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    colors = {"colors": rng.integers(0, 255, (n, 4)).astype(np.uint8), "float colors": rng.random((n, 3))}.get(case)
+    attributes = (
+        {"part": rng.integers(0, 3, n).astype(np.int32), "vx": rng.normal(size=n)} if case == "attributes" else {}
+    )
+    mesh = ws.Mesh(points=points, faces=faces)
+    given_normals = None if case == "plain" else normals
+    ours = _ply_bytes(mesh, points, given_normals, colors, attributes)
+    expected_colors = colors
+    if colors is not None and colors.dtype.kind == "f":
+        expected_colors = np.clip(np.round(colors * 255.0), 0, 255).astype(np.uint8)
+    assert ours == _trimesh_ply_bytes(mesh, points, given_normals, expected_colors, attributes)
+    assert ours == _ply_bytes(mesh, points, given_normals, colors, attributes)  # the cached face block
+    back = trimesh.load(trimesh.util.wrap_as_stream(ours), file_type="ply", process=False)
+    np.testing.assert_allclose(back.vertices, points.astype(np.float32))
+    np.testing.assert_array_equal(np.asarray(getattr(back, "faces", np.zeros((0, 3)))).reshape(-1, 3), faces)

@@ -494,28 +494,98 @@ def _ply_mesh(path: Path, loaded) -> Mesh:
     )
 
 
-def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> bytes:
-    import trimesh
-    from trimesh.exchange.ply import export_ply
+_PLY_TYPES = {
+    "f4": "float",
+    "f8": "double",
+    "i4": "int",
+    "u4": "uint",
+    "i2": "short",
+    "u2": "ushort",
+    "i1": "char",
+    "u1": "uchar",
+}  # numpy dtype -> PLY property type, as trimesh names them
 
-    shape = trimesh.Trimesh(vertices=points, faces=mesh.faces, process=False)
+_FACE_BLOCKS: dict[int, tuple] = {}  # id(faces) -> (faces, encoded face element): a sequence's topology once
+
+
+def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> bytes:
+    """A binary PLY of the mesh with these points (and normals, colours, per-point properties): the bytes
+    trimesh's ``export_ply`` writes, made with numpy (a structured vertex block, the face element encoded
+    once per faces array and reused frame after frame); trimesh itself for per-point properties of more
+    than one column."""
     per_point_normals = normals is not None and len(normals) == len(points)
-    if normals is not None and not per_point_normals:
-        normals = None  # an OBJ's vn list has no per-point meaning in a PLY
-    if per_point_normals:
-        shape.vertex_normals = normals
     chosen_colors = mesh.colors if colors is None else np.asarray(colors)
-    if chosen_colors is not None:
-        if chosen_colors.dtype.kind == "f":
-            chosen_colors = np.clip(np.round(chosen_colors * 255.0), 0, 255).astype(np.uint8)
-        shape.visual.vertex_colors = chosen_colors
+    if chosen_colors is not None and chosen_colors.dtype.kind == "f":
+        chosen_colors = np.clip(np.round(chosen_colors * 255.0), 0, 255).astype(np.uint8)
     attributes = {**mesh.point_attributes, **point_attributes}
+    columns = []
     for name, values in attributes.items():
         values = np.asarray(values)
         if values.shape[0] != len(points):
             raise UsageError(f"point attribute {name!r}: {values.shape[0]} values for {len(points)} points")
+        values = values.astype(np.float32) if values.dtype.kind == "f" else values
+        if values.ndim != 1 or values.dtype.str.lstrip("<>|=") not in _PLY_TYPES:
+            return _trimesh_ply_bytes(mesh, points, normals if per_point_normals else None, chosen_colors, attributes)
+        columns.append((name, values))
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if per_point_normals:
+        fields += [("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")]
+    if chosen_colors is not None:
+        fields += [(channel, "u1") for channel in ("red", "green", "blue", "alpha")]
+    fields += [(name, values.dtype.newbyteorder("<")) for name, values in columns]
+    vertices = np.empty(len(points), dtype=np.dtype(fields))
+    block = np.asarray(points, dtype=np.float32)
+    vertices["x"], vertices["y"], vertices["z"] = block[:, 0], block[:, 1], block[:, 2]
+    if per_point_normals:
+        unit = np.asarray(normals, dtype=np.float32)
+        vertices["nx"], vertices["ny"], vertices["nz"] = unit[:, 0], unit[:, 1], unit[:, 2]
+    if chosen_colors is not None:
+        rgba = np.asarray(chosen_colors, dtype=np.uint8).reshape(len(points), -1)
+        if rgba.shape[1] == 3:
+            rgba = np.concatenate([rgba, np.full((len(points), 1), 255, np.uint8)], axis=1)
+        for i, channel in enumerate(("red", "green", "blue", "alpha")):
+            vertices[channel] = rgba[:, i]
+    for name, values in columns:
+        vertices[name] = values
+    lines = ["ply", "format binary_little_endian 1.0", "comment https://github.com/mikedh/trimesh",
+             f"element vertex {len(points)}"]  # fmt: skip
+    lines += [f"property {_PLY_TYPES[np.dtype(kind).str.lstrip('<>|=')]} {name}" for name, kind in fields]
+    faces = mesh.faces
+    lines += [f"element face {len(faces)}", "property list uchar int vertex_indices"]  # as trimesh, even 0
+    header = ("\n".join(lines) + "\nend_header\n").encode("ascii")
+    return b"".join([header, vertices.tobytes(), _face_block(faces)])
+
+
+def _face_block(faces) -> bytes:
+    """A PLY face element's bytes (a uchar 3, three int32 corners a triangle), encoded once per array."""
+    cached = _FACE_BLOCKS.get(id(faces))
+    if cached is not None and cached[0] is faces:
+        return cached[1]
+    triangles = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    records = np.empty(len(triangles), dtype=np.dtype([("count", "u1"), ("corners", "<i4", (3,))]))
+    records["count"] = 3
+    records["corners"] = triangles
+    encoded = records.tobytes()
+    if len(_FACE_BLOCKS) >= 8:  # a few sequences at a time; the oldest goes
+        _FACE_BLOCKS.pop(next(iter(_FACE_BLOCKS)))
+    _FACE_BLOCKS[id(faces)] = (faces, encoded)
+    return encoded
+
+
+def _trimesh_ply_bytes(mesh: Mesh, points, normals, colors, attributes: dict) -> bytes:
+    """trimesh's own PLY export, for what the numpy encoder does not write (multi-column properties)."""
+    import trimesh
+    from trimesh.exchange.ply import export_ply
+
+    shape = trimesh.Trimesh(vertices=points, faces=mesh.faces, process=False)
+    if normals is not None:
+        shape.vertex_normals = normals
+    if colors is not None:
+        shape.visual.vertex_colors = colors
+    for name, values in attributes.items():
+        values = np.asarray(values)
         shape.vertex_attributes[name] = values.astype(np.float32) if values.dtype.kind == "f" else values
-    return export_ply(shape, encoding="binary", vertex_normal=per_point_normals, include_attributes=True)
+    return export_ply(shape, encoding="binary", vertex_normal=normals is not None, include_attributes=True)
 
 
 # The one mesh-format registry: suffix -> (reader, writer). Houdini's compound suffixes (.bgeo.sc, .geo.gz)

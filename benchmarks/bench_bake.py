@@ -1,0 +1,164 @@
+"""Caches against the floor of each format: ``warp-skin animate`` end to end, one output format at a time,
+beside the time of writing as many bytes the cheapest way the format allows, in one run.
+
+For each format, the command runs twice in a fresh process: for one frame (the start-up: process start to
+that frame written, input read included) and for ``--frames`` frames. The per-frame cost of the frames
+after the first is (T_frames - T_1) / (frames - 1). The floors, measured here on the same bytes:
+
+- raw: the output's bytes a frame written with ``ndarray.tofile``, one file a frame (PLY, OBJ);
+- blosc: the uncompressed ``.bgeo`` bytes of a frame compressed with blosc as the ``.sc`` writer does
+  (LZ4, byte shuffle, typesize 4, every core) and written, one file a frame (``.bgeo.sc``);
+- usd-core: the frames' points through ``Vt.Vec3fArray.FromNumpy`` and ``Set``, then ``Save``: one
+  ``.usdc`` (``.usdc``).
+
+Targets (issue 25): PLY within 2x of raw, .bgeo.sc within 2x of blosc, .usdc within 1.5x of usd-core,
+OBJ within 4x of raw; start-up under 1 s plus the time to read the input.
+
+    python benchmarks/bench_bake.py                      # 200k points, 48 frames, every format
+    python benchmarks/bench_bake.py --points 1000000 --formats ply bgeo.sc usdc
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RIG = ROOT / "examples" / "arm_rig.json"
+TARGETS = {"ply": ("raw", 2.0), "bgeo.sc": ("blosc", 2.0), "usdc": ("usd-core", 1.5), "obj": ("raw", 4.0)}
+
+
+def make_input(folder: Path, point_count: int) -> tuple[Path, Path]:
+    """The tube arm of about ``point_count`` points as a PLY and its capture to the example rig (K = 2)."""
+    import warp_skin as ws
+    from warp_skin import demo
+
+    segments = 64
+    (folder / "arm.obj").write_text(demo.arm_obj_text(rings=max(2, point_count // segments), segments=segments))
+    mesh = ws.load_mesh(folder / "arm.obj")
+    capture = ws.capture_regions(mesh.points, ws.Rig.load(RIG), max_influences=2)
+    ws.save_capture(capture, folder / "cap.npz")
+    ws.save_mesh(folder / "arm.ply", mesh)
+    return folder / "arm.ply", folder / "cap.npz"
+
+
+def run_animate(folder: Path, mesh: Path, capture: Path, suffix: str, frames: int, tag: str) -> float:
+    """Seconds of one ``warp-skin animate`` process, from its start to its exit."""
+    output = f"{tag}/x.usdc" if suffix == "usdc" else f"{tag}/x.$F4.{suffix}"
+    command = [sys.executable, "-m", "warp_skin.cli", "animate", str(mesh), "--capture", str(capture), "--rig",
+               str(RIG), "--frames", f"1-{frames}", "-o", output, "--device", "cpu"]  # fmt: skip
+    start = time.perf_counter()
+    result = subprocess.run(command, cwd=folder, capture_output=True, text=True)
+    seconds = time.perf_counter() - start
+    if result.returncode != 0:
+        raise SystemExit(f"animate failed: {result.stderr.strip()}")
+    return seconds
+
+
+def raw_floor(folder: Path, sizes: list[int]) -> float:
+    """Seconds a frame to write each frame's bytes with ndarray.tofile, one file a frame."""
+    buffers = [np.random.default_rng(i).integers(0, 255, size, dtype=np.uint8) for i, size in enumerate(sizes)]
+    start = time.perf_counter()
+    for i, data in enumerate(buffers):
+        data.tofile(folder / f"raw.{i:04d}.bin")
+    return (time.perf_counter() - start) / len(sizes)
+
+
+def blosc_floor(folder: Path, frames: list[Path]) -> float:
+    """Seconds a frame to blosc-compress each frame's uncompressed bytes as the .sc writer does, and write."""
+    import blosc
+
+    from warp_skin.io.houdini import read_geometry, write_geometry
+
+    payloads = []
+    for i, path in enumerate(frames):
+        plain = folder / f"plain.{i:04d}.bgeo"
+        write_geometry(plain, read_geometry(path))
+        payloads.append(np.fromfile(plain, dtype=np.uint8))
+    blosc.set_nthreads(os.cpu_count() or 1)
+    start = time.perf_counter()
+    for i, data in enumerate(payloads):
+        packed = blosc.compress(data.tobytes(), typesize=4, cname="lz4", shuffle=blosc.SHUFFLE)
+        with open(folder / f"blosc.{i:04d}.sc", "wb") as stream:
+            stream.write(packed)
+    return (time.perf_counter() - start) / len(payloads)
+
+
+def usd_floor(folder: Path, cache: Path) -> float:
+    """Seconds a frame for usd-core alone: the cache's frames through FromNumpy and Set, then Save."""
+    from pxr import Usd, UsdGeom, Vt
+
+    source = Usd.Stage.Open(str(cache))
+    geometry = UsdGeom.Mesh(source.GetDefaultPrim())
+    times = geometry.GetPointsAttr().GetTimeSamples()
+    frames = [np.array(geometry.GetPointsAttr().Get(t), dtype=np.float32) for t in times]
+    faces = geometry.GetFaceVertexIndicesAttr().Get()
+    counts = geometry.GetFaceVertexCountsAttr().Get()
+    start = time.perf_counter()
+    stage = Usd.Stage.CreateNew(str(folder / "floor.usdc"))
+    mesh = UsdGeom.Mesh.Define(stage, "/Skin")
+    mesh.CreateFaceVertexCountsAttr(counts)
+    mesh.CreateFaceVertexIndicesAttr(faces)
+    points = mesh.CreatePointsAttr()
+    for t, array in zip(times, frames, strict=True):
+        points.Set(Vt.Vec3fArray.FromNumpy(array), t)
+    stage.GetRootLayer().Save()
+    return (time.perf_counter() - start) / len(frames)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--points", type=int, default=200_000)
+    parser.add_argument("--frames", type=int, default=48)
+    parser.add_argument("--formats", nargs="+", default=["ply", "bgeo.sc", "usdc", "obj"], choices=list(TARGETS))
+    parser.add_argument("--folder", help="where inputs and outputs go (default: a temporary folder)")
+    args = parser.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory(dir=args.folder) as temporary:
+        folder = Path(temporary)
+        mesh, capture = make_input(folder, args.points)
+        import warp_skin as ws
+
+        read_start = time.perf_counter()
+        ws.load_mesh(mesh), ws.load_capture(capture)
+        read_seconds = time.perf_counter() - read_start
+        points = ws.load_mesh(mesh).point_count
+        for suffix in args.formats:
+            one = run_animate(folder, mesh, capture, suffix, 1, f"one_{suffix}")
+            many = run_animate(folder, mesh, capture, suffix, args.frames, f"many_{suffix}")
+            per_frame = (many - one) / (args.frames - 1)
+            outputs = sorted((folder / f"many_{suffix}").iterdir())
+            floor_name, target = TARGETS[suffix]
+            if suffix == "usdc":
+                floor = usd_floor(folder, outputs[0])
+            elif suffix == "bgeo.sc":
+                floor = blosc_floor(folder, outputs)
+            else:
+                floor = raw_floor(folder, [path.stat().st_size for path in outputs])
+            size = sum(path.stat().st_size for path in outputs) / len(
+                outputs if suffix != "usdc" else range(args.frames)
+            )
+            rows.append((suffix, size, per_frame, floor_name, floor, target, one))
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    print(f"\n{points:,} points x {args.frames} frames, device cpu; {machine}")
+    print(f"(reading the input in a warm process: {read_seconds:.2f} s; start-up is a whole 1-frame run)")
+    header = f"{'format':>8} | {'MB/frame':>8} | {'s/frame':>8} | {'floor':>8} | {'floor s':>8} | {'x floor':>7} |"
+    print(header + f" {'target':>6} | {'met':>4} | {'start-up s':>10}")
+    for suffix, size, per_frame, floor_name, floor, target, one in rows:
+        ratio = per_frame / floor
+        print(
+            f"{suffix:>8} | {size / 1e6:8.2f} | {per_frame:8.4f} | {floor_name:>8} | {floor:8.4f} | {ratio:7.2f} |"
+            f" {target:5.1f}x | {'yes' if ratio <= target else 'no':>4} | {one:10.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
