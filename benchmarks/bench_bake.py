@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -119,6 +120,7 @@ def main() -> None:
     parser.add_argument("--points", type=int, default=200_000)
     parser.add_argument("--frames", type=int, default=48)
     parser.add_argument("--formats", nargs="+", default=["ply", "bgeo.sc", "usdc", "obj"], choices=list(TARGETS))
+    parser.add_argument("--repeats", type=int, default=3, help="processes a row, their median taken")
     parser.add_argument("--folder", help="where inputs and outputs go (default: a temporary folder)")
     args = parser.parse_args()
     rows = []
@@ -132,8 +134,14 @@ def main() -> None:
         read_seconds = time.perf_counter() - read_start
         points = ws.load_mesh(mesh).point_count
         for suffix in args.formats:
-            one = run_animate(folder, mesh, capture, suffix, 1, f"one_{suffix}")
-            many = run_animate(folder, mesh, capture, suffix, args.frames, f"many_{suffix}")
+            # Medians of --repeats fresh processes each, after one warm-up run (Warp's kernel cache filled).
+            run_animate(folder, mesh, capture, suffix, 2, f"warm_{suffix}")
+            one = statistics.median(
+                run_animate(folder, mesh, capture, suffix, 1, f"one_{suffix}") for _ in range(args.repeats)
+            )
+            many = statistics.median(
+                run_animate(folder, mesh, capture, suffix, args.frames, f"many_{suffix}") for _ in range(args.repeats)
+            )
             per_frame = (many - one) / (args.frames - 1)
             outputs = sorted((folder / f"many_{suffix}").iterdir())
             floor_name, target = TARGETS[suffix]
@@ -148,7 +156,7 @@ def main() -> None:
             )
             rows.append((suffix, size, per_frame, floor_name, floor, target, one))
     machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
-    print(f"\n{points:,} points x {args.frames} frames, device cpu; {machine}")
+    print(f"\n{points:,} points x {args.frames} frames, device cpu; {machine}; medians of {args.repeats} processes")
     print(f"(reading the input in a warm process: {read_seconds:.2f} s; start-up is a whole 1-frame run)")
     header = f"{'format':>8} | {'MB/frame':>8} | {'s/frame':>8} | {'floor':>8} | {'floor s':>8} | {'x floor':>7} |"
     print(header + f" {'target':>6} | {'met':>4} | {'start-up s':>10}")
