@@ -1,9 +1,11 @@
 """Caches against the floor of each format: ``warp-skin animate`` end to end, one output format at a time,
 beside the time of writing as many bytes the cheapest way the format allows, in one run.
 
-For each format, the command runs twice in a fresh process: for one frame (the start-up: process start to
-that frame written, input read included) and for ``--frames`` frames. The per-frame cost of the frames
-after the first is (T_frames - T_1) / (frames - 1). The floors, measured here on the same bytes:
+For each format: the start-up is a one-frame ``warp-skin animate`` in a fresh process (process start to
+that frame written, the input read included), the median of ``--repeats``. The frames after the first
+are timed in this process, warm, through the path ``animate`` runs (``animate_frames`` into
+``write_frames``): first frame written to last, over frames - 1, the median of ``--repeats``. The
+floors, measured here on the same bytes:
 
 - raw: the output's bytes a frame written with ``ndarray.tofile``, one file a frame (PLY, OBJ);
 - blosc: the uncompressed ``.bgeo`` bytes of a frame compressed with blosc as the ``.sc`` writer does
@@ -62,6 +64,30 @@ def run_animate(folder: Path, mesh: Path, capture: Path, suffix: str, frames: in
     if result.returncode != 0:
         raise SystemExit(f"animate failed: {result.stderr.strip()}")
     return seconds
+
+
+def frames_after_the_first(folder: Path, mesh: Path, capture: Path, suffix: str, frames: int, tag: str) -> float:
+    """Seconds a frame after the first, in this (warm) process, through the same path ``animate`` runs
+    (``animate_frames`` into ``write_frames``): the time from the first frame written to the last, over
+    frames - 1. For a USD cache (one file, written as frames come and saved at the end) the whole run
+    less a one-frame run's, over frames - 1."""
+    import warp_skin as ws
+    from warp_skin.pipeline.animation import RigSource, animate_frames, write_frames
+
+    source = RigSource(ws.load_mesh(mesh), ws.load_capture(capture), ws.Rig.load(RIG))
+    output = folder / tag / ("x.usdc" if suffix == "usdc" else f"x.$F4.{suffix}")
+
+    def run(count: int) -> tuple[float, list]:
+        stamps = []
+        start = time.perf_counter()
+        write_frames(output, source.skins[0].mesh, animate_frames(source, [float(f) for f in range(1, count + 1)],
+                     device="cpu"), on_frame=lambda frame: stamps.append(time.perf_counter()))  # fmt: skip
+        return time.perf_counter() - start, stamps
+
+    if suffix == "usdc":
+        return (run(frames)[0] - run(1)[0]) / (frames - 1)
+    _, stamps = run(frames)
+    return (stamps[-1] - stamps[0]) / (frames - 1)
 
 
 def raw_floor(folder: Path, sizes: list[int]) -> float:
@@ -139,10 +165,11 @@ def main() -> None:
             one = statistics.median(
                 run_animate(folder, mesh, capture, suffix, 1, f"one_{suffix}") for _ in range(args.repeats)
             )
-            many = statistics.median(
-                run_animate(folder, mesh, capture, suffix, args.frames, f"many_{suffix}") for _ in range(args.repeats)
+            run_animate(folder, mesh, capture, suffix, args.frames, f"many_{suffix}")  # the files the floors use
+            per_frame = statistics.median(
+                frames_after_the_first(folder, mesh, capture, suffix, args.frames, f"in_{suffix}")
+                for _ in range(args.repeats)
             )
-            per_frame = (many - one) / (args.frames - 1)
             outputs = sorted((folder / f"many_{suffix}").iterdir())
             floor_name, target = TARGETS[suffix]
             if suffix == "usdc":
