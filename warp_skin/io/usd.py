@@ -15,7 +15,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..errors import UsageError, require
 
-__all__ = ["write_usd"]
+__all__ = ["vt_points", "write_usd"]
 
 
 def write_usd(
@@ -102,7 +102,8 @@ class _Prim:
         from pxr import UsdGeom, Vt
 
         window = slice(self.first, self.first + self.count)
-        values = Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(points[window]))
+        values, storage = vt_points(self.count)  # a memcpy into USD's own array (FromNumpy: ~0.7 GB/s)
+        np.copyto(storage, points[window])
         self.points_attr.Set(values, time_code)
         self.extent_attr.Set(UsdGeom.PointBased.ComputeExtent(values), time_code)
         if normals is not None:
@@ -146,3 +147,20 @@ def _prims(stage, mesh, prim_path: str) -> list:
     root = Sdf.Path(prims[0].geometry.GetPath()).GetPrefixes()[0]
     stage.SetDefaultPrim(stage.GetPrimAtPath(root))
     return prims
+
+
+def vt_points(count: int):
+    """(a fresh Vt.Vec3fArray of ``count`` points, a writable float32 numpy view [count, 3] of its
+    storage): the kernel writes the frame straight into the array USD keeps, no copy (FromNumpy copies
+    at ~0.7 GB/s). Safe because the array is new and not yet shared: Vt's arrays are copy-on-write, and
+    once set on an attribute this one is never written again."""
+    import ctypes
+
+    from pxr import Vt
+
+    values = Vt.Vec3fArray(count)
+    if count == 0:
+        return values, np.zeros((0, 3), dtype=np.float32)
+    address = np.asarray(values).__array_interface__["data"][0]
+    view = np.ctypeslib.as_array((ctypes.c_float * (3 * count)).from_address(address)).reshape(count, 3)
+    return values, view

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..atomic import atomic_path, make_folders
 from ..errors import UsageError, require
+from ..io.usd import vt_points
 from ..io.usd_scene import USD_SCENE_SUFFIXES, UsdScene, UsdSkin, load_usd
 from .animation import transformed_shapes
 
@@ -168,7 +169,7 @@ def bake_usd(
             xformable.AddTransformOp()
         for done, time in enumerate(times, 1):
             code = Usd.TimeCode(time)
-            arrays = [_vt_points(baker.skin.mesh.point_count) for baker in bakers]
+            arrays = [vt_points(baker.skin.mesh.point_count) for baker in bakers]
             results = [baker.frame(time, out=view) for baker, (_, view) in zip(bakers, arrays, strict=True)]
             with Sdf.ChangeBlock():
                 for (values, _), (_, normals), (points_attr, normals_attr, extent_attr) in zip(
@@ -201,23 +202,6 @@ def bake_usd(
         point_prims=tuple(s.path for s in points_skins),
         xform_prims=tuple(s.path for s in xform_skins),
     )
-
-
-def _vt_points(count: int):
-    """(a fresh Vt.Vec3fArray of ``count`` points, a writable float32 numpy view [count, 3] of its
-    storage): the kernel writes the frame straight into the array USD keeps, no copy (FromNumpy copies
-    at ~0.7 GB/s). Safe because the array is new and not yet shared: Vt's arrays are copy-on-write, and
-    once set on an attribute this one is never written again."""
-    import ctypes
-
-    from pxr import Vt
-
-    values = Vt.Vec3fArray(count)
-    if count == 0:
-        return values, np.zeros((0, 3), dtype=np.float32)
-    address = np.asarray(values).__array_interface__["data"][0]
-    view = np.ctypeslib.as_array((ctypes.c_float * (3 * count)).from_address(address)).reshape(count, 3)
-    return values, view
 
 
 def _format(output: Path) -> str:
