@@ -280,6 +280,15 @@ def option_cases():
                 yield pytest.param(name, flag, value, id=f"{name} {flag} {value[:12]!r}")
 
 
+def base_argv(command: str) -> list[str]:
+    """A command's base arguments; ``bake`` needs the shared USD scene and usd-core (skipped without)."""
+    if command == "bake":
+        if not USD_SCENE.is_file():
+            pytest.skip(f"{USD_SCENE} is not here (../shared/assets/usd)")
+        pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
+    return list(BASE[command])
+
+
 def run_main(argv, capsys) -> tuple[int, str]:
     code = cli.main(argv)
     return code, capsys.readouterr().err
@@ -288,11 +297,7 @@ def run_main(argv, capsys) -> tuple[int, str]:
 @pytest.mark.parametrize("command, flag, value", list(option_cases()))
 def test_every_option_with_a_bad_value_is_one_line(arm, capsys, monkeypatch, command, flag, value):
     monkeypatch.chdir(arm)
-    if command == "bake" and not USD_SCENE.is_file():
-        pytest.skip(f"{USD_SCENE} is not here (../shared/assets/usd)")
-    if command == "bake":
-        pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
-    argv = list(BASE[command])
+    argv = base_argv(command)
     if flag in argv:  # the base command's own value replaced
         argv[argv.index(flag) + 1] = value
     else:
@@ -330,11 +335,7 @@ MUST_FAIL = [
 @pytest.mark.parametrize("command, flag, value", MUST_FAIL, ids=[" ".join(c) for c in MUST_FAIL])
 def test_values_that_cannot_be_right_are_refused_by_name(arm, capsys, monkeypatch, command, flag, value):
     monkeypatch.chdir(arm)
-    if command == "bake" and not USD_SCENE.is_file():
-        pytest.skip(f"{USD_SCENE} is not here (../shared/assets/usd)")
-    if command == "bake":
-        pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
-    argv = list(BASE[command])
+    argv = base_argv(command)
     if command == "deform" and flag in ("--smooth-step", "--smooth-iterations"):
         argv += ["--method", "delta_mush"]
     if flag in argv:

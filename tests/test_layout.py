@@ -58,9 +58,6 @@ def imports_of(name: str, path: Path, known: set[str]) -> set[str]:
             found.add(node.module)
         elif isinstance(node, ast.Import):
             found.update(alias.name for alias in node.names if alias.name.startswith("warp_skin"))
-        elif isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "import_module":
-            if node.args and isinstance(node.args[0], ast.JoinedStr):  # __init__'s lazy names (PEP 562)
-                continue
     return (found & known) - {name}
 
 

@@ -312,3 +312,19 @@ def test_cli_shapes_in_chunked_runs(arm_rig_files):  # noqa: F811
         )
         for name in ("one", "chunk"):
             np.testing.assert_allclose(ws.load_mesh(folder / f"{name}.{frame}.ply").points, expected, atol=1e-5)
+
+
+def test_transformed_shapes_move_with_the_points(rng):
+    # (p + sum of weighted offsets) . L, from the float64 reference, equals the shapes moved by L added
+    # to p . L: what a USD prim's geomBindTransform needs.
+    n = 120
+    points = rng.normal(size=(n, 3))
+    spec = random_shapes(rng, n)
+    linear = rng.normal(size=(3, 3)) + 2.0 * np.eye(3)
+    moved = ws.BlendShapes.from_offsets(n, spec).transformed(linear)
+    cap = ws.Capture(indices=np.zeros((n, 1), np.int32), weights=np.ones((n, 1)), paths=["a/cregion 0"],
+                     rest_inverse=np.eye(4)[None], region_shapes=np.ones((1, 4)))  # fmt: skip
+    deformer = ws.Deformer(cap, points @ linear, shapes=moved, device="cpu")
+    for shape_weights in SHAPE_WEIGHTS:
+        expected = shaped_reference(points, spec, shape_weights) @ linear
+        np.testing.assert_allclose(deformer.deform(np.eye(4)[None], shape_weights=shape_weights), expected, atol=1e-4)

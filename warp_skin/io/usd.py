@@ -14,6 +14,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import UsageError, require
+from .mesh import part_of_points
 
 __all__ = ["vt_points", "write_usd"]
 
@@ -132,7 +133,7 @@ def _prims(stage, mesh, prim_path: str) -> list:
         return [prim]
     counts = [count for _, count in mesh.parts]
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
-    part_of_face = np.searchsorted(np.cumsum(counts), faces[:, 0], side="right") if len(faces) else faces[:, 0]
+    part_of_face = part_of_points(mesh.parts)[faces[:, 0]]  # a triangle belongs where its first corner does
     used, prims = set(), []
     for number, ((name, count), first) in enumerate(zip(mesh.parts, starts, strict=True)):
         path = str(name)

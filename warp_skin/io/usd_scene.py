@@ -143,27 +143,26 @@ class UsdScene:
         prototype = prim.GetPrototype().GetPath()
         return self.stage.GetPrimAtPath(skeleton.GetPath().ReplacePrefix(prototype, prim.GetPath()))
 
-    def to_prim(self, skin: UsdSkin, time: float) -> np.ndarray:
-        """shape [4, 4]: skeleton space to the prim's own space at ``time`` (``S . M^-1``, row vectors);
-        the identity for a prim without joint influences."""
+    def _world(self, prim, time: float, *, parent: bool = False) -> np.ndarray:
+        """shape [4, 4]: a prim's local-to-world (or its parent's) at ``time``."""
         from pxr import Usd
 
-        if not skin.skinned:
-            return np.eye(4)
         self._xform_cache.SetTime(Usd.TimeCode(time))
-        skeleton_world = _matrices(self._xform_cache.GetLocalToWorldTransform(self.skeleton_prim(skin)))[0]
-        prim = self.stage.GetPrimAtPath(skin.path)
-        prim_world = _matrices(self._xform_cache.GetLocalToWorldTransform(prim))[0]
-        return skeleton_world @ np.linalg.inv(prim_world)
+        cache = self._xform_cache
+        return _matrices(cache.GetParentToWorldTransform(prim) if parent else cache.GetLocalToWorldTransform(prim))[0]
 
     def to_world(self, skin: UsdSkin, time: float) -> np.ndarray:
         """shape [4, 4]: skeleton space to world space at ``time`` (the skeleton's local-to-world; the
         prim's own for a prim without joint influences)."""
-        from pxr import Usd
-
-        self._xform_cache.SetTime(Usd.TimeCode(time))
         prim = self.skeleton_prim(skin) if skin.skinned else self.stage.GetPrimAtPath(skin.path)
-        return _matrices(self._xform_cache.GetLocalToWorldTransform(prim))[0]
+        return self._world(prim, time)
+
+    def to_prim(self, skin: UsdSkin, time: float) -> np.ndarray:
+        """shape [4, 4]: skeleton space to the prim's own space at ``time`` (``S . M^-1``, row vectors);
+        the identity for a prim without joint influences."""
+        if not skin.skinned:
+            return np.eye(4)
+        return self.to_world(skin, time) @ np.linalg.inv(self._world(self.stage.GetPrimAtPath(skin.path), time))
 
     def shape_weights(self, skin: UsdSkin, time: float) -> np.ndarray | None:
         """shape [shape_count]: the prim's blend shape weights at ``time`` in its ``skel:blendShapes``
@@ -190,11 +189,8 @@ class UsdScene:
 
         xforms = Vt.Matrix4dArray.FromNumpy(self.skinning_xforms(skin, time))
         skinned = _matrices(skin._query.ComputeSkinnedTransform(xforms, Usd.TimeCode(time)))[0]
-        self._xform_cache.SetTime(Usd.TimeCode(time))
-        skeleton_world = _matrices(self._xform_cache.GetLocalToWorldTransform(self.skeleton_prim(skin)))[0]
-        prim = self.stage.GetPrimAtPath(skin.path)
-        parent_world = _matrices(self._xform_cache.GetParentToWorldTransform(prim))[0]
-        return skinned @ skeleton_world @ np.linalg.inv(parent_world)
+        parent_world = self._world(self.stage.GetPrimAtPath(skin.path), time, parent=True)
+        return skinned @ self.to_world(skin, time) @ np.linalg.inv(parent_world)
 
 
 def load_usd(path, *, faces: bool = True) -> UsdScene:

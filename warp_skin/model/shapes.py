@@ -18,7 +18,7 @@ Files: :mod:`warp_skin.io.shape_files`.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -64,6 +64,31 @@ class BlendShapes:
 
     point_count: int
     shapes: tuple[Shape, ...]
+
+    def transformed(self, linear) -> BlendShapes:
+        """These shapes with every offset moved by ``linear`` (a 3x3, row vectors) and every normal offset
+        by its inverse transpose, so that they add to rest points and normals moved the same way."""
+        linear = np.asarray(linear, dtype=np.float64)
+        inverse_transpose = np.linalg.inv(linear).T
+        return BlendShapes(
+            point_count=self.point_count,
+            shapes=tuple(
+                Shape(
+                    name=shape.name,
+                    targets=tuple(
+                        replace(
+                            target,
+                            offsets=target.offsets @ linear,
+                            normal_offsets=None
+                            if target.normal_offsets is None
+                            else target.normal_offsets @ inverse_transpose,
+                        )
+                        for target in shape.targets
+                    ),
+                )
+                for shape in self.shapes
+            ),
+        )
 
     @property
     def names(self) -> list[str]:

@@ -171,7 +171,7 @@ class UsdSource:
         self.usd_skins = [s for s in scene.skins if s.mesh is not None]
         self.skipped = [s.path for s in scene.skins if s.mesh is None]
         self.skins = [
-            Skin(s.path, _bound_mesh(s), s.capture, None if s.shapes is None else _bound_shapes(s), s.method)
+            Skin(s.path, bound_mesh(s), s.capture, None if s.shapes is None else bound_shapes(s), s.method)
             for s in self.usd_skins
         ]
 
@@ -189,7 +189,7 @@ class UsdSource:
         return [self.scene.shape_weights(skin, frame) for skin in self.usd_skins]
 
 
-def _bound_mesh(skin):
+def bound_mesh(skin):
     """A USD prim's rest mesh with its geomBindTransform applied (what the skinning transforms move)."""
     from ..io.mesh import Mesh
 
@@ -208,34 +208,9 @@ def _bound_mesh(skin):
     )
 
 
-def _bound_shapes(skin):
+def bound_shapes(skin):
     """The prim's blend shapes with their offsets moved by the geomBindTransform's 3x3."""
-    from ..model.shapes import BlendShapes
-
-    return transformed_shapes(skin.shapes, skin.geom_bind[:3, :3], BlendShapes)
-
-
-def transformed_shapes(shapes, linear: np.ndarray, BlendShapes):
-    """``shapes`` with every offset moved by ``linear`` (a 3x3, row vectors) and every normal offset by
-    its inverse transpose, so that they add to transformed rest points and normals."""
-    inverse_transpose = np.linalg.inv(linear).T
-    pairs = []
-    for shape in shapes.shapes:
-        primary, inbetweens = None, []
-        for target in shape.targets:
-            entry = {"offsets": target.offsets @ linear}
-            if target.indices is not None:
-                entry["indices"] = target.indices
-            if target.normal_offsets is not None:
-                entry["normal_offsets"] = target.normal_offsets @ inverse_transpose
-            if target.weight == 1.0:
-                primary = entry
-            else:
-                inbetweens.append({"weight": target.weight, **entry})
-        if inbetweens:
-            primary["inbetweens"] = inbetweens
-        pairs.append((shape.name, primary))
-    return BlendShapes.from_offsets(shapes.point_count, pairs)
+    return skin.shapes.transformed(skin.geom_bind[:3, :3])
 
 
 def gltf_deformers(asset, *, device=None) -> list:

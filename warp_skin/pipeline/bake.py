@@ -21,7 +21,7 @@ from ..atomic import atomic_path, make_folders
 from ..errors import UsageError, require
 from ..io.usd import vt_points
 from ..io.usd_scene import USD_SCENE_SUFFIXES, UsdScene, UsdSkin, load_usd
-from .animation import transformed_shapes
+from .animation import bound_mesh, bound_shapes
 
 __all__ = ["BakeReport", "bake_usd"]
 
@@ -43,24 +43,12 @@ class _SkinBaker:
 
     def __init__(self, scene: UsdScene, skin: UsdSkin, device, threads):
         from ..device.deformer import Deformer
-        from ..model.shapes import BlendShapes
 
         self.scene, self.skin = scene, skin
-        bind = skin.geom_bind
-        points = skin.mesh.points
-        rest = points @ bind[:3, :3] + bind[3, :3]  # geomBindTransform first, as UsdSkel applies it
-        shapes = None
-        if skin.shapes is not None:
-            shapes = transformed_shapes(skin.shapes, bind[:3, :3], BlendShapes)
-        self.normal_points = None
-        self.rest_normals = None
-        if skin.mesh.normals is not None:
-            inverse_transpose = np.linalg.inv(bind[:3, :3]).T
-            moved = skin.mesh.normals @ inverse_transpose
-            lengths = np.linalg.norm(moved, axis=1, keepdims=True)
-            self.rest_normals = np.where(lengths > 0, moved / np.where(lengths > 0, lengths, 1.0), moved)
-            self.normal_points = skin.mesh.normal_points
-        self.deformer = Deformer(skin.capture, rest, device=device, threads=threads, shapes=shapes)
+        bound = bound_mesh(skin)  # geomBindTransform first, as UsdSkel applies it
+        self.rest_normals, self.normal_points = bound.normals, bound.normal_points
+        shapes = None if skin.shapes is None else bound_shapes(skin)
+        self.deformer = Deformer(skin.capture, bound.points, device=device, threads=threads, shapes=shapes)
 
     def frame(self, time: float, out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """(points [point_count, 3], normals [normal_count, 3] or None) at ``time``, in the prim's space;
@@ -73,12 +61,13 @@ class _SkinBaker:
         linear = skin.method == "linear"
         if linear:
             xforms = xforms @ to_prim  # p . X_k . T for every k: the same sum
-        if linear:
             points = self.deformer.deform(xforms, method=skin.method, out=out, **options)
         else:
             points = self.deformer.deform(xforms, method=skin.method, **options)
-            moved = points @ to_prim[:3, :3].astype(np.float32) + to_prim[3, :3].astype(np.float32)
-            points = moved if out is None else np.copyto(out, moved) or out
+            points = points @ to_prim[:3, :3].astype(np.float32) + to_prim[3, :3].astype(np.float32)
+            if out is not None:
+                out[...] = points
+                points = out
         normals = None
         if self.rest_normals is not None:
             with_offsets = options if skin.shapes is not None and skin.shapes.has_normal_offsets else {}
