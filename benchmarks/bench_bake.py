@@ -11,10 +11,13 @@ floors, measured here on the same bytes:
 - blosc: the uncompressed ``.bgeo`` bytes of a frame compressed with blosc as the ``.sc`` writer does
   (LZ4, byte shuffle, typesize 4, every core) and written, one file a frame (``.bgeo.sc``);
 - usd-core: the frames' points through ``Vt.Vec3fArray.FromNumpy`` and ``Set``, then ``Save``: one
-  ``.usdc`` (``.usdc``).
+  ``.usdc`` (``.usdc``);
+- alembic: the frames' points through ``imath.V3fArrayFromBuffer`` and an ``OPolyMeshSchema``'s ``set``:
+  one Ogawa ``.abc`` (``.abc``, the ``alembic`` extra).
 
 Targets (issue 25): PLY within 2x of raw, .bgeo.sc within 2x of blosc, .usdc within 1.5x of usd-core,
-OBJ within 4x of raw; start-up under 1 s plus the time to read the input.
+OBJ within 4x of raw; start-up under 1 s plus the time to read the input. Alembic has no target of its
+own in the issue: it is held to the USD cache's, 1.5x of its library's floor.
 
     python benchmarks/bench_bake.py                      # 200k points, 48 frames, every format
     python benchmarks/bench_bake.py --points 1000000 --formats ply bgeo.sc usdc
@@ -36,7 +39,14 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "examples" / "arm_rig.json"
-TARGETS = {"ply": ("raw", 2.0), "bgeo.sc": ("blosc", 2.0), "usdc": ("usd-core", 1.5), "obj": ("raw", 4.0)}
+TARGETS = {
+    "ply": ("raw", 2.0),
+    "bgeo.sc": ("blosc", 2.0),
+    "usdc": ("usd-core", 1.5),
+    "abc": ("alembic", 1.5),  # the issue names no target for Alembic: the USD cache's, against its own library
+    "obj": ("raw", 4.0),
+}
+SEQUENCE_FILES = ("usdc", "abc")  # one file a sequence, written as frames come
 
 
 def make_input(folder: Path, point_count: int) -> tuple[Path, Path]:
@@ -53,11 +63,11 @@ def make_input(folder: Path, point_count: int) -> tuple[Path, Path]:
     return folder / "arm.ply", folder / "cap.npz"
 
 
-def run_animate(folder: Path, mesh: Path, capture: Path, suffix: str, frames: int, tag: str) -> float:
+def run_animate(folder: Path, mesh: Path, capture: Path, suffix: str, frames: int, tag: str, device: str) -> float:
     """Seconds of one ``warp-skin animate`` process, from its start to its exit."""
-    output = f"{tag}/x.usdc" if suffix == "usdc" else f"{tag}/x.$F4.{suffix}"
+    output = f"{tag}/x.{suffix}" if suffix in SEQUENCE_FILES else f"{tag}/x.$F4.{suffix}"
     command = [sys.executable, "-m", "warp_skin.cli", "animate", str(mesh), "--capture", str(capture), "--rig",
-               str(RIG), "--frames", f"1-{frames}", "-o", output, "--device", "cpu"]  # fmt: skip
+               str(RIG), "--frames", f"1-{frames}", "-o", output, "--device", device]  # fmt: skip
     start = time.perf_counter()
     result = subprocess.run(command, cwd=folder, capture_output=True, text=True)
     seconds = time.perf_counter() - start
@@ -66,7 +76,9 @@ def run_animate(folder: Path, mesh: Path, capture: Path, suffix: str, frames: in
     return seconds
 
 
-def frames_after_the_first(folder: Path, mesh: Path, capture: Path, suffix: str, frames: int, tag: str) -> float:
+def frames_after_the_first(
+    folder: Path, mesh: Path, capture: Path, suffix: str, frames: int, tag: str, device: str
+) -> float:
     """Seconds a frame after the first, in this (warm) process, through the same path ``animate`` runs
     (``animate_frames`` into ``write_frames``): the time from the first frame written to the last, over
     frames - 1. For a USD cache (one file, written as frames come and saved at the end) the whole run
@@ -75,16 +87,16 @@ def frames_after_the_first(folder: Path, mesh: Path, capture: Path, suffix: str,
     from warp_skin.pipeline.animation import RigSource, animate_frames, write_frames
 
     source = RigSource(ws.load_mesh(mesh), ws.load_capture(capture), ws.Rig.load(RIG))
-    output = folder / tag / ("x.usdc" if suffix == "usdc" else f"x.$F4.{suffix}")
+    output = folder / tag / (f"x.{suffix}" if suffix in SEQUENCE_FILES else f"x.$F4.{suffix}")
 
     def run(count: int) -> tuple[float, list]:
         stamps = []
         start = time.perf_counter()
         write_frames(output, source.skins[0].mesh, animate_frames(source, [float(f) for f in range(1, count + 1)],
-                     device="cpu"), on_frame=lambda frame: stamps.append(time.perf_counter()))  # fmt: skip
+                     device=device), on_frame=lambda frame: stamps.append(time.perf_counter()))  # fmt: skip
         return time.perf_counter() - start, stamps
 
-    if suffix == "usdc":
+    if suffix in SEQUENCE_FILES:
         return (run(frames)[0] - run(1)[0]) / (frames - 1)
     _, stamps = run(frames)
     return (stamps[-1] - stamps[0]) / (frames - 1)
@@ -141,12 +153,43 @@ def usd_floor(folder: Path, cache: Path) -> float:
     return (time.perf_counter() - start) / len(frames)
 
 
+def alembic_floor(folder: Path, cache: Path) -> float:
+    """Seconds a frame for the Alembic library alone: the cache's frames through V3fArrayFromBuffer and a
+    PolyMesh schema's set (topology with the first), the archive closed at the end."""
+    import alembic3d as abc
+    import imath
+
+    top = abc.Abc.IArchive(str(cache)).getTop()
+    schema = abc.AbcGeom.IPolyMesh(top, top.children[0].getName()).getSchema()
+    sampling = schema.getTimeSampling()
+    near = abc.Abc.ISampleSelector.TimeIndexType.kNearIndex
+    samples = [schema.getValue(abc.Abc.ISampleSelector(sampling.getSampleTime(i), near))
+               for i in range(schema.getNumSamples())]  # fmt: skip
+    frames = [np.array(sample.getPositions(), dtype=np.float32) for sample in samples]
+    indices, counts = samples[0].getFaceIndices(), samples[0].getFaceCounts()
+    start = time.perf_counter()
+    archive = abc.Abc.OArchive(str(folder / "floor.abc"))
+    index = archive.addTimeSampling(abc.AbcCoreAbstract.TimeSampling(1 / 24, 1 / 24))
+    out = abc.AbcGeom.OPolyMesh(archive.getTop(), "Skin", index).getSchema()
+    for i, array in enumerate(frames):
+        positions = imath.V3fArrayFromBuffer(array)
+        if i == 0:
+            sample = abc.AbcGeom.OPolyMeshSchemaSample(positions, indices, counts)
+        else:
+            sample = abc.AbcGeom.OPolyMeshSchemaSample()
+            sample.setPositions(positions)
+        out.set(sample)
+    del out, archive
+    return (time.perf_counter() - start) / len(frames)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=200_000)
     parser.add_argument("--frames", type=int, default=48)
-    parser.add_argument("--formats", nargs="+", default=["ply", "bgeo.sc", "usdc", "obj"], choices=list(TARGETS))
+    parser.add_argument("--formats", nargs="+", default=list(TARGETS), choices=list(TARGETS))
     parser.add_argument("--repeats", type=int, default=3, help="processes a row, their median taken")
+    parser.add_argument("--device", default="cpu", help="the Warp device animate runs on (cpu, cuda:0)")
     parser.add_argument("--folder", help="where inputs and outputs go (default: a temporary folder)")
     args = parser.parse_args()
     rows = []
@@ -161,29 +204,32 @@ def main() -> None:
         points = ws.load_mesh(mesh).point_count
         for suffix in args.formats:
             # Medians of --repeats fresh processes each, after one warm-up run (Warp's kernel cache filled).
-            run_animate(folder, mesh, capture, suffix, 2, f"warm_{suffix}")
+            run_animate(folder, mesh, capture, suffix, 2, f"warm_{suffix}", args.device)
             one = statistics.median(
-                run_animate(folder, mesh, capture, suffix, 1, f"one_{suffix}") for _ in range(args.repeats)
+                run_animate(folder, mesh, capture, suffix, 1, f"one_{suffix}", args.device) for _ in range(args.repeats)
             )
-            run_animate(folder, mesh, capture, suffix, args.frames, f"many_{suffix}")  # the files the floors use
+            # the files the floors use
+            run_animate(folder, mesh, capture, suffix, args.frames, f"many_{suffix}", args.device)
             per_frame = statistics.median(
-                frames_after_the_first(folder, mesh, capture, suffix, args.frames, f"in_{suffix}")
+                frames_after_the_first(folder, mesh, capture, suffix, args.frames, f"in_{suffix}", args.device)
                 for _ in range(args.repeats)
             )
             outputs = sorted((folder / f"many_{suffix}").iterdir())
             floor_name, target = TARGETS[suffix]
             if suffix == "usdc":
                 floor = usd_floor(folder, outputs[0])
+            elif suffix == "abc":
+                floor = alembic_floor(folder, outputs[0])
             elif suffix == "bgeo.sc":
                 floor = blosc_floor(folder, outputs)
             else:
                 floor = raw_floor(folder, [path.stat().st_size for path in outputs])
             size = sum(path.stat().st_size for path in outputs) / len(
-                outputs if suffix != "usdc" else range(args.frames)
+                outputs if suffix not in SEQUENCE_FILES else range(args.frames)
             )
             rows.append((suffix, size, per_frame, floor_name, floor, target, one))
     machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
-    print(f"\n{points:,} points x {args.frames} frames, device cpu; {machine}; medians of {args.repeats} processes")
+    print(f"\n{points:,} points x {args.frames} frames, device {args.device}; {machine}; medians of {args.repeats}")
     print(f"(reading the input in a warm process: {read_seconds:.2f} s; start-up is a whole 1-frame run)")
     header = f"{'format':>8} | {'MB/frame':>8} | {'s/frame':>8} | {'floor':>8} | {'floor s':>8} | {'x floor':>7} |"
     print(header + f" {'target':>6} | {'met':>4} | {'start-up s':>10}")

@@ -98,7 +98,7 @@ def test_info_reports_the_capture(arm_files):
         ),
         (
             ["deform", "arm.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "keep.stl"],
-            "must end in .obj, .ply, .geo, .bgeo, .bgeo.sc or .usd",
+            "must end in .obj, .ply, .geo, .bgeo, .bgeo.sc, .usd/.usda/.usdc or .abc",
         ),
         (["deform", "arm.obj", "--capture", "arm.json", "-o", "keep.ply"], "required: --pose"),
         (

@@ -151,6 +151,18 @@ def test_normals_follow_inverse_transpose(device, rng, with_object):
     # Vectors: the plain 3x3, no translation, no renormalization.
     vectors = ws.deform_vectors(normals, points, cap, xforms, kind="vector", object_xform=object_xform, device=device)
     np.testing.assert_allclose(vectors, np.einsum("ni,nij->nj", normals, linear), atol=2e-5)
+    # The same normals put on the device once (a sequence's), every other point's, through vector_points.
+    deformer = ws.Deformer(cap, points, device=device)
+    owners = np.arange(0, 300, 2)
+    normal_set = deformer.put_vectors(normals[owners], vector_points=owners)
+    assert not normal_set.in_point_order and deformer.put_vectors(normals).in_point_order
+    for _ in range(2):
+        moved = deformer.deform_vectors(normal_set, xforms, kind="normal", object_xform=object_xform)
+        np.testing.assert_allclose(moved, expected[owners], atol=2e-5)
+    with pytest.raises(ws.UsageError, match="vector_points: a VectorSet carries its own"):
+        deformer.deform_vectors(normal_set, xforms, vector_points=owners)
+    with pytest.raises(ws.UsageError, match="vector_points: one point number per vector, each in range"):
+        deformer.put_vectors(normals[:2], vector_points=[0, 300])
 
 
 @pytest.mark.parametrize("staged", [False, True])

@@ -4,6 +4,8 @@
 from pathlib import Path
 
 __all__ = [
+    "ALEMBIC_SUFFIXES",
+    "CACHE_SUFFIXES",
     "CAPTURE_SUFFIXES",
     "GLTF_SUFFIXES",
     "HOUDINI_SUFFIXES",
@@ -17,6 +19,10 @@ CAPTURE_SUFFIXES = (".json", ".npz")
 """Capture and pose files."""
 GLTF_SUFFIXES = (".glb", ".gltf")
 USD_SUFFIXES = (".usd", ".usda", ".usdc")
+ALEMBIC_SUFFIXES = (".abc",)
+"""Alembic point caches (Ogawa), written only: one file a sequence, as a USD cache."""
+CACHE_SUFFIXES = USD_SUFFIXES + ALEMBIC_SUFFIXES
+"""Outputs that hold a whole sequence in one file (no frame token needed)."""
 HOUDINI_SUFFIXES = (".geo", ".bgeo", ".bgeo.sc", ".geo.gz", ".bgeo.gz", ".geo.sc")
 """Houdini geometry: ASCII or binary JSON, plain, gzip'd or in a blosc container."""
 MESH_SUFFIXES = (".obj", ".ply", *HOUDINI_SUFFIXES)

@@ -22,8 +22,8 @@ import numpy as np
 
 from .. import _runtime
 from ..atomic import make_folders
-from ..errors import FileFormatError, GeometryFormatError, UsageError, WarpSkinError
-from ..formats import GLTF_SUFFIXES, USD_SUFFIXES
+from ..errors import FileFormatError, GeometryFormatError, UsageError, WarpSkinError, require
+from ..formats import ALEMBIC_SUFFIXES, CACHE_SUFFIXES, GLTF_SUFFIXES, USD_SUFFIXES
 from ..model.checks import positive_number
 from ..pipeline.animation import check_velocity_output, expand_frame_tokens, has_frame_token
 
@@ -192,12 +192,21 @@ def _mesh_output(path: str, inputs: list, frame_count: int, chunked: bool = Fals
 
     output = Path(path)
     suffix = output.suffix.lower()
-    if not mesh_suffix_ok(output) and suffix not in USD_SUFFIXES + (".npz",):
-        raise UsageError(f"-o {path}: the output must end in .obj, .ply, .geo, .bgeo, .bgeo.sc or .usd/.usda/.usdc")
+    if not mesh_suffix_ok(output) and suffix not in CACHE_SUFFIXES + (".npz",):
+        raise UsageError(
+            f"-o {path}: the output must end in .obj, .ply, .geo, .bgeo, .bgeo.sc, .usd/.usda/.usdc or .abc"
+        )
     if suffix == ".npz" and not chunked:
         raise UsageError(f"-o {path}: .npz point caches are written by chunked runs (add --chunk or --scheduler)")
-    if suffix not in USD_SUFFIXES and frame_count > 1 and not has_frame_token(path):
-        raise UsageError(f"-o {path}: {frame_count} frames need $F or $F4 in the output name (or a .usd file)")
+    if suffix in ALEMBIC_SUFFIXES:
+        require("alembic3d", "alembic", "Alembic output")  # refused before any frame is deformed
+    if suffix in ALEMBIC_SUFFIXES and chunked:
+        raise UsageError(
+            f"-o {path}: an Alembic cache is one file written in order; chunked runs write a file a frame or "
+            "a USD cache (leave out --chunk/--scheduler/--manifest/--skip-existing/--retries)"
+        )
+    if suffix not in CACHE_SUFFIXES and frame_count > 1 and not has_frame_token(path):
+        raise UsageError(f"-o {path}: {frame_count} frames need $F or $F4 in the output name (or a .usd/.abc file)")
     for name in inputs:
         if name and Path(name).exists() and not has_frame_token(path) and output.resolve() == Path(name).resolve():
             raise UsageError(f"-o {path}: is an input of this command; write somewhere else")
@@ -207,7 +216,7 @@ def _mesh_output(path: str, inputs: list, frame_count: int, chunked: bool = Fals
 def _check_frame_names(output: Path, frames: list) -> None:
     """Refuse a pattern that gives two frames one file (``$F4`` with fractional frames): one would
     overwrite the other."""
-    if output.suffix.lower() in USD_SUFFIXES:
+    if output.suffix.lower() in CACHE_SUFFIXES:
         return
     seen: dict = {}
     for frame in frames:
@@ -322,7 +331,14 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
 
     try:
         written = write_frames(
-            output, mesh, frame_iter, fps=fps, colors=colors, on_frame=frame_written, capture_form=_capture_form(args)
+            output,
+            mesh,
+            frame_iter,
+            fps=fps,
+            colors=colors,
+            on_frame=frame_written,
+            capture_form=_capture_form(args),
+            frame_numbers=frames,
         )
     finally:
         notice.cancel()
@@ -585,7 +601,7 @@ def _cmd_deform(args) -> int:
         if args.frame not in poses:
             raise UsageError(f"--frame: {args.pose} has no frame {args.frame:g}")
         poses = {args.frame: poses[args.frame]}
-    if len(poses) > 1 and not has_frame_token(args.output) and Path(args.output).suffix.lower() not in USD_SUFFIXES:
+    if len(poses) > 1 and not has_frame_token(args.output) and Path(args.output).suffix.lower() not in CACHE_SUFFIXES:
         raise UsageError(f"{args.pose} holds {len(poses)} frames: put $F or $F4 in -o, or pick one with --frame")
     output = _mesh_output(args.output, [args.mesh, args.capture, args.pose], len(poses))
     _check_frame_names(output, list(poses))

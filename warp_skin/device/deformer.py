@@ -25,7 +25,7 @@ from . import skinning
 from .launching import CpuPool, LaunchCache
 from .options import METHODS, method_code
 from .shapes import apply_shapes, put_shapes
-from .vectors import skin_quaternions, skin_vectors
+from .vectors import VectorSet, put_vectors, skin_quaternions, skin_vectors
 
 __all__ = ["METHODS", "Deformer", "deform", "deform_normals", "deform_vectors"]
 
@@ -544,6 +544,18 @@ class Deformer:
         self._mush.apply(skinned, array, iterations, step, pins, pins_key, cache=cache, pool=self._pool)
         return self._result(array, host, single, out)
 
+    def put_vectors(self, vectors, vector_points=None) -> VectorSet:
+        """Rest vectors (normals, directions) checked and put on this Deformer's device once, for
+        :meth:`deform_vectors` to take frame after frame without checking or uploading them again.
+
+        Args:
+            vectors: shape [vector_count, 3] floats.
+            vector_points: shape [vector_count], the point each belongs to (default: vector i on point i).
+        """
+        _runtime.init_warp()
+        host = finite_array("vectors", vectors, dtype=np.float32, shape=(None, 3), error=UsageError)
+        return put_vectors(host, vector_points, self.point_count, self.device)
+
     def deform_vectors(
         self,
         vectors,
@@ -564,8 +576,10 @@ class Deformer:
         3x3, tangents by the 3x3 then made orthogonal to the deformed normal and unit (glTF's TANGENT).
 
         Args:
-            vectors: shape [vector_count, 3]: one per point, or per ``vector_points`` entry. Tangents may
-                be [vector_count, 4], glTF's xyz + w (the bitangent's handedness, kept as it is).
+            vectors: shape [vector_count, 3]: one per point, or per ``vector_points`` entry; or a
+                :class:`~warp_skin.device.vectors.VectorSet` from :meth:`put_vectors` (checked and
+                uploaded once). Tangents may be [vector_count, 4], glTF's xyz + w (the bitangent's
+                handedness, kept as it is).
             xforms: as for :meth:`deform`.
             kind: ``"normal"``, ``"vector"`` or ``"tangent"``.
             normals: for ``kind="tangent"``: shape [vector_count, 3], the same items' rest normals (with
@@ -594,29 +608,27 @@ class Deformer:
                 normalize=normalize, method=method, blend=blend, group=group, shape_weights=shape_weights,
             )  # fmt: skip
         warp_in = _runtime.is_warp_array(vectors)
-        if warp_in:
+        if isinstance(vectors, VectorSet):
+            if vector_points is not None:
+                raise UsageError("vector_points: a VectorSet carries its own (leave vector_points out)")
+            if str(vectors.vectors.device) != str(self.device):
+                raise UsageError(f"vectors: a VectorSet on {vectors.vectors.device}, for a Deformer on {self.device}")
+            vector_set = vectors
+        elif warp_in:
             if vectors.dtype != wp.vec3 or vectors.ndim != 1:
                 raise UsageError("vectors: a Warp array must be a 1-D vec3 array")
-            vector_array = vectors
+            vector_set = put_vectors(vectors, vector_points, self.point_count, self.device)
         else:
             host_vectors = finite_array("vectors", vectors, dtype=np.float32, shape=(None, 3), error=UsageError)
-            vector_array = wp.array(host_vectors, dtype=wp.vec3, device=self.device)
-        vector_count = vector_array.shape[0]
-        if vector_points is None:
-            if vector_count != self.point_count:
-                raise UsageError(
-                    f"vectors: {vector_count} vectors for {self.point_count} points (pass vector_points to map them)"
-                )
-            vector_points = np.arange(vector_count, dtype=np.int32)
-        owners = np.asarray(vector_points, dtype=np.int64).reshape(-1)
-        if owners.shape != (vector_count,) or (owners.size and (owners.min() < 0 or owners.max() >= self.point_count)):
-            raise UsageError("vector_points: one point number per vector, each in range")
-        differentiable = self._differentiable(xforms, vectors, shape_weights)
+            vector_set = put_vectors(host_vectors, vector_points, self.point_count, self.device)
+        vector_array = vector_set.vectors
+        vector_count = vector_set.count
+        differentiable = self._differentiable(xforms, vector_array, shape_weights)
         single = _single_pose(xforms)
         cache, data = self._poses(xforms, object_xform, method, differentiable)
         with_normal_offsets = self.shapes is not None and self.shapes.has_normal_offsets
         if shape_weights is not None and kind == "normal" and with_normal_offsets:
-            if vector_count != self.point_count or not np.array_equal(owners, np.arange(self.point_count)):
+            if not vector_set.in_point_order:
                 raise UsageError("shape_weights: normal offsets need one normal a point, in point order")
             vector_array = self._shaped(shape_weights, data, normals=vector_array)
         warp_out = warp_in or _runtime.is_warp_array(xforms)
@@ -625,7 +637,7 @@ class Deformer:
             self.model,
             data,
             vector_array,
-            wp.array(owners.astype(np.int32), dtype=wp.int32, device=self.device),
+            vector_set.vector_points,
             array,
             kind=kind,
             method=method,

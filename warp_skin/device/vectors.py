@@ -6,8 +6,10 @@ and is then made orthogonal to its deformed normal and unit (glTF's TANGENT). Th
 the skinning method's own (:mod:`warp_skin.device.skinning`), so vectors follow the points exactly.
 """
 
+import dataclasses
 import functools
 
+import numpy as np
 import warp as wp
 
 from ..errors import UsageError
@@ -26,7 +28,15 @@ from .skinning import (
     upper3,
 )
 
-__all__ = ["VECTOR_KINDS", "deform_quaternions_kernel", "deform_vectors_kernel", "skin_quaternions", "skin_vectors"]
+__all__ = [
+    "VECTOR_KINDS",
+    "VectorSet",
+    "deform_quaternions_kernel",
+    "deform_vectors_kernel",
+    "put_vectors",
+    "skin_quaternions",
+    "skin_vectors",
+]
 
 VECTOR_NORMAL = 0
 VECTOR_DIRECTION = 1
@@ -34,6 +44,45 @@ VECTOR_TANGENT = 2
 
 VECTOR_KINDS = {"normal": VECTOR_NORMAL, "vector": VECTOR_DIRECTION, "tangent": VECTOR_TANGENT}
 """The kinds of vector :func:`skin_vectors` moves, and the kernel's code for each."""
+
+
+@dataclasses.dataclass(frozen=True)
+class VectorSet:
+    """Rest vectors on a device with the point each belongs to, checked and uploaded once (a sequence's
+    normals), so that a frame's vector launch takes them as they are: no check, upload or dtype copy."""
+
+    vectors: wp.array
+    """shape [vector_count], vec3: the rest vectors."""
+    vector_points: wp.array
+    """shape [vector_count], int32: the point each belongs to, each in range."""
+    in_point_order: bool
+    """One vector a point, vector i on point i."""
+
+    @property
+    def count(self) -> int:
+        return int(self.vectors.shape[0])
+
+
+def put_vectors(vectors, vector_points, point_count: int, device) -> VectorSet:
+    """A :class:`VectorSet` on ``device``: ``vectors`` a checked host array [vector_count, 3] (uploaded
+    as float32) or a 1-D Warp vec3 array on ``device`` (taken as it is); ``vector_points``
+    [vector_count] (None: vector i on point i), each in ``0 .. point_count - 1``."""
+    count = int(vectors.shape[0])
+    if vector_points is None:
+        if count != point_count:
+            raise UsageError(f"vectors: {count} vectors for {point_count} points (pass vector_points to map them)")
+        owners = np.arange(count, dtype=np.int64)
+    else:
+        owners = np.asarray(vector_points, dtype=np.int64).reshape(-1)
+        if owners.shape != (count,) or (owners.size and (owners.min() < 0 or owners.max() >= point_count)):
+            raise UsageError("vector_points: one point number per vector, each in range")
+    if not isinstance(vectors, wp.array):
+        vectors = wp.array(np.ascontiguousarray(vectors, dtype=np.float32), dtype=wp.vec3, device=device)
+    return VectorSet(
+        vectors=vectors,
+        vector_points=wp.array(owners.astype(np.int32), dtype=wp.int32, device=device),
+        in_point_order=count == point_count and bool(np.array_equal(owners, np.arange(point_count))),
+    )
 
 
 @wp.func

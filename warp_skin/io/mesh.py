@@ -398,6 +398,22 @@ def part_of_points(parts) -> np.ndarray:
     return np.repeat(np.arange(len(parts)), [count for _, count in parts])
 
 
+def part_windows(mesh) -> list[tuple[str, int, int, np.ndarray]]:
+    """(name, first point, point count, the part's triangles [F, 3] in the mesh's point numbers) per part
+    of :attr:`Mesh.parts`, a triangle in the part of its first corner; one unnamed ("") part for a mesh
+    without parts."""
+    faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
+    if not mesh.parts:
+        return [("", 0, len(mesh.points), faces)]
+    counts = [count for _, count in mesh.parts]
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+    part_of_face = part_of_points(mesh.parts)[faces[:, 0]]
+    return [
+        (name, int(first), int(count), faces[part_of_face == number])
+        for number, ((name, count), first) in enumerate(zip(mesh.parts, starts, strict=True))
+    ]
+
+
 def obj_group_name(name: str) -> str:
     """A part's name as one OBJ group name (no spaces: a ``g`` line's names are space-separated)."""
     return "_".join(str(name).split()) or "part"

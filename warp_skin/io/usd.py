@@ -14,7 +14,7 @@ import numpy as np
 
 from ..atomic import atomic_path
 from ..errors import UsageError, require
-from .mesh import part_of_points
+from .mesh import part_windows
 
 __all__ = ["vt_points", "write_usd"]
 
@@ -126,16 +126,13 @@ def _prims(stage, mesh, prim_path: str) -> list:
     ``prim_path`` as a valid, unique prim name. The default prim is the first part's root."""
     from pxr import Sdf, Tf
 
-    faces = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
     if not mesh.parts:
-        prim = _Prim(stage, prim_path, faces, 0, len(mesh.points))
+        ((_, first, count, faces),) = part_windows(mesh)
+        prim = _Prim(stage, prim_path, faces, first, count)
         stage.SetDefaultPrim(prim.geometry.GetPrim())
         return [prim]
-    counts = [count for _, count in mesh.parts]
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
-    part_of_face = part_of_points(mesh.parts)[faces[:, 0]]  # a triangle belongs where its first corner does
     used, prims = set(), []
-    for number, ((name, count), first) in enumerate(zip(mesh.parts, starts, strict=True)):
+    for name, first, count, faces in part_windows(mesh):
         path = str(name)
         if not (path.startswith("/") and Sdf.Path.IsValidPathString(path)):
             identifier = Tf.MakeValidIdentifier(str(name)) or "mesh"
@@ -144,7 +141,7 @@ def _prims(stage, mesh, prim_path: str) -> list:
         while path in used:
             path, k = f"{base}_{k}", k + 1
         used.add(path)
-        prims.append(_Prim(stage, path, faces[part_of_face == number], int(first), int(count)))
+        prims.append(_Prim(stage, path, faces, first, count))
     root = Sdf.Path(prims[0].geometry.GetPath()).GetPrefixes()[0]
     stage.SetDefaultPrim(stage.GetPrimAtPath(root))
     return prims

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import make_folders
-from ..errors import UsageError
-from ..formats import USD_SUFFIXES
+from ..errors import UsageError, require
+from ..formats import ALEMBIC_SUFFIXES, USD_SUFFIXES
 from ..model.capture import Capture
 from ..model.checks import finite_number, positive_number
 from ..model.rig import Rig
@@ -427,6 +427,10 @@ def animate_frames(
         for i, skin in enumerate(skins)
     ]
     changes = houdini_attribute_changes(skins) if attributes else None
+    rest_normals = [
+        _rest_normals(deformer, skin.mesh) if deform_normals and not mush else None
+        for skin, deformer in zip(skins, deformers, strict=True)
+    ]
     try:
         for start in range(0, len(frame_list), batch):
             chunk = frame_list[start : start + batch]
@@ -463,7 +467,7 @@ def animate_frames(
                     continue
                 points.append(deformer.deform(xforms, **options))
                 if deform_normals:
-                    normal_parts.append(_deformed_normals(deformer, skin.mesh, xforms, options))
+                    normal_parts.append(_deformed_normals(deformer, skin.mesh, rest_normals[i], xforms, options))
             deformed_attributes = None
             if changes is not None:
                 linear = {**options, "method": "linear"} if mush else options
@@ -473,8 +477,8 @@ def animate_frames(
             for b, frame in enumerate(chunk):
                 yield Frame(
                     frame=frame,
-                    points=np.concatenate([p[b] for p in points]),
-                    normals=np.concatenate([n[b] for n in normal_parts]) if deform_normals else None,
+                    points=_joined([p[b] for p in points]),
+                    normals=_joined([n[b] for n in normal_parts]) if deform_normals else None,
                     attributes=None
                     if deformed_attributes is None
                     else {key: None if values is None else values[b] for key, values in deformed_attributes.items()},
@@ -482,6 +486,11 @@ def animate_frames(
     finally:
         for deformer in deformers:
             deformer.close()
+
+
+def _joined(parts: list[np.ndarray]) -> np.ndarray:
+    """The skins' arrays of a frame as one: the one skin's own array (a view, no copy), or joined."""
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def houdini_attribute_changes(skins: list[Skin]):
@@ -554,14 +563,25 @@ def _surface_normals(mesh, points: np.ndarray) -> np.ndarray:
     return out
 
 
-def _deformed_normals(deformer, mesh, xforms: np.ndarray, options: dict) -> np.ndarray:
-    """shape [batch, normal_count, 3]: the mesh's normals deformed (unused OBJ ``vn`` lines copied)."""
+def _rest_normals(deformer, mesh):
+    """(the mesh's used normals on the Deformer's device, made once a sequence; the mask of used
+    normals, or None when every one is used). An OBJ ``vn`` line no face corner names is unused."""
     used = mesh.normal_points >= 0
+    if not np.any(used):
+        return None, used
+    normal_set = deformer.put_vectors(mesh.normals[used], mesh.normal_points[used])
+    return normal_set, None if used.all() else used
+
+
+def _deformed_normals(deformer, mesh, rest_normals, xforms: np.ndarray, options: dict) -> np.ndarray:
+    """shape [batch, normal_count, 3], float32: the mesh's normals deformed, straight from the kernel's
+    output when every normal is used (unused OBJ ``vn`` lines are copied as they are)."""
+    normal_set, used = rest_normals
+    if normal_set is not None and used is None:
+        return deformer.deform_vectors(normal_set, xforms, kind="normal", **options)
     out = np.broadcast_to(mesh.normals, (len(xforms), *mesh.normals.shape)).astype(np.float32)
-    if np.any(used):
-        out[:, used] = deformer.deform_vectors(
-            mesh.normals[used], xforms, kind="normal", vector_points=mesh.normal_points[used], **options
-        )
+    if normal_set is not None:
+        out[:, used] = deformer.deform_vectors(normal_set, xforms, kind="normal", **options)
     return out
 
 
@@ -617,8 +637,10 @@ def write_frames(
     colors=None,
     on_frame: Callable[[Frame], None] | None = None,
     capture_form: str | None = None,
+    frame_numbers: list[float] | None = None,
 ) -> list[Path]:
-    """Write frames: one USD point cache (``.usd``/``.usda``/``.usdc``), or one OBJ/PLY per frame.
+    """Write frames: one USD point cache (``.usd``/``.usda``/``.usdc``), one Alembic cache (``.abc``),
+    or one OBJ, PLY or Houdini file per frame.
 
     Args:
         output: the file, or a pattern with ``$F``/``$F4``/``$FF`` for one file per frame; missing
@@ -629,20 +651,23 @@ def write_frames(
         colors: shape [point_count, 3], floats in [0, 1], written as PLY vertex colours.
         on_frame: called after each frame is written (a progress bar).
         capture_form: a Houdini output's capture form (see :func:`warp_skin.save_mesh`).
+        frame_numbers: every frame number ``frames`` gives, when known (an Alembic cache of frames that
+            are not evenly spaced gets an acyclic time sampling from them).
 
     Returns:
         the files written.
     """
     output = Path(output)
-    if output.suffix.lower() in USD_SUFFIXES:
-        from ..io.usd import write_usd
-
+    suffix = output.suffix.lower()
+    if suffix in USD_SUFFIXES + ALEMBIC_SUFFIXES:
+        if suffix in ALEMBIC_SUFFIXES:
+            require("alembic3d", "alembic", "Alembic output")  # before the first frame is computed
         make_folders(output)
         frames = iter(frames)
         first = next(frames, None)
         if first is None:
             raise UsageError(f"{output}: no frames to write")
-        # USD vertex normals are one per point: an OBJ's vn list (per face corner) is not written.
+        # USD and Alembic vertex normals are one per point: an OBJ's vn list (per face corner) is not written.
         with_normals = first.normals is not None and len(first.normals) == len(first.points)
 
         def points_of():
@@ -652,7 +677,14 @@ def write_frames(
                 if on_frame is not None:
                     on_frame(frame)
 
-        write_usd(output, mesh, points_of(), fps=fps)
+        if suffix in ALEMBIC_SUFFIXES:
+            from ..io.alembic import write_alembic
+
+            write_alembic(output, mesh, points_of(), fps=fps, frame_numbers=frame_numbers)
+        else:
+            from ..io.usd import write_usd
+
+            write_usd(output, mesh, points_of(), fps=fps)
         return [output]
     written = []
     for frame in frames:
