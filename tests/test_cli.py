@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -170,3 +171,23 @@ def test_a_signal_during_animate_leaves_no_temporary_file(tmp_path, signal_name)
         assert not [p.name for p in out.iterdir() if p.name.startswith(".")], "a temporary file was left"
         for written in out.iterdir():  # every frame file that exists is whole
             assert ws.load_mesh(written).point_count == mesh.point_count
+
+
+@pytest.mark.parametrize("chunked", [False, True])
+def test_a_long_run_in_log_mode_reports_frames_per_second(arm_rig_files, chunked):
+    # stderr is a pipe here (a farm log): lines of frames done and frames/s instead of a bar, then the
+    # summary on stdout with the whole run's rate; none at all with --progress-every 0.
+    folder, _, _ = arm_rig_files
+    command = ["animate", "arm.obj", "--capture", "cap.npz", "--rig", "rig.json", "--frames", "1-40",
+               "-o", "out/arm.$F4.ply", "--device", "cpu"]  # fmt: skip
+    extra = ["--chunk", "5", "--manifest", "out/manifest.json"] if chunked else []
+    result = run_cli(*command, *extra, "--progress-every", "0.000001", cwd=folder)
+    assert result.returncode == 0, result.stderr
+    lines = result.stderr.strip().splitlines()
+    line = re.compile(r"warp-skin: \d+/40 frames, [\d.]+ frames/s(, about \d+ s left)?")
+    assert lines and all(line.fullmatch(x) for x in lines), lines
+    done = [int(x.split()[1].split("/")[0]) for x in lines]
+    assert done == sorted(done) and done[-1] <= 40
+    assert re.search(r"in [\d.]+ s \([\d.]+ frames/s\)", result.stdout)
+    quiet = run_cli(*command, *extra, "--progress-every", "0", cwd=folder)
+    assert quiet.returncode == 0 and quiet.stderr == ""

@@ -15,6 +15,7 @@ import re
 import signal
 import sys
 import threading
+import time
 import warnings
 from pathlib import Path
 
@@ -310,11 +311,7 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
         from ..pipeline.animation import with_velocities
 
         frame_iter = with_velocities(frame_iter, fps)
-    progress = None
-    if sys.stderr.isatty() and len(frames) > 1:
-        from tqdm import tqdm
-
-        progress = tqdm(total=len(frames), unit="frame", desc="warp-skin", leave=False)
+    progress = _Progress(len(frames), _progress_every(args))
     # Warp compiles the kernels on a first run (later runs load them from its cache); say so on a
     # terminal if the first frame is slow to come.
     notice = threading.Timer(
@@ -326,8 +323,7 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
 
     def frame_written(frame) -> None:
         notice.cancel()
-        if progress is not None:
-            progress.update(1)
+        progress.update(1)
 
     try:
         written = write_frames(
@@ -342,9 +338,8 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
         )
     finally:
         notice.cancel()
-        if progress is not None:
-            progress.close()
-    _print_written(written, frames)
+        progress.close()
+    _print_written(written, frames, progress.rate() if len(frames) > 1 else "")
     if changes is not None and changes.notice(source.skins[0].name):  # after the run: stderr is for errors
         print(f"warp-skin: {changes.notice(source.skins[0].name)}")
     return 0
@@ -760,12 +755,9 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
         houdini_attributes=houdini_attributes is not None,
         **options,
     )
+    every = _progress_every(args)
     client = connect(args.scheduler) if args.scheduler else None
-    progress = None
-    if sys.stderr.isatty():
-        from tqdm import tqdm
-
-        progress = tqdm(total=len(frames), unit="frame", desc="warp-skin", leave=False)
+    progress = _Progress(len(frames), every)
     try:
         manifest = animate_to_files(
             job,
@@ -776,11 +768,10 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
             retries=2 if args.retries is None else args.retries,
             skip_existing=args.skip_existing,
             gpus_per_task=args.gpus_per_task,
-            on_progress=progress.update if progress else None,
+            on_progress=progress.update,
         )
     finally:
-        if progress is not None:
-            progress.close()
+        progress.close()
         if client is not None:
             disconnect(client)
     if args.manifest:
@@ -819,13 +810,72 @@ def _point_total(args, gltf: bool) -> int:
     return load_mesh(args.mesh).point_count
 
 
-def _print_written(written: list[Path], frames: list[float]) -> None:
+class _Progress:
+    """Frames done on a long run, with frames/s: a tqdm bar on a terminal; in log mode (stderr not a
+    terminal: a farm job's log, a pipe) one line every ``every`` seconds (0: none), on stderr as a bar
+    would be, so that stdout keeps only the run's summary."""
+
+    def __init__(self, total: int | None, every: float, desc: str = "warp-skin"):
+        self.total, self.every, self.done = total, every, 0
+        self.start = self.last = time.perf_counter()
+        self.bar = None
+        if sys.stderr.isatty() and (total is None or total > 1):
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="frame", desc=desc, leave=False)
+
+    def update(self, count: int = 1, total: int | None = None) -> None:
+        self.done += count
+        if total is not None:
+            self.total = total
+        if self.bar is not None:
+            self.bar.total = self.total
+            self.bar.update(count)
+            return
+        now = time.perf_counter()
+        if self.every > 0 and now - self.last >= self.every:
+            self.last = now
+            rate = self.done / (now - self.start)
+            left = f", about {(self.total - self.done) / rate:.0f} s left" if self.total and rate > 0 else ""
+            of = f"/{self.total}" if self.total else ""
+            print(f"warp-skin: {self.done}{of} frames, {rate:.1f} frames/s{left}", file=sys.stderr, flush=True)
+
+    def rate(self) -> str:
+        """`` in 2.1 s (22.9 frames/s)``: the run so far, for its summary line."""
+        seconds = time.perf_counter() - self.start
+        return f" in {seconds:.1f} s ({self.done / seconds if seconds > 0 else 0.0:.1f} frames/s)"
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _add_progress_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--progress-every",
+        type=float,
+        default=10.0,
+        metavar="SECONDS",
+        help="when stderr is not a terminal (a log), report frames done and frames/s this often (0: never; "
+        "default 10); on a terminal a progress bar shows them",
+    )
+
+
+def _progress_every(args) -> float:
+    every = getattr(args, "progress_every", 10.0)
+    if not np.isfinite(every) or every < 0:
+        raise UsageError(f"--progress-every: {every:g} (seconds, 0 or more)")
+    return every
+
+
+def _print_written(written: list[Path], frames: list[float], rate: str = "") -> None:
     if len(written) == 1 and len(frames) == 1:
         print(f"warp-skin: wrote {written[0]}")
     elif len(written) == 1:
-        print(f"warp-skin: wrote {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) to {written[0]}")
+        print(f"warp-skin: wrote {len(frames)} frames ({frames[0]:g}-{frames[-1]:g}) to {written[0]}{rate}")
     else:
-        print(f"warp-skin: wrote {len(written)} frames ({frames[0]:g}-{frames[-1]:g}) {written[0]} .. {written[-1]}")
+        span = f"{frames[0]:g}-{frames[-1]:g}"
+        print(f"warp-skin: wrote {len(written)} frames ({span}) {written[0]} .. {written[-1]}{rate}")
 
 
 def _export_capture(args) -> int:
@@ -1119,25 +1169,18 @@ def _cmd_bake(args) -> int:
     if Path(args.scene).resolve() == output.resolve():
         raise UsageError(f"-o {args.output}: is the scene itself; write the baked stage somewhere else")
     frames = parse_frame_range(args.frames) if args.frames is not None else None
-    progress = None
-    if sys.stderr.isatty():
-        from tqdm import tqdm
-
-        progress = tqdm(unit="frame", desc="warp-skin bake", leave=False)
+    progress = _Progress(None, _progress_every(args), desc="warp-skin bake")
 
     def frame_done(done: int, total: int) -> None:
-        if progress is not None:
-            progress.total = total
-            progress.update(1)
+        progress.update(1, total=total)
 
     try:
         report = bake_usd(args.scene, output, frames=frames, device=_device_name(args.device), progress=frame_done)
     finally:
-        if progress is not None:
-            progress.close()
+        progress.close()
     print(
         f"warp-skin: baked {len(report.point_prims)} point prims and {len(report.xform_prims)} rigid transforms at "
-        f"{len(report.frames)} frames to {report.output}"
+        f"{len(report.frames)} frames to {report.output}{progress.rate()}"
     )
     return 0
 
@@ -1269,6 +1312,7 @@ def build_parser() -> argparse.ArgumentParser:
     deform.add_argument("--fps", type=float, help="frames per second of a pose sequence (default 24)")
     _add_capture_form_option(deform)
     _add_method_options(deform)
+    _add_progress_option(deform)
     deform.set_defaults(run=_cmd_deform)
 
     capture = commands.add_parser("capture", help="capture a mesh to a rig's regions (Capture / Capture Proximity)")
@@ -1319,6 +1363,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_capture_form_option(animate)
     _add_method_options(animate)
+    _add_progress_option(animate)
     animate.set_defaults(run=_cmd_animate)
 
     convert = commands.add_parser(
@@ -1362,6 +1407,7 @@ def build_parser() -> argparse.ArgumentParser:
     bake.add_argument("-o", "--output", required=True, help="the baked stage (.usd, .usda, .usdc)")
     bake.add_argument("--frames", help="time codes to bake, e.g. 1-48 (default: the stage's whole range)")
     bake.add_argument("--device", default="auto", help="cpu, cuda, cuda:N, or auto (CUDA when present)")
+    _add_progress_option(bake)
     bake.set_defaults(run=_cmd_bake)
     _add_weights_parser(commands)
     return parser

@@ -433,16 +433,10 @@ def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> str
         # A mesh from a PLY (or built in code): plain v / vn / f records, one normal per point.
         per_point_normals = normals is not None and len(normals) == len(points)
         normal_block = _records("vn", normals) if per_point_normals else ""
-        if not mesh.parts:
-            return _records("v", points) + normal_block + _face_records(mesh.faces, per_point_normals)
-        # One group a part ("g name" before its faces), the faces sorted by the part they start in.
-        part_of = part_of_points(mesh.parts)[np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)[:, 0]]
-        order = np.argsort(part_of, kind="stable")
-        blocks = [_records("v", points), normal_block]
-        for number, (name, _) in enumerate(mesh.parts):
-            faces = np.asarray(mesh.faces)[order[part_of[order] == number]]
-            blocks.append(f"g {obj_group_name(name)}\n" + _face_records(faces, per_point_normals))
-        return "".join(blocks)
+        faces = _encoded_once(
+            ("obj", per_point_normals, bool(mesh.parts)), mesh.faces, lambda: _obj_faces(mesh, per_point_normals)
+        )
+        return _records("v", points) + normal_block + faces
     # A mesh read from an OBJ: every line as it was but the v / vn records (a v line's tail kept).
     v_lines = _records("v", points).split("\n")
     vn_lines = _records("vn", normals).split("\n") if normals is not None and len(normals) else []
@@ -455,6 +449,20 @@ def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> str
         else:
             out.append(vn_lines[line[1]])
     return "\n".join(out) + "\n"
+
+
+def _obj_faces(mesh: Mesh, with_normals: bool) -> str:
+    """The ``f`` records of a mesh from a PLY or code: one block, or a ``g name`` group a part (the
+    faces sorted by the part they start in)."""
+    if not mesh.parts:
+        return _face_records(mesh.faces, with_normals)
+    part_of = part_of_points(mesh.parts)[np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)[:, 0]]
+    order = np.argsort(part_of, kind="stable")
+    blocks = []
+    for number, (name, _) in enumerate(mesh.parts):
+        faces = np.asarray(mesh.faces)[order[part_of[order] == number]]
+        blocks.append(f"g {obj_group_name(name)}\n" + _face_records(faces, with_normals))
+    return "".join(blocks)
 
 
 # --- PLY ------------------------------------------------------------------------------------------
@@ -521,7 +529,7 @@ _PLY_TYPES = {
     "u1": "uchar",
 }  # numpy dtype -> PLY property type, as trimesh names them
 
-_FACE_BLOCKS: dict[int, tuple] = {}  # id(faces) -> (faces, encoded face element): a sequence's topology once
+_FACE_BLOCKS: dict[tuple, tuple] = {}  # (kind, id(faces)) -> (faces, encoded): a sequence's topology once
 
 
 def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> bytes:
@@ -574,17 +582,28 @@ def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> b
 
 def _face_block(faces) -> bytes:
     """A PLY face element's bytes (a uchar 3, three int32 corners a triangle), encoded once per array."""
-    cached = _FACE_BLOCKS.get(id(faces))
+
+    def encode() -> bytes:
+        triangles = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        records = np.empty(len(triangles), dtype=np.dtype([("count", "u1"), ("corners", "<i4", (3,))]))
+        records["count"] = 3
+        records["corners"] = triangles
+        return records.tobytes()
+
+    return _encoded_once(("ply",), faces, encode)
+
+
+def _encoded_once(kind: tuple, faces, encode):
+    """``encode()``, the encoded topology of ``faces`` (a PLY face element, an OBJ's ``f`` records), made
+    once per faces array and ``kind`` and reused for every frame of a sequence."""
+    key = (*kind, id(faces))
+    cached = _FACE_BLOCKS.get(key)
     if cached is not None and cached[0] is faces:
         return cached[1]
-    triangles = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    records = np.empty(len(triangles), dtype=np.dtype([("count", "u1"), ("corners", "<i4", (3,))]))
-    records["count"] = 3
-    records["corners"] = triangles
-    encoded = records.tobytes()
+    encoded = encode()
     if len(_FACE_BLOCKS) >= 8:  # a few sequences at a time; the oldest goes
         _FACE_BLOCKS.pop(next(iter(_FACE_BLOCKS)))
-    _FACE_BLOCKS[id(faces)] = (faces, encoded)
+    _FACE_BLOCKS[key] = (faces, encoded)
     return encoded
 
 
