@@ -192,3 +192,26 @@ def test_truncated_and_foreign_binary_files(sample, tmp_path):
         run_cli("deform", "cut.bgeo", "--pose", "p.json", "-o", "x.bgeo.sc", cwd=tmp_path), "cut.bgeo: truncated"
     )
     assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_sc_chunks_taken_from_the_last_file_give_the_same_bytes(tmp_path):
+    # A sequence's frames: chunks whose raw bytes did not change (the topology) take the last file's
+    # compressed bytes. Frame 2 written after frame 1 must be the very file frame 2 gives on its own (a
+    # fresh thread: nothing to take), and read back as written.
+    pytest.importorskip("blosc", reason="blosc is not installed (the houdini extra)")
+    import threading
+
+    text = demo.arm_obj_text(rings=1200, segments=64)  # 76,800 points, about 3.7 MB raw: 4 chunks
+    (tmp_path / "arm.obj").write_text(text)
+    mesh = ws.load_mesh(tmp_path / "arm.obj")
+    frames = [mesh.points + 0.25 * i for i in range(3)]
+    for i, points in enumerate(frames):
+        ws.save_mesh(tmp_path / f"seq.{i}.bgeo.sc", mesh, points)
+    alone = threading.Thread(target=ws.save_mesh, args=(tmp_path / "alone.bgeo.sc", mesh, frames[2]))
+    alone.start()
+    alone.join()
+    assert (tmp_path / "seq.2.bgeo.sc").read_bytes() == (tmp_path / "alone.bgeo.sc").read_bytes()
+    raw = houdini._BinaryWriter()
+    raw.value(houdini.Flat(houdini.read_geometry(tmp_path / "seq.2.bgeo.sc").tree))
+    assert len(raw.bytes()) > 3 * houdini._SC_CHUNK  # several chunks, most of them reused
+    np.testing.assert_allclose(ws.load_mesh(tmp_path / "seq.2.bgeo.sc").points, frames[2], atol=1e-5)

@@ -35,6 +35,7 @@ import gzip
 import json
 import os
 import struct
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -437,22 +438,51 @@ def _unblosc(data: bytes) -> memoryview:
     return raw.data
 
 
+def _same_bytes(a: memoryview, b: memoryview) -> bool:
+    """Whether two byte buffers hold the same bytes (compared as numpy arrays: a memoryview's own == goes
+    byte by byte through Python's struct unpacking)."""
+    if len(a) != len(b):
+        return False
+    words = len(a) // 8 * 8  # the 8-byte words, then the tail
+    return bool(
+        np.array_equal(np.frombuffer(a[:words], dtype=np.uint64), np.frombuffer(b[:words], dtype=np.uint64))
+        and bytes(a[words:]) == bytes(b[words:])
+    )
+
+
+_LAST_CHUNKS = threading.local()
+"""Per thread: the raw 1 MiB chunks of the last ``.sc`` written and their compressed bytes."""
+
+
 def _blosc(raw) -> list:
     """``raw`` in a ``.sc`` container laid out as Houdini writes it (see :func:`_sc_chunks`): 1 MiB chunks,
     blosc1 LZ4 with byte shuffle (typesize 4, one block a chunk, as in Houdini's files), compressed on all
-    cores; the container's parts, in file order."""
+    cores; the container's parts, in file order.
+
+    A chunk whose bytes are those of the same chunk in the last file this thread wrote (a sequence's
+    topology and unchanged attributes: only P's and N's pages change) takes that chunk's compressed bytes
+    again: a byte comparison (memcmp) in place of a compression. The compressor is deterministic, so the
+    file is the same either way."""
     blosc = _blosc_module()
     view = memoryview(raw).cast("B")
     pieces = [view[i : i + _SC_CHUNK] for i in range(0, max(len(view), 1), _SC_CHUNK)] or [view]
+    last_pieces, last_chunks = getattr(_LAST_CHUNKS, "value", ((), ()))
+    chunks: list = [None] * len(pieces)
+    for i, piece in enumerate(pieces):
+        if i < len(last_pieces) and _same_bytes(last_pieces[i], piece):
+            chunks[i] = last_chunks[i]
+    todo = [i for i, chunk in enumerate(chunks) if chunk is None]
 
-    def compress(piece) -> bytes:
-        return blosc.compress(piece, typesize=4, cname="lz4", shuffle=blosc.SHUFFLE)
+    def compress(i: int) -> bytes:
+        return blosc.compress(pieces[i], typesize=4, cname="lz4", shuffle=blosc.SHUFFLE)
 
-    if len(pieces) == 1:
-        chunks = [compress(pieces[0])]
-    else:
-        with ThreadPoolExecutor(_chunk_workers(len(pieces))) as pool:
-            chunks = list(pool.map(compress, pieces))
+    if len(todo) == 1:
+        chunks[todo[0]] = compress(todo[0])
+    elif todo:
+        with ThreadPoolExecutor(_chunk_workers(len(todo))) as pool:
+            for i, chunk in zip(todo, pool.map(compress, todo), strict=True):
+                chunks[i] = chunk
+    _LAST_CHUNKS.value = (pieces, chunks)  # holds this frame's raw bytes until the next file
     offsets = np.cumsum([0] + [len(c) for c in chunks[:-1]]).tolist()
     # The file's parts in order, written one after another (no join of the whole container).
     return [
