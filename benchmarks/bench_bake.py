@@ -10,10 +10,10 @@ floors, measured here on the same bytes:
 - raw: the output's bytes a frame written with ``ndarray.tofile``, one file a frame (PLY, OBJ);
 - blosc: the uncompressed ``.bgeo`` bytes of a frame compressed with blosc as the ``.sc`` writer does
   (LZ4, byte shuffle, typesize 4, every core) and written, one file a frame (``.bgeo.sc``);
-- usd-core: the frames' points through ``Vt.Vec3fArray.FromNumpy`` and ``Set``, then ``Save``: one
-  ``.usdc`` (``.usdc``);
-- alembic: the frames' points through ``imath.V3fArrayFromBuffer`` and an ``OPolyMeshSchema``'s ``set``:
-  one Ogawa ``.abc`` (``.abc``, the ``alembic`` extra).
+- usd-core: the frames' points and normals through ``Vt.Vec3fArray.FromNumpy`` and ``Set``, then
+  ``Save``: one ``.usdc`` (``.usdc``);
+- alembic: the frames' positions and normals through ``imath.V3fArrayFromBuffer`` and an
+  ``OPolyMeshSchema``'s ``set``: one Ogawa ``.abc`` (``.abc``, the ``alembic`` extra).
 
 Targets (issue 25): PLY within 2x of raw, .bgeo.sc within 2x of blosc, .usdc within 1.5x of usd-core,
 OBJ within 4x of raw; start-up under 1 s plus the time to read the input. Alembic has no target of its
@@ -132,13 +132,15 @@ def blosc_floor(folder: Path, frames: list[Path]) -> float:
 
 
 def usd_floor(folder: Path, cache: Path) -> float:
-    """Seconds a frame for usd-core alone: the cache's frames through FromNumpy and Set, then Save."""
+    """Seconds a frame for usd-core alone: the cache's frames (points and normals) through FromNumpy and
+    Set, then Save."""
     from pxr import Usd, UsdGeom, Vt
 
     source = Usd.Stage.Open(str(cache))
     geometry = UsdGeom.Mesh(source.GetDefaultPrim())
     times = geometry.GetPointsAttr().GetTimeSamples()
     frames = [np.array(geometry.GetPointsAttr().Get(t), dtype=np.float32) for t in times]
+    normal_frames = [np.array(geometry.GetNormalsAttr().Get(t), dtype=np.float32) for t in times]
     faces = geometry.GetFaceVertexIndicesAttr().Get()
     counts = geometry.GetFaceVertexCountsAttr().Get()
     start = time.perf_counter()
@@ -146,16 +148,17 @@ def usd_floor(folder: Path, cache: Path) -> float:
     mesh = UsdGeom.Mesh.Define(stage, "/Skin")
     mesh.CreateFaceVertexCountsAttr(counts)
     mesh.CreateFaceVertexIndicesAttr(faces)
-    points = mesh.CreatePointsAttr()
-    for t, array in zip(times, frames, strict=True):
+    points, normals = mesh.CreatePointsAttr(), mesh.CreateNormalsAttr()
+    for t, array, normal_array in zip(times, frames, normal_frames, strict=True):
         points.Set(Vt.Vec3fArray.FromNumpy(array), t)
+        normals.Set(Vt.Vec3fArray.FromNumpy(normal_array), t)
     stage.GetRootLayer().Save()
     return (time.perf_counter() - start) / len(frames)
 
 
 def alembic_floor(folder: Path, cache: Path) -> float:
-    """Seconds a frame for the Alembic library alone: the cache's frames through V3fArrayFromBuffer and a
-    PolyMesh schema's set (topology with the first), the archive closed at the end."""
+    """Seconds a frame for the Alembic library alone: the cache's frames (positions and normals) through
+    V3fArrayFromBuffer and a PolyMesh schema's set (topology with the first), the archive closed at the end."""
     import alembic3d as abc
     import imath
 
@@ -166,18 +169,25 @@ def alembic_floor(folder: Path, cache: Path) -> float:
     samples = [schema.getValue(abc.Abc.ISampleSelector(sampling.getSampleTime(i), near))
                for i in range(schema.getNumSamples())]  # fmt: skip
     frames = [np.array(sample.getPositions(), dtype=np.float32) for sample in samples]
+    normals_param = schema.getNormalsParam()
+    normal_frames = [
+        np.array(normals_param.getExpandedValue(abc.Abc.ISampleSelector(sampling.getSampleTime(i), near)).getVals())
+        for i in range(schema.getNumSamples())
+    ]
     indices, counts = samples[0].getFaceIndices(), samples[0].getFaceCounts()
     start = time.perf_counter()
     archive = abc.Abc.OArchive(str(folder / "floor.abc"))
     index = archive.addTimeSampling(abc.AbcCoreAbstract.TimeSampling(1 / 24, 1 / 24))
     out = abc.AbcGeom.OPolyMesh(archive.getTop(), "Skin", index).getSchema()
-    for i, array in enumerate(frames):
+    vertex = abc.AbcGeom.GeometryScope.kVertexScope
+    for i, (array, normal_array) in enumerate(zip(frames, normal_frames, strict=True)):
         positions = imath.V3fArrayFromBuffer(array)
         if i == 0:
             sample = abc.AbcGeom.OPolyMeshSchemaSample(positions, indices, counts)
         else:
             sample = abc.AbcGeom.OPolyMeshSchemaSample()
             sample.setPositions(positions)
+        sample.setNormals(abc.AbcGeom.ON3fGeomParamSample(imath.V3fArrayFromBuffer(normal_array), vertex))
         out.set(sample)
     del out, archive
     return (time.perf_counter() - start) / len(frames)

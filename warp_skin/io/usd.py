@@ -100,24 +100,21 @@ class _Prim:
         self.normals_attr = self.velocities_attr = None
 
     def write(self, time_code, points, normals, velocities) -> None:
-        from pxr import UsdGeom, Vt
+        from pxr import UsdGeom
 
         window = slice(self.first, self.first + self.count)
-        values, storage = vt_points(self.count)  # a memcpy into USD's own array (FromNumpy: ~0.7 GB/s)
-        np.copyto(storage, points[window])
+        values = _vt_copy(points[window])
         self.points_attr.Set(values, time_code)
         self.extent_attr.Set(UsdGeom.PointBased.ComputeExtent(values), time_code)
         if normals is not None:
             if self.normals_attr is None:
                 self.normals_attr = self.geometry.CreateNormalsAttr()
                 self.geometry.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-            part = np.ascontiguousarray(np.asarray(normals, dtype=np.float32)[window])
-            self.normals_attr.Set(Vt.Vec3fArray.FromNumpy(part), time_code)
+            self.normals_attr.Set(_vt_copy(np.asarray(normals)[window]), time_code)
         if velocities is not None:
             if self.velocities_attr is None:
                 self.velocities_attr = self.geometry.CreateVelocitiesAttr()  # units per second
-            part = np.ascontiguousarray(np.asarray(velocities, dtype=np.float32)[window])
-            self.velocities_attr.Set(Vt.Vec3fArray.FromNumpy(part), time_code)
+            self.velocities_attr.Set(_vt_copy(np.asarray(velocities)[window]), time_code)
 
 
 def _prims(stage, mesh, prim_path: str) -> list:
@@ -145,6 +142,14 @@ def _prims(stage, mesh, prim_path: str) -> list:
     root = Sdf.Path(prims[0].geometry.GetPath()).GetPrefixes()[0]
     stage.SetDefaultPrim(stage.GetPrimAtPath(root))
     return prims
+
+
+def _vt_copy(values: np.ndarray):
+    """A fresh Vt.Vec3fArray holding ``values`` [count, 3] (as float32): one memcpy (or one cast) into the
+    array USD keeps, where FromNumpy goes at ~0.7 GB/s."""
+    array, storage = vt_points(len(values))
+    np.copyto(storage, values, casting="same_kind")
+    return array
 
 
 def vt_points(count: int):
