@@ -84,6 +84,8 @@ def test_command_runs(after_quick_start, line):
     needs_robot(line, after_quick_start)
     if re.search(r"\.usd[acz]?\b", line):
         pytest.importorskip("pxr", reason="usd-core is not installed")
+    if line.rstrip().endswith(".abc"):
+        pytest.importorskip("alembic3d", reason="alembic3d is not installed (the alembic extra)")
     arguments = shlex.split(line)[1:]
     result = subprocess.run(
         [sys.executable, "-m", "warp_skin.cli", *arguments], cwd=after_quick_start, capture_output=True, text=True
@@ -94,4 +96,4 @@ def test_command_runs(after_quick_start, line):
 
 def test_the_readme_has_its_snippets():
     # The two quick-start commands, then Python, command-line and rig-file blocks below them.
-    assert README.count("```bash") >= 7 and len(blocks("python")) == 5 and len(command_lines()) == 24
+    assert README.count("```bash") >= 7 and len(blocks("python")) == 5 and len(command_lines()) == 25
