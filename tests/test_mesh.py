@@ -177,3 +177,23 @@ def test_the_ply_encoder_writes_what_trimesh_writes(case, rng):
     back = trimesh.load(trimesh.util.wrap_as_stream(ours), file_type="ply", process=False)
     np.testing.assert_allclose(back.vertices, points.astype(np.float32))
     np.testing.assert_array_equal(np.asarray(getattr(back, "faces", np.zeros((0, 3)))).reshape(-1, 3), faces)
+
+
+def test_obj_faces_encoded_once_stay_those_of_each_file(tmp_path):
+    # A sequence's OBJ frames take their f records (and g groups) from one encoding; each file must still
+    # hold its own points and every mesh its own faces, with and without normals.
+    one = ws.Mesh(points=np.eye(3), faces=np.array([[0, 1, 2]]))
+    parted = ws.Mesh(
+        points=np.concatenate([np.eye(3), np.eye(3) + 2]),
+        faces=np.array([[3, 4, 5], [0, 1, 2]]),
+        parts=[("left arm", 3), ("right", 3)],
+    )
+    for frame in range(3):
+        ws.save_mesh(tmp_path / f"one.{frame}.obj", one, one.points + frame)
+        ws.save_mesh(tmp_path / f"parted.{frame}.obj", parted, parted.points * (frame + 1), normals=np.ones((6, 3)))
+        lines = (tmp_path / f"parted.{frame}.obj").read_text().splitlines()
+        assert [x for x in lines if x[0] in "gf"] == ["g left_arm", "f 1//1 2//2 3//3", "g right", "f 4//4 5//5 6//6"]
+        np.testing.assert_allclose(ws.load_mesh(tmp_path / f"parted.{frame}.obj").points, parted.points * (frame + 1))
+        again = ws.load_mesh(tmp_path / f"one.{frame}.obj")
+        np.testing.assert_allclose(again.points, one.points + frame)
+        np.testing.assert_array_equal(again.faces, one.faces)
