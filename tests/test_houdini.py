@@ -194,16 +194,20 @@ def test_truncated_and_foreign_binary_files(sample, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == before
 
 
-def test_sc_chunks_taken_from_the_last_file_give_the_same_bytes(tmp_path):
-    # A sequence's frames: chunks whose raw bytes did not change (the topology) take the last file's
-    # compressed bytes. Frame 2 written after frame 1 must be the very file frame 2 gives on its own (a
-    # fresh thread: nothing to take), and read back as written.
+@pytest.mark.parametrize("source", ["arm", "rbd_strips_5chunks.bgeo.sc"])
+def test_sc_chunks_taken_from_the_last_file_give_the_same_bytes(tmp_path, source):
+    # A sequence's frames: chunks whose raw bytes did not change (the topology, a Houdini file's other
+    # attributes) take the last file's compressed bytes. Frame 2 written after frames 0 and 1 must be the
+    # very file frame 2 gives on its own (a fresh thread: nothing to take), and read back as written.
+    # Sources: the arm built here (76,800 points, 4 chunks) and a SideFX file of 5 chunks.
     pytest.importorskip("blosc", reason="blosc is not installed (the houdini extra)")
     import threading
 
-    text = demo.arm_obj_text(rings=1200, segments=64)  # 76,800 points, about 3.7 MB raw: 4 chunks
-    (tmp_path / "arm.obj").write_text(text)
-    mesh = ws.load_mesh(tmp_path / "arm.obj")
+    if source == "arm":
+        (tmp_path / "arm.obj").write_text(demo.arm_obj_text(rings=1200, segments=64))
+        mesh = ws.load_mesh(tmp_path / "arm.obj")
+    else:
+        mesh = ws.load_mesh(shared_asset(SHARED_ASSETS / "houdini" / source, "blosc", "houdini"))
     frames = [mesh.points + 0.25 * i for i in range(3)]
     for i, points in enumerate(frames):
         ws.save_mesh(tmp_path / f"seq.{i}.bgeo.sc", mesh, points)

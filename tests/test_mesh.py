@@ -197,3 +197,8 @@ def test_obj_faces_encoded_once_stay_those_of_each_file(tmp_path):
         again = ws.load_mesh(tmp_path / f"one.{frame}.obj")
         np.testing.assert_allclose(again.points, one.points + frame)
         np.testing.assert_array_equal(again.faces, one.faces)
+    # The same faces array under other part names: its own groups, not the encoding above.
+    renamed = ws.Mesh(points=parted.points, faces=parted.faces, parts=[("a", 3), ("b", 3)])
+    ws.save_mesh(tmp_path / "renamed.obj", renamed, renamed.points)
+    groups = [x for x in (tmp_path / "renamed.obj").read_text().splitlines() if x[0] in "gf"]
+    assert groups == ["g a", "f 1 2 3", "g b", "f 4 5 6"]

@@ -201,11 +201,11 @@ def _mesh_output(path: str, inputs: list, frame_count: int, chunked: bool = Fals
         raise UsageError(f"-o {path}: .npz point caches are written by chunked runs (add --chunk or --scheduler)")
     if suffix in ALEMBIC_SUFFIXES:
         require("alembic3d", "alembic", "Alembic output")  # refused before any frame is deformed
-    if suffix in ALEMBIC_SUFFIXES and chunked:
-        raise UsageError(
-            f"-o {path}: an Alembic cache is one file written in order; chunked runs write a file a frame or "
-            "a USD cache (leave out --chunk/--scheduler/--manifest/--skip-existing/--retries)"
-        )
+        if chunked:
+            raise UsageError(
+                f"-o {path}: an Alembic cache is one file written in order; chunked runs write a file a frame "
+                "or a USD cache (leave out --chunk/--scheduler/--manifest/--skip-existing/--retries)"
+            )
     if suffix not in CACHE_SUFFIXES and frame_count > 1 and not has_frame_token(path):
         raise UsageError(f"-o {path}: {frame_count} frames need $F or $F4 in the output name (or a .usd/.abc file)")
     for name in inputs:
@@ -755,9 +755,8 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
         houdini_attributes=houdini_attributes is not None,
         **options,
     )
-    every = _progress_every(args)
+    progress = _Progress(len(frames), _progress_every(args))  # its flag checked before a cluster is joined
     client = connect(args.scheduler) if args.scheduler else None
-    progress = _Progress(len(frames), every)
     try:
         manifest = animate_to_files(
             job,
@@ -862,7 +861,7 @@ def _add_progress_option(parser: argparse.ArgumentParser) -> None:
 
 
 def _progress_every(args) -> float:
-    every = getattr(args, "progress_every", 10.0)
+    every = args.progress_every
     if not np.isfinite(every) or every < 0:
         raise UsageError(f"--progress-every: {every:g} (seconds, 0 or more)")
     return every

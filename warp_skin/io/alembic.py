@@ -18,6 +18,7 @@ Read back in ``tests/test_alembic.py`` with the same bindings.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -71,34 +72,21 @@ def write_alembic(
         raise UsageError(f"{path}: Alembic files end in .abc")
     fps = float(fps)
     frames = iter(frames)
-    first = next(frames, None)
-    if first is None:
-        raise UsageError(f"{path}: no frames to write")
     if frame_numbers is not None:
-        frame_numbers = [float(f) for f in frame_numbers]
-        _check_increasing(path, frame_numbers)
-        sampling = _time_sampling(frame_numbers, fps)
-        pending = [first]
-    else:
-        second = next(frames, None)
-        pending = [first] if second is None else [first, second]
+        pending = []
+        numbers = frame_numbers = [float(f) for f in frame_numbers]
+    else:  # the first two frames set a uniform sampling (the loop refuses any frame off it)
+        pending = list(itertools.islice(frames, 2))
         numbers = [float(item[0]) for item in pending]
-        _check_increasing(path, numbers)
-        sampling = _time_sampling(numbers, fps)
-    with atomic_path(path) as temporary:
-        count = _write(temporary, mesh, _chained(pending, frames), sampling, fps, name, frame_numbers)
-    return count
-
-
-def _chained(pending: list, rest):
-    yield from pending
-    yield from rest
-
-
-def _check_increasing(path: Path, numbers: list) -> None:
-    for before, after in zip(numbers, numbers[1:], strict=False):
+    for before, after in zip(numbers, numbers[1:], strict=False):  # before a time sampling is made of them
         if after <= before:
             raise UsageError(f"{path}: frame {after:g} after {before:g}: an Alembic cache's frames must increase")
+    if not numbers:
+        raise UsageError(f"{path}: no frames to write")
+    sampling = _time_sampling(numbers, fps)
+    with atomic_path(path) as temporary:
+        count = _write(temporary, path, mesh, itertools.chain(pending, frames), sampling, fps, name, frame_numbers)
+    return count
 
 
 def _time_sampling(numbers: list, fps: float) -> tuple[str, float, float | list]:
@@ -113,9 +101,9 @@ def _time_sampling(numbers: list, fps: float) -> tuple[str, float, float | list]
     return "acyclic", numbers[0] / fps, [n / fps for n in numbers]
 
 
-def _write(temporary: Path, mesh, frames, sampling, fps: float, name: str, frame_numbers) -> int:
-    """Write the archive at ``temporary``; every Alembic object is dropped before returning (the archive
-    is finished and closed when its last reference goes)."""
+def _write(temporary: Path, path: Path, mesh, frames, sampling, fps: float, name: str, frame_numbers) -> int:
+    """Write the archive at ``temporary`` (``path``'s, named in errors); every Alembic object is dropped
+    before returning (the archive is finished and closed when its last reference goes)."""
     import alembic3d as abc
 
     archive = abc.Abc.CreateArchiveWithInfo(str(temporary), "warp_skin", "warp-skin point cache")
@@ -136,7 +124,7 @@ def _write(temporary: Path, mesh, frames, sampling, fps: float, name: str, frame
         number, points, extras = item if len(item) == 3 else (*item, {})
         number = float(number)
         if previous is not None and number <= previous:
-            raise UsageError(f"{temporary.name}: frame {number:g} after {previous:g}: frames must increase")
+            raise UsageError(f"{path}: frame {number:g} after {previous:g}: an Alembic cache's frames must increase")
         if frame_numbers is not None and (count >= len(frame_numbers) or number != frame_numbers[count]):
             raise UsageError(f"frame {number:g}: not the frame {count + 1} of frame_numbers")
         if frame_numbers is None and kind == "uniform" and count >= 1:
@@ -150,8 +138,10 @@ def _write(temporary: Path, mesh, frames, sampling, fps: float, name: str, frame
         if points.shape != (len(mesh.points), 3):
             raise UsageError(f"frame {number:g}: {points.shape[0]} points for a mesh of {len(mesh.points)}")
         normals, velocities = extras.get("normals"), extras.get("velocities")
-        if normals is not None and len(normals) != len(points):
-            normals = None  # per-corner normals (an OBJ's vn) have no vertex-scope form
+        if normals is not None:  # per-corner normals (an OBJ's vn) have no vertex-scope form
+            normals = np.asarray(normals, dtype=np.float32) if len(normals) == len(points) else None
+        if velocities is not None:
+            velocities = np.asarray(velocities, dtype=np.float32)
         for part in parts:
             part.write(points, normals, velocities)
         previous = number
@@ -194,7 +184,8 @@ class _Part:
         self.counts = imath.IntArrayFromBuffer(np.full(len(faces), 3, dtype=np.int32))
         self.written = 0
 
-    def write(self, points: np.ndarray, normals, velocities) -> None:
+    def write(self, points: np.ndarray, normals: np.ndarray | None, velocities: np.ndarray | None) -> None:
+        """One sample of this PolyMesh's window of the frame's float32 arrays [point_count, 3]."""
         import alembic3d as abc
         import imath
 
@@ -206,10 +197,9 @@ class _Part:
             sample = abc.AbcGeom.OPolyMeshSchemaSample()
             sample.setPositions(positions)
         if normals is not None:
-            values = imath.V3fArrayFromBuffer(np.ascontiguousarray(np.asarray(normals, dtype=np.float32)[window]))
+            values = imath.V3fArrayFromBuffer(np.ascontiguousarray(normals[window]))
             sample.setNormals(abc.AbcGeom.ON3fGeomParamSample(values, abc.AbcGeom.GeometryScope.kVertexScope))
         if velocities is not None:
-            values = np.ascontiguousarray(np.asarray(velocities, dtype=np.float32)[window])
-            sample.setVelocities(imath.V3fArrayFromBuffer(values))
+            sample.setVelocities(imath.V3fArrayFromBuffer(np.ascontiguousarray(velocities[window])))
         self.schema.set(sample)
         self.written += 1

@@ -433,9 +433,8 @@ def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> str
         # A mesh from a PLY (or built in code): plain v / vn / f records, one normal per point.
         per_point_normals = normals is not None and len(normals) == len(points)
         normal_block = _records("vn", normals) if per_point_normals else ""
-        faces = _encoded_once(
-            ("obj", per_point_normals, bool(mesh.parts)), mesh.faces, lambda: _obj_faces(mesh, per_point_normals)
-        )
+        kind = ("obj", per_point_normals, tuple((str(n), int(c)) for n, c in mesh.parts or ()))  # groups' names
+        faces = _encoded_once(kind, mesh.faces, lambda: _obj_faces(mesh, per_point_normals))
         return _records("v", points) + normal_block + faces
     # A mesh read from an OBJ: every line as it was but the v / vn records (a v line's tail kept).
     v_lines = _records("v", points).split("\n")
@@ -452,17 +451,13 @@ def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> str
 
 
 def _obj_faces(mesh: Mesh, with_normals: bool) -> str:
-    """The ``f`` records of a mesh from a PLY or code: one block, or a ``g name`` group a part (the
-    faces sorted by the part they start in)."""
+    """The ``f`` records of a mesh from a PLY or code: one block, or a ``g name`` group a part (a face in
+    the part it starts in)."""
     if not mesh.parts:
         return _face_records(mesh.faces, with_normals)
-    part_of = part_of_points(mesh.parts)[np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)[:, 0]]
-    order = np.argsort(part_of, kind="stable")
-    blocks = []
-    for number, (name, _) in enumerate(mesh.parts):
-        faces = np.asarray(mesh.faces)[order[part_of[order] == number]]
-        blocks.append(f"g {obj_group_name(name)}\n" + _face_records(faces, with_normals))
-    return "".join(blocks)
+    return "".join(
+        f"g {obj_group_name(name)}\n" + _face_records(faces, with_normals) for name, _, _, faces in part_windows(mesh)
+    )
 
 
 # --- PLY ------------------------------------------------------------------------------------------

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..atomic import make_folders
 from ..errors import UsageError, require
-from ..formats import ALEMBIC_SUFFIXES, USD_SUFFIXES
+from ..formats import ALEMBIC_SUFFIXES, CACHE_SUFFIXES
 from ..model.capture import Capture
 from ..model.checks import finite_number, positive_number
 from ..model.rig import Rig
@@ -659,7 +659,7 @@ def write_frames(
     """
     output = Path(output)
     suffix = output.suffix.lower()
-    if suffix in USD_SUFFIXES + ALEMBIC_SUFFIXES:
+    if suffix in CACHE_SUFFIXES:
         if suffix in ALEMBIC_SUFFIXES:
             require("alembic3d", "alembic", "Alembic output")  # before the first frame is computed
         make_folders(output)
