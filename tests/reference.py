@@ -113,6 +113,17 @@ def blended_linear_3x3(indices, weights, rest_inverse, xforms, normalize=True):
     return result
 
 
+def blended_3x3(indices, weights, rest_inverse, xforms, normalize):
+    """shape [N, 3, 3]: each point's blended upper 3x3 (float64, vectorized; unused pairs weigh 0)."""
+    skin = (rest_inverse @ xforms)[:, :3, :3]
+    used = np.where(indices >= 0, weights, 0.0)
+    total = np.einsum("nk,nkij->nij", used, skin[np.maximum(indices, 0)])
+    sums = used.sum(axis=1)[:, None, None]
+    if normalize:
+        return np.where(sums > 0, total / np.where(sums > 0, sums, 1.0), np.eye(3))
+    return total + (1.0 - sums) * np.eye(3)
+
+
 # --- quaternions (x, y, z, w), Hamilton product ---------------------------------------------------
 def quat_mul(a, b):
     ax, ay, az, aw = a

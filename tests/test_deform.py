@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from helpers import assert_close, random_case
-from reference import blended_linear_3x3, lbs, random_affine
+from reference import blended_3x3, blended_linear_3x3, lbs, lbs_vectorized, random_affine, to_pcapt
 
 import warp_skin as ws
 from warp_skin import _runtime
@@ -159,10 +159,103 @@ def test_normals_follow_inverse_transpose(device, rng, with_object):
     for _ in range(2):
         moved = deformer.deform_vectors(normal_set, xforms, kind="normal", object_xform=object_xform)
         np.testing.assert_allclose(moved, expected[owners], atol=2e-5)
-    with pytest.raises(ws.UsageError, match="vector_points: a VectorSet carries its own"):
+    with pytest.raises(ws.UsageError, match="vector_points: a VectorSet carries its own point numbers"):
         deformer.deform_vectors(normal_set, xforms, vector_points=owners)
     with pytest.raises(ws.UsageError, match="vector_points: one point number per vector, each in range"):
         deformer.put_vectors(normals[:2], vector_points=[0, 300])
+
+
+def inverse_transpose_normals(normals, linear):
+    """float64: unit normals moved by the inverse transpose of each point's 3x3 (row vectors)."""
+    moved = np.einsum("ni,nji->nj", normals, np.linalg.inv(linear))
+    return moved / np.linalg.norm(moved, axis=1, keepdims=True)
+
+
+@pytest.mark.parametrize("normalize", [True, False])
+def test_points_and_normals_in_one_pass(device, rng, normalize):
+    # Two CPU chunks at least (2 x 16384 points), three poses, padded and unnormalized weights.
+    n, k, r, pose_count = 2 * 16384 + 517, 4, 9, 3
+    cap, points, _, indices, weights = random_case(rng, n, k, r, unnormalized=True)
+    normals = rng.normal(size=(n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    poses = np.stack([np.stack([random_affine(rng) for _ in range(r)]) for _ in range(pose_count)])
+    objects = np.stack([random_affine(rng) for _ in range(pose_count)])
+    mask = rng.random(n) < 0.6
+    deformer = ws.Deformer(cap, points, device=device, threads=2)
+    deformer.staged_matrices = False  # the gather kernel: the points to compare bit for bit
+    normal_set = deformer.put_vectors(normals)
+    for _ in range(2):  # the second call replays the recorded launches
+        moved_points, moved_normals = deformer.deform_with_normals(poses, normal_set, normalize=normalize)
+        assert moved_points.shape == moved_normals.shape == (pose_count, n, 3)
+        # The points are summed as the points kernel sums them: the same floats.
+        np.testing.assert_array_equal(moved_points, deformer.deform(poses, normalize=normalize))
+        for p in range(pose_count):
+            expected = lbs_vectorized(points, indices, weights, cap.rest_inverse, poses[p], normalize)
+            assert_close(moved_points[p], expected)
+            linear = blended_3x3(indices, weights, cap.rest_inverse, poses[p], normalize)
+            # Unnormalized weights make some 3x3s ill-conditioned: float32 inverses err by ~1e-5 there.
+            np.testing.assert_allclose(moved_normals[p], inverse_transpose_normals(normals, linear), atol=5e-5)
+        by_vector_kernel = deformer.deform_vectors(normal_set, poses, normalize=normalize)
+        np.testing.assert_allclose(moved_normals, by_vector_kernel, atol=2e-6)
+    # A group and an object transform: outside the group both are copied; inside, as the two calls give.
+    grouped_points, grouped_normals = deformer.deform_with_normals(
+        poses[1], normals, object_xform=objects[1], normalize=normalize, group=mask
+    )
+    o = objects[1][:3, :3]
+    linear = o @ blended_3x3(indices, weights, cap.rest_inverse, poses[1], normalize) @ np.linalg.inv(o)
+    expected = lbs(points[mask][:200], indices[mask][:200], weights[mask][:200], cap.rest_inverse, poses[1],
+                   objects[1], normalize=normalize)  # fmt: skip
+    assert_close(grouped_points[mask][:200], expected)
+    np.testing.assert_allclose(grouped_normals[mask], inverse_transpose_normals(normals, linear)[mask], atol=5e-5)
+    np.testing.assert_array_equal(grouped_points[~mask], points.astype(np.float32)[~mask])
+    np.testing.assert_array_equal(grouped_normals[~mask], normals.astype(np.float32)[~mask])
+
+
+def test_normals_under_flattened_and_collapsed_regions(device, rng):
+    # A region scaled to 0 along z (rank 2): the inverse transpose's limit as the scale goes to 0+ sends
+    # each normal to +-z, its own z's sign. A region scaled to 0 (rank 0) leaves the normal as it was.
+    n = 64
+    points = rng.normal(size=(n, 3))
+    normals = rng.normal(size=(n, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    indices = np.where(np.arange(n)[:, None] < n // 2, 0, 1).astype(np.int32)
+    data = np.concatenate([np.eye(4).reshape(1, 16).repeat(2, 0), np.ones((2, 4))], axis=1).reshape(-1)
+    cap = ws.Capture.from_attributes(
+        pCapt=to_pcapt(indices, np.ones((n, 1))), pCaptPath=["flat/cregion 0", "gone/cregion 0"], pCaptData=data
+    )
+    xforms = np.stack([np.diag([1.0, 1.0, 0.0, 1.0]), np.diag([0.0, 0.0, 0.0, 1.0])])
+    deformer = ws.Deformer(cap, points, device=device)
+    expected = normals.copy()
+    expected[: n // 2] = np.stack([np.zeros(n // 2), np.zeros(n // 2), np.sign(normals[: n // 2, 2])], axis=1)
+    by_vector_kernel = deformer.deform_vectors(normals, xforms, kind="normal")
+    _, one_pass = deformer.deform_with_normals(xforms, normals)
+    np.testing.assert_allclose(by_vector_kernel, expected, atol=1e-6)
+    np.testing.assert_allclose(one_pass, expected, atol=1e-6)
+
+
+def test_points_and_normals_off_the_one_pass_path(device, rng):
+    # Dual quaternions, and normals not in point order: the two kernels one after the other, as asked.
+    cap, points, xforms, _, _ = random_case(rng, 400, 3, 6)
+    normals = rng.normal(size=(400, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    deformer = ws.Deformer(cap, points, device=device)
+    moved_points, moved_normals = deformer.deform_with_normals(xforms, normals, method="dual_quaternion")
+    np.testing.assert_array_equal(moved_points, deformer.deform(xforms, method="dual_quaternion"))
+    np.testing.assert_array_equal(moved_normals, deformer.deform_vectors(normals, xforms, method="dual_quaternion"))
+    owners = np.arange(1, 400, 3)
+    _, some_normals = deformer.deform_with_normals(xforms, normals[owners], normal_points=owners)
+    np.testing.assert_allclose(some_normals, deformer.deform_with_normals(xforms, normals)[1][owners], atol=1e-6)
+    # Warp poses give Warp arrays on the device, both.
+    wp = _runtime.init_warp()
+    warp_poses = wp.array(xforms.astype(np.float32), dtype=wp.mat44, device=device)
+    warp_points, warp_normals = deformer.deform_with_normals(warp_poses, deformer.put_vectors(normals))
+    assert isinstance(warp_points, wp.array) and isinstance(warp_normals, wp.array)
+    assert str(warp_normals.device) == str(deformer.device)
+    np.testing.assert_allclose(warp_normals.numpy(), deformer.deform_with_normals(xforms, normals)[1], atol=1e-6)
+    with pytest.raises(ws.UsageError, match="normal_points: a VectorSet carries its own point numbers"):
+        deformer.deform_with_normals(xforms, deformer.put_vectors(normals), normal_points=np.arange(400))
+    with pytest.raises(ws.UsageError, match=r"normals: 399 normals for 400 points \(pass normal_points"):
+        deformer.deform_with_normals(xforms, normals[:399])
 
 
 @pytest.mark.parametrize("staged", [False, True])

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from reference import lbs, lbs_vectorized, random_affine, random_capture_arrays, to_pcapt
+from reference import blended_3x3, lbs, lbs_vectorized, random_affine, random_capture_arrays, to_pcapt
 
 import warp_skin as ws
 
@@ -41,19 +41,9 @@ for k, normalize in {VARIANTS}:
     if (k, normalize) in {VECTOR_VARIANTS}:
         for kind in ("normal", "vector"):
             results.append(deformer.deform_vectors(data["normals"], data["poses"], kind=kind, normalize=normalize))
+        results.extend(deformer.deform_with_normals(data["poses"], data["normals"], normalize=normalize))
 np.save(sys.argv[2], np.stack(results))
 """
-
-
-def blended_3x3(indices, weights, rest_inverse, xforms, normalize):
-    """shape [N, 3, 3]: each point's blended upper 3x3 (float64, vectorized; unused pairs weigh 0)."""
-    skin = (rest_inverse @ xforms)[:, :3, :3]
-    used = np.where(indices >= 0, weights, 0.0)
-    total = np.einsum("nk,nkij->nij", used, skin[np.maximum(indices, 0)])
-    sums = used.sum(axis=1)[:, None, None]
-    if normalize:
-        return np.where(sums > 0, total / np.where(sums > 0, sums, 1.0), np.eye(3))
-    return total + (1.0 - sums) * np.eye(3)
 
 
 @pytest.fixture(scope="module")
@@ -88,8 +78,10 @@ def case(tmp_path_factory):
         if (k, normalize) in VECTOR_VARIANTS:
             linear = [blended_3x3(indices[:, :k], weights[:, :k], rest_inverse, p, normalize) for p in poses]
             moved = np.stack([np.einsum("ni,nji->nj", normals, np.linalg.inv(a)) for a in linear])
-            expected.append(moved / np.linalg.norm(moved, axis=2, keepdims=True))
+            moved /= np.linalg.norm(moved, axis=2, keepdims=True)
+            expected.append(moved)
             expected.append(np.stack([np.einsum("ni,nij->nj", normals, a) for a in linear]))
+            expected.extend([expected[-3], moved])  # deform_with_normals: the points, then the normals
     expected = np.stack(expected)
     # Compile every variant here once, so the children only load them from Warp's disk cache.
     for k, _ in VARIANTS:
@@ -101,6 +93,7 @@ def case(tmp_path_factory):
             deformer.deform(poses[0], normalize=normalize)
             if (k, normalize) in VECTOR_VARIANTS:
                 deformer.deform_vectors(normals[:10], poses[0], kind="normal", vector_points=np.arange(10))
+                deformer.deform_with_normals(poses[0], normals, normalize=normalize)
     return folder, expected
 
 

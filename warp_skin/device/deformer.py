@@ -25,7 +25,7 @@ from . import skinning
 from .launching import CpuPool, LaunchCache
 from .options import METHODS, method_code
 from .shapes import apply_shapes, put_shapes
-from .vectors import VectorSet, put_vectors, skin_quaternions, skin_vectors
+from .vectors import VectorSet, put_vectors, skin_points_and_normals, skin_quaternions, skin_vectors
 
 __all__ = ["METHODS", "Deformer", "deform", "deform_normals", "deform_vectors"]
 
@@ -356,7 +356,7 @@ class Deformer:
             raise UsageError('blend: method="blend" needs a per-point blend array or attribute name')
         return chosen
 
-    def _output(self, out, data: skinning.PoseData, items: int, dtype, warp_out: bool):
+    def _output(self, out, data: skinning.PoseData, items: int, dtype, warp_out: bool, purpose: str = "result"):
         """(the Warp array the kernel writes, what the call returns after it: a numpy array or None).
 
         ``out`` given: a Warp array is written in place; a numpy array is written in place on the CPU and
@@ -381,14 +381,14 @@ class Deformer:
                 raise UsageError("out: the numpy array must be C-contiguous")
             if self.device.is_cpu:
                 return _host_view(out, dtype, pose_count, items), out
-            return data.buffer("result", items, dtype), out
+            return data.buffer(purpose, items, dtype), out
         if warp_out or differentiable:
             array = wp.empty((pose_count, items), dtype=dtype, device=self.device, requires_grad=differentiable)
             return array, (None if warp_out else "copy")
         host = np.empty((pose_count, items, width), dtype=np.float32)
         if self.device.is_cpu:
             return _host_view(host, dtype, pose_count, items), host
-        return data.buffer("result", items, dtype), host
+        return data.buffer(purpose, items, dtype), host
 
     @staticmethod
     def _result(array, host, single: bool, out):
@@ -608,19 +608,7 @@ class Deformer:
                 normalize=normalize, method=method, blend=blend, group=group, shape_weights=shape_weights,
             )  # fmt: skip
         warp_in = _runtime.is_warp_array(vectors)
-        if isinstance(vectors, VectorSet):
-            if vector_points is not None:
-                raise UsageError("vector_points: a VectorSet carries its own (leave vector_points out)")
-            if str(vectors.vectors.device) != str(self.device):
-                raise UsageError(f"vectors: a VectorSet on {vectors.vectors.device}, for a Deformer on {self.device}")
-            vector_set = vectors
-        elif warp_in:
-            if vectors.dtype != wp.vec3 or vectors.ndim != 1:
-                raise UsageError("vectors: a Warp array must be a 1-D vec3 array")
-            vector_set = put_vectors(vectors, vector_points, self.point_count, self.device)
-        else:
-            host_vectors = finite_array("vectors", vectors, dtype=np.float32, shape=(None, 3), error=UsageError)
-            vector_set = put_vectors(host_vectors, vector_points, self.point_count, self.device)
+        vector_set = self._vector_set(vectors, vector_points)
         vector_array = vector_set.vectors
         vector_count = vector_set.count
         differentiable = self._differentiable(xforms, vector_array, shape_weights)
@@ -648,6 +636,92 @@ class Deformer:
             pool=self._pool,
         )
         return self._result(array, host, single, out)
+
+    def _vector_set(self, vectors, vector_points, names=("vectors", "vector_points")) -> VectorSet:
+        """``vectors`` as a :class:`VectorSet` on this device: a VectorSet as it is, else checked and put."""
+        wp = _runtime.init_warp()
+        name = names[0]
+        if isinstance(vectors, VectorSet):
+            if vector_points is not None:
+                raise UsageError(f"{names[1]}: a VectorSet carries its own point numbers (leave {names[1]} out)")
+            if str(vectors.vectors.device) != str(self.device):
+                raise UsageError(f"{name}: a VectorSet on {vectors.vectors.device}, for a Deformer on {self.device}")
+            return vectors
+        if _runtime.is_warp_array(vectors):
+            if vectors.dtype != wp.vec3 or vectors.ndim != 1:
+                raise UsageError(f"{name}: a Warp array must be a 1-D vec3 array")
+        else:
+            vectors = finite_array(name, vectors, dtype=np.float32, shape=(None, 3), error=UsageError)
+        return put_vectors(vectors, vector_points, self.point_count, self.device, names)
+
+    def deform_with_normals(
+        self,
+        xforms,
+        normals,
+        *,
+        normal_points=None,
+        object_xform=None,
+        normalize: bool = True,
+        method: str = "linear",
+        blend=None,
+        group=None,
+        shape_weights=None,
+    ):
+        """The deformed points and normals of the same poses: :meth:`deform` and :meth:`deform_vectors`
+        (``kind="normal"``) in one call. Linear blending of one normal a point, in point order, runs as
+        one kernel that reads each influence's matrix once for both
+        (:func:`~warp_skin.device.vectors.skin_points_normals_linear_kernel`); its points are
+        bit-identical to :meth:`deform`'s. Other methods, other normal layouts and calls under a tape run
+        the two kernels one after the other.
+
+        Args:
+            xforms, object_xform, normalize, method, blend, group, shape_weights: as for :meth:`deform`
+                (with ``shape_weights``, normals get the shapes' normal offsets, as in :meth:`deform_vectors`).
+            normals: shape [normal_count, 3], one a point or one a ``normal_points`` entry; or a
+                :class:`~warp_skin.device.vectors.VectorSet` from :meth:`put_vectors` (put once a sequence).
+            normal_points: shape [normal_count], the point each normal belongs to (default: normal i on
+                point i).
+
+        Returns:
+            (points, normals): shape [point_count, 3] and [normal_count, 3], each with a leading pose axis
+            for a pose axis; numpy, or Warp on this device for Warp input, as for :meth:`deform`.
+        """
+        wp = _runtime.init_warp()
+        normal_set = self._vector_set(normals, normal_points, ("normals", "normal_points"))
+        options = dict(object_xform=object_xform, normalize=normalize, method=method, blend=blend, group=group)
+        differentiable = self._differentiable(xforms, normal_set.vectors, shape_weights)
+        if method != "linear" or not normal_set.in_point_order or differentiable:
+            points = self.deform(xforms, shape_weights=shape_weights, **options)
+            moved = self.deform_vectors(normal_set, xforms, kind="normal", shape_weights=shape_weights, **options)
+            return points, moved
+        single = _single_pose(xforms)
+        cache, data = self._poses(xforms, object_xform, method, False)
+        shaped_points = self._shaped(shape_weights, data)
+        rest_normals = normal_set.vectors
+        if shaped_points is not None and self.shapes.has_normal_offsets:
+            rest_normals = self._shaped(shape_weights, data, normals=rest_normals)
+        # Each output as the two calls would give it: Warp for Warp poses, points or normals.
+        warp_poses = _runtime.is_warp_array(xforms)
+        points_array, points_host = self._output(None, data, self.point_count, wp.vec3, warp_poses or self._warp_points)
+        normals_array, normals_host = self._output(
+            None, data, self.point_count, wp.vec3, warp_poses or _runtime.is_warp_array(normals), "normals result"
+        )
+        skin_points_and_normals(
+            self.model,
+            data,
+            rest_normals,
+            points_array,
+            normals_array,
+            normalize=normalize,
+            point_mask=self._upload_group(group),
+            rest_points=shaped_points,
+            cache=cache,
+            pool=self._pool,
+        )
+        return (
+            self._result(points_array, points_host, single, None),
+            self._result(normals_array, normals_host, single, None),
+        )
 
     def _deform_tangents(self, tangents, xforms, normals, *, shape_weights, **options):
         """Tangents (numpy [n, 3] or [n, 4]) through the vector kernel's tangent mode; w kept."""

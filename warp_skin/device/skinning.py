@@ -298,6 +298,37 @@ def skin_points_kernel(
     return _specialized(skin_points)
 
 
+def linear_array_types(influence_count: int, storage: tuple, row_layout: bool) -> tuple:
+    """The array types the linear kernels take: (per-point region indices, per-point weights, the pose's
+    region matrices: ``mat34`` rows or row-vector ``mat44``)."""
+    index_type, weight_type = storage
+    return (
+        wp.array(dtype=wp.types.vector(influence_count, INDEX_TYPES[index_type])),
+        wp.array(dtype=wp.types.vector(influence_count, WEIGHT_TYPES[weight_type])),
+        wp.array(dtype=mat34 if row_layout else wp.mat44),
+    )
+
+
+def linear_chunk_views(
+    model, data, rest_points, point_mask, row_layout: bool, pose: int, first: int, count: int, cache
+) -> list:
+    """The linear kernels' first five arguments for one pose's chunk of points: views of the rest points
+    (the pose's own with blend shapes), indices, weights, the pose's matrices and the group mask."""
+    mask = model.no_ints if point_mask is None else view(point_mask, None, first, count, None)
+    if rest_points is None:
+        rest = view(model.rest_points, None, first, count, cache)
+    else:
+        rest = view(rest_points, pose, first, count, cache)
+    matrices = data.skin_rows if row_layout else data.skin_xforms
+    return [
+        rest,
+        view(model.indices, None, first, count, cache),
+        view(model.weights, None, first, count, cache),
+        view(matrices, pose, 0, model.region_count, cache),
+        mask,
+    ]
+
+
 @functools.cache
 def skin_points_linear_kernel(
     influence_count: int,
@@ -321,10 +352,7 @@ def skin_points_linear_kernel(
     ``row_layout``: the matrices are ``mat34`` rows (the faster form on CUDA), else row-vector ``mat44``.
     """
     blend_scales = _blend_scales_func(normalize)
-    index_type, weight_type = storage
-    index_array = wp.array(dtype=wp.types.vector(influence_count, INDEX_TYPES[index_type]))
-    weight_array = wp.array(dtype=wp.types.vector(influence_count, WEIGHT_TYPES[weight_type]))
-    matrix_array = wp.array(dtype=mat34 if row_layout else wp.mat44)
+    index_array, weight_array, matrix_array = linear_array_types(influence_count, storage, row_layout)
 
     def skin_points_linear(
         rest_points: wp.array(dtype=wp.vec3),
@@ -872,22 +900,10 @@ def skin_points(
         kernel = skin_points_linear_kernel(
             model.influence_count, bool(normalize), grouped, model.padding_cleared, row_layout, model.storage
         )
-        matrices = data.skin_rows if row_layout else data.skin_xforms
-        stable = (model.indices, model.weights)
 
         def params_for(pose, first, count):
-            mask = model.no_ints if point_mask is None else view(point_mask, None, first, count, None)
-            if rest_points is None:
-                rest = view(model.rest_points, None, first, count, cache)
-            else:
-                rest = view(rest_points, pose, first, count, cache)
-            return [
-                rest,
-                *(view(array, None, first, count, cache) for array in stable),
-                view(matrices, pose, 0, model.region_count, cache),
-                mask,
-                view(out, pose, first, count, None),
-            ]
+            inputs = linear_chunk_views(model, data, rest_points, point_mask, row_layout, pose, first, count, cache)
+            return [*inputs, view(out, pose, first, count, None)]
 
     else:
         state = skin_state(model, data, blend_array(method, blend), point_mask)

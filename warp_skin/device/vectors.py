@@ -13,18 +13,24 @@ import numpy as np
 import warp as wp
 
 from ..errors import UsageError
-from .launching import LaunchCache, launch_point_chunks
+from .launching import LaunchCache, launch_point_chunks, view
 from .skinning import (
     FULL_STORAGE,
     METHOD_LINEAR,
     PoseData,
     SkinModel,
+    _blend_scales_func,
     _point_transform_func,
     _specialized,
     blend_array,
+    linear_array_types,
+    linear_chunk_views,
+    mat34,
     method_code,
     skin_state,
     skin_state_struct,
+    stored_index,
+    stored_weight,
     upper3,
 )
 
@@ -34,6 +40,8 @@ __all__ = [
     "deform_quaternions_kernel",
     "deform_vectors_kernel",
     "put_vectors",
+    "skin_points_and_normals",
+    "skin_points_normals_linear_kernel",
     "skin_quaternions",
     "skin_vectors",
 ]
@@ -63,19 +71,23 @@ class VectorSet:
         return int(self.vectors.shape[0])
 
 
-def put_vectors(vectors, vector_points, point_count: int, device) -> VectorSet:
+def put_vectors(vectors, vector_points, point_count: int, device, names=("vectors", "vector_points")) -> VectorSet:
     """A :class:`VectorSet` on ``device``: ``vectors`` a checked host array [vector_count, 3] (uploaded
     as float32) or a 1-D Warp vec3 array on ``device`` (taken as it is); ``vector_points``
-    [vector_count] (None: vector i on point i), each in ``0 .. point_count - 1``."""
+    [vector_count] (None: vector i on point i), each in ``0 .. point_count - 1``. ``names``: the two
+    parameters as the caller calls them, for the errors."""
     count = int(vectors.shape[0])
+    vectors_name, points_name = names
     if vector_points is None:
         if count != point_count:
-            raise UsageError(f"vectors: {count} vectors for {point_count} points (pass vector_points to map them)")
+            raise UsageError(
+                f"{vectors_name}: {count} {vectors_name} for {point_count} points (pass {points_name} to map them)"
+            )
         owners = np.arange(count, dtype=np.int64)
     else:
         owners = np.asarray(vector_points, dtype=np.int64).reshape(-1)
         if owners.shape != (count,) or (owners.size and (owners.min() < 0 or owners.max() >= point_count)):
-            raise UsageError("vector_points: one point number per vector, each in range")
+            raise UsageError(f"{points_name}: one point number per {vectors_name[:-1]}, each in range")
     if not isinstance(vectors, wp.array):
         vectors = wp.array(np.ascontiguousarray(vectors, dtype=np.float32), dtype=wp.vec3, device=device)
     return VectorSet(
@@ -89,15 +101,18 @@ def put_vectors(vectors, vector_points, point_count: int, device) -> VectorSet:
 def deformed_normal(linear: wp.mat33, normal: wp.vec3):
     """A unit normal moved by a point's 3x3 (row vectors): the renormalized inverse transpose; unchanged
     where the 3x3 collapses it."""
-    # n' = n . (A^-1)^T = n . cofactor(A) / det(A); the rows of the cofactor matrix are cross products of
-    # A's rows. Only det's sign matters after renormalizing, and a degenerate A stays finite this way.
-    cofactor = wp.matrix_from_rows(
-        wp.cross(linear[1], linear[2]), wp.cross(linear[2], linear[0]), wp.cross(linear[0], linear[1])
-    )
-    moved = wp.where(wp.determinant(linear) < 0.0, -1.0, 1.0) * (normal @ cofactor)
-    moved_length = wp.length(moved)
-    safe_length = wp.where(moved_length > 0.0, moved_length, 1.0)
-    return wp.where(moved_length > 0.0, moved / safe_length, normal)
+    # n' = n . (A^-1)^T = n . cofactor(A) / det(A), and the rows of the cofactor matrix are cross products
+    # of A's rows: n . cofactor(A) = n0 (a1 x a2) + n1 (a2 x a0) + n2 (a0 x a1). Only det's sign matters
+    # after renormalizing, and a degenerate A stays finite this way. Written out, not as a cofactor
+    # matrix and a product: 15% less time on the CPU.
+    row0, row1, row2 = linear[0], linear[1], linear[2]
+    cross12 = wp.cross(row1, row2)
+    moved = normal[0] * cross12 + normal[1] * wp.cross(row2, row0) + normal[2] * wp.cross(row0, row1)
+    squared_length = wp.dot(moved, moved)
+    has_length = squared_length > 0.0
+    sign = wp.where(wp.dot(row0, cross12) < 0.0, -1.0, 1.0)  # det(A); a singular A keeps its cofactor's way
+    scale = wp.where(has_length, sign / wp.sqrt(wp.where(has_length, squared_length, 1.0)), 0.0)
+    return wp.where(has_length, moved * scale, normal)
 
 
 @functools.cache
@@ -150,6 +165,128 @@ def deform_vectors_kernel(
             deformed[pose, item] = vector @ linear
 
     return _specialized(deform_vectors)
+
+
+@wp.func
+def row_linear(rows: mat34):
+    """The row-vector 3x3 of a matrix stored as ``mat34`` rows (the transpose of its left 3x3)."""
+    return wp.mat33(
+        rows[0, 0], rows[1, 0], rows[2, 0], rows[0, 1], rows[1, 1], rows[2, 1], rows[0, 2], rows[1, 2], rows[2, 2]
+    )
+
+
+@functools.cache
+def skin_points_normals_linear_kernel(
+    influence_count: int,
+    normalize: bool = True,
+    grouped: bool = False,
+    padding_cleared: bool = False,
+    row_layout: bool = False,
+    storage: tuple = FULL_STORAGE,
+):
+    """Linear blend skinning of points and their normals (one a point) in one pass, for K, normalize
+    mode, grouping, storage and matrix layout: each influence's matrix is read once for both.
+
+    The points are summed exactly as :func:`~warp_skin.device.skinning.skin_points_linear_kernel` sums
+    them (each influence's transformed point, weighted), so they are bit-identical to its; the blended
+    3x3 is summed beside them, and the normal moves by its renormalized inverse transpose
+    (:func:`deformed_normal`), as :func:`deform_vectors_kernel` moves it.
+
+    Launch: as ``skin_points_linear_kernel`` (``dim = count``, 1-D views of one pose and one chunk of
+    points; CPU chunks concurrent on the pool), with ``rest_normals`` and ``deformed_normals`` views of
+    the same points.
+    """
+    blend_scales = _blend_scales_func(normalize)
+    index_array, weight_array, matrix_array = linear_array_types(influence_count, storage, row_layout)
+
+    def skin_points_normals_linear(
+        rest_points: wp.array(dtype=wp.vec3),
+        indices: index_array,
+        weights: weight_array,
+        blend_matrices: matrix_array,
+        point_mask: wp.array(dtype=wp.int32),
+        rest_normals: wp.array(dtype=wp.vec3),
+        # outputs
+        deformed: wp.array(dtype=wp.vec3),
+        deformed_normals: wp.array(dtype=wp.vec3),
+    ):
+        """Deform one pose's points and normals; with a group, those outside it are copied unchanged."""
+        point = wp.tid()
+        rest = rest_points[point]
+        if wp.static(grouped):
+            if point_mask[point] == 0:
+                deformed[point] = rest
+                deformed_normals[point] = rest_normals[point]
+                return
+        rest_h = wp.vec4(rest[0], rest[1], rest[2], 1.0)
+        moved = wp.vec3(0.0)
+        linear = wp.mat33(0.0)
+        weight_sum = 0.0
+        regions = indices[point]
+        point_weights = weights[point]
+        for k in range(wp.static(influence_count)):
+            region = stored_index(regions[k])
+            weight = stored_weight(point_weights[k])
+            if wp.static(not padding_cleared):
+                weight = wp.where(region >= 0, weight, 0.0)
+                region = wp.max(region, 0)
+            matrix = blend_matrices[region]
+            if wp.static(row_layout):
+                moved += weight * (matrix @ rest_h)
+                linear += weight * row_linear(matrix)
+            else:
+                q = rest_h @ matrix
+                moved += weight * wp.vec3(q[0], q[1], q[2])
+                linear += weight * upper3(matrix)
+            weight_sum += weight
+        scale, residual = blend_scales(weight_sum)
+        deformed[point] = scale * moved + residual * rest
+        linear = scale * linear + residual * wp.identity(n=3, dtype=float)
+        deformed_normals[point] = deformed_normal(linear, rest_normals[point])
+
+    return _specialized(skin_points_normals_linear, backward=False)
+
+
+def skin_points_and_normals(
+    model: SkinModel,
+    data: PoseData,
+    rest_normals,
+    points_out,
+    normals_out,
+    *,
+    normalize: bool = True,
+    point_mask=None,
+    rest_points=None,
+    cache: LaunchCache | None = None,
+    pool=None,
+) -> None:
+    """Linear blend skinning of the points and their normals (one a point, in point order) by every
+    pose, in one launch a chunk (:func:`skin_points_normals_linear_kernel`); not under a tape.
+
+    Args:
+        rest_normals: shape [point_count] or [1 or pose_count, point_count], Warp vec3: the rest normals,
+            or each pose's own (blend shapes' normal offsets applied).
+        points_out, normals_out: shape [pose_count, point_count], Warp vec3.
+        model, data, normalize, point_mask, rest_points, cache, pool: as for
+            :func:`~warp_skin.device.skinning.skin_points` (its linear method).
+    """
+    row_layout = model.device.is_cuda  # as the points kernel: mat34 rows are the faster read on CUDA
+    kernel = skin_points_normals_linear_kernel(
+        model.influence_count, bool(normalize), point_mask is not None, model.padding_cleared, row_layout, model.storage
+    )
+    normal_rows = int(rest_normals.shape[0]) if rest_normals.ndim == 2 else None
+
+    def params_for(pose, first, count):
+        inputs = linear_chunk_views(model, data, rest_points, point_mask, row_layout, pose, first, count, cache)
+        normal_row = None if normal_rows is None else min(pose, normal_rows - 1)
+        return [
+            *inputs,
+            view(rest_normals, normal_row, first, count, cache),
+            view(points_out, pose, first, count, None),
+            view(normals_out, pose, first, count, None),
+        ]
+
+    launch_point_chunks(kernel, model.device, model.point_count, data.pose_count, params_for, cache=cache, pool=pool)
 
 
 @functools.cache

@@ -465,9 +465,14 @@ def animate_frames(
                     if deform_normals:
                         normal_parts.append(_surface_normals(skin.mesh, points[-1]))
                     continue
-                points.append(deformer.deform(xforms, **options))
                 if deform_normals:
-                    normal_parts.append(_deformed_normals(deformer, skin.mesh, rest_normals[i], xforms, options))
+                    moved_points, moved_normals = _deformed_with_normals(
+                        deformer, skin.mesh, rest_normals[i], xforms, options
+                    )
+                    points.append(moved_points)
+                    normal_parts.append(moved_normals)
+                else:
+                    points.append(deformer.deform(xforms, **options))
             deformed_attributes = None
             if changes is not None:
                 linear = {**options, "method": "linear"} if mush else options
@@ -573,16 +578,18 @@ def _rest_normals(deformer, mesh):
     return normal_set, None if used.all() else used
 
 
-def _deformed_normals(deformer, mesh, rest_normals, xforms: np.ndarray, options: dict) -> np.ndarray:
-    """shape [batch, normal_count, 3], float32: the mesh's normals deformed, straight from the kernel's
-    output when every normal is used (unused OBJ ``vn`` lines are copied as they are)."""
+def _deformed_with_normals(deformer, mesh, rest_normals, xforms: np.ndarray, options: dict):
+    """(points, normals) of a batch, shape [batch, point_count, 3] and [batch, normal_count, 3], float32:
+    in one pass of the points and normals kernel where every normal is used (one a point, linear
+    blending); unused OBJ ``vn`` lines are copied as they are."""
     normal_set, used = rest_normals
     if normal_set is not None and used is None:
-        return deformer.deform_vectors(normal_set, xforms, kind="normal", **options)
-    out = np.broadcast_to(mesh.normals, (len(xforms), *mesh.normals.shape)).astype(np.float32)
+        return deformer.deform_with_normals(xforms, normal_set, **options)
+    points = deformer.deform(xforms, **options)
+    normals = np.broadcast_to(mesh.normals, (len(xforms), *mesh.normals.shape)).astype(np.float32)
     if normal_set is not None:
-        out[:, used] = deformer.deform_vectors(normal_set, xforms, kind="normal", **options)
-    return out
+        normals[:, used] = deformer.deform_vectors(normal_set, xforms, kind="normal", **options)
+    return points, normals
 
 
 def check_velocity_output(output, frames: list) -> None:

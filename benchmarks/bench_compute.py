@@ -1,0 +1,113 @@
+"""A frame's compute against the points kernel alone: points, then points and normals by two kernels and
+by the one-pass kernel, in one run.
+
+The tube arm of ``--points`` points (point normals, K = 2 to the example rig), ``--frames`` frames of its
+animation in batches of 8 poses, as ``animate_frames`` deforms them. Rows, each the median of
+``--repeats`` passes over every frame after a warm-up pass (kernels loaded, launches recorded):
+
+- points only: ``Deformer.deform``;
+- points, then normals: ``deform`` and ``deform_vectors`` of the normals put once (``put_vectors``), the
+  two kernels one after the other (what ``animate_frames`` ran before the one-pass kernel);
+- points and normals, one pass: ``deform_with_normals`` (``skin_points_normals_linear_kernel``);
+- ``animate_frames``, normals off and on: the whole compute path of ``warp-skin animate`` (poses from
+  the rig, frames handed out), no file.
+
+The issue's target (issue 25): a frame's compute within 2x of the points kernel alone.
+
+    python benchmarks/bench_compute.py --points 200000 1000000
+    python benchmarks/bench_compute.py --device cuda:0
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+from pathlib import Path
+
+import numpy as np
+from bench_io import median_seconds  # the same median as the other tables (benchmarks/ is on the path)
+
+import warp_skin as ws
+from warp_skin import demo
+from warp_skin.pipeline.animation import RigSource, animate_frames
+
+RIG = Path(__file__).resolve().parents[1] / "examples" / "arm_rig.json"
+BATCH = 8
+
+
+def arm(point_count: int) -> tuple[ws.Mesh, ws.Rig, ws.Capture]:
+    """The tube arm of about ``point_count`` points with point normals, and its capture to the rig (K = 2)."""
+    import tempfile
+
+    segments = 64
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "arm.obj"
+        path.write_text(demo.arm_obj_text(rings=max(2, point_count // segments), segments=segments))
+        mesh = ws.load_mesh(path)
+    rig = ws.Rig.load(RIG)
+    return mesh, rig, ws.capture_regions(mesh.points, rig, max_influences=2)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--points", type=int, nargs="+", default=[200_000])
+    parser.add_argument("--frames", type=int, default=48)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    print(
+        f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"device {args.device}; {args.frames} frames in batches of {BATCH}, median of {args.repeats}"
+    )
+    print(f"{'points':>9} | {'compute':>34} | {'ms/frame':>8} | {'x points':>8}")
+    print("-" * 70)
+    for point_count in args.points:
+        mesh, rig, capture = arm(point_count)
+        frames = list(range(1, args.frames + 1))
+        source = RigSource(mesh, capture, rig)
+        batches = [
+            np.stack([capture.resolve_xforms(source.poses(f)[0][0]) for f in frames[i : i + BATCH]])
+            for i in range(0, len(frames), BATCH)
+        ]
+        deformer = ws.Deformer(capture, mesh.points, device=args.device)
+        normal_set = deformer.put_vectors(mesh.normals, mesh.normal_points)
+        assert normal_set.in_point_order, "the arm's normals are one a point"
+
+        def points_only():
+            for xforms in batches:
+                deformer.deform(xforms)
+
+        def two_kernels():
+            for xforms in batches:
+                deformer.deform(xforms)
+                deformer.deform_vectors(normal_set, xforms, kind="normal")
+
+        def one_pass():
+            for xforms in batches:
+                deformer.deform_with_normals(xforms, normal_set)
+
+        def animate(normals: bool):
+            def run():
+                for _ in animate_frames(source, frames, device=args.device, normals=normals, batch=BATCH):
+                    pass
+
+            return run
+
+        rows = [
+            ("points only (deform)", points_only),
+            ("points, then normals (2 kernels)", two_kernels),
+            ("points and normals, one pass", one_pass),
+            ("animate_frames, normals off", animate(False)),
+            ("animate_frames, normals on", animate(True)),
+        ]
+        base = None
+        for name, run in rows:
+            per_frame = median_seconds(run, args.repeats) / len(frames) * 1000
+            base = per_frame if base is None else base
+            print(f"{mesh.point_count:>9} | {name:>34} | {per_frame:8.2f} | {per_frame / base:8.2f}")
+        deformer.close()
+
+
+if __name__ == "__main__":
+    main()
