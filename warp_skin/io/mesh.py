@@ -147,9 +147,9 @@ def save_mesh(
 def _save_obj(path: Path, mesh: Mesh, points, *, normals, velocities, **_) -> None:
     if velocities is not None:
         raise UsageError(f"{path}: OBJ files cannot hold velocities (write .ply, .usd or a Houdini file)")
-    text = _obj_text(mesh, points, normals)
-    with atomic_write(path, "w") as stream:
-        stream.write(text)
+    data = _obj_text(mesh, points, normals)
+    with atomic_write(path, "wb") as stream:
+        stream.write(data)
 
 
 def _save_ply(path: Path, mesh: Mesh, points, *, normals, colors, point_attributes, velocities, **_) -> None:
@@ -385,12 +385,25 @@ def _load_obj_lines(path: Path, text: str) -> Mesh:
     )
 
 
-def _records(kind: str, values: np.ndarray) -> str:
+FAST_RECORDS_FROM = 16384
+"""From this many rows ``v``/``vn`` records are formatted by the CPU kernels of
+:mod:`warp_skin.device.text` (the same bytes as Python's ``%``, 4.5x faster on 2 cores); below it Python's
+``%`` costs less than loading them."""
+
+
+def _records(kind: str, values: np.ndarray) -> bytes:
     """``"v x y z"`` (or ``vn``) lines of shape [count, 3] values, %.9g each (the shortest text that reads
-    back to the same float32), newline-terminated, as one string: one ``%`` of a repeated template formats
-    every number in C (2.5x a ``%`` a line)."""
+    back to the same float32), newline-terminated, as one ASCII block. Large blocks are formatted in
+    compiled code (:func:`warp_skin.device.text.format_records`); small ones, and threads the kernels
+    are not yet ready for, by one ``%`` of a repeated template (2.5x a ``%`` a line): the same bytes."""
     rows = np.asarray(values, dtype=np.float64).reshape(-1, 3)
-    return (f"{kind} %.9g %.9g %.9g\n" * len(rows)) % tuple(rows.ravel().tolist())
+    if len(rows) >= FAST_RECORDS_FROM:
+        from ..device import text  # imports Warp: only for blocks this large
+
+        encoded = text.format_records(f"{kind} ", rows)
+        if encoded is not None:
+            return encoded.tobytes()
+    return ((f"{kind} %.9g %.9g %.9g\n" * len(rows)) % tuple(rows.ravel().tolist())).encode("ascii")
 
 
 def part_of_points(parts) -> np.ndarray:
@@ -428,17 +441,18 @@ def _face_records(faces: np.ndarray, with_normals: bool) -> str:
     return ("f %d %d %d\n" * len(corners)) % tuple(corners.ravel().tolist())
 
 
-def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> str:
+def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> bytes:
+    """The OBJ file's bytes (UTF-8: group names and kept lines may hold any text)."""
     if mesh._obj_lines is None:
         # A mesh from a PLY (or built in code): plain v / vn / f records, one normal per point.
         per_point_normals = normals is not None and len(normals) == len(points)
-        normal_block = _records("vn", normals) if per_point_normals else ""
+        normal_block = _records("vn", normals) if per_point_normals else b""
         kind = ("obj", per_point_normals, tuple((str(n), int(c)) for n, c in mesh.parts or ()))  # groups' names
-        faces = _encoded_once(kind, mesh.faces, lambda: _obj_faces(mesh, per_point_normals))
-        return _records("v", points) + normal_block + faces
+        faces = _encoded_once(kind, mesh.faces, lambda: _obj_faces(mesh, per_point_normals).encode("utf-8"))
+        return b"".join([_records("v", points), normal_block, faces])
     # A mesh read from an OBJ: every line as it was but the v / vn records (a v line's tail kept).
-    v_lines = _records("v", points).split("\n")
-    vn_lines = _records("vn", normals).split("\n") if normals is not None and len(normals) else []
+    v_lines = _records("v", points).decode("ascii").split("\n")
+    vn_lines = _records("vn", normals).decode("ascii").split("\n") if normals is not None and len(normals) else []
     out = []
     for line in mesh._obj_lines:
         if isinstance(line, str):
@@ -447,7 +461,7 @@ def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> str
             out.append(f"{v_lines[line[1]]} {line[2]}" if line[2] else v_lines[line[1]])
         else:
             out.append(vn_lines[line[1]])
-    return "\n".join(out) + "\n"
+    return ("\n".join(out) + "\n").encode("utf-8")
 
 
 def _obj_faces(mesh: Mesh, with_normals: bool) -> str:

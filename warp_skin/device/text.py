@@ -1,0 +1,286 @@
+"""Decimal text of float arrays on the CPU, byte for byte as C's ``printf("%.9g")`` writes it: the OBJ
+writer's ``v`` and ``vn`` records. The kernels beside the function that launches them.
+
+Each number is scaled in float64 to nine significant digits and rounded half to even (``wp.rint``), as
+printf rounds the exact binary value. For a float32 value between 1e-4 and 1e9 the scaling (by 10^k,
+0 <= k <= 12) is exact, so the digits are printf's. Elsewhere, and for float64 values, the scaled value
+carries a rounding error of a few float64 ulps; where it lies that close to a rounding boundary (one
+number in about 10^5), the kernel leaves the record to Python's ``%`` (the same C formatting), so the
+text is printf's for every value. Non-finite values go to Python too.
+
+Threads: a Warp module loaded, or a kernel's argument structs built, on two threads at once is a race
+(:mod:`warp_skin.device.launching`). :func:`prepare` loads these kernels and runs them once; it is called
+on the main thread (by the first formatting there, or by a writer before its threads start). Other
+threads use the kernels only once prepared, and Python's ``%`` before: the same bytes either way.
+"""
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import warp as wp
+
+from .. import _runtime
+
+__all__ = ["format_records", "gather_records_kernel", "prepare", "prepared", "records_kernel"]
+
+SLOT = 64
+"""Bytes a record may take in the kernel's scratch text: ``"vn "`` and three numbers of at most 15 bytes
+(``-1.23456789e-45``), two spaces and a newline take 51."""
+
+_POWERS = [float(10**k) for k in range(23)]  # every 10^k, k <= 22, is exact in float64
+
+MIN_ROWS_PER_CHUNK = 8192
+"""Below this many rows a chunk is not worth a thread."""
+
+_ready = False
+_ready_lock = threading.Lock()
+_executor: ThreadPoolExecutor | None = None
+
+
+@wp.func
+def scaled_by_power_of_ten(value: wp.float64, exponent: int, powers: wp.array(dtype=wp.float64)):
+    """``value * 10^exponent`` in float64 (exact for a float32 value and 0 <= exponent <= 12)."""
+    result = value
+    k = exponent
+    while k > 22:
+        result = result * powers[22]
+        k -= 22
+    while k < -22:
+        result = result / powers[22]
+        k += 22
+    return wp.where(k >= 0, result * powers[wp.max(k, 0)], result / powers[wp.max(-k, 0)])
+
+
+@wp.func
+def tenth(number: wp.uint64):
+    """``number // 10`` for ``number < 2^32``, by a multiply and a shift (no division)."""
+    return (number * wp.uint64(3435973837)) >> wp.uint64(35)
+
+
+@wp.func
+def write_g9(value: wp.float64, powers: wp.array(dtype=wp.float64), text: wp.array(dtype=wp.uint8), at: int):
+    """Write ``value`` as ``%.9g`` at ``text[at]``; the position after it, or -1 where Python must."""
+    if value == wp.float64(0.0):
+        if wp.float64(1.0) / value < wp.float64(0.0):  # -0.0: printf keeps the sign
+            text[at] = wp.uint8(45)
+            at += 1
+        text[at] = wp.uint8(48)
+        return at + 1
+    magnitude = wp.abs(value)
+    if not wp.isfinite(value):
+        return -1
+    exponent = int(wp.floor(wp.log10(magnitude)))
+    scaled = scaled_by_power_of_ten(magnitude, 8 - exponent, powers)
+    digits = wp.rint(scaled)
+    # log10 may miss by one near a power of ten, and rounding may carry to ten digits: printf takes the
+    # exponent of the rounded value.
+    if digits >= wp.float64(1.0e9):
+        exponent += 1
+        scaled = scaled_by_power_of_ten(magnitude, 8 - exponent, powers)
+        digits = wp.rint(scaled)
+    elif digits < wp.float64(1.0e8):
+        exponent -= 1
+        scaled = scaled_by_power_of_ten(magnitude, 8 - exponent, powers)
+        digits = wp.rint(scaled)
+    if digits >= wp.float64(1.0e9) or digits < wp.float64(1.0e8):
+        return -1
+    exact = exponent >= -4 and exponent <= 8 and wp.float64(wp.float32(value)) == value
+    if not exact:
+        if wp.abs(scaled - wp.floor(scaled) - wp.float64(0.5)) < wp.float64(4.0e-6):
+            return -1  # too near a rounding boundary for an inexact scaling to decide
+    number = wp.uint64(digits)
+    significant = wp.int32(9)  # a dynamic variable: the loop below changes it
+    shorter = tenth(number)
+    while shorter * wp.uint64(10) == number:  # trailing zeros go
+        number = shorter
+        shorter = tenth(number)
+        significant -= 1
+    if value < wp.float64(0.0):
+        text[at] = wp.uint8(45)
+        at += 1
+    fixed = exponent >= -4 and exponent < 9
+    if fixed and exponent < 0:  # 0.000ddd
+        text[at] = wp.uint8(48)
+        text[at + 1] = wp.uint8(46)
+        at += 2
+        for _ in range(-exponent - 1):
+            text[at] = wp.uint8(48)
+            at += 1
+    # The significant digits, last first, each where it goes; a point after the integer digits.
+    point_after = wp.where(fixed, wp.where(exponent >= 0, exponent, 100), 0)
+    length = significant + wp.where(significant - 1 > point_after, 1, 0)
+    if fixed and exponent >= 0 and exponent + 1 > significant:
+        length = exponent + 1  # integer digits past the significant ones are zeros
+        for j in range(significant, exponent + 1):
+            text[at + j] = wp.uint8(48)
+    for step in range(significant):
+        j = significant - 1 - step
+        position = at + j + wp.where(j > point_after, 1, 0)
+        shorter = tenth(number)
+        text[position] = wp.uint8(wp.uint64(48) + number - shorter * wp.uint64(10))
+        number = shorter
+    if significant - 1 > point_after:
+        text[at + point_after + 1] = wp.uint8(46)
+    at += length
+    if not fixed:
+        text[at] = wp.uint8(101)
+        text[at + 1] = wp.uint8(wp.where(exponent < 0, 45, 43))
+        at += 2
+        shown = wp.abs(exponent)
+        if shown >= 100:
+            text[at] = wp.uint8(48 + shown // 100)
+            at += 1
+        text[at] = wp.uint8(48 + (shown // 10) % 10)
+        text[at + 1] = wp.uint8(48 + shown % 10)
+        at += 2
+    return at
+
+
+@wp.kernel(enable_backward=False)
+def records_kernel(
+    values: wp.array2d(dtype=wp.float64),
+    prefix: wp.array(dtype=wp.uint8),
+    powers: wp.array(dtype=wp.float64),
+    # outputs
+    text: wp.array(dtype=wp.uint8),
+    lengths: wp.array(dtype=wp.int32),
+):
+    """Write row r as ``prefix`` then its values, space-separated, and a newline, in slot r of ``text``."""
+    row = wp.tid()
+    start = row * SLOT
+    at = start
+    for i in range(prefix.shape[0]):
+        text[at] = prefix[i]
+        at += 1
+    for column in range(values.shape[1]):
+        if column > 0:
+            text[at] = wp.uint8(32)
+            at += 1
+        at = write_g9(values[row, column], powers, text, at)
+        if at < 0:
+            lengths[row] = -1
+            return
+    text[at] = wp.uint8(10)
+    lengths[row] = at + 1 - start
+
+
+@wp.kernel(enable_backward=False)
+def gather_records_kernel(
+    text: wp.array(dtype=wp.uint8),
+    lengths: wp.array(dtype=wp.int32),
+    offsets: wp.array(dtype=wp.int64),
+    # outputs
+    out: wp.array(dtype=wp.uint8),
+):
+    """Copy each record from its slot of ``text`` to its offset in ``out``: the records back to back."""
+    row = wp.tid()
+    source = row * SLOT
+    target = offsets[row]
+    for i in range(lengths[row]):
+        out[target + wp.int64(i)] = text[source + i]
+
+
+def prepared() -> bool:
+    """Whether the kernels are loaded and have run once (any thread may then use them)."""
+    return _ready
+
+
+def prepare() -> None:
+    """Load the kernels (the CPU variant that runs, one thread a block) and run them once on the calling
+    thread, so that their argument structs are built here; call it on the main thread, before threads
+    that format start."""
+    global _ready
+    _runtime.init_warp()
+    with _ready_lock:
+        if not _ready:
+            for kernel in (records_kernel, gather_records_kernel):
+                wp.load_module(kernel.module, device="cpu", block_dim=1)
+            _format(np.zeros((1, 3)), b"v ", threads=1)
+            _ready = True
+
+
+def format_records(prefix: str, values: np.ndarray, threads: int | None = None) -> np.ndarray | None:
+    """``prefix`` and each row's values as ``%.9g``, space-separated, newline-terminated, back to back:
+    shape [byte_count], uint8. None where these kernels may not run on this thread yet (see the module
+    docstring): the caller then formats in Python.
+
+    Args:
+        prefix: the record's start, e.g. ``"v "``.
+        values: shape [row_count, columns], at most three columns.
+        threads: chunks of rows formatted at once (default: the CPU count); each launch runs on one thread.
+    """
+    if not _ready:
+        if threading.current_thread() is not threading.main_thread():
+            return None
+        prepare()
+    return _format(np.ascontiguousarray(values, dtype=np.float64), prefix.encode("ascii"), threads)
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _executor
+    with _ready_lock:
+        if _executor is None:
+            _executor = ThreadPoolExecutor(max(1, (os.cpu_count() or 1) - 1), thread_name_prefix="warp_skin_text")
+        return _executor
+
+
+def _launch_in_chunks(kernel, rows: int, arrays_for, threads: int) -> None:
+    """``kernel`` over ``rows`` rows in up to ``threads`` chunks: each chunk's launch recorded here (the
+    module loaded and its argument structs built by :func:`prepare`), the chunks run concurrently, this
+    thread running the first."""
+    chunks = max(1, min(threads, rows // MIN_ROWS_PER_CHUNK))
+    bounds = np.linspace(0, rows, chunks + 1).astype(int)
+    commands = [
+        wp.launch(kernel, dim=int(b - a), inputs=arrays_for(int(a), int(b)), device="cpu", record_cmd=True, block_dim=1)
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+    ]
+    futures = [_pool().submit(command.launch) for command in commands[1:]]
+    commands[0].launch()
+    for future in futures:
+        future.result()
+
+
+def _format(values: np.ndarray, prefix: bytes, threads: int | None) -> np.ndarray:
+    rows = values.shape[0]
+    if rows == 0:
+        return np.empty(0, dtype=np.uint8)
+    threads = threads or os.cpu_count() or 1
+    text = np.empty((rows, SLOT), dtype=np.uint8)
+    lengths = np.empty(rows, dtype=np.int32)
+    prefix_array = wp.array(np.frombuffer(prefix, dtype=np.uint8), dtype=wp.uint8, device="cpu")
+    powers = wp.array(np.array(_POWERS), dtype=wp.float64, device="cpu")
+
+    def record_arrays(first: int, last: int) -> list:
+        return [
+            wp.array(values[first:last], dtype=wp.float64, device="cpu", copy=False),
+            prefix_array,
+            powers,
+            wp.array(text[first:last].reshape(-1), dtype=wp.uint8, device="cpu", copy=False),
+            wp.array(lengths[first:last], device="cpu", copy=False),
+        ]
+
+    _launch_in_chunks(records_kernel, rows, record_arrays, threads)
+    for row in np.flatnonzero(lengths < 0):  # near a rounding boundary, or not finite: Python's printf
+        record = (prefix.decode("ascii") + " ".join(["%.9g"] * values.shape[1]) % tuple(values[row]) + "\n").encode()
+        text[row, : len(record)] = np.frombuffer(record, dtype=np.uint8)
+        lengths[row] = len(record)
+    offsets = np.zeros(rows, dtype=np.int64)
+    np.cumsum(lengths[:-1], out=offsets[1:])
+    out = np.empty(int(offsets[-1] + lengths[-1]), dtype=np.uint8)
+    slots = wp.array(text.reshape(-1), dtype=wp.uint8, device="cpu", copy=False)
+    lengths_array = wp.array(lengths, device="cpu", copy=False)
+    out_array = wp.array(out, dtype=wp.uint8, device="cpu", copy=False)
+
+    def gather_arrays(first: int, last: int) -> list:
+        # Each chunk reads its own rows' slots and writes where its rows' offsets say (disjoint ranges).
+        return [
+            slots[first * SLOT : last * SLOT],
+            lengths_array[first:last],
+            wp.array(offsets[first:last], dtype=wp.int64, device="cpu", copy=False),
+            out_array,
+        ]
+
+    _launch_in_chunks(gather_records_kernel, rows, gather_arrays, threads)
+    return out
