@@ -51,8 +51,9 @@ def number_cases(rng) -> dict[str, np.ndarray]:
 
 @pytest.mark.parametrize("threads", [1, 3])
 def test_numbers_as_printf_writes_them(rng, threads):
-    from warp_skin.device import text
+    from warp_skin.pipeline import obj_text as text
 
+    text.prepare()
     for name, values in number_cases(rng).items():
         got = text.format_records("vn ", values, threads=threads)
         assert got is not None
@@ -70,12 +71,15 @@ def test_numbers_as_printf_writes_them(rng, threads):
 
 def test_obj_files_the_same_bytes_either_way(tmp_path, rng, monkeypatch):
     # A mesh past the kernels' threshold, written by them and by Python's % alone.
+    from warp_skin.pipeline import obj_text
+
+    obj_text.prepare()
     mesh = ws.Mesh(
         points=rng.normal(size=(20_000, 3)).astype(np.float32), faces=rng.integers(0, 20_000, size=(30_000, 3))
     )
     normals = rng.normal(size=(20_000, 3)).astype(np.float32)
     ws.save_mesh(tmp_path / "fast.obj", mesh, normals=normals)
-    monkeypatch.setattr(mesh_io, "FAST_RECORDS_FROM", 10**9)
+    monkeypatch.setattr(mesh_io, "_fast_records", None)
     ws.save_mesh(tmp_path / "python.obj", mesh, normals=normals)
     assert (tmp_path / "fast.obj").read_bytes() == (tmp_path / "python.obj").read_bytes()
     back = ws.load_mesh(tmp_path / "fast.obj")
@@ -85,14 +89,15 @@ def test_obj_files_the_same_bytes_either_way(tmp_path, rng, monkeypatch):
 CHILD = """
 import sys, threading, numpy as np
 import warp_skin as ws
-from warp_skin.device import text
+from warp_skin.pipeline import obj_text as text
 rng = np.random.default_rng(int(sys.argv[1]))
-# Before prepare(), a thread other than the main one is told to format in Python.
-answer = []
-thread = threading.Thread(target=lambda: answer.append(text.format_records("v ", np.zeros((20000, 3)))))
+# Before prepare(), the formatter declines; prepare() on a thread other than the main one does nothing.
+assert text.format_records("v ", np.zeros((20000, 3))) is None
+thread = threading.Thread(target=text.prepare)
 thread.start(); thread.join()
-assert answer == [None], answer
+assert not text.prepared()
 text.prepare()
+assert text.prepared()
 blocks = [rng.normal(size=(30000 + 97 * i, 3)).astype(np.float32) for i in range(4)]
 results = [None] * 4
 def work(i):

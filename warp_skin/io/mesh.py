@@ -386,21 +386,28 @@ def _load_obj_lines(path: Path, text: str) -> Mesh:
 
 
 FAST_RECORDS_FROM = 16384
-"""From this many rows ``v``/``vn`` records are formatted by the CPU kernels of
-:mod:`warp_skin.device.text` (the same bytes as Python's ``%``, 4.5x faster on 2 cores); below it Python's
-``%`` costs less than loading them."""
+"""From this many rows ``v``/``vn`` records go to the compiled formatter, once one is registered
+(:func:`use_fast_records`); below it Python's ``%`` costs less than a launch."""
+
+_fast_records = None
+
+
+def use_fast_records(formatter) -> None:
+    """Register ``formatter(prefix, rows) -> uint8 array or None``: large ``v``/``vn`` blocks in compiled
+    code, byte for byte what Python's ``%`` writes. :func:`warp_skin.pipeline.obj_text.prepare` registers
+    its CPU kernels (the I/O layer holds none); None from it means "format in Python here"."""
+    global _fast_records
+    _fast_records = formatter
 
 
 def _records(kind: str, values: np.ndarray) -> bytes:
     """``"v x y z"`` (or ``vn``) lines of shape [count, 3] values, %.9g each (the shortest text that reads
-    back to the same float32), newline-terminated, as one ASCII block. Large blocks are formatted in
-    compiled code (:func:`warp_skin.device.text.format_records`); small ones, and threads the kernels
-    are not yet ready for, by one ``%`` of a repeated template (2.5x a ``%`` a line): the same bytes."""
+    back to the same float32), newline-terminated, as one ASCII block: large blocks by the registered
+    compiled formatter (:func:`use_fast_records`), others by one ``%`` of a repeated template (2.5x a
+    ``%`` a line). The same bytes either way."""
     rows = np.asarray(values, dtype=np.float64).reshape(-1, 3)
-    if len(rows) >= FAST_RECORDS_FROM:
-        from ..device import text  # imports Warp: only for blocks this large
-
-        encoded = text.format_records(f"{kind} ", rows)
+    if _fast_records is not None and len(rows) >= FAST_RECORDS_FROM:
+        encoded = _fast_records(f"{kind} ", rows)
         if encoded is not None:
             return encoded.tobytes()
     return ((f"{kind} %.9g %.9g %.9g\n" * len(rows)) % tuple(rows.ravel().tolist())).encode("ascii")

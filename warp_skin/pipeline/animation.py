@@ -693,6 +693,12 @@ def write_frames(
 
             write_usd(output, mesh, points_of(), fps=fps)
         return [output]
+    from ..io.mesh import FAST_RECORDS_FROM
+
+    if suffix == ".obj" and mesh.point_count >= FAST_RECORDS_FROM:
+        from .obj_text import prepare  # the frames' numbers formatted in compiled code (the same bytes)
+
+        prepare()
     written = []
     for frame in frames:
         target = Path(expand_frame_tokens(str(output), frame.frame))

@@ -406,9 +406,9 @@ def render_chunk(
     # length, and on an interrupt or an error the queued writes are cancelled, so the way out waits only
     # for the writes under way (each one whole, renamed into place) rather than for the rest of the chunk.
     if output.lower().endswith(".obj") and threading.current_thread() is threading.main_thread():
-        from ..device import text
+        from .obj_text import prepare
 
-        text.prepare()  # the OBJ number kernels loaded here, so the writer threads may run them
+        prepare()  # the OBJ number kernels loaded here, so that the writer threads may run them
     writer = ThreadPoolExecutor(WRITER_THREADS, thread_name_prefix="warp_skin_writer")
     try:
         # With velocities the skipped frames of the chunk are deformed too (their neighbours need them).

@@ -1,5 +1,7 @@
-"""Decimal text of float arrays on the CPU, byte for byte as C's ``printf("%.9g")`` writes it: the OBJ
-writer's ``v`` and ``vn`` records. The kernels beside the function that launches them.
+"""The OBJ frames' numbers in compiled code: CPU kernels that write ``v`` and ``vn`` records byte for byte
+as C's ``printf("%.9g")`` (and so Python's ``%``) writes them, registered with the OBJ writer by
+:func:`prepare` (:func:`warp_skin.io.mesh.use_fast_records`; the I/O layer holds no kernels). The
+kernels beside the function that launches them.
 
 Each number is scaled in float64 to nine significant digits and rounded half to even (``wp.rint``), as
 printf rounds the exact binary value. For a float32 value between 1e-4 and 1e9 the scaling (by 10^k,
@@ -9,9 +11,9 @@ number in about 10^5), the kernel leaves the record to Python's ``%`` (the same 
 text is printf's for every value. Non-finite values go to Python too.
 
 Threads: a Warp module loaded, or a kernel's argument structs built, on two threads at once is a race
-(:mod:`warp_skin.device.launching`). :func:`prepare` loads these kernels and runs them once; it is called
-on the main thread (by the first formatting there, or by a writer before its threads start). Other
-threads use the kernels only once prepared, and Python's ``%`` before: the same bytes either way.
+(:mod:`warp_skin.device.launching`). :func:`prepare` loads these kernels and runs them once on the main
+thread (``write_frames`` and a chunk's writer call it before any frame is written); before that,
+:func:`format_records` declines (None) and the writer formats in Python: the same bytes either way.
 """
 
 import os
@@ -188,10 +190,12 @@ def prepared() -> bool:
 
 
 def prepare() -> None:
-    """Load the kernels (the CPU variant that runs, one thread a block) and run them once on the calling
-    thread, so that their argument structs are built here; call it on the main thread, before threads
-    that format start."""
+    """Load the kernels (the CPU variant that runs, one thread a block) and run them once, so that their
+    argument structs are built here, then register them with the OBJ writer. On the main thread only,
+    before threads that write start; elsewhere it does nothing."""
     global _ready
+    if threading.current_thread() is not threading.main_thread():
+        return  # a worker's thread (a Dask task): its writes format in Python
     _runtime.init_warp()
     with _ready_lock:
         if not _ready:
@@ -199,12 +203,15 @@ def prepare() -> None:
                 wp.load_module(kernel.module, device="cpu", block_dim=1)
             _format(np.zeros((1, 3)), b"v ", threads=1)
             _ready = True
+    from ..io.mesh import use_fast_records
+
+    use_fast_records(format_records)
 
 
 def format_records(prefix: str, values: np.ndarray, threads: int | None = None) -> np.ndarray | None:
     """``prefix`` and each row's values as ``%.9g``, space-separated, newline-terminated, back to back:
-    shape [byte_count], uint8. None where these kernels may not run on this thread yet (see the module
-    docstring): the caller then formats in Python.
+    shape [byte_count], uint8. None before :func:`prepare` has run (see the module docstring): the caller
+    then formats in Python.
 
     Args:
         prefix: the record's start, e.g. ``"v "``.
@@ -212,9 +219,7 @@ def format_records(prefix: str, values: np.ndarray, threads: int | None = None) 
         threads: chunks of rows formatted at once (default: the CPU count); each launch runs on one thread.
     """
     if not _ready:
-        if threading.current_thread() is not threading.main_thread():
-            return None
-        prepare()
+        return None
     return _format(np.ascontiguousarray(values, dtype=np.float64), prefix.encode("ascii"), threads)
 
 
