@@ -69,6 +69,21 @@ def test_numbers_as_printf_writes_them(rng, threads):
     np.testing.assert_array_equal(back, values)
 
 
+@pytest.mark.parametrize("with_normals", [False, True])
+def test_face_records_as_printf_writes_them(rng, with_normals):
+    from warp_skin.pipeline import obj_text
+
+    obj_text.prepare()
+    corners = rng.integers(1, 10 ** rng.integers(1, 11, size=(30_000, 1)), size=(30_000, 3))
+    corners[:4] = [[1, 9, 10], [99, 100, 101], [9_999_999_999, 1_000_000_000, 2_147_483_648], [7, 7, 7]]
+    template = "f %d//%d %d//%d %d//%d\n" if with_normals else "f %d %d %d\n"
+    values = np.repeat(corners, 2, axis=1) if with_normals else corners
+    want = ((template * len(corners)) % tuple(values.ravel().tolist())).encode("ascii")
+    assert obj_text.format_faces(corners, with_normals, threads=2).tobytes() == want
+    with pytest.raises(ValueError, match="corners: 1-based point numbers below 10"):
+        obj_text.format_faces(np.array([[0, 1, 2]]), with_normals)
+
+
 def test_obj_files_the_same_bytes_either_way(tmp_path, rng, monkeypatch):
     # A mesh past the kernels' threshold, written by them and by Python's % alone.
     from warp_skin.pipeline import obj_text
@@ -80,6 +95,7 @@ def test_obj_files_the_same_bytes_either_way(tmp_path, rng, monkeypatch):
     normals = rng.normal(size=(20_000, 3)).astype(np.float32)
     ws.save_mesh(tmp_path / "fast.obj", mesh, normals=normals)
     monkeypatch.setattr(mesh_io, "_fast_records", None)
+    monkeypatch.setattr(mesh_io, "_fast_faces", None)
     ws.save_mesh(tmp_path / "python.obj", mesh, normals=normals)
     assert (tmp_path / "fast.obj").read_bytes() == (tmp_path / "python.obj").read_bytes()
     back = ws.load_mesh(tmp_path / "fast.obj")

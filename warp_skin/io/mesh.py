@@ -157,9 +157,10 @@ def _save_ply(path: Path, mesh: Mesh, points, *, normals, colors, point_attribut
         point_attributes = {**point_attributes, "part": part_of_points(mesh.parts).astype(np.int32)}
     if velocities is not None:
         point_attributes = {**point_attributes, **{f"v{axis}": velocities[:, i] for i, axis in enumerate("xyz")}}
-    data = _ply_bytes(mesh, points, normals, colors, point_attributes)
+    blocks = _ply_parts(mesh, points, normals, colors, point_attributes)
     with atomic_write(path, "wb") as stream:
-        stream.write(data)
+        for block in blocks:  # one after another, never joined into one copy
+            stream.write(block)
 
 
 def _load_houdini(path: Path) -> Mesh:
@@ -390,14 +391,17 @@ FAST_RECORDS_FROM = 16384
 (:func:`use_fast_records`); below it Python's ``%`` costs less than a launch."""
 
 _fast_records = None
+_fast_faces = None
 
 
-def use_fast_records(formatter) -> None:
-    """Register ``formatter(prefix, rows) -> uint8 array or None``: large ``v``/``vn`` blocks in compiled
-    code, byte for byte what Python's ``%`` writes. :func:`warp_skin.pipeline.obj_text.prepare` registers
-    its CPU kernels (the I/O layer holds none); None from it means "format in Python here"."""
-    global _fast_records
-    _fast_records = formatter
+def use_fast_records(numbers, faces) -> None:
+    """Register compiled OBJ formatters, byte for byte what Python's ``%`` writes:
+    ``numbers(prefix, rows) -> uint8 array or None`` for large ``v``/``vn`` blocks and
+    ``faces(corners, with_normals) -> uint8 array or None`` for ``f`` blocks (1-based corners).
+    :func:`warp_skin.pipeline.obj_text.prepare` registers its CPU kernels (the I/O layer holds none);
+    None from one means "format in Python here"."""
+    global _fast_records, _fast_faces
+    _fast_records, _fast_faces = numbers, faces
 
 
 def _records(kind: str, values: np.ndarray) -> bytes:
@@ -443,6 +447,10 @@ def _face_records(faces: np.ndarray, with_normals: bool) -> str:
     """``f`` lines of triangles (0-based point numbers in, 1-based out; ``a//a`` corners with per-point
     normals), newline-terminated, as one string (one ``%`` of a repeated template)."""
     corners = np.asarray(faces, dtype=np.int64).reshape(-1, 3) + 1
+    if _fast_faces is not None and len(corners) >= FAST_RECORDS_FROM:
+        encoded = _fast_faces(corners, with_normals)
+        if encoded is not None:
+            return encoded.tobytes().decode("ascii")
     if with_normals:
         return ("f %d//%d %d//%d %d//%d\n" * len(corners)) % tuple(np.repeat(corners, 2, axis=1).ravel().tolist())
     return ("f %d %d %d\n" * len(corners)) % tuple(corners.ravel().tolist())
@@ -550,9 +558,16 @@ _FACE_BLOCKS: dict[tuple, tuple] = {}  # (kind, id(faces)) -> (faces, encoded): 
 
 def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> bytes:
     """A binary PLY of the mesh with these points (and normals, colours, per-point properties): the bytes
-    trimesh's ``export_ply`` writes, made with numpy (a structured vertex block, the face element encoded
-    once per faces array and reused frame after frame); trimesh itself for per-point properties of more
-    than one column."""
+    trimesh's ``export_ply`` writes (see :func:`_ply_parts`), as one block."""
+    return b"".join(_ply_parts(mesh, points, normals, colors, point_attributes))
+
+
+def _ply_parts(mesh: Mesh, points, normals, colors, point_attributes: dict) -> list:
+    """A binary PLY's bytes as the blocks that follow one another in the file (header, vertex element,
+    face element), for the writer to write one after the other without joining them: trimesh's
+    ``export_ply`` bytes, made with numpy (the vertex block one array, the face element encoded once per
+    faces array and reused frame after frame); trimesh itself for per-point properties of more than one
+    column."""
     per_point_normals = normals is not None and len(normals) == len(points)
     chosen_colors = mesh.colors if colors is None else np.asarray(colors)
     if chosen_colors is not None and chosen_colors.dtype.kind == "f":
@@ -565,7 +580,7 @@ def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> b
             raise UsageError(f"point attribute {name!r}: {values.shape[0]} values for {len(points)} points")
         values = values.astype(np.float32) if values.dtype.kind == "f" else values
         if values.ndim != 1 or values.dtype.str.lstrip("<>|=") not in _PLY_TYPES:
-            return _trimesh_ply_bytes(mesh, points, normals if per_point_normals else None, chosen_colors, attributes)
+            return [_trimesh_ply_bytes(mesh, points, normals if per_point_normals else None, chosen_colors, attributes)]
         columns.append((name, values))
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
     if per_point_normals:
@@ -573,27 +588,42 @@ def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> b
     if chosen_colors is not None:
         fields += [(channel, "u1") for channel in ("red", "green", "blue", "alpha")]
     fields += [(name, values.dtype.newbyteorder("<")) for name, values in columns]
-    vertices = np.empty(len(points), dtype=np.dtype(fields))
-    block = np.asarray(points, dtype=np.float32)
-    vertices["x"], vertices["y"], vertices["z"] = block[:, 0], block[:, 1], block[:, 2]
-    if per_point_normals:
-        unit = np.asarray(normals, dtype=np.float32)
-        vertices["nx"], vertices["ny"], vertices["nz"] = unit[:, 0], unit[:, 1], unit[:, 2]
-    if chosen_colors is not None:
-        rgba = np.asarray(chosen_colors, dtype=np.uint8).reshape(len(points), -1)
-        if rgba.shape[1] == 3:
-            rgba = np.concatenate([rgba, np.full((len(points), 1), 255, np.uint8)], axis=1)
-        for i, channel in enumerate(("red", "green", "blue", "alpha")):
-            vertices[channel] = rgba[:, i]
-    for name, values in columns:
-        vertices[name] = values
+    if chosen_colors is None and not columns:
+        # Only float32 columns: the vertex element is a [count, 3 or 6] float32 array, filled a block at
+        # a time (not a field at a time through strided writes).
+        vertices = np.empty((len(points), len(fields)), dtype="<f4")
+        vertices[:, :3] = points
+        if per_point_normals:
+            vertices[:, 3:] = normals
+    else:
+        vertices = _structured_vertices(points, normals if per_point_normals else None, chosen_colors, columns, fields)
     lines = ["ply", "format binary_little_endian 1.0", "comment https://github.com/mikedh/trimesh",
              f"element vertex {len(points)}"]  # fmt: skip
     lines += [f"property {_PLY_TYPES[np.dtype(kind).str.lstrip('<>|=')]} {name}" for name, kind in fields]
     faces = mesh.faces
     lines += [f"element face {len(faces)}", "property list uchar int vertex_indices"]  # as trimesh, even 0
     header = ("\n".join(lines) + "\nend_header\n").encode("ascii")
-    return b"".join([header, vertices.tobytes(), _face_block(faces)])
+    return [header, vertices.reshape(-1).view(np.uint8), _face_block(faces)]
+
+
+def _structured_vertices(points, normals, colors, columns, fields) -> np.ndarray:
+    """The PLY vertex element as a structured array of ``fields`` (positions, normals or None, RGBA
+    colours or None, then the per-point ``columns``)."""
+    vertices = np.empty(len(points), dtype=np.dtype(fields))
+    block = np.asarray(points, dtype=np.float32)
+    vertices["x"], vertices["y"], vertices["z"] = block[:, 0], block[:, 1], block[:, 2]
+    if normals is not None:
+        unit = np.asarray(normals, dtype=np.float32)
+        vertices["nx"], vertices["ny"], vertices["nz"] = unit[:, 0], unit[:, 1], unit[:, 2]
+    if colors is not None:
+        rgba = np.asarray(colors, dtype=np.uint8).reshape(len(points), -1)
+        if rgba.shape[1] == 3:
+            rgba = np.concatenate([rgba, np.full((len(points), 1), 255, np.uint8)], axis=1)
+        for i, channel in enumerate(("red", "green", "blue", "alpha")):
+            vertices[channel] = rgba[:, i]
+    for name, values in columns:
+        vertices[name] = values
+    return vertices
 
 
 def _face_block(faces) -> bytes:

@@ -25,11 +25,23 @@ import warp as wp
 
 from .. import _runtime
 
-__all__ = ["format_records", "gather_records_kernel", "prepare", "prepared", "records_kernel"]
+__all__ = [
+    "face_records_kernel",
+    "format_faces",
+    "format_records",
+    "gather_records_kernel",
+    "prepare",
+    "prepared",
+    "records_kernel",
+]
 
 SLOT = 64
 """Bytes a record may take in the kernel's scratch text: ``"vn "`` and three numbers of at most 15 bytes
 (``-1.23456789e-45``), two spaces and a newline take 51."""
+
+FACE_SLOT = 80
+"""Bytes a face record may take: ``"f"``, three corners of at most `` 9999999999//9999999999`` and a
+newline take 71 (point numbers below 10^10)."""
 
 _POWERS = [float(10**k) for k in range(23)]  # every 10^k, k <= 22, is exact in float64
 
@@ -168,17 +180,58 @@ def records_kernel(
     lengths[row] = at + 1 - start
 
 
+@wp.func
+def write_count(value: wp.int64, text: wp.array(dtype=wp.uint8), at: int):
+    """Write a positive integer's decimal digits at ``text[at]``; the position after them."""
+    digits = wp.int32(1)  # a dynamic variable: the loop below changes it
+    rest = value // wp.int64(10)
+    while rest > wp.int64(0):
+        rest = rest // wp.int64(10)
+        digits += 1
+    rest = value
+    for step in range(digits):
+        text[at + digits - 1 - step] = wp.uint8(wp.int64(48) + rest % wp.int64(10))
+        rest = rest // wp.int64(10)
+    return at + digits
+
+
+@wp.kernel(enable_backward=False)
+def face_records_kernel(
+    corners: wp.array2d(dtype=wp.int64),
+    with_normals: int,
+    # outputs
+    text: wp.array(dtype=wp.uint8),
+    lengths: wp.array(dtype=wp.int32),
+):
+    """Write face r as ``f a b c`` (``f a//a b//b c//c`` with per-point normals) and a newline, in slot r
+    of ``text`` (FACE_SLOT bytes a slot); ``corners`` are the 1-based point numbers."""
+    row = wp.tid()
+    start = row * FACE_SLOT
+    text[start] = wp.uint8(102)
+    at = start + 1
+    for corner in range(corners.shape[1]):
+        text[at] = wp.uint8(32)
+        at = write_count(corners[row, corner], text, at + 1)
+        if with_normals != 0:
+            text[at] = wp.uint8(47)
+            text[at + 1] = wp.uint8(47)
+            at = write_count(corners[row, corner], text, at + 2)
+    text[at] = wp.uint8(10)
+    lengths[row] = at + 1 - start
+
+
 @wp.kernel(enable_backward=False)
 def gather_records_kernel(
     text: wp.array(dtype=wp.uint8),
     lengths: wp.array(dtype=wp.int32),
     offsets: wp.array(dtype=wp.int64),
+    slot: int,
     # outputs
     out: wp.array(dtype=wp.uint8),
 ):
     """Copy each record from its slot of ``text`` to its offset in ``out``: the records back to back."""
     row = wp.tid()
-    source = row * SLOT
+    source = row * slot
     target = offsets[row]
     for i in range(lengths[row]):
         out[target + wp.int64(i)] = text[source + i]
@@ -199,13 +252,14 @@ def prepare() -> None:
     _runtime.init_warp()
     with _ready_lock:
         if not _ready:
-            for kernel in (records_kernel, gather_records_kernel):
+            for kernel in (records_kernel, face_records_kernel, gather_records_kernel):
                 wp.load_module(kernel.module, device="cpu", block_dim=1)
-            _format(np.zeros((1, 3)), b"v ", threads=1)
+            _format_numbers(np.zeros((1, 3)), b"v ", threads=1)
+            _format_faces(np.ones((1, 3), dtype=np.int64), True, threads=1)
             _ready = True
     from ..io.mesh import use_fast_records
 
-    use_fast_records(format_records)
+    use_fast_records(format_records, format_faces)
 
 
 def format_records(prefix: str, values: np.ndarray, threads: int | None = None) -> np.ndarray | None:
@@ -220,7 +274,21 @@ def format_records(prefix: str, values: np.ndarray, threads: int | None = None) 
     """
     if not _ready:
         return None
-    return _format(np.ascontiguousarray(values, dtype=np.float64), prefix.encode("ascii"), threads)
+    return _format_numbers(np.ascontiguousarray(values, dtype=np.float64), prefix.encode("ascii"), threads)
+
+
+def format_faces(corners: np.ndarray, with_normals: bool, threads: int | None = None) -> np.ndarray | None:
+    """OBJ ``f`` records of triangles, as ``"f %d %d %d"`` (``"f %d//%d ..."`` with per-point normals)
+    writes them, newline-terminated, back to back: shape [byte_count], uint8; None before :func:`prepare`.
+
+    Args:
+        corners: shape [face_count, 3], the 1-based point numbers (1 .. 10^10 - 1).
+        with_normals: write each corner as ``a//a`` (its point's normal).
+        threads: as for :func:`format_records`.
+    """
+    if not _ready:
+        return None
+    return _format_faces(np.ascontiguousarray(corners, dtype=np.int64), with_normals, threads)
 
 
 def _pool() -> ThreadPoolExecutor:
@@ -247,45 +315,72 @@ def _launch_in_chunks(kernel, rows: int, arrays_for, threads: int) -> None:
         future.result()
 
 
-def _format(values: np.ndarray, prefix: bytes, threads: int | None) -> np.ndarray:
-    rows = values.shape[0]
+def _host_array(array: np.ndarray, dtype) -> "wp.array":
+    """A Warp CPU array over ``array``'s memory (no copy)."""
+    return wp.array(array, dtype=dtype, device="cpu", copy=False)
+
+
+def _packed(rows: int, slot: int, threads: int | None, fill, redo) -> np.ndarray:
+    """Records made in slots of ``slot`` bytes by ``fill(first, last, text_view, lengths_view)`` (the
+    record kernel's launch arguments for a chunk of rows), the rows it leaves at length -1 made by
+    ``redo(row) -> bytes``, then packed back to back by :func:`gather_records_kernel`."""
     if rows == 0:
         return np.empty(0, dtype=np.uint8)
     threads = threads or os.cpu_count() or 1
-    text = np.empty((rows, SLOT), dtype=np.uint8)
+    text = np.empty((rows, slot), dtype=np.uint8)
     lengths = np.empty(rows, dtype=np.int32)
-    prefix_array = wp.array(np.frombuffer(prefix, dtype=np.uint8), dtype=wp.uint8, device="cpu")
-    powers = wp.array(np.array(_POWERS), dtype=wp.float64, device="cpu")
+    kernel, arrays_for = fill
 
     def record_arrays(first: int, last: int) -> list:
-        return [
-            wp.array(values[first:last], dtype=wp.float64, device="cpu", copy=False),
-            prefix_array,
-            powers,
-            wp.array(text[first:last].reshape(-1), dtype=wp.uint8, device="cpu", copy=False),
-            wp.array(lengths[first:last], device="cpu", copy=False),
-        ]
+        views = [_host_array(text[first:last].reshape(-1), wp.uint8), _host_array(lengths[first:last], wp.int32)]
+        return [*arrays_for(first, last), *views]
 
-    _launch_in_chunks(records_kernel, rows, record_arrays, threads)
-    for row in np.flatnonzero(lengths < 0):  # near a rounding boundary, or not finite: Python's printf
-        record = (prefix.decode("ascii") + " ".join(["%.9g"] * values.shape[1]) % tuple(values[row]) + "\n").encode()
+    _launch_in_chunks(kernel, rows, record_arrays, threads)
+    for row in np.flatnonzero(lengths < 0):
+        record = redo(row)
         text[row, : len(record)] = np.frombuffer(record, dtype=np.uint8)
         lengths[row] = len(record)
     offsets = np.zeros(rows, dtype=np.int64)
     np.cumsum(lengths[:-1], out=offsets[1:])
     out = np.empty(int(offsets[-1] + lengths[-1]), dtype=np.uint8)
-    slots = wp.array(text.reshape(-1), dtype=wp.uint8, device="cpu", copy=False)
-    lengths_array = wp.array(lengths, device="cpu", copy=False)
-    out_array = wp.array(out, dtype=wp.uint8, device="cpu", copy=False)
+    slots, lengths_array, out_array = (
+        _host_array(text.reshape(-1), wp.uint8),
+        _host_array(lengths, wp.int32),
+        _host_array(out, wp.uint8),
+    )
 
     def gather_arrays(first: int, last: int) -> list:
         # Each chunk reads its own rows' slots and writes where its rows' offsets say (disjoint ranges).
-        return [
-            slots[first * SLOT : last * SLOT],
-            lengths_array[first:last],
-            wp.array(offsets[first:last], dtype=wp.int64, device="cpu", copy=False),
-            out_array,
-        ]
+        offsets_view = _host_array(offsets[first:last], wp.int64)
+        return [slots[first * slot : last * slot], lengths_array[first:last], offsets_view, slot, out_array]
 
     _launch_in_chunks(gather_records_kernel, rows, gather_arrays, threads)
     return out
+
+
+def _format_numbers(values: np.ndarray, prefix: bytes, threads: int | None) -> np.ndarray:
+    prefix_array = wp.array(np.frombuffer(prefix, dtype=np.uint8), dtype=wp.uint8, device="cpu")
+    powers = wp.array(np.array(_POWERS), dtype=wp.float64, device="cpu")
+    template = prefix.decode("ascii") + " ".join(["%.9g"] * values.shape[1]) + "\n"
+
+    def arrays_for(first: int, last: int) -> list:
+        return [_host_array(values[first:last], wp.float64), prefix_array, powers]
+
+    def redo(row: int) -> bytes:  # near a rounding boundary, or not finite: Python's printf
+        return (template % tuple(values[row])).encode("ascii")
+
+    return _packed(values.shape[0], SLOT, threads, (records_kernel, arrays_for), redo)
+
+
+def _format_faces(corners: np.ndarray, with_normals: bool, threads: int | None) -> np.ndarray:
+    if corners.size and (corners.min() < 1 or corners.max() >= 10**10):
+        raise ValueError("corners: 1-based point numbers below 10^10")
+    flag = 1 if with_normals else 0
+
+    def arrays_for(first: int, last: int) -> list:
+        return [_host_array(corners[first:last], wp.int64), flag]
+
+    def redo(row: int) -> bytes:  # never: every face fits its slot
+        raise AssertionError(f"face {row} was not written")
+
+    return _packed(corners.shape[0], FACE_SLOT, threads, (face_records_kernel, arrays_for), redo)
