@@ -133,17 +133,38 @@ for i in range(4):
     rows = blocks[i].astype(np.float64)
     want = (("v %.9g %.9g %.9g\\n" * len(rows)) % tuple(rows.ravel().tolist())).encode()
     assert results[i] == want, i
+# animate's own path: the frames computed on their thread while this one formats and writes the OBJs.
+import tempfile
+from pathlib import Path
+from warp_skin import demo
+from warp_skin.io import mesh as mesh_io
+from warp_skin.pipeline.animation import RigSource, animate_frames, write_frames
+folder = Path(tempfile.mkdtemp())
+(folder / "arm.obj").write_text(demo.arm_obj_text(rings=400, segments=64))
+mesh = ws.load_mesh(folder / "arm.obj")
+rig = ws.Rig.load(sys.argv[2])
+capture = ws.capture_regions(mesh.points, rig, max_influences=2)
+fast = write_frames(folder / "a" / "x.$F4.obj", mesh, animate_frames(RigSource(mesh, capture, rig), range(1, 7)))
+mesh_io.use_fast_records(None, None)
+plain = write_frames(folder / "b" / "x.$F4.obj", mesh, animate_frames(RigSource(mesh, capture, rig), range(1, 7)),
+                     overlap=False)
+assert [p.read_bytes() for p in fast] == [p.read_bytes() for p in plain]
 print("ok")
 """
 
 
 @pytest.mark.slow
 def test_formatting_on_many_threads_in_fresh_processes():
-    # Writer threads format while the main thread launches its own kernels: each run a fresh process, so
-    # the kernels load anew each time, the moment a race would strike (as tests/test_threads.py).
+    # Writer threads format while the main thread launches its own kernels, then animate's OBJ frames are
+    # written while their own thread computes them: each run a fresh process, so the kernels load anew
+    # each time, the moment a race would strike (as tests/test_threads.py).
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     for run in range(12):
         result = subprocess.run(
-            [sys.executable, "-c", CHILD, str(run)], capture_output=True, text=True, env=env, timeout=300
+            [sys.executable, "-c", CHILD, str(run), str(ROOT / "examples" / "arm_rig.json")],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=300,
         )
         assert result.returncode == 0 and result.stdout.strip().endswith("ok"), (run, result.stderr[-2000:])

@@ -256,3 +256,69 @@ def test_two_frames_onto_one_name_are_refused(arm_rig_files):
     )  # fmt: skip
     assert_one_line_error(result, "frames 1.5 and 2 both write out/skin.0002.ply (use $FF)")
     assert not (folder / "out").exists()
+
+
+def frames_threads() -> list[str]:
+    return [t.name for t in threading.enumerate() if t.name == "warp_skin_frames"]
+
+
+@pytest.mark.parametrize("suffix", [".$F4.ply", ".$F4.obj", ".usdc"])
+def test_frames_computed_ahead_write_what_one_thread_writes(arm_rig_files, suffix):
+    from warp_skin.pipeline.animation import RigSource, animate_frames, write_frames
+
+    folder, rig, capture = arm_rig_files
+    mesh = ws.load_mesh(folder / "arm.obj")
+    if suffix == ".usdc":
+        pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
+    runs = {}
+    for overlap in (True, False):
+        seen = []
+        frames = animate_frames(RigSource(mesh, capture, rig), range(1, 20), batch=4)
+        out = folder / f"overlap_{overlap}" / f"arm{suffix}"
+        written = write_frames(out, mesh, frames, overlap=overlap, on_frame=lambda f, s=seen: s.append(f.frame))
+        assert seen == list(range(1, 20))
+        runs[overlap] = [path.read_bytes() for path in written]
+    if suffix == ".usdc":  # a crate file's bytes hold no timestamps, but compare the samples, not the layout
+        from pxr import Usd, UsdGeom
+
+        stages = [Usd.Stage.Open(str(folder / f"overlap_{o}" / "arm.usdc")) for o in (True, False)]
+        prims = [[p for p in s.Traverse() if p.IsA(UsdGeom.Mesh)][0] for s in stages]
+        for time in range(1, 20):
+            a, b = (np.array(UsdGeom.Mesh(p).GetPointsAttr().Get(time)) for p in prims)
+            np.testing.assert_array_equal(a, b)
+    else:
+        assert runs[True] == runs[False]
+    assert frames_threads() == []
+
+
+def test_frames_computed_ahead_raise_in_order_and_stop_when_writing_stops(tmp_path, arm_rig_files):
+    from warp_skin.pipeline.animation import Frame, write_frames
+
+    folder, _, _ = arm_rig_files
+    mesh = ws.load_mesh(folder / "arm.obj")
+    closed = []
+
+    def frames(failing_at):
+        try:
+            for number in range(1, 10):
+                if number == failing_at:
+                    raise ws.UsageError(f"frame {number}: no pose")
+                assert threading.current_thread().name == "warp_skin_frames"
+                yield Frame(frame=number, points=mesh.points, normals=None)
+        finally:
+            closed.append(threading.current_thread().name)
+
+    # An error while computing: the frames before it are written, then it is raised here.
+    with pytest.raises(ws.UsageError, match="frame 4: no pose"):
+        write_frames(tmp_path / "a" / "x.$F4.ply", mesh, frames(4))
+    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["x.0001.ply", "x.0002.ply", "x.0003.ply"]
+
+    # An error while writing: the frames' thread stops, its generator closed on its own thread.
+    def stop_at_two(frame):
+        if frame.frame == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_frames(tmp_path / "b" / "x.$F4.ply", mesh, frames(None), on_frame=stop_at_two)
+    assert closed == ["warp_skin_frames", "warp_skin_frames"]
+    assert frames_threads() == []

@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import queue
 import re
+import threading
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -645,6 +647,7 @@ def write_frames(
     on_frame: Callable[[Frame], None] | None = None,
     capture_form: str | None = None,
     frame_numbers: list[float] | None = None,
+    overlap: bool = True,
 ) -> list[Path]:
     """Write frames: one USD point cache (``.usd``/``.usda``/``.usdc``), one Alembic cache (``.abc``),
     or one OBJ, PLY or Houdini file per frame.
@@ -660,17 +663,34 @@ def write_frames(
         capture_form: a Houdini output's capture form (see :func:`warp_skin.save_mesh`).
         frame_numbers: every frame number ``frames`` gives, when known (an Alembic cache of frames that
             are not evenly spaced gets an acyclic time sampling from them).
+        overlap: compute the frames on a thread of their own (:func:`computed_ahead`) while this thread
+            writes, so that a run takes about as long as the slower of the two; False computes each
+            frame here, between the writes.
 
     Returns:
         the files written.
     """
     output = Path(output)
     suffix = output.suffix.lower()
+    if suffix in ALEMBIC_SUFFIXES:
+        require("alembic3d", "alembic", "Alembic output")  # before the first frame is computed
+    from ..io.mesh import FAST_RECORDS_FROM
+
+    if suffix == ".obj" and mesh.point_count >= FAST_RECORDS_FROM:
+        from .obj_text import prepare  # the frames' numbers formatted in compiled code (the same bytes)
+
+        prepare()  # here, before the frames' thread starts its Warp work
+    frames = computed_ahead(frames) if overlap else iter(frames)
+    try:
+        return _write_frames(output, suffix, mesh, frames, fps, colors, on_frame, capture_form, frame_numbers)
+    finally:
+        if hasattr(frames, "close"):
+            frames.close()  # stops the frames' thread when writing ends early
+
+
+def _write_frames(output, suffix, mesh, frames, fps, colors, on_frame, capture_form, frame_numbers) -> list[Path]:
     if suffix in CACHE_SUFFIXES:
-        if suffix in ALEMBIC_SUFFIXES:
-            require("alembic3d", "alembic", "Alembic output")  # before the first frame is computed
         make_folders(output)
-        frames = iter(frames)
         first = next(frames, None)
         if first is None:
             raise UsageError(f"{output}: no frames to write")
@@ -693,12 +713,6 @@ def write_frames(
 
             write_usd(output, mesh, points_of(), fps=fps)
         return [output]
-    from ..io.mesh import FAST_RECORDS_FROM
-
-    if suffix == ".obj" and mesh.point_count >= FAST_RECORDS_FROM:
-        from .obj_text import prepare  # the frames' numbers formatted in compiled code (the same bytes)
-
-        prepare()
     written = []
     for frame in frames:
         target = Path(expand_frame_tokens(str(output), frame.frame))
@@ -708,6 +722,56 @@ def write_frames(
         if on_frame is not None:
             on_frame(frame)
     return written
+
+
+def computed_ahead(frames: Iterable[Frame], depth: int = 2) -> Iterator[Frame]:
+    """The frames, computed on a thread of their own up to ``depth`` ahead of the caller, who writes the
+    one before meanwhile (Warp's launches, blosc, the file writes and the USD and Alembic libraries'
+    copies run beside each other; on two cores the compute's own pool shares them).
+
+    The thread does all the Warp work of ``frames`` (its Deformers are made, loaded and launched there),
+    so no two threads load or record the same kernels. An error there is raised here, in order, after the
+    frames before it; closing this iterator (an error or an interrupt while writing) stops the thread
+    after its current batch, closes ``frames`` there and waits for it.
+    """
+    items: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def offer(item) -> bool:
+        while not stop.is_set():
+            try:
+                items.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        iterator = iter(frames)
+        try:
+            for frame in iterator:
+                if not offer(("frame", frame)):
+                    return
+            offer(("done", None))
+        except BaseException as error:  # noqa: BLE001 (handed to the caller's thread, raised there)
+            offer(("error", error))
+        finally:
+            if hasattr(iterator, "close"):
+                iterator.close()  # the Deformers' pools end on this thread, which ran them
+
+    thread = threading.Thread(target=produce, name="warp_skin_frames", daemon=True)
+    thread.start()
+    try:
+        while True:
+            kind, item = items.get()
+            if kind == "done":
+                return
+            if kind == "error":
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join()
 
 
 def save_frame(target, mesh, frame: Frame, *, colors=None, capture_form: str | None = None) -> None:
