@@ -80,8 +80,9 @@ def test_face_records_as_printf_writes_them(rng, with_normals):
     values = np.repeat(corners, 2, axis=1) if with_normals else corners
     want = ((template * len(corners)) % tuple(values.ravel().tolist())).encode("ascii")
     assert obj_text.format_faces(corners, with_normals, threads=2).tobytes() == want
-    with pytest.raises(ValueError, match="corners: 1-based point numbers below 10"):
-        obj_text.format_faces(np.array([[0, 1, 2]]), with_normals)
+    # Corners its slots cannot hold are declined (None: the writer formats them in Python).
+    assert obj_text.format_faces(np.array([[0, 1, 2]]), with_normals) is None
+    assert obj_text.format_faces(np.array([[1, 2, 10**10]]), with_normals) is None
 
 
 def test_obj_files_the_same_bytes_either_way(tmp_path, rng, monkeypatch):

@@ -671,8 +671,9 @@ class Deformer:
         (``kind="normal"``) in one call. Linear blending of one normal a point, in point order, runs as
         one kernel that reads each influence's matrix once for both
         (:func:`~warp_skin.device.vectors.skin_points_normals_linear_kernel`); its points are
-        bit-identical to :meth:`deform`'s. Other methods, other normal layouts and calls under a tape run
-        the two kernels one after the other.
+        bit-identical to those of :meth:`deform`'s gather kernel (on CUDA, :meth:`deform` may take the
+        staged kernel, whose sums round apart by an ulp). Other methods, other normal layouts and calls
+        under a tape run the two kernels one after the other.
 
         Args:
             xforms, object_xform, normalize, method, blend, group, shape_weights: as for :meth:`deform`

@@ -279,16 +279,18 @@ def format_records(prefix: str, values: np.ndarray, threads: int | None = None) 
 
 def format_faces(corners: np.ndarray, with_normals: bool, threads: int | None = None) -> np.ndarray | None:
     """OBJ ``f`` records of triangles, as ``"f %d %d %d"`` (``"f %d//%d ..."`` with per-point normals)
-    writes them, newline-terminated, back to back: shape [byte_count], uint8; None before :func:`prepare`.
+    writes them, newline-terminated, back to back: shape [byte_count], uint8; None before :func:`prepare`
+    or for a corner outside 1 .. 10^10 - 1 (the caller then formats in Python).
 
     Args:
         corners: shape [face_count, 3], the 1-based point numbers (1 .. 10^10 - 1).
         with_normals: write each corner as ``a//a`` (its point's normal).
         threads: as for :func:`format_records`.
     """
-    if not _ready:
+    corners = np.ascontiguousarray(corners, dtype=np.int64)
+    if not _ready or (corners.size and (corners.min() < 1 or corners.max() >= 10**10)):
         return None
-    return _format_faces(np.ascontiguousarray(corners, dtype=np.int64), with_normals, threads)
+    return _format_faces(corners, with_normals, threads)
 
 
 def _pool() -> ThreadPoolExecutor:
@@ -373,8 +375,6 @@ def _format_numbers(values: np.ndarray, prefix: bytes, threads: int | None) -> n
 
 
 def _format_faces(corners: np.ndarray, with_normals: bool, threads: int | None) -> np.ndarray:
-    if corners.size and (corners.min() < 1 or corners.max() >= 10**10):
-        raise ValueError("corners: 1-based point numbers below 10^10")
     flag = 1 if with_normals else 0
 
     def arrays_for(first: int, last: int) -> list:
