@@ -60,6 +60,12 @@ CASES = [
     ("gather, dual quaternion", skinning.skin_points_kernel, (4, skinning.METHOD_DUAL_QUATERNION, True, False)),
     ("gather, blend", skinning.skin_points_kernel, (4, skinning.METHOD_BLEND, True, True, ("uint8", "float16"))),
     ("vectors", vectors.deform_vectors_kernel, (4, skinning.METHOD_DUAL_QUATERNION, True)),
+    ("points and normals, rows", vectors.skin_points_normals_linear_kernel, (4, True, False, True, True)),
+    (
+        "points and normals, grouped, mat44",
+        vectors.skin_points_normals_linear_kernel,
+        (2, False, True, False, False, ("uint16", "unorm16")),
+    ),
     ("quaternions", vectors.deform_quaternions_kernel, (4, skinning.METHOD_LINEAR, True)),
 ] + [(f"staged {args}", skinning.skin_points_staged_kernel, args) for args in staged_variants()]
 
