@@ -62,6 +62,9 @@ def test_numbers_as_printf_writes_them(rng, threads):
             pairs = zip(got.tobytes().split(b"\n"), want.split(b"\n"), strict=False)
             wrong = [(a, b) for a, b in pairs if a != b]
             pytest.fail(f"{name}: {len(wrong)} records differ from printf, e.g. {wrong[:3]}")
+    # Records that might not fit a slot are declined, for Python's % to write.
+    assert text.format_records("v ", np.zeros((10, 4))) is None
+    assert text.format_records("v" * 20 + " ", np.zeros((10, 3))) is None
     # Every finite float32 reads back to itself.
     values = number_cases(rng)["float32 of every exponent"]
     lines = text.format_records("v ", values).tobytes().decode().splitlines()
@@ -83,6 +86,7 @@ def test_face_records_as_printf_writes_them(rng, with_normals):
     # Corners its slots cannot hold are declined (None: the writer formats them in Python).
     assert obj_text.format_faces(np.array([[0, 1, 2]]), with_normals) is None
     assert obj_text.format_faces(np.array([[1, 2, 10**10]]), with_normals) is None
+    assert obj_text.format_faces(np.ones((5, 4), dtype=np.int64), with_normals) is None
 
 
 def test_obj_files_the_same_bytes_either_way(tmp_path, rng, monkeypatch):

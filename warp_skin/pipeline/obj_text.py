@@ -36,8 +36,9 @@ __all__ = [
 ]
 
 SLOT = 64
-"""Bytes a record may take in the kernel's scratch text: ``"vn "`` and three numbers of at most 15 bytes
-(``-1.23456789e-45``), two spaces and a newline take 51."""
+"""Bytes a record may take in the kernel's scratch text: ``"vn "`` and three numbers of at most 16 bytes
+(``-1.23456789e-308``), two spaces and a newline take 54. :func:`format_records` declines a prefix and
+column count that could pass it (the kernels do not check bounds)."""
 
 FACE_SLOT = 80
 """Bytes a face record may take: ``"f"``, three corners of at most `` 9999999999//9999999999`` and a
@@ -269,12 +270,15 @@ def format_records(prefix: str, values: np.ndarray, threads: int | None = None) 
 
     Args:
         prefix: the record's start, e.g. ``"v "``.
-        values: shape [row_count, columns], at most three columns.
+        values: shape [row_count, columns]: ``len(prefix) + 17 * columns`` at most 64 (three columns
+            after ``"vn "``), else None.
         threads: chunks of rows formatted at once (default: the CPU count); each launch runs on one thread.
     """
-    if not _ready:
-        return None
-    return _format_numbers(np.ascontiguousarray(values, dtype=np.float64), prefix.encode("ascii"), threads)
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    columns = values.shape[1] if values.ndim == 2 else 0
+    if not _ready or columns == 0 or len(prefix) + 17 * columns > SLOT:
+        return None  # a record that might not fit its slot: Python's % writes it
+    return _format_numbers(values, prefix.encode("ascii"), threads)
 
 
 def format_faces(corners: np.ndarray, with_normals: bool, threads: int | None = None) -> np.ndarray | None:
@@ -288,7 +292,9 @@ def format_faces(corners: np.ndarray, with_normals: bool, threads: int | None = 
         threads: as for :func:`format_records`.
     """
     corners = np.ascontiguousarray(corners, dtype=np.int64)
-    if not _ready or (corners.size and (corners.min() < 1 or corners.max() >= 10**10)):
+    if not _ready or corners.ndim != 2 or corners.shape[1] > 3:  # a record past its slot: Python writes it
+        return None
+    if corners.size and (corners.min() < 1 or corners.max() >= 10**10):
         return None
     return _format_faces(corners, with_normals, threads)
 
