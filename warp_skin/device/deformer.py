@@ -552,9 +552,7 @@ class Deformer:
             vectors: shape [vector_count, 3] floats.
             vector_points: shape [vector_count], the point each belongs to (default: vector i on point i).
         """
-        _runtime.init_warp()
-        host = finite_array("vectors", vectors, dtype=np.float32, shape=(None, 3), error=UsageError)
-        return put_vectors(host, vector_points, self.point_count, self.device)
+        return self._vector_set(vectors, vector_points)
 
     def deform_vectors(
         self,

@@ -10,6 +10,7 @@ line for line. ``Mesh.to_trimesh()`` gives a trimesh object for anything else.
 
 from __future__ import annotations
 
+import threading
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -554,6 +555,7 @@ _PLY_TYPES = {
 }  # numpy dtype -> PLY property type, as trimesh names them
 
 _FACE_BLOCKS: dict[tuple, tuple] = {}  # (kind, id(faces)) -> (faces, encoded): a sequence's topology once
+_FACE_BLOCKS_LOCK = threading.Lock()
 
 
 def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> bytes:
@@ -647,9 +649,10 @@ def _encoded_once(kind: tuple, faces, encode):
     if cached is not None and cached[0] is faces:
         return cached[1]
     encoded = encode()
-    if len(_FACE_BLOCKS) >= 8:  # a few sequences at a time; the oldest goes
-        _FACE_BLOCKS.pop(next(iter(_FACE_BLOCKS)))
-    _FACE_BLOCKS[key] = (faces, encoded)
+    with _FACE_BLOCKS_LOCK:  # a chunk's writer threads share the cache
+        if len(_FACE_BLOCKS) >= 8:  # a few sequences at a time; the oldest goes
+            _FACE_BLOCKS.pop(next(iter(_FACE_BLOCKS)))
+        _FACE_BLOCKS[key] = (faces, encoded)
     return encoded
 
 

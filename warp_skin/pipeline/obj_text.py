@@ -51,7 +51,9 @@ MIN_ROWS_PER_CHUNK = 8192
 
 _ready = False
 _ready_lock = threading.Lock()
+_powers = None  # _POWERS as a Warp CPU array, made by prepare()
 _executor: ThreadPoolExecutor | None = None
+_executor_lock = threading.Lock()
 
 
 @wp.func
@@ -247,7 +249,7 @@ def prepare() -> None:
     """Load the kernels (the CPU variant that runs, one thread a block) and run them once, so that their
     argument structs are built here, then register them with the OBJ writer. On the main thread only,
     before threads that write start; elsewhere it does nothing."""
-    global _ready
+    global _ready, _powers
     if threading.current_thread() is not threading.main_thread():
         return  # a worker's thread (a Dask task): its writes format in Python
     _runtime.init_warp()
@@ -255,6 +257,7 @@ def prepare() -> None:
         if not _ready:
             for kernel in (records_kernel, face_records_kernel, gather_records_kernel):
                 wp.load_module(kernel.module, device="cpu", block_dim=1)
+            _powers = wp.array(np.array(_POWERS), dtype=wp.float64, device="cpu")
             _format_numbers(np.zeros((1, 3)), b"v ", threads=1)
             _format_faces(np.ones((1, 3), dtype=np.int64), True, threads=1)
             _ready = True
@@ -301,7 +304,7 @@ def format_faces(corners: np.ndarray, with_normals: bool, threads: int | None = 
 
 def _pool() -> ThreadPoolExecutor:
     global _executor
-    with _ready_lock:
+    with _executor_lock:
         if _executor is None:
             _executor = ThreadPoolExecutor(max(1, (os.cpu_count() or 1) - 1), thread_name_prefix="warp_skin_text")
         return _executor
@@ -328,16 +331,15 @@ def _host_array(array: np.ndarray, dtype) -> "wp.array":
     return wp.array(array, dtype=dtype, device="cpu", copy=False)
 
 
-def _packed(rows: int, slot: int, threads: int | None, fill, redo) -> np.ndarray:
-    """Records made in slots of ``slot`` bytes by ``fill(first, last, text_view, lengths_view)`` (the
-    record kernel's launch arguments for a chunk of rows), the rows it leaves at length -1 made by
-    ``redo(row) -> bytes``, then packed back to back by :func:`gather_records_kernel`."""
+def _packed(rows: int, slot: int, threads: int | None, kernel, arrays_for, redo) -> np.ndarray:
+    """Records made by ``kernel`` in slots of ``slot`` bytes (its inputs for a chunk of rows
+    ``arrays_for(first, last)``, then the chunk's text and lengths), the rows it leaves at length -1 made
+    by ``redo(row) -> bytes``, then packed back to back by :func:`gather_records_kernel`."""
     if rows == 0:
         return np.empty(0, dtype=np.uint8)
     threads = threads or os.cpu_count() or 1
     text = np.empty((rows, slot), dtype=np.uint8)
     lengths = np.empty(rows, dtype=np.int32)
-    kernel, arrays_for = fill
 
     def record_arrays(first: int, last: int) -> list:
         views = [_host_array(text[first:last].reshape(-1), wp.uint8), _host_array(lengths[first:last], wp.int32)]
@@ -368,16 +370,15 @@ def _packed(rows: int, slot: int, threads: int | None, fill, redo) -> np.ndarray
 
 def _format_numbers(values: np.ndarray, prefix: bytes, threads: int | None) -> np.ndarray:
     prefix_array = wp.array(np.frombuffer(prefix, dtype=np.uint8), dtype=wp.uint8, device="cpu")
-    powers = wp.array(np.array(_POWERS), dtype=wp.float64, device="cpu")
     template = prefix.decode("ascii") + " ".join(["%.9g"] * values.shape[1]) + "\n"
 
     def arrays_for(first: int, last: int) -> list:
-        return [_host_array(values[first:last], wp.float64), prefix_array, powers]
+        return [_host_array(values[first:last], wp.float64), prefix_array, _powers]
 
     def redo(row: int) -> bytes:  # near a rounding boundary, or not finite: Python's printf
         return (template % tuple(values[row])).encode("ascii")
 
-    return _packed(values.shape[0], SLOT, threads, (records_kernel, arrays_for), redo)
+    return _packed(values.shape[0], SLOT, threads, records_kernel, arrays_for, redo)
 
 
 def _format_faces(corners: np.ndarray, with_normals: bool, threads: int | None) -> np.ndarray:
@@ -389,4 +390,4 @@ def _format_faces(corners: np.ndarray, with_normals: bool, threads: int | None) 
     def redo(row: int) -> bytes:  # never: every face fits its slot
         raise AssertionError(f"face {row} was not written")
 
-    return _packed(corners.shape[0], FACE_SLOT, threads, (face_records_kernel, arrays_for), redo)
+    return _packed(corners.shape[0], FACE_SLOT, threads, face_records_kernel, arrays_for, redo)

@@ -1,0 +1,39 @@
+"""The benchmarks the README names for caches and the compute path run, at a small size: the README's
+commands run them at full size (minutes each), which no test does."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import pytest
+from helpers import ROOT
+
+
+def run_benchmark(*args: str) -> str:
+    result = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=600, check=False)
+    assert result.returncode == 0, result.stderr[-2000:]
+    return result.stdout
+
+
+@pytest.mark.slow
+def test_bench_bake_prints_a_row_a_format():
+    pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
+    pytest.importorskip("blosc", reason="blosc is not installed (the houdini extra)")
+    pytest.importorskip("alembic3d", reason="alembic3d is not installed (the alembic extra)")
+    out = run_benchmark("benchmarks/bench_bake.py", "--points", "3000", "--frames", "3", "--repeats", "1")
+    for suffix in ("ply", "bgeo.sc", "usdc", "abc", "obj"):
+        row = re.search(rf"^\s*{re.escape(suffix)} \|(.*)$", out, flags=re.M)
+        assert row, f"no {suffix} row in:\n{out}"
+        cells = [cell.strip() for cell in row.group(1).split("|")]
+        assert len(cells) == 10 and all(float(cells[i]) > 0 for i in (0, 1, 3, 4, 7)), row.group(0)
+
+
+@pytest.mark.slow
+def test_bench_compute_prints_every_row():
+    out = run_benchmark("benchmarks/bench_compute.py", "--points", "3000", "--frames", "8", "--repeats", "1")
+    names = ["points only", "2 kernels", "one pass", "normals off", "normals on"]
+    rows = [line for line in out.splitlines() if any(name in line for name in names)]
+    assert len(rows) == len(names), out
+    assert all(float(row.split("|")[2]) > 0 for row in rows), out
