@@ -186,3 +186,30 @@ def rigid_case(rng, n, k, r, pad_fraction=0.3):
     attributes["pCaptData"] = np.concatenate([np.linalg.inv(rest_world).reshape(r, 16), np.ones((r, 4))], 1).ravel()
     cap = ws.Capture.from_attributes(**attributes)
     return cap, points, np.stack([random_rigid(rng) for _ in range(r)]), indices, weights
+
+
+def assert_scene_matches_threejs(asset, reference_path: Path, *, meshes: int, tolerance: float = 2e-5) -> None:
+    """A glTF asset's whole-scene deformation against three.js's positions (tools/threejs_reference.mjs):
+    each of three.js's meshes matched to ours by point count and rest points, every ``step``-th point
+    compared at each pose, within ``tolerance`` of the posed points' size."""
+    from warp_skin.pipeline.animation import deform_gltf
+
+    reference = json.loads(reference_path.read_text())
+    step = reference["step"]
+    assert len(reference["meshes"]) == len(asset.meshes) == meshes
+    for p, pose in enumerate(reference["poses"]):
+        clip, time = pose.split(":")
+        ours = deform_gltf(asset, clip, float(time), device="cpu")
+        unmatched = list(range(len(asset.meshes)))
+        for theirs in reference["meshes"]:
+            rest = np.asarray(theirs["rest"])
+            match = next(
+                i for i in unmatched
+                if len(asset.meshes[i].rest_points) == theirs["count"]
+                and np.allclose(asset.meshes[i].rest_points[::step], rest, atol=2e-6 * max(1.0, np.abs(rest).max()))
+            )  # fmt: skip
+            unmatched.remove(match)
+            assert asset.meshes[match].skinned == theirs["skinned"]
+            expected = np.asarray(theirs["posed"][p])
+            np.testing.assert_allclose(ours[match][::step], expected, atol=tolerance * np.abs(expected).max() + 2e-6)
+        assert unmatched == []

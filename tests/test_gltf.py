@@ -11,7 +11,7 @@ import json
 
 import numpy as np
 import pytest
-from helpers import ROBOT, run_cli
+from helpers import ROBOT, assert_scene_matches_threejs, run_cli
 from reference import blended_linear_3x3, lbs_vectorized
 
 import warp_skin as ws
@@ -414,22 +414,4 @@ def test_the_whole_robot_matches_threejs(robot):
     three.js's own positions (tools/threejs_reference.mjs, three 0.170: GLTFLoader, AnimationMixer,
     getVertexPosition), every 7th point of each, at two clip times."""
     asset, _ = robot
-    reference = json.loads(THREEJS.read_text())
-    step = reference["step"]
-    assert len(reference["meshes"]) == len(asset.meshes) == 19
-    for p, pose in enumerate(reference["poses"]):
-        clip, time = pose.split(":")
-        ours = deform_gltf(asset, clip, float(time), device="cpu")
-        unmatched = list(range(len(asset.meshes)))
-        for theirs in reference["meshes"]:
-            rest = np.asarray(theirs["rest"])
-            match = next(
-                i for i in unmatched
-                if len(asset.meshes[i].rest_points) == theirs["count"]
-                and np.allclose(asset.meshes[i].rest_points[::step], rest, atol=2e-6)
-            )  # fmt: skip
-            unmatched.remove(match)
-            assert asset.meshes[match].skinned == theirs["skinned"]
-            expected = np.asarray(theirs["posed"][p])
-            np.testing.assert_allclose(ours[match][::step], expected, atol=2e-5 * np.abs(expected).max() + 2e-6)
-        assert unmatched == []
+    assert_scene_matches_threejs(asset, THREEJS, meshes=19)

@@ -40,7 +40,7 @@ _LAZY = {
     "capture_proximity": "device.capturing",
     "animate": "pipeline.animation",
     "weight_colors": "pipeline.animation",
-    "load_gltf": "io.gltf",
+    "load_gltf": "pipeline.gltf_scene",
     "load_usd": "io.usd_scene",
     "deform_gltf": "pipeline.animation",
     "put_capture": "device.skinning",

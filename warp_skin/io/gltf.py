@@ -28,99 +28,11 @@ from ..errors import FileFormatError, RigError, UsageError, WarpSkinError, requi
 from ..model.capture import Capture, ordered_pairs
 from ..model.checks import FLOAT32_MAX, finite_number
 from ..model.xforms import hermite, slerp, trs_matrix
+from .gltf_data import GltfData, check_required_extensions
 
 __all__ = ["GltfAsset", "GltfMesh", "load_gltf"]
 
-_COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
-_WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
-_NORMALIZED_SCALE = {np.int8: 127.0, np.uint8: 255.0, np.int16: 32767.0, np.uint16: 65535.0}
 _WEIGHT_TOLERANCE = 2e-3
-
-
-# --- accessors ------------------------------------------------------------------------------------
-class _Reader:
-    """Decodes accessors of one glTF document (GLB binary chunk, data URIs or files beside it)."""
-
-    def __init__(self, gltf, path: Path):
-        self.gltf, self.path = gltf, path
-        self._buffers: dict[int, bytes] = {}
-
-    def buffer(self, index: int) -> bytes:
-        if index not in self._buffers:
-            buffer = self.gltf.buffers[index]
-            if buffer.uri is None:
-                data = self.gltf.binary_blob()
-                if data is None:
-                    raise FileFormatError(f"{self.path}: buffer {index} has no data")
-            elif buffer.uri.startswith("data:"):
-                data = self.gltf.decode_data_uri(buffer.uri)
-            else:
-                file = self.path.parent / buffer.uri
-                if not file.is_file():
-                    raise FileFormatError(f"{self.path}: buffer file {buffer.uri!r} is missing")
-                data = file.read_bytes()
-            self._buffers[index] = bytes(data)
-        return self._buffers[index]
-
-    def accessor(self, index: int, expect: tuple[str, ...] | None = None, what: str = "accessor") -> np.ndarray:
-        """shape [count, width] (or [count] for SCALAR); normalized integers decoded to [0, 1] / [-1, 1]."""
-        try:
-            return self._accessor(index, expect, what)
-        except FileFormatError:
-            raise
-        except (TypeError, ValueError, IndexError, KeyError, AttributeError, OverflowError) as error:
-            # A damaged JSON chunk can leave any field missing or of another type (a null count, a
-            # bufferView past the list): named here, with the accessor.
-            raise FileFormatError(
-                f"{self.path}: {what}: accessor {index} is damaged ({type(error).__name__}: {error})"
-            ) from None
-
-    def _accessor(self, index, expect, what) -> np.ndarray:
-        try:
-            accessor = self.gltf.accessors[index]
-        except (IndexError, TypeError):
-            raise FileFormatError(f"{self.path}: {what}: accessor {index} does not exist") from None
-        if expect is not None and accessor.type not in expect:
-            raise FileFormatError(
-                f"{self.path}: {what}: accessor {index} is {accessor.type}, expected {'/'.join(expect)}"
-            )
-        if accessor.componentType not in _COMPONENTS or accessor.type not in _WIDTHS:
-            raise FileFormatError(f"{self.path}: {what}: unsupported accessor {accessor.type}/{accessor.componentType}")
-        dtype = np.dtype(_COMPONENTS[accessor.componentType]).newbyteorder("<")
-        width, count = _WIDTHS[accessor.type], accessor.count
-        if accessor.bufferView is None:
-            values = np.zeros((count, width), dtype=dtype)
-        else:
-            view = self.gltf.bufferViews[accessor.bufferView]
-            data = self.buffer(view.buffer)
-            start = (view.byteOffset or 0) + (accessor.byteOffset or 0)
-            element = dtype.itemsize * width
-            stride = view.byteStride or element
-            end = start + stride * (count - 1) + element if count else start
-            if end > len(data) or start < 0:
-                raise FileFormatError(f"{self.path}: {what}: accessor {index} runs past its buffer (truncated file?)")
-            values = np.ndarray(
-                (count, width), dtype=dtype, buffer=data, offset=start, strides=(stride, dtype.itemsize)
-            )
-            values = values.copy()
-        if accessor.sparse is not None and accessor.sparse.count:
-            values = self._apply_sparse(accessor, values, dtype, width)
-        if accessor.normalized and dtype.type in _NORMALIZED_SCALE:
-            values = np.maximum(values.astype(np.float64) / _NORMALIZED_SCALE[dtype.type], -1.0)
-        return values[:, 0] if width == 1 else values
-
-    def _apply_sparse(self, accessor, values, dtype, width):
-        sparse = accessor.sparse
-        idx_view = self.gltf.bufferViews[sparse.indices.bufferView]
-        idx_dtype = np.dtype(_COMPONENTS[sparse.indices.componentType]).newbyteorder("<")
-        start = (idx_view.byteOffset or 0) + (sparse.indices.byteOffset or 0)
-        indices = np.frombuffer(self.buffer(idx_view.buffer), dtype=idx_dtype, count=sparse.count, offset=start)
-        val_view = self.gltf.bufferViews[sparse.values.bufferView]
-        start = (val_view.byteOffset or 0) + (sparse.values.byteOffset or 0)
-        replaced = np.frombuffer(self.buffer(val_view.buffer), dtype=dtype, count=sparse.count * width, offset=start)
-        values = values.copy()
-        values[indices.astype(np.int64)] = replaced.reshape(-1, width)
-        return values
 
 
 def _unique_names(names: list[str]) -> list[str]:
@@ -241,7 +153,7 @@ class GltfMesh:
 class GltfAsset:
     """A loaded glTF file: its skinned meshes and animation clips."""
 
-    def __init__(self, path: Path, gltf, reader: _Reader):
+    def __init__(self, path: Path, gltf, reader: GltfData):
         self.path = path
         self._gltf = gltf
         self._reader = reader
@@ -458,6 +370,7 @@ class GltfAsset:
         present = {key: value for key, value in vars(attributes).items() if value is not None}
         if present.get("POSITION") is None:
             raise FileFormatError(f"{self.path}: mesh {name!r} has no POSITION")
+        reader.decode_primitive(primitive, name)
         points = np.asarray(reader.accessor(present["POSITION"], ("VEC3",), f"mesh {name!r} POSITION"), np.float64)
         index_sets, weight_sets = [], []
         n = 0
@@ -578,9 +491,9 @@ def _unique_pairs(pairs: list) -> list:
     return [(name, spec) for name, (_, spec) in zip(names, pairs, strict=True)]
 
 
-def load_gltf(path) -> GltfAsset:
+def load_gltf(path, *, asset_type: type[GltfAsset] = GltfAsset) -> GltfAsset:
     """Read a ``.glb`` or ``.gltf`` file's skinned meshes and animations (needs pygltflib: ``pip install
-    warp-skin[gltf]``)."""
+    warp-skin[gltf]``); ``asset_type`` is the class made (a :class:`GltfAsset` subclass)."""
     path = Path(path)
     if not path.is_file():
         raise FileFormatError(f"{path}: no such glTF file")
@@ -598,7 +511,8 @@ def load_gltf(path) -> GltfAsset:
     if gltf is None:
         raise FileFormatError(f"{path}: not a readable glTF file")
     try:
-        return GltfAsset(path, gltf, _Reader(gltf, path))
+        check_required_extensions(gltf, path)
+        return asset_type(path, gltf, GltfData(gltf, path, glb=path.suffix.lower() == ".glb"))
     except WarpSkinError as error:  # e.g. a singular inverse bind matrix, found by Capture: name the file
         message = str(error)
         raise type(error)(message if str(path) in message else f"{path}: {message}") from None

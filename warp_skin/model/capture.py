@@ -38,6 +38,9 @@ HDK's storage struct lists the bottom cap first. This project follows the refere
 first two names here (and nothing else) to follow the HDK instead."""
 
 _SINGULAR_DETERMINANT = 1e-12
+"""A rest matrix is singular when its 3x3's determinant is at most this much of its largest singular value
+cubed: scale-free, so a matrix that also rescales (gltfpack folds a position dequantization into the
+inverse bind matrices) is judged by its shape, not its size."""
 
 
 def resolve_region_path(skel_root: str, entry: str, skin_path: str | None = None) -> str:
@@ -100,9 +103,11 @@ def check_affine(matrices: np.ndarray, name_of, *, error=CaptureError) -> None:
 
 def _check_rest_inverse(rest_inverse: np.ndarray, paths: Sequence[str]) -> None:
     check_affine(rest_inverse, lambda region: f"pCaptData: the rest matrix of region {region} ({paths[region]!r})")
-    determinants = np.linalg.det(rest_inverse.astype(np.float64)) if len(rest_inverse) else np.zeros(0)
-    for region, determinant in enumerate(determinants):
-        if not abs(determinant) > _SINGULAR_DETERMINANT:
+    linear = rest_inverse[:, :3, :3].astype(np.float64)
+    determinants = np.linalg.det(linear) if len(rest_inverse) else np.zeros(0)
+    largest = np.linalg.norm(linear, ord=2, axis=(1, 2)) if len(rest_inverse) else np.zeros(0)
+    for region, (determinant, size) in enumerate(zip(determinants, largest, strict=True)):
+        if not abs(determinant) > _SINGULAR_DETERMINANT * size**3:
             raise CaptureError(
                 f"pCaptData: the rest matrix of region {region} ({paths[region]!r}) is singular (det {determinant:.3g})"
             )
