@@ -171,6 +171,24 @@ def inverse_transpose_normals(normals, linear):
     return moved / np.linalg.norm(moved, axis=1, keepdims=True)
 
 
+CONDITIONED_NORMAL_ERROR = 8.0
+"""A float32 normal through the inverse transpose errs by about cond(M) * eps32 (the inverse's own
+rounding): tools/normal_conditioning.py measured at most 2.4 cond * eps32 on the CPU (5 seeds) and
+on an H200 (FMA contraction) at most the value RESULTS.md gives; 8 leaves room for both."""
+
+
+def assert_normals_close(actual, normals, linear):
+    """Each normal within CONDITIONED_NORMAL_ERROR * cond(its 3x3) * eps32 (+1e-6) of the float64 one: unnormalized
+    weights make some 3x3s ill-conditioned, where any float32 inverse errs more."""
+    expected = inverse_transpose_normals(normals, linear)
+    allowed = CONDITIONED_NORMAL_ERROR * np.linalg.cond(linear) * np.finfo(np.float32).eps + 1e-6
+    error = np.abs(np.asarray(actual, dtype=np.float64) - expected).max(axis=1)
+    worst = int(np.argmax(error / allowed))
+    assert error[worst] <= allowed[worst], (
+        f"normal {worst}: error {error[worst]:.3g} > {allowed[worst]:.3g} (cond {np.linalg.cond(linear[worst]):.3g})"
+    )
+
+
 @pytest.mark.parametrize("normalize", [True, False])
 def test_points_and_normals_in_one_pass(device, rng, normalize):
     # Two CPU chunks at least (2 x 16384 points), three poses, padded and unnormalized weights.
@@ -193,8 +211,7 @@ def test_points_and_normals_in_one_pass(device, rng, normalize):
             expected = lbs_vectorized(points, indices, weights, cap.rest_inverse, poses[p], normalize)
             assert_close(moved_points[p], expected)
             linear = blended_3x3(indices, weights, cap.rest_inverse, poses[p], normalize)
-            # Unnormalized weights make some 3x3s ill-conditioned: float32 inverses err by ~1e-5 there.
-            np.testing.assert_allclose(moved_normals[p], inverse_transpose_normals(normals, linear), atol=5e-5)
+            assert_normals_close(moved_normals[p], normals, linear)
         by_vector_kernel = deformer.deform_vectors(normal_set, poses, normalize=normalize)
         np.testing.assert_allclose(moved_normals, by_vector_kernel, atol=2e-6)
     # A group and an object transform: outside the group both are copied; inside, as the two calls give.
@@ -206,7 +223,7 @@ def test_points_and_normals_in_one_pass(device, rng, normalize):
     expected = lbs(points[mask][:200], indices[mask][:200], weights[mask][:200], cap.rest_inverse, poses[1],
                    objects[1], normalize=normalize)  # fmt: skip
     assert_close(grouped_points[mask][:200], expected)
-    np.testing.assert_allclose(grouped_normals[mask], inverse_transpose_normals(normals, linear)[mask], atol=5e-5)
+    assert_normals_close(grouped_normals[mask], normals[mask], linear[mask])
     np.testing.assert_array_equal(grouped_points[~mask], points.astype(np.float32)[~mask])
     np.testing.assert_array_equal(grouped_normals[~mask], normals.astype(np.float32)[~mask])
 

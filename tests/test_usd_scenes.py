@@ -126,14 +126,21 @@ def test_several_skel_roots_and_crate_and_usdz_sources(tmp_path):
     assert_bakes_agree(tmp_path / "two.usdz", tmp_path)
 
 
-def test_a_blend_shape_weight_sample_of_the_wrong_length_is_refused_by_name(tmp_path):
-    source = blend_shape_scene(tmp_path / "bad.usda", weights_per_time={1: (0.5, 0.5), 3: (0.5,)})
-    with pytest.raises(ws.ShapeError, match=r"/Face/Skel/Anim.blendShapeWeights: 1 weights at time 3 for 2"):
-        bake_usd(source, tmp_path / "out.usdc", device="cpu")
-    assert not (tmp_path / "out.usdc").exists()
+@pytest.mark.parametrize("odd", [(0.5,), (0.5, 0.7, 0.9)])
+def test_a_blend_shape_weight_sample_of_the_wrong_length_bakes_as_usdskel_does(tmp_path, odd):
+    """BakeSkinning bakes a stage with a malformed weights sample: the weights go to the shapes in order as
+    far as both reach (measured: 1 weight of 2 drives the first shape alone; 3 of 2 drop the last), and
+    usd-core holds the earlier sample between two of different sizes. We do the same, and say so."""
+    source = blend_shape_scene(tmp_path / "odd.usda", weights_per_time={1: (0.5, 0.5), 3: odd, 5: (1.0, 0.25)})
+    report = assert_bakes_agree(source, tmp_path)
+    assert len(report.notices) == 2  # at 3 and at 4 (which holds 3's sample)
+    assert report.notices[0].endswith(
+        f"/Face/Skel/Anim.blendShapeWeights: {len(odd)} weights at time 3 for 2 blendShapes: the first "
+        f"{min(len(odd), 2)} applied in order, as UsdSkel.BakeSkinning does"
+    )
     result = run_cli("bake", source, "-o", "out.usdc", "--device", "cpu", cwd=tmp_path)
-    assert_one_line_error(result, "blendShapeWeights: 1 weights at time 3 for 2")
-    assert not (tmp_path / "out.usdc").exists()
+    assert result.returncode == 0 and result.stderr == "", result.stderr
+    assert f"warp-skin: notice: {report.notices[0]}" in result.stdout
 
 
 def test_the_bake_command(tmp_path):
@@ -276,3 +283,26 @@ def test_convert_writes_each_prims_mesh_capture_and_poses(tmp_path):
     assert again.returncode == 0, again.stderr
     expected = world_points(baked_by_usd(source), "/World/Character/Body", 1.0)[0]
     np.testing.assert_allclose(ws.load_mesh(tmp_path / "body1.ply").points, expected, atol=1e-5)
+
+
+def test_a_scene_nothing_animates_bakes_its_default_as_usdskel_does(tmp_path):
+    """Skinning that does not vary (the animation's values set once, no samples): BakeSkinning writes the
+    skinned points as the default value and no samples; so do we (a reader at the default time gets the
+    posed mesh, not the rest one)."""
+    source = blend_shape_scene(tmp_path / "still.usda")
+    stage = Usd.Stage.Open(str(source))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath("/Face/Skel/Anim"))
+    for attribute in (anim.GetTranslationsAttr(), anim.GetRotationsAttr(), anim.GetScalesAttr(),
+                      anim.GetBlendShapeWeightsAttr()):  # fmt: skip
+        value = attribute.Get(2)
+        attribute.Clear()
+        attribute.Set(value)
+    stage.GetRootLayer().Save()
+    report = assert_bakes_agree(source, tmp_path)
+    assert report.frames == ()
+    ours = Usd.Stage.Open(str(report.output))
+    points = UsdGeom.Mesh(ours.GetPrimAtPath("/Face/Mesh")).GetPointsAttr()
+    reference = baked_by_usd(source)  # held: the flattened stage lives as long as this name
+    theirs = UsdGeom.Mesh(reference.GetPrimAtPath("/Face/Mesh")).GetPointsAttr()
+    assert points.GetTimeSamples() == [] == theirs.GetTimeSamples()
+    np.testing.assert_allclose(np.asarray(points.Get()), np.asarray(theirs.Get()), atol=1e-5)

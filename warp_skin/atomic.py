@@ -11,7 +11,7 @@ from pathlib import Path
 
 from .errors import FileFormatError
 
-__all__ = ["atomic_path", "atomic_write", "make_folders", "read_json_document"]
+__all__ = ["atomic_path", "atomic_write", "input_file", "make_folders", "read_json_document"]
 
 
 def _umask() -> int:
@@ -82,6 +82,17 @@ def atomic_write(path, mode: str = "wb"):
     """Write through a stream on a temporary file, renamed over ``path`` on success (see :func:`atomic_path`)."""
     with atomic_path(path) as temporary, open(temporary, mode) as stream:
         yield stream
+
+
+def input_file(path, what: str) -> Path:
+    """``path`` as a Path if it is a file to read; else a FileFormatError saying it is a folder or missing
+    (``what``: ``"mesh file"``)."""
+    path = Path(path)
+    if path.is_dir():
+        raise FileFormatError(f"{path}: is a folder, not a {what}")
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such {what}")
+    return path
 
 
 _JSON_LITERAL = re.compile(rb"\b(?:true|false|null)\b")

@@ -340,6 +340,8 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
         notice.cancel()
         progress.close()
     _print_written(written, frames, progress.rate() if len(frames) > 1 else "")
+    for line in getattr(getattr(source, "scene", None), "notices", ()):  # a USD stage read leniently
+        print(f"warp-skin: notice: {line}")
     if changes is not None and changes.notice(source.skins[0].name):  # after the run: stderr is for errors
         print(f"warp-skin: {changes.notice(source.skins[0].name)}")
     return 0
@@ -494,6 +496,28 @@ def _print_usd_summary(path, summary: dict) -> None:
     )
 
 
+def _print_mesh_summary(args) -> int:
+    """``info MESH.obj|.ply``: what the mesh has; OBJ and PLY hold no capture."""
+    from ..io.mesh import load_mesh
+
+    mesh = load_mesh(args.capture)
+    summary = {
+        "mesh": str(args.capture),
+        "points": mesh.point_count,
+        "triangles": int(len(mesh.faces)),
+        "normals": mesh.normals is not None,
+        "capture": None,
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    print(f"mesh         {args.capture}")
+    print(f"points       {summary['points']}  (triangles {summary['triangles']})")
+    print(f"normals      {'yes' if summary['normals'] else 'no'}")
+    print("capture      none (OBJ and PLY hold no capture: give --capture, or make one with 'warp-skin capture')")
+    return 0
+
+
 def _cmd_info(args) -> int:
     from ..io.files import load_capture
     from ..io.houdini import is_houdini_path
@@ -517,6 +541,8 @@ def _cmd_info(args) -> int:
     geometry, capture = None, None
     if is_houdini_path(args.capture):
         geometry, capture = _houdini_summary(args.capture)
+    elif Path(args.capture).suffix.lower() in (".obj", ".ply"):
+        return _print_mesh_summary(args)
     else:
         capture = load_capture(args.capture)
     summary = capture.summary() if capture is not None else None
@@ -1177,6 +1203,8 @@ def _cmd_bake(args) -> int:
         report = bake_usd(args.scene, output, frames=frames, device=_device_name(args.device), progress=frame_done)
     finally:
         progress.close()
+    for notice in report.notices:
+        print(f"warp-skin: notice: {notice}")
     print(
         f"warp-skin: baked {len(report.point_prims)} point prims and {len(report.xform_prims)} rigid transforms at "
         f"{len(report.frames)} frames to {report.output}{progress.rate()}"
@@ -1278,13 +1306,18 @@ def build_parser() -> argparse.ArgumentParser:
         prog="warp-skin",
         description="Deform skin meshes by Houdini capture attributes (pCapt, pCaptPath, pCaptData) with Warp.",
     )
+    from .. import __version__
+
+    parser.add_argument("--version", action="version", version=f"warp-skin {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_OneLineParser)
 
     info = commands.add_parser(
-        "info", help="summarize a capture, a Houdini file's geometry and capture, or a glTF scene"
+        "info", help="summarize a capture, a mesh, a Houdini file's geometry and capture, a glTF or a USD scene"
     )
     info.add_argument(
-        "capture", help="capture file (.json, .npz), Houdini geometry (its capture, if any) or a .glb/.gltf scene"
+        "capture",
+        help="capture file (.json, .npz), mesh (.obj, .ply), Houdini geometry (.geo, .bgeo, .bgeo.sc: its capture, "
+        "if any), a .glb/.gltf scene or a UsdSkel stage (.usd, .usda, .usdc, .usdz)",
     )
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
     info.add_argument("--regions", type=int, default=20, help="list at most this many regions")
@@ -1300,7 +1333,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     deform.add_argument("--frames", help="frames to deform, e.g. 1-48 (a skeleton sequence, or part of a pose file)")
     deform.add_argument(
-        "-o", "--output", required=True, help="output (.obj, .ply, .usd); $F/$F4 for frames; folders are created"
+        "-o",
+        "--output",
+        required=True,
+        help="output: frames as .obj, .ply, .geo, .bgeo, .bgeo.sc ($F/$F4 for the frame), or one cache as .usd, "
+        ".usda, .usdc, .abc; folders are created",
     )
     deform.add_argument("--frame", type=float, help="deform only this frame of a pose sequence")
     deform.add_argument(
@@ -1332,7 +1369,11 @@ def build_parser() -> argparse.ArgumentParser:
     capture.set_defaults(run=_cmd_capture)
 
     animate = commands.add_parser("animate", help="deform a mesh through a rig's animation, one file per frame")
-    animate.add_argument("mesh", help="rest mesh (.obj, .ply, .geo, .bgeo, .bgeo.sc), or a skinned .glb/.gltf")
+    animate.add_argument(
+        "mesh",
+        help="rest mesh (.obj, .ply, .geo, .bgeo, .bgeo.sc), a skinned .glb/.gltf, or a UsdSkel stage "
+        "(.usd, .usda, .usdc, .usdz)",
+    )
     animate.add_argument("--capture", help="capture made for this mesh and rig (default: a Houdini mesh's own)")
     animate.add_argument("--rig", help="rig file (.json) with the animation channels (not for .glb/.gltf)")
     animate.add_argument("--animation", help="glTF clip to play (for .glb/.gltf)")
@@ -1342,7 +1383,8 @@ def build_parser() -> argparse.ArgumentParser:
         "-o",
         "--output",
         required=True,
-        help="output pattern with $F/$F4, e.g. out/skin.$F4.ply, or one .usd cache; missing folders are created",
+        help="output pattern with $F/$F4 (.obj, .ply, .geo, .bgeo, .bgeo.sc), e.g. out/skin.$F4.ply, or one cache "
+        "(.usd, .usda, .usdc, .abc); missing folders are created",
     )
     animate.add_argument("--color", action="store_true", help="write the capture weights as PLY vertex colours")
     animate.add_argument(

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_path, atomic_write, read_json_document
+from ..atomic import atomic_path, atomic_write, input_file, read_json_document
 from ..errors import CaptureError, FileFormatError, RigError, UsageError, WarpSkinError
 from ..model.capture import Capture
 from ..model.checks import FLOAT32_MAX, finite_array, finite_number
@@ -75,9 +75,7 @@ def load_capture(path) -> Capture:
     (``.geo``, ``.bgeo``, ``.bgeo.sc``); a CaptureError names the file and what is wrong."""
     from .houdini import is_houdini_path
 
-    path = Path(path)
-    if not path.is_file():
-        raise FileFormatError(f"{path}: no such capture file")
+    path = input_file(path, "capture file")
     if is_houdini_path(path):
         from .houdini import read_capture
 
@@ -255,9 +253,7 @@ def _pose_from(path, where: str, document) -> Pose:
 
 
 def _read_pose_document(path) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise FileFormatError(f"{path}: no such pose file")
+    path = input_file(path, "pose file")
     return read_json_document(path)
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import input_file
 from ..errors import FileFormatError, RigError, UsageError, WarpSkinError, require
 from ..model.capture import Capture, ordered_pairs
 from ..model.checks import FLOAT32_MAX, finite_number
@@ -494,9 +495,7 @@ def _unique_pairs(pairs: list) -> list:
 def load_gltf(path, *, asset_type: type[GltfAsset] = GltfAsset) -> GltfAsset:
     """Read a ``.glb`` or ``.gltf`` file's skinned meshes and animations (needs pygltflib: ``pip install
     warp-skin[gltf]``); ``asset_type`` is the class made (a :class:`GltfAsset` subclass)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileFormatError(f"{path}: no such glTF file")
+    path = input_file(path, "glTF file")
     if path.suffix.lower() not in (".glb", ".gltf"):
         raise FileFormatError(f"{path}: glTF files are .glb or .gltf")
     require("pygltflib", "gltf", "glTF files")

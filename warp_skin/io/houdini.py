@@ -42,7 +42,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FileFormatError, GeometryFormatError, RigError, UsageError, WarpSkinError, require
+from ..atomic import input_file
+from ..errors import (
+    FileFormatError,
+    GeometryFormatError,
+    MissingPackageError,
+    RigError,
+    UsageError,
+    WarpSkinError,
+    require,
+)
 from ..formats import HOUDINI_SUFFIXES, has_suffix
 from ..model.capture import Capture
 from ..model.checks import finite_array
@@ -1172,9 +1181,7 @@ def read_geometry(path) -> GeometryFile:
     Raises:
         FileFormatError: the file is missing, truncated or damaged (with the byte offset in binary files).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileFormatError(f"{path}: no such Houdini geometry file")
+    path = input_file(path, "Houdini geometry file")
     data = path.read_bytes()
     name = path.name.lower()
     try:
@@ -1200,6 +1207,8 @@ def read_geometry(path) -> GeometryFile:
         geometry = GeometryFile(_flat(tree), source=path)
         geometry.point_count  # noqa: B018  (checks the counts once)
         return geometry
+    except MissingPackageError:  # an extra that is not installed, never damage
+        raise
     except GeometryFormatError as error:
         raise GeometryFormatError(f"{path}: {error}") from None
     except (ValueError, TypeError, IndexError, KeyError, AttributeError, OverflowError, struct.error) as error:
@@ -1255,6 +1264,8 @@ def read_mesh_fields(path) -> dict:
                 normals, normal_points = vertex_normals.astype(np.float64), geometry.vertex_points()
         capture = geometry.capture()
         points = finite_array("point attribute P", points, error=GeometryFormatError)
+    except MissingPackageError:  # an extra that is not installed, never damage
+        raise
     except GeometryFormatError as error:
         raise GeometryFormatError(f"{path}: {error}") from None
     except WarpSkinError as error:
@@ -1326,6 +1337,8 @@ def read_capture(path, geometry: GeometryFile | None = None) -> Capture | None:
     geometry = read_geometry(path) if geometry is None else geometry
     try:
         return geometry.capture()
+    except MissingPackageError:  # an extra that is not installed, never damage
+        raise
     except GeometryFormatError as error:
         raise GeometryFormatError(f"{path}: {error}") from None
     except (ValueError, TypeError, IndexError, KeyError, AttributeError, OverflowError) as error:
@@ -1492,6 +1505,8 @@ def load_skeleton(path) -> Skeleton:
             parents = np.full(len(names), -1, dtype=np.int64)
             parents[vertex_points[starts + 1]] = vertex_points[starts]
         return Skeleton(list(names), xforms, parents)
+    except MissingPackageError:  # an extra that is not installed, never damage
+        raise
     except GeometryFormatError as error:
         raise GeometryFormatError(f"{path}: {error}") from None
 
@@ -1519,6 +1534,8 @@ def load_skeleton_pose(path, capture: Capture) -> np.ndarray:
         names = geometry.string("point", "name")
         rotation = geometry.numeric("point", "transform")
         positions = geometry.numeric("point", "P")
+    except MissingPackageError:  # an extra that is not installed, never damage
+        raise
     except GeometryFormatError as error:
         raise GeometryFormatError(f"{path}: {error}") from None
     if names is None or rotation is None or positions is None or rotation.shape[1] != 9:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write
+from ..atomic import atomic_write, input_file
 from ..errors import FileFormatError, UsageError
 from ..formats import HOUDINI_SUFFIXES, MESH_SUFFIXES, has_suffix, suffix_of
 from ..model.checks import finite_array
@@ -88,9 +88,7 @@ class Mesh:
 def load_mesh(path) -> Mesh:
     """Read an OBJ, PLY or Houdini (``.geo``, ``.bgeo``, ``.bgeo.sc``) mesh, its points exactly the file's
     (count and order); a Houdini file's capture comes with it as ``mesh.capture``."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileFormatError(f"{path}: no such mesh file")
+    path = input_file(path, "mesh file")
     reader, _ = _mesh_format(path, "meshes are")
     return reader(path)
 
@@ -133,6 +131,10 @@ def save_mesh(
     if points.shape[0] != mesh.point_count:
         raise UsageError(f"{path}: {points.shape[0]} points for a mesh of {mesh.point_count}")
     normals = mesh.normals if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    for name, values in (("points", points), ("normals", normals)):
+        if values is not None and not np.all(np.isfinite(values)):
+            bad = int(np.count_nonzero(~np.isfinite(values).all(axis=1)))
+            raise UsageError(f"{path}: {bad} {name} are NaN or infinite; nothing written (a reader would refuse them)")
     _, writer = _mesh_format(path, "meshes are written as", error=UsageError)
     if velocities is not None:
         velocities = finite_array("velocities", velocities, shape=(mesh.point_count, 3), error=UsageError)

@@ -20,12 +20,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FileFormatError, ShapeError, UsageError, require
-from ..model.capture import Capture
+from ..errors import FileFormatError, ShapeError, UsageError, WarpSkinError, require
+from ..model.capture import Capture, check_affine
 from ..model.shapes import BlendShapes
 from .mesh import Mesh
+from .usd_diagnostics import UsdDiagnostics, missing_assets, usd_message
 
-__all__ = ["UsdScene", "UsdSkin", "load_usd"]
+__all__ = ["MAX_STAGE_FRAMES", "UsdScene", "UsdSkin", "load_usd"]
+
+MAX_STAGE_FRAMES = 100_000
+"""The most frames a stage's own range gives (:meth:`UsdScene.frames`); a longer range needs its frames
+named (``frames=``, on the command line ``--frames``)."""
 
 USD_SCENE_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 
@@ -81,7 +86,7 @@ class UsdSkin:
 class UsdScene:
     """A stage's skinned prims and their poses at any time code (see the module docstring)."""
 
-    def __init__(self, path, stage, skins: list[UsdSkin], skeleton_count: int):
+    def __init__(self, path, stage, skins: list[UsdSkin], skeleton_count: int, diagnostics: UsdDiagnostics):
         self.path = Path(path)
         self.stage = stage
         self.skins = skins
@@ -89,9 +94,16 @@ class UsdScene:
         self.start = float(stage.GetStartTimeCode())
         self.end = float(stage.GetEndTimeCode())
         self.fps = float(stage.GetTimeCodesPerSecond())
+        self.diagnostics = diagnostics  # usd-core prints nothing while the scene lives
+        self.notices: list[str] = []
+        """What was read leniently, as BakeSkinning reads it (one line each, naming the attribute and time)."""
         from pxr import UsdGeom
 
         self._xform_cache = UsdGeom.XformCache()
+
+    def _notice(self, line: str) -> None:
+        if line not in self.notices:
+            self.notices.append(line)
 
     def frames(self) -> list[float]:
         """The stage's frames as time codes: ``startTimeCode`` + k . (timeCodesPerSecond /
@@ -99,6 +111,11 @@ class UsdScene:
         frames_per_second = float(self.stage.GetFramesPerSecond()) or self.fps
         step = self.fps / frames_per_second if frames_per_second > 0 else 1.0
         count = int(np.floor((self.end - self.start) / step + 1e-9)) + 1
+        if count > MAX_STAGE_FRAMES:
+            raise UsageError(
+                f"frames: {self.path}'s range {self.start:.15g}-{self.end:.15g} is {count} frames, more than "
+                f"{MAX_STAGE_FRAMES}: name the frames to read"
+            )
         return [self.start + k * step for k in range(max(count, 1))]
 
     def sample_times(self) -> list[float]:
@@ -112,6 +129,26 @@ class UsdScene:
                 times.update(anim.GetJointTransformTimeSamples())
                 times.update(anim.GetBlendShapeWeightTimeSamples())
         return sorted(float(t) for t in times if self.start - 1e-9 <= t <= self.end + 1e-9)
+
+    def is_static(self, skin: UsdSkin) -> bool:
+        """Whether nothing that poses ``skin`` can vary in time: no joint or blend shape weight samples, no
+        animated transform on the skeleton, the prim or their ancestors, no point samples. BakeSkinning
+        writes such a prim's skinned points as the default value alone."""
+        from pxr import UsdGeom
+
+        anim = skin._skeleton.GetAnimQuery()  # blend shape weights too, for a prim of blend shapes alone
+        if anim and (anim.JointTransformsMightBeTimeVarying() or anim.BlendShapeWeightsMightBeTimeVarying()):
+            return False
+        prim = self.stage.GetPrimAtPath(skin.path)
+        if prim.IsA(UsdGeom.PointBased) and UsdGeom.PointBased(prim).GetPointsAttr().ValueMightBeTimeVarying():
+            return False
+        for start in (self.skeleton_prim(skin) if skin.skinned else prim, prim):
+            while start and not start.IsPseudoRoot():
+                xformable = UsdGeom.Xformable(start)
+                if xformable and xformable.TransformMightBeTimeVarying():
+                    return False
+                start = start.GetParent()
+        return True
 
     def skinning_xforms(self, skin: UsdSkin, time: float) -> np.ndarray:
         """shape [region_count, 4, 4]: the joints' skinning transforms at ``time``, in the prim's joint order."""
@@ -175,10 +212,17 @@ class UsdScene:
         values = np.asarray(anim.ComputeBlendShapeWeights(time), dtype=np.float64)
         order = list(anim.GetBlendShapeOrder())
         if len(values) != len(order):
-            raise ShapeError(
+            # As BakeSkinning (measured): the sample's weights go to the blendShapes in order as far as
+            # both reach; extra weights are dropped, shapes past the weights get 0. (Between two samples
+            # of different sizes usd-core holds the earlier sample.)
+            self._notice(
                 f"{self.path}: {anim.GetPrim().GetPath()}.blendShapeWeights: {len(values)} weights at time "
-                f"{time:g} for {len(order)} blendShapes"
+                f"{time:g} for {len(order)} blendShapes: the first {min(len(values), len(order))} applied in "
+                "order, as UsdSkel.BakeSkinning does"
             )
+            values = np.concatenate([values, np.zeros(len(order))])[: len(order)]
+        if not np.all(np.isfinite(values)):
+            raise ShapeError(f"{self.path}: {anim.GetPrim().GetPath()}.blendShapeWeights: non-finite at time {time:g}")
         weights = dict(zip(order, values, strict=True))
         return np.array([weights.get(name, 0.0) for name in skin.shapes.names])
 
@@ -203,22 +247,64 @@ def load_usd(path, *, faces: bool = True) -> UsdScene:
         FileFormatError: not a USD file, no skinned prim, or a prim whose skinning data UsdSkel refuses.
     """
     require("pxr", "usd", "USD scenes")
-    from pxr import Usd, UsdGeom, UsdSkel
+    from pxr import Usd
 
     path = Path(path)
     if path.suffix.lower() not in USD_SCENE_SUFFIXES:
         raise UsageError(f"{path}: USD scenes are {', '.join(USD_SCENE_SUFFIXES)}")
+    if path.is_dir():
+        raise FileFormatError(f"{path}: is a folder, not a USD file")
     if not path.is_file():
         raise FileFormatError(f"{path}: no such file")
+    diagnostics = UsdDiagnostics()
     try:
         stage = Usd.Stage.Open(str(path))
     except Exception as error:  # usd-core raises Tf errors of its own kind
-        raise FileFormatError(f"{path}: not a USD stage usd-core can open: {str(error).strip()[:200]}") from None
+        raise FileFormatError(f"{path}: not a USD stage usd-core can open: {usd_message(error)}") from None
     if stage is None:
         raise FileFormatError(f"{path}: not a USD stage usd-core can open")
+    missing = missing_assets(diagnostics.messages())
+    if missing:
+        raise FileFormatError(
+            f"{path}: cannot open {', '.join(missing)} (a sublayer, reference or payload of the stage)"
+        )
+    _check_rates(path, stage)
+    seen = len(diagnostics.messages())
+    try:
+        skins, skeletons = _skins(path, stage, faces)
+    except WarpSkinError as error:
+        said = diagnostics.since(seen)
+        raise type(error)(f"{error} (usd-core: {'; '.join(said)})" if said else str(error)) from None
+    if not skins:
+        raise FileFormatError(f"{path}: no skinned prim (no SkelRoot binds a skeleton to a mesh)")
+    scene = UsdScene(path, stage, skins, len(skeletons), diagnostics)
+    for line in diagnostics.since(seen):
+        scene._notice(f"{path}: usd-core: {line}")
+    return scene
+
+
+def _check_rates(path: Path, stage) -> None:
+    for name in ("timeCodesPerSecond", "framesPerSecond"):
+        value = float(stage.GetMetadata(name)) if stage.HasAuthoredMetadata(name) else 24.0
+        if not np.isfinite(value) or value <= 0:
+            raise FileFormatError(f"{path}: {name} = {value:g} (needs a positive rate)")
+
+
+def _skins(path: Path, stage, faces: bool) -> tuple[list, set]:
+    """Every skinning target under every SkelRoot, and the skeletons' paths; bindings whose
+    ``skel:skeleton`` names no Skeleton are refused."""
+    from pxr import Usd, UsdGeom, UsdSkel
+
     cache = UsdSkel.Cache()
     skins, skeletons = [], set()
     for prim in stage.Traverse(Usd.TraverseInstanceProxies()):
+        binding_api = UsdSkel.BindingAPI(prim)
+        relationship = binding_api.GetSkeletonRel() if prim.HasAPI(UsdSkel.BindingAPI) else None
+        for target in relationship.GetForwardedTargets() if relationship else []:
+            if not UsdSkel.Skeleton(stage.GetPrimAtPath(target)):
+                raise FileFormatError(
+                    f"{path}: {prim.GetPath()}.skel:skeleton: {target} is not a Skeleton (no such prim)"
+                )
         if not prim.IsA(UsdSkel.Root):
             continue
         root = UsdSkel.Root(prim)
@@ -227,12 +313,55 @@ def load_usd(path, *, faces: bool = True) -> UsdScene:
             skeleton = cache.GetSkelQuery(binding.GetSkeleton())
             if not skeleton:
                 continue
-            skeletons.add(str(binding.GetSkeleton().GetPrim().GetPath()))
+            name = str(binding.GetSkeleton().GetPrim().GetPath())
+            if name not in skeletons:
+                _check_skeleton(path, binding.GetSkeleton(), skeleton)
+            skeletons.add(name)
             for query in binding.GetSkinningTargets():
                 skins.append(_skin(path, stage, query, skeleton, UsdGeom, faces))
-    if not skins:
-        raise FileFormatError(f"{path}: no skinned prim (no SkelRoot binds a skeleton to a mesh)")
-    return UsdScene(path, stage, skins, len(skeletons))
+    return skins, skeletons
+
+
+def _check_skeleton(path: Path, skel, query) -> None:
+    """Refuse what UsdSkel cannot pose right: empty or repeated joint names, bind or rest transforms of
+    another count than the joints or not finite and affine, non-finite animation samples."""
+    from pxr import UsdSkel
+
+    where = f"{path}: {skel.GetPrim().GetPath()}"
+    joints = [str(j) for j in (skel.GetJointsAttr().Get() or [])]
+    for i, joint in enumerate(joints):
+        if not joint:
+            raise FileFormatError(f"{where}.joints: joint {i} has an empty name")
+    repeated = sorted({j for j in joints if joints.count(j) > 1})
+    if repeated:
+        raise FileFormatError(f"{where}.joints: {repeated[0]!r} is named more than once")
+    for name in ("bindTransforms", "restTransforms"):
+        attribute = skel.GetPrim().GetAttribute(name)
+        if not attribute or not attribute.HasAuthoredValue():
+            continue
+        values = _matrices(attribute.Get()) if attribute.Get() is not None else np.zeros((0, 4, 4))
+        if len(values) != len(joints):
+            raise FileFormatError(f"{where}.{name}: {len(values)} transforms for {len(joints)} joints")
+        if not np.all(np.isfinite(values)):
+            bad = int(np.nonzero(~np.isfinite(values).all(axis=(1, 2)))[0][0])
+            raise FileFormatError(f"{where}.{name}: transform {bad} ({joints[bad]!r}) is not finite")
+        check_affine(values, lambda i, n=name: f"{where}.{n}: transform {i} ({joints[i]!r})", error=FileFormatError)
+    anim = query.GetAnimQuery()
+    if not anim:
+        return
+    animation = UsdSkel.Animation(anim.GetPrim())
+    for attribute in (animation.GetTranslationsAttr(), animation.GetRotationsAttr(), animation.GetScalesAttr()):
+        if not attribute:
+            continue
+        for time in [None, *attribute.GetTimeSamples()]:
+            value = attribute.Get() if time is None else attribute.Get(time)
+            if value is None:
+                continue
+            array = np.asarray([tuple(v.imaginary) + (v.real,) for v in value] if "Quat" in type(value).__name__
+                               else value, dtype=np.float64)  # fmt: skip
+            if not np.all(np.isfinite(array)):
+                at = "its default" if time is None else f"time {time:g}"
+                raise FileFormatError(f"{path}: {anim.GetPrim().GetPath()}.{attribute.GetName()}: not finite at {at}")
 
 
 def _skin(path: Path, stage, query, skeleton, UsdGeom, with_faces: bool = True) -> UsdSkin:
@@ -249,6 +378,7 @@ def _skin(path: Path, stage, query, skeleton, UsdGeom, with_faces: bool = True) 
         if points.ndim != 2 or points.shape[1] != 3:
             raise FileFormatError(f"{where}.points: no rest points")
     count = len(points) if points is not None else 1
+    _check_element_size(where, prim)
     has_joints = bool(query.HasJointInfluences())
     if has_joints:
         influences = query.ComputeVaryingJointInfluences(count, Usd.TimeCode.Default())
@@ -324,6 +454,34 @@ def _skin(path: Path, stage, query, skeleton, UsdGeom, with_faces: bool = True) 
         _query=query,
         _skeleton=skeleton,
     )
+
+
+def _check_element_size(where: str, prim) -> None:
+    """Refuse authored influences whose elementSize is below 1 or does not divide the arrays, or that
+    differ between indices and weights (UsdSkel skips such a prim, or reads it as not skinned)."""
+    from pxr import UsdSkel
+
+    binding = UsdSkel.BindingAPI(prim)
+    primvars = [binding.GetJointIndicesPrimvar(), binding.GetJointWeightsPrimvar()]
+    if not all(primvar and primvar.GetAttr().HasAuthoredValue() for primvar in primvars):
+        return
+    sizes = []
+    for primvar in primvars:
+        attribute = primvar.GetAttr()
+        size = attribute.GetMetadata("elementSize")
+        size, values = (1 if size is None else int(size)), attribute.Get()
+        name = attribute.GetName()
+        if size < 1:
+            raise FileFormatError(f"{where}.{name}: elementSize {size} (needs 1 or more)")
+        count = 0 if values is None else len(values)
+        if count % size:
+            raise FileFormatError(f"{where}.{name}: {count} values, not a multiple of elementSize {size}")
+        sizes.append((name, size, count))
+    if sizes[0][1:] != sizes[1][1:]:
+        (a, size_a, count_a), (b, size_b, count_b) = sizes
+        raise FileFormatError(
+            f"{where}: {a} has {count_a} values of elementSize {size_a}, {b} {count_b} of elementSize {size_b}"
+        )
 
 
 def _fan(counts: np.ndarray, corners: np.ndarray) -> np.ndarray:

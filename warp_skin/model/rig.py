@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write, read_json_document
-from ..errors import CaptureError, FileFormatError, RigError, WarpSkinError
+from ..atomic import atomic_write, input_file, read_json_document
+from ..errors import CaptureError, RigError, WarpSkinError
 from .capture import REGION_SHAPE_NAMES, resolve_region_path
 from .checks import finite_array, finite_number, positive_number
 from .xforms import ROTATE_ORDERS, euler_matrix, hermite, srt_matrix
@@ -295,9 +294,7 @@ class Rig:
     @classmethod
     def load(cls, path) -> Rig:
         """Read a rig file; a RigError (FileFormatError for the file itself) names the file and the field."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileFormatError(f"{path}: no such rig file")
+        path = input_file(path, "rig file")
         document = read_json_document(path)
         try:
             return cls.from_json(document)

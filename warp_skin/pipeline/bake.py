@@ -36,6 +36,8 @@ class BakeReport:
     frames: tuple[float, ...]
     point_prims: tuple[str, ...]
     xform_prims: tuple[str, ...]
+    notices: tuple[str, ...] = ()
+    """What was read leniently, as BakeSkinning reads it (:attr:`~warp_skin.io.usd_scene.UsdScene.notices`)."""
 
 
 class _SkinBaker:
@@ -156,23 +158,32 @@ def bake_usd(
             xformable = UsdGeom.Xformable(baked.GetPrimAtPath(skin.path))
             xformable.ClearXformOpOrder()
             xformable.AddTransformOp()
+        # As BakeSkinning: a prim nothing animates gets its skinned points (or transform) as the default
+        # value alone, computed once; the others a sample at each time.
+        static = {s.path for s in scene.skins if scene.is_static(s)} if frames is None else set()
+        if static >= {s.path for s in scene.skins}:
+            times = times[:1]
         for done, time in enumerate(times, 1):
             code = Usd.TimeCode(time)
-            arrays = [vt_points(baker.skin.mesh.point_count) for baker in bakers]
-            results = [baker.frame(time, out=view) for baker, (_, view) in zip(bakers, arrays, strict=True)]
+            live = [(b, t) for b, t in zip(bakers, targets, strict=True) if done == 1 or b.skin.path not in static]
+            arrays = [vt_points(baker.skin.mesh.point_count) for baker, _ in live]
+            results = [baker.frame(time, out=view) for (baker, _), (_, view) in zip(live, arrays, strict=True)]
             with Sdf.ChangeBlock():
-                for (values, _), (_, normals), (points_attr, normals_attr, extent_attr) in zip(
-                    arrays, results, targets, strict=True
+                for (values, _), (_, normals), (baker, (points_attr, normals_attr, extent_attr)) in zip(
+                    arrays, results, live, strict=True
                 ):
-                    points_attr.Set(values, code)
+                    at = Usd.TimeCode.Default() if baker.skin.path in static else code
+                    points_attr.Set(values, at)
                     if normals_attr is not None and normals is not None:
-                        normals_attr.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(normals, dtype=np.float32)), code)
+                        normals_attr.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(normals, dtype=np.float32)), at)
                     # usd-core's own extent, one pass in C++ (numpy's min over axis 0 of [N, 3] is 10x slower).
-                    extent_attr.Set(UsdGeom.PointBased.ComputeExtent(values), code)
+                    extent_attr.Set(UsdGeom.PointBased.ComputeExtent(values), at)
                 for skin in xform_skins:
+                    if done > 1 and skin.path in static:
+                        continue
                     matrix = scene.rigid_xform(skin, time)
                     op = UsdGeom.Xformable(baked.GetPrimAtPath(skin.path)).GetOrderedXformOps()[0]
-                    op.Set(_gf_matrix(matrix), code)
+                    op.Set(_gf_matrix(matrix), Usd.TimeCode.Default() if skin.path in static else code)
             if progress is not None:
                 progress(done, len(times))
     finally:
@@ -187,9 +198,10 @@ def bake_usd(
         baked.GetRootLayer().Export(str(temporary), args={"format": _format(output)})
     return BakeReport(
         output=output,
-        frames=tuple(times),
+        frames=() if static >= {s.path for s in scene.skins} else tuple(times),
         point_prims=tuple(s.path for s in points_skins),
         xform_prims=tuple(s.path for s in xform_skins),
+        notices=tuple(scene.notices),
     )
 
 
