@@ -117,7 +117,7 @@ def test_info_reports_the_capture(arm_files):
             ],
             "device 'cuda:7' is not available",
         ),
-        (["info", "arm.obj"], "capture files are .json or .npz"),
+        (["info", "arm.txt"], "arm.txt: info reads captures (.json, .npz), meshes (.obj, .ply)"),
         (["bogus"], "invalid choice: 'bogus'"),
     ],
 )

@@ -169,3 +169,40 @@ def test_a_stage_range_past_the_limit_needs_frames(tmp_path):
     assert f"--frames: {source}'s range 1-10000000 is 10000000 frames, more than {MAX_STAGE_FRAMES}" in result.stderr
     result = run_cli("bake", source, "-o", "x.usdc", "--frames", "1-3", "--device", "cpu", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
+
+
+def test_no_sample_outside_the_stages_range(tmp_path):
+    """An endTimeCode just short of a frame (3023.99999999994, as a DCC writes 3024) and animation samples
+    past both ends: every frame and sample baked lies inside [startTimeCode, endTimeCode]."""
+
+    def edit(stage):
+        stage.SetStartTimeCode(1)
+        stage.SetEndTimeCode(300.99999999994)
+        anim = UsdSkel.Animation(stage.GetPrimAtPath(ANIM))
+        for attribute in (anim.GetTranslationsAttr(), anim.GetRotationsAttr(), anim.GetBlendShapeWeightsAttr()):
+            value = attribute.Get(2)
+            for time in (0, 301):
+                attribute.Set(value, time)
+
+    source = _edited(tmp_path, edit, name="long.usda")
+    crate = tmp_path / "long.usdc"
+    Sdf.Layer.FindOrOpen(str(source)).Export(str(crate))  # crate keeps the double exactly
+    scene = ws.load_usd(crate)
+    assert scene.end == 300.99999999994
+    assert scene.frames()[0] == 1.0 and scene.frames()[-1] == 300.0 and len(scene.frames()) == 300
+    times = scene.sample_times()
+    assert times[0] == 1.0 and times[-1] == 300.0
+
+
+def test_a_long_single_file_usd_cache_is_announced():
+    """usd-core holds a layer's samples until it is saved: past 2 GiB of points the run says so (and
+    names --chunk) before it starts; a short one, or another format, says nothing."""
+    from pathlib import Path
+
+    from warp_skin.cli.commands import usd_memory_notice
+
+    line = usd_memory_notice(Path("shot.usdc"), 1_000_000, 200, normals=False)
+    assert line.startswith("notice: shot.usdc holds every sample in memory until usd-core saves it (about 2.2 GiB")
+    assert "--chunk N writes the frames as value clips" in line
+    assert usd_memory_notice(Path("shot.usdc"), 1_000_000, 150, normals=False) is None
+    assert usd_memory_notice(Path("shot.$F4.ply"), 1_000_000, 10_000, normals=True) is None

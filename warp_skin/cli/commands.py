@@ -285,11 +285,32 @@ def _attach_shapes(args, source) -> None:
     skin.shapes = shapes_of(skin.mesh.points, args.shapes, _shape_targets(args)) or skin.shapes
 
 
+USD_HELD_NOTICE_BYTES = 2 << 30
+"""A single-file USD cache holding more point samples than this gets a notice before the run starts."""
+
+
+def usd_memory_notice(output: Path, point_count: int, frame_count: int, normals: bool) -> str | None:
+    """The line said before a long single-file USD cache: usd-core keeps a layer's every sample in memory
+    until the layer is saved, so such a run holds the whole sequence; ``--chunk`` writes value clips."""
+    if output.suffix.lower() not in USD_SUFFIXES:
+        return None
+    held = point_count * frame_count * 12 * (2 if normals else 1)
+    if held <= USD_HELD_NOTICE_BYTES:
+        return None
+    return (
+        f"notice: {output} holds every sample in memory until usd-core saves it (about {held / 2**30:.1f} GiB "
+        "of points here); --chunk N writes the frames as value clips a manifest stage joins instead"
+    )
+
+
 def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
     """Deform and write a source's frames: the one path every frame-producing command takes."""
     from ..pipeline.animation import animate_frames, combined_mesh, weight_colors, write_frames
 
     mesh = combined_mesh(source.skins)
+    notice = usd_memory_notice(output, mesh.point_count, len(frames), mesh.normals is not None)
+    if notice is not None:
+        print(f"warp-skin: {notice}", flush=True)
     colors = None
     if getattr(args, "color", False):
         if output.suffix.lower() != ".ply":
@@ -543,8 +564,14 @@ def _cmd_info(args) -> int:
         geometry, capture = _houdini_summary(args.capture)
     elif Path(args.capture).suffix.lower() in (".obj", ".ply"):
         return _print_mesh_summary(args)
-    else:
+    elif Path(args.capture).suffix.lower() in (".json", ".npz"):
         capture = load_capture(args.capture)
+    else:
+        raise UsageError(
+            f"{args.capture}: info reads captures (.json, .npz), meshes (.obj, .ply), Houdini geometry "
+            f"(.geo, .bgeo, .bgeo.sc), glTF (.gltf, .glb) and USD (.usd, .usda, .usdc, .usdz), not "
+            f"{Path(args.capture).suffix or 'no extension'!r}"
+        )
     summary = capture.summary() if capture is not None else None
     if args.json:
         document = summary if geometry is None else {"geometry": geometry, **(summary or {"capture": None})}

@@ -110,7 +110,13 @@ class UsdScene:
         framesPerSecond) up to ``endTimeCode`` (whole time codes when the two rates agree)."""
         frames_per_second = float(self.stage.GetFramesPerSecond()) or self.fps
         step = self.fps / frames_per_second if frames_per_second > 0 else 1.0
-        count = int(np.floor((self.end - self.start) / step + 1e-9)) + 1
+        # Frames at or before endTimeCode exactly: one just short of a frame (3023.99999999994, as DCCs
+        # write 3024) ends on the frame before it; the division's rounding is settled by the product.
+        count = int(np.floor((self.end - self.start) / step)) + 1
+        if self.start + count * step <= self.end:
+            count += 1
+        while count > 1 and self.start + (count - 1) * step > self.end:
+            count -= 1
         if count > MAX_STAGE_FRAMES:
             raise UsageError(
                 f"frames: {self.path}'s range {self.start:.15g}-{self.end:.15g} is {count} frames, more than "
@@ -121,14 +127,16 @@ class UsdScene:
     def sample_times(self) -> list[float]:
         """Where a bake writes samples, as ``UsdSkel.BakeSkinning`` does: every frame (:meth:`frames`)
         and every time the skeletons' animations are sampled at within the stage's range, so that a
-        reader between two frames interpolates the same samples UsdSkel would."""
+        reader between two frames interpolates the same samples UsdSkel would. None is outside the
+        stage's [startTimeCode, endTimeCode] (BakeSkinning's default interval bakes every sample of the
+        animation, outside the range too; a reader of the stage's range sees the same frames)."""
         times = set(self.frames())
         for skin in self.skins:
             anim = skin._skeleton.GetAnimQuery()
             if anim:
                 times.update(anim.GetJointTransformTimeSamples())
                 times.update(anim.GetBlendShapeWeightTimeSamples())
-        return sorted(float(t) for t in times if self.start - 1e-9 <= t <= self.end + 1e-9)
+        return sorted(float(t) for t in times if self.start <= t <= self.end)
 
     def is_static(self, skin: UsdSkin) -> bool:
         """Whether nothing that poses ``skin`` can vary in time: no joint or blend shape weight samples, no
