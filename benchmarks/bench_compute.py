@@ -8,7 +8,10 @@ animation in batches of 8 poses, as ``animate_frames`` deforms them. Rows, each 
 - points only: ``Deformer.deform``;
 - points, then normals: ``deform`` and ``deform_vectors`` of the normals put once (``put_vectors``), the
   two kernels one after the other (what ``animate_frames`` ran before the one-pass kernel);
-- points and normals, one pass: ``deform_with_normals`` (``skin_points_normals_linear_kernel``);
+- points and normals, one pass: ``deform_with_normals`` forced to ``skin_points_normals_linear_kernel``
+  (``Deformer.one_pass_normals = True``);
+- points and normals, default: ``deform_with_normals`` as the device's default route takes it (the one
+  pass on the CPU, the two kernels on CUDA);
 - ``animate_frames``, normals off and on: the whole compute path of ``warp-skin animate`` (poses from
   the rig, frames handed out), no file.
 
@@ -83,9 +86,14 @@ def main() -> None:
                 deformer.deform(xforms)
                 deformer.deform_vectors(normal_set, xforms, kind="normal")
 
-        def one_pass():
-            for xforms in batches:
-                deformer.deform_with_normals(xforms, normal_set)
+        def with_normals(one_pass):
+            def run():
+                deformer.one_pass_normals = one_pass
+                for xforms in batches:
+                    deformer.deform_with_normals(xforms, normal_set)
+                deformer.one_pass_normals = None
+
+            return run
 
         def animate(normals: bool):
             def run():
@@ -97,7 +105,8 @@ def main() -> None:
         rows = [
             ("points only (deform)", points_only),
             ("points, then normals (2 kernels)", two_kernels),
-            ("points and normals, one pass", one_pass),
+            ("points and normals, one pass", with_normals(True)),
+            ("points and normals, default", with_normals(None)),
             ("animate_frames, normals off", animate(False)),
             ("animate_frames, normals on", animate(True)),
         ]

@@ -172,9 +172,10 @@ def inverse_transpose_normals(normals, linear):
 
 
 CONDITIONED_NORMAL_ERROR = 8.0
-"""A float32 normal through the inverse transpose errs by about cond(M) * eps32 (the inverse's own
-rounding): tools/normal_conditioning.py measured at most 2.4 cond * eps32 on the CPU (5 seeds) and
-on an H200 (FMA contraction) at most the value RESULTS.md gives; 8 leaves room for both."""
+"""A float32 normal through the inverse transpose errs by about cond(M) * eps32, whatever the order of
+its roundings (FMA contraction on CUDA changes the order, not the bound): tools/normal_conditioning.py
+measured at most 2.4 cond * eps32 on the CPU over 3 seeds, where the fixed 5e-5 this replaces already
+failed (7.6e-5 at one point of cond ~600). 8 leaves room for CUDA's other rounding order."""
 
 
 def assert_normals_close(actual, normals, linear):
@@ -201,6 +202,7 @@ def test_points_and_normals_in_one_pass(device, rng, normalize):
     mask = rng.random(n) < 0.6
     deformer = ws.Deformer(cap, points, device=device, threads=2)
     deformer.staged_matrices = False  # the gather kernel: the points to compare bit for bit
+    deformer.one_pass_normals = True  # the one-pass kernel on every device (CUDA's default is two kernels)
     normal_set = deformer.put_vectors(normals)
     for _ in range(2):  # the second call replays the recorded launches
         moved_points, moved_normals = deformer.deform_with_normals(poses, normal_set, normalize=normalize)
@@ -214,6 +216,12 @@ def test_points_and_normals_in_one_pass(device, rng, normalize):
             assert_normals_close(moved_normals[p], normals, linear)
         by_vector_kernel = deformer.deform_vectors(normal_set, poses, normalize=normalize)
         np.testing.assert_allclose(moved_normals, by_vector_kernel, atol=2e-6)
+    # The two kernels (CUDA's default route): the same normals to rounding, the points of deform.
+    deformer.one_pass_normals = False
+    two_points, two_normals = deformer.deform_with_normals(poses, normal_set, normalize=normalize)
+    np.testing.assert_array_equal(two_points, deformer.deform(poses, normalize=normalize))
+    np.testing.assert_allclose(two_normals, moved_normals, atol=2e-6)
+    deformer.one_pass_normals = True
     # A group and an object transform: outside the group both are copied; inside, as the two calls give.
     grouped_points, grouped_normals = deformer.deform_with_normals(
         poses[1], normals, object_xform=objects[1], normalize=normalize, group=mask

@@ -80,6 +80,9 @@ class Deformer:
             global memory, one launch per pose). True: the staged kernel wherever it can run (linear
             blending, no tape, up to 512 regions): each block stages its matrices in shared memory and
             deforms up to 8 poses a launch (on the CPU far slower, there for tests).
+        one_pass_normals: None (default): the faster route for points and normals on this device
+            (:meth:`deform_with_normals`): the one-pass kernel on the CPU, the points kernel and then the
+            normals kernel on CUDA, as measured (``benchmarks/bench_compute.py``). True or False force one.
         scattered: whether the capture's influences are scattered (more than
             :data:`~warp_skin.device.skinning.SCATTERED_REGIONS_PER_WARP` regions per 32 consecutive points);
             measured once, on CUDA only.
@@ -120,6 +123,7 @@ class Deformer:
         self.faces = None if faces is None else np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         self._mush = None
         self.staged_matrices: bool | None = None
+        self.one_pass_normals: bool | None = None
         self.scattered = False
         if self.device.is_cuda:
             self.scattered = skinning.regions_per_warp(capture.indices) > skinning.SCATTERED_REGIONS_PER_WARP
@@ -666,12 +670,12 @@ class Deformer:
         shape_weights=None,
     ):
         """The deformed points and normals of the same poses: :meth:`deform` and :meth:`deform_vectors`
-        (``kind="normal"``) in one call. Linear blending of one normal a point, in point order, runs as
-        one kernel that reads each influence's matrix once for both
-        (:func:`~warp_skin.device.vectors.skin_points_normals_linear_kernel`); its points are
-        bit-identical to those of :meth:`deform`'s gather kernel (on CUDA, :meth:`deform` may take the
-        staged kernel, whose sums round apart by an ulp). Other methods, other normal layouts and calls
-        under a tape run the two kernels one after the other.
+        (``kind="normal"``) in one call. Where ``one_pass_normals`` holds (by default on the CPU), linear
+        blending of one normal a point, in point order, runs as one kernel that reads each influence's
+        matrix once for both (:func:`~warp_skin.device.vectors.skin_points_normals_linear_kernel`); its
+        points are bit-identical to those of :meth:`deform`'s gather kernel. Otherwise (by default on
+        CUDA, where the two kernels are faster), and for other methods, other normal layouts and calls
+        under a tape, the two kernels run one after the other; the normals are the same to rounding.
 
         Args:
             xforms, object_xform, normalize, method, blend, group, shape_weights: as for :meth:`deform`
@@ -689,7 +693,8 @@ class Deformer:
         normal_set = self._vector_set(normals, normal_points, ("normals", "normal_points"))
         options = dict(object_xform=object_xform, normalize=normalize, method=method, blend=blend, group=group)
         differentiable = self._differentiable(xforms, normal_set.vectors, shape_weights)
-        if method != "linear" or not normal_set.in_point_order or differentiable:
+        one_pass = self.device.is_cpu if self.one_pass_normals is None else bool(self.one_pass_normals)
+        if method != "linear" or not normal_set.in_point_order or differentiable or not one_pass:
             points = self.deform(xforms, shape_weights=shape_weights, **options)
             moved = self.deform_vectors(normal_set, xforms, kind="normal", shape_weights=shape_weights, **options)
             return points, moved
