@@ -174,8 +174,8 @@ def inverse_transpose_normals(normals, linear):
 CONDITIONED_NORMAL_ERROR = 8.0
 """A float32 normal through the inverse transpose errs by about cond(M) * eps32, whatever the order of
 its roundings (FMA contraction on CUDA changes the order, not the bound): tools/normal_conditioning.py
-measured at most 2.4 cond * eps32 on the CPU over 3 seeds, where the fixed 5e-5 this replaces already
-failed (7.6e-5 at one point of cond ~600). 8 leaves room for CUDA's other rounding order."""
+measured at most 2.38 cond * eps32 on the CPU and 2.46 on an H100 (10 seeds; max absolute errors 1.0e-4
+and 1.2e-4, where the fixed 5e-5 this replaces failed on both). 8 leaves room above both."""
 
 
 def assert_normals_close(actual, normals, linear):
