@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 import pytest
-from helpers import ROOT
+from helpers import ROBOT, ROOT, shared_asset
 
 
 def run_benchmark(*args: str) -> str:
@@ -37,3 +37,13 @@ def test_bench_compute_prints_every_row():
     rows = [line for line in out.splitlines() if any(name in line for name in names)]
     assert len(rows) == len(names), out
     assert all(float(row.split("|")[2]) > 0 for row in rows), out
+
+
+@pytest.mark.slow
+def test_bench_convert_prints_every_row():
+    robot = str(shared_asset(ROBOT, "pygltflib", "gltf"))
+    out = run_benchmark("benchmarks/bench_convert.py", "--asset", robot, "--clips", "1", "--repeats", "1")
+    names = ["warp-skin convert", "per mesh and frame", "per clip", "pose files"]
+    rows = [line for line in out.splitlines() if "|" in line and any(name in line for name in names)]
+    assert len(rows) == len(names) and all(float(row.split("|")[1]) > 0 for row in rows), out
+    assert re.search(r"poses per clip: \d+x faster", out), out

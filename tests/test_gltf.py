@@ -415,3 +415,32 @@ def test_the_whole_robot_matches_threejs(robot):
     getVertexPosition), every 7th point of each, at two clip times."""
     asset, _ = robot
     assert_scene_matches_threejs(asset, THREEJS, meshes=19)
+
+
+@pytest.mark.parametrize("interpolation", ["LINEAR", "STEP", "CUBICSPLINE"])
+def test_a_clips_frames_at_once_are_its_frames_one_by_one(tmp_path, interpolation):
+    """``node_worlds_at`` (what convert uses: the hierarchy walked once for a clip's frames) gives each
+    time's ``node_worlds``, which the tests above check against the spec, before, between, on and past
+    the keys."""
+    asset = ws.load_gltf(two_joint_file(tmp_path, byte_weights=False, interpolation=interpolation))
+    times = np.array([-1.0, 0.0, 0.25, 0.5, 0.99, 1.0, 1.5, 2.0, 7.0])
+    at_once = asset.node_worlds_at("bend", times)
+    assert at_once.shape == (len(times), len(asset.node_names), 4, 4)
+    for k, time in enumerate(times):
+        np.testing.assert_array_equal(at_once[k], asset.node_worlds("bend", time))
+    # The tip joint turned 90 degrees about z at t = 1 (every interpolation passes through its keys).
+    tip = asset.node_worlds("bend", 1.0)[asset.meshes[0].joint_nodes[1]]
+    np.testing.assert_allclose(tip[:3, :3], [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-12)
+
+
+def test_repeated_key_times_and_single_keys():
+    """A sampler whose key times repeat (a jump) takes the later key from that time on, as a lone time's
+    evaluation does; a single key holds everywhere."""
+    from warp_skin.io.gltf import _Sampler
+
+    jump = _Sampler(np.array([0.0, 1.0, 1.0, 2.0]), np.array([[0.0], [1.0], [5.0], [6.0]]), "LINEAR", "translation")
+    at = np.array([-1.0, 0.5, 0.999, 1.0, 1.5, 2.0, 3.0])
+    np.testing.assert_allclose(jump.evaluate_at(at)[:, 0], [0.0, 0.5, 0.999, 5.0, 5.5, 6.0, 6.0])
+    np.testing.assert_array_equal(jump.evaluate_at(at), np.stack([jump.evaluate(t) for t in at]))
+    lone = _Sampler(np.array([0.5]), np.array([[0.0, 0.0, 2.0, 0.0]]), "LINEAR", "rotation")
+    np.testing.assert_array_equal(lone.evaluate_at(np.array([0.0, 9.0])), [[0, 0, 1, 0], [0, 0, 1, 0]])

@@ -1041,13 +1041,23 @@ def _cmd_convert(args) -> int:
         save_mesh(folder / f"{name}.{args.format}", mesh.to_mesh())
         save_capture(mesh.capture, folder / f"{name}.capture.{args.capture_format}")
         written += 2
-        for clip in asset.animations:
-            frames = {}
-            for frame in GltfSource(asset, clip, fps).default_frames():
-                xforms = mesh.region_xforms(clip, (frame - 1.0) / fps)
-                frames[frame] = {"xforms": dict(zip(mesh.capture.paths, xforms, strict=True))}
-            save_pose(folder / f"{name}.{_safe_name(clip)}.pose.json", {}, frames=frames)
-            written += 1
+    # Each clip's node hierarchy is evaluated once, at all its frames, for every mesh.
+    clip_frames = {clip: GltfSource(asset, clip, fps).default_frames() for clip in asset.animations}
+    progress = _Progress(sum(map(len, clip_frames.values())), _progress_every(args), desc="warp-skin convert")
+    try:
+        for clip, frames in clip_frames.items():
+            worlds = asset.node_worlds_at(clip, (np.asarray(frames) - 1.0) / fps)
+            for name, mesh in zip(names, asset.meshes, strict=True):
+                poses = {
+                    frame: {"xforms": dict(zip(mesh.capture.paths, xforms, strict=True))}
+                    for frame, xforms in zip(frames, worlds[:, mesh.joint_nodes], strict=True)
+                }
+                save_pose(folder / f"{name}.{_safe_name(clip)}.pose.json", {}, frames=poses)
+                written += 1
+            progress.update(len(frames))
+    finally:
+        progress.close()
+    for mesh in asset.meshes:
         if mesh.renormalized_points:
             print(
                 f"warp-skin: {mesh.name}: {mesh.renormalized_points} points' weights did not sum to 1 "
@@ -1451,6 +1461,7 @@ def build_parser() -> argparse.ArgumentParser:
     convert.add_argument("--capture-format", choices=("npz", "json"), default="json", help="capture file format")
     convert.add_argument("--fps", type=float, default=24.0, help="frames per second of the pose files")
     _add_capture_form_option(convert)
+    _add_progress_option(convert)
     convert.set_defaults(run=_cmd_convert)
 
     skeleton = commands.add_parser(

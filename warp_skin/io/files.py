@@ -309,6 +309,6 @@ def save_pose(path, xforms: dict, object_xform=None, frames: dict | None = None)
         document = {"frames": {f"{frame:g}": one(p["xforms"], p.get("object_xform")) for frame, p in frames.items()}}
     else:
         document = one(xforms, object_xform)
+    text = json.dumps(document)  # one string: json's C encoder (json.dump's chunks are Python's)
     with atomic_write(path, "w") as stream:
-        json.dump(document, stream)
-        stream.write("\n")
+        stream.write(text + "\n")

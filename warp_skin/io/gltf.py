@@ -28,7 +28,7 @@ from ..atomic import input_file
 from ..errors import FileFormatError, RigError, UsageError, WarpSkinError, require
 from ..model.capture import Capture, ordered_pairs
 from ..model.checks import FLOAT32_MAX, finite_number
-from ..model.xforms import hermite, slerp, trs_matrix
+from ..model.xforms import hermite, slerps, trs_matrices
 from .gltf_data import GltfData, check_required_extensions
 
 __all__ = ["GltfAsset", "GltfMesh", "load_gltf"]
@@ -64,26 +64,37 @@ class _Sampler:
     path: str
 
     def evaluate(self, time: float) -> np.ndarray:
+        """shape [width]: the sampler's value at ``time`` seconds (clamped to its keys)."""
+        return self.evaluate_at(np.asarray([time], dtype=np.float64))[0]
+
+    def evaluate_at(self, at: np.ndarray) -> np.ndarray:
+        """shape [len(at), width]: the sampler's value at each time of ``at`` (seconds, shape [n])."""
         times, values = self.times, self.values
         cubic = self.interpolation == "CUBICSPLINE"
-        key = (lambda k: values[k, 1]) if cubic else (lambda k: values[k])
-        if time <= times[0] or len(times) == 1:
-            return self._finish(key(0))
-        if time >= times[-1]:
-            return self._finish(key(len(times) - 1))
-        i = int(np.searchsorted(times, time, side="right")) - 1
+        keys = values[:, 1] if cubic else values
+        if len(times) == 1:
+            return self._finish(np.repeat(keys[:1], len(at), axis=0))
+        i = np.clip(np.searchsorted(times, at, side="right") - 1, 0, len(times) - 2)
         dt = times[i + 1] - times[i]
-        u = (time - times[i]) / dt
+        # A zero interval (repeated key times) is only met by a time clamped below.
+        u = np.divide(at - times[i], dt, out=np.zeros(len(at)), where=dt > 0)
         if self.interpolation == "STEP":
-            return self._finish(values[i])
-        if cubic:  # glTF's tangents are per second: scaled to the key interval
-            return self._finish(hermite(values[i, 1], dt * values[i, 2], values[i + 1, 1], dt * values[i + 1, 0], u))
-        if self.path == "rotation":
-            return slerp(values[i], values[i + 1], u)
-        return values[i] + u * (values[i + 1] - values[i])
+            out = self._finish(values[i])
+        elif cubic:  # glTF's tangents are per second: scaled to the key interval
+            d = dt[:, None]
+            out = self._finish(
+                hermite(values[i, 1], d * values[i, 2], values[i + 1, 1], d * values[i + 1, 0], u[:, None])
+            )
+        elif self.path == "rotation":
+            out = slerps(values[i], values[i + 1], u)
+        else:
+            out = values[i] + u[:, None] * (values[i + 1] - values[i])
+        out[at >= times[-1]] = self._finish(keys[-1])
+        out[at <= times[0]] = self._finish(keys[0])
+        return out
 
     def _finish(self, value):
-        return value / np.linalg.norm(value) if self.path == "rotation" else value
+        return value / np.linalg.norm(value, axis=-1, keepdims=True) if self.path == "rotation" else value
 
 
 # --- the model ------------------------------------------------------------------------------------
@@ -300,25 +311,41 @@ class GltfAsset:
 
     def node_worlds(self, animation: str | None = None, time: float = 0.0) -> np.ndarray:
         """shape [node_count, 4, 4]: every node's world transform (row vectors) at ``time`` of a clip."""
+        return self.node_worlds_at(animation, [finite_number("time", time, error=UsageError)])[0]
+
+    def node_worlds_at(self, animation: str | None, times) -> np.ndarray:
+        """shape [len(times), node_count, 4, 4]: every node's world transform (row vectors) at each of
+        ``times`` (seconds) of a clip, the hierarchy walked once for all of them."""
         if animation is not None and animation not in self._clips:
             raise UsageError(
                 f"{self.path}: no animation {animation!r} (animations: {', '.join(self._clips) or 'none'})"
             )
-        time = finite_number("time", time, error=UsageError)
+        times = np.asarray(times, dtype=np.float64).reshape(-1)
+        if not np.all(np.isfinite(times)):
+            raise UsageError(f"times: {times[~np.isfinite(times)][0]} (seconds, a finite number)")
         samplers = self._clips[animation]["samplers"] if animation is not None else {}
-        worlds = np.empty((len(self._rest_trs), 4, 4))
+        count, node_count = len(times), len(self._rest_trs)
+        # Every node's translation, rotation and scale at every time: the rest values, the clip's
+        # samplers over them; matrix nodes are not animated (glTF: TRS only) and keep their matrix.
+        trs = {}
+        for k, path in enumerate(("translation", "rotation", "scale")):
+            rest = np.array(
+                [
+                    [0.0, 0.0, 0.0, 1.0][: 4 if k == 1 else 3] if node[0] == "matrix" else node[1 + k]
+                    for node in self._rest_trs
+                ]
+            )
+            trs[path] = np.repeat(rest.reshape(1, node_count, -1), count, axis=0)
+        for (node, path), sampler in samplers.items():
+            if path in trs and self._rest_trs[node][0] == "trs":
+                trs[path][:, node] = sampler.evaluate_at(times)
+        local = trs_matrices(trs["translation"], trs["rotation"], trs["scale"])
+        worlds = np.empty((count, node_count, 4, 4))
         for i in self._order:
-            rest = self._rest_trs[i]
-            if rest[0] == "matrix":
-                local = rest[1]  # matrix nodes are not animated (glTF: TRS only)
-            else:
-                t, r, s = rest[1:]
-                t = samplers[(i, "translation")].evaluate(time) if (i, "translation") in samplers else t
-                r = samplers[(i, "rotation")].evaluate(time) if (i, "rotation") in samplers else r
-                s = samplers[(i, "scale")].evaluate(time) if (i, "scale") in samplers else s
-                local = trs_matrix(t, r, s)
+            if self._rest_trs[i][0] == "matrix":
+                local[:, i] = self._rest_trs[i][1]
             parent = self._parents[i]
-            worlds[i] = local if parent < 0 else local @ worlds[parent]
+            worlds[:, i] = local[:, i] if parent < 0 else local[:, i] @ worlds[:, parent]
         return worlds
 
     # --- meshes ---

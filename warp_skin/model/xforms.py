@@ -21,13 +21,16 @@ __all__ = [
     "axis_rotation",
     "euler_matrix",
     "hermite",
+    "quat_matrices",
     "quat_matrix",
     "rotation_x",
     "rotation_y",
     "rotation_z",
     "slerp",
+    "slerps",
     "srt_matrix",
     "translation",
+    "trs_matrices",
     "trs_matrix",
 ]
 
@@ -94,17 +97,26 @@ def quat_matrix(q) -> np.ndarray:
 
     The transpose of the usual column-vector rotation matrix.
     """
-    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    column = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-    matrix = np.eye(4)
-    matrix[:3, :3] = column.T
-    return matrix
+    return quat_matrices(np.asarray(q, dtype=np.float64)[None])[0]
+
+
+def quat_matrices(q) -> np.ndarray:
+    """shape [..., 4, 4]: :func:`quat_matrix` of each quaternion of ``q``, shape [..., 4]."""
+    q = np.asarray(q, dtype=np.float64)
+    x, y, z, w = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    matrices = np.zeros((*q.shape[:-1], 4, 4))
+    # Row vectors: the transpose of the column-vector rotation matrix.
+    matrices[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    matrices[..., 1, 0] = 2 * (x * y - z * w)
+    matrices[..., 2, 0] = 2 * (x * z + y * w)
+    matrices[..., 0, 1] = 2 * (x * y + z * w)
+    matrices[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    matrices[..., 2, 1] = 2 * (y * z - x * w)
+    matrices[..., 0, 2] = 2 * (x * z - y * w)
+    matrices[..., 1, 2] = 2 * (y * z + x * w)
+    matrices[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    matrices[..., 3, 3] = 1.0
+    return matrices
 
 
 def trs_matrix(t, r, s) -> np.ndarray:
@@ -112,21 +124,35 @@ def trs_matrix(t, r, s) -> np.ndarray:
 
     The same transform as glTF's column-vector ``T . R . S``.
     """
-    return np.diag([*map(float, s), 1.0]) @ quat_matrix(r) @ translation(*np.asarray(t, dtype=np.float64))
+    return trs_matrices(
+        np.asarray(t, np.float64)[None], np.asarray(r, np.float64)[None], np.asarray(s, np.float64)[None]
+    )[0]
+
+
+def trs_matrices(t, r, s) -> np.ndarray:
+    """shape [..., 4, 4]: :func:`trs_matrix` of each translation [..., 3], quaternion [..., 4] and scale [..., 3]:
+    the rotation's rows scaled, the translation in the last row (the product's exact value)."""
+    matrices = quat_matrices(r)
+    matrices[..., :3, :3] *= np.asarray(s, dtype=np.float64)[..., :, None]
+    matrices[..., 3, :3] = t
+    return matrices
 
 
 def slerp(a, b, u: float) -> np.ndarray:
     """The unit quaternion a fraction ``u`` of the way from ``a`` to ``b``, on the short path."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    if np.dot(a, b) < 0:
-        b = -b
-    dot = min(1.0, float(np.dot(a, b)))
-    if dot > 0.9995:  # nearly parallel: the chord is as good and has no 0/0
-        out = a + u * (b - a)
-    else:
-        theta = math.acos(dot)
-        out = (math.sin((1 - u) * theta) * a + math.sin(u * theta) * b) / math.sin(theta)
-    return out / np.linalg.norm(out)
+    return slerps(np.asarray(a, np.float64)[None], np.asarray(b, np.float64)[None], np.asarray([u], np.float64))[0]
+
+
+def slerps(a, b, u) -> np.ndarray:
+    """shape [n, 4]: :func:`slerp` of each pair of quaternions ``a``, ``b`` (shape [n, 4]) at ``u`` (shape [n])."""
+    a, b, u = np.asarray(a, np.float64), np.asarray(b, np.float64), np.asarray(u, np.float64)[:, None]
+    b = np.where(np.sum(a * b, axis=1, keepdims=True) < 0, -b, b)
+    dot = np.minimum(1.0, np.sum(a * b, axis=1, keepdims=True))
+    near = dot > 0.9995  # nearly parallel: the chord is as good and has no 0/0
+    theta = np.arccos(np.where(near, 0.5, dot))
+    arc = (np.sin((1 - u) * theta) * a + np.sin(u * theta) * b) / np.sin(theta)
+    out = np.where(near, a + u * (b - a), arc)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 def hermite(p0, m0, p1, m1, u: float):
