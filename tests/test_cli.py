@@ -99,7 +99,8 @@ def test_info_reports_the_capture(arm_files):
         ),
         (
             ["deform", "arm.obj", "--capture", "arm.json", "--pose", "pose.json", "-o", "keep.stl"],
-            "must end in .obj, .ply, .geo, .bgeo, .bgeo.sc, .usd/.usda/.usdc or .abc",
+            "the output must end in .obj, .ply, .geo, .bgeo, .bgeo.sc, .geo.gz, .bgeo.gz, .geo.sc, .usd, .usda, "
+            ".usdc, .abc or .npz",
         ),
         (["deform", "arm.obj", "--capture", "arm.json", "-o", "keep.ply"], "required: --pose"),
         (

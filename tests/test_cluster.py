@@ -153,3 +153,33 @@ def test_a_pose_file_job_to_npz_point_caches(job_files, tmp_path):
         assert float(cache["frame"]) == 5.0 and cache["normals"].shape == (len(mesh.normals), 3)
     with pytest.raises(ws.UsageError, match="a rig or a pose file"):
         animate_to_files(AnimateJob(mesh=job.mesh, rig=job.rig, poses=pose_job.poses), [1], tmp_path / "x.$F.ply")
+
+
+def test_ctrl_c_during_a_local_cluster_run_is_one_line(job_files, tmp_path):
+    """Ctrl-C at a terminal signals the whole process group, the cluster's worker processes too: the run
+    says one line and exits 130 (no worker's traceback), and every frame file it left is whole."""
+    import subprocess
+    import sys
+    import time
+
+    folder, _, mesh, _, _ = job_files
+    out = tmp_path / "out"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "warp_skin.cli", "animate", folder / "arm.obj", "--capture", folder / "cap.npz",
+         "--rig", RIG, "--frames", "1-2000", "-o", out / "arm.$F4.ply", "--scheduler", "local:2", "--chunk", "8",
+         "--device", "cpu"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,  # its own process group, as a terminal's job (the group gets the signal)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # at its default, as at a terminal
+    )  # fmt: skip
+    deadline = time.monotonic() + 180
+    while not (out.is_dir() and len(list(out.glob("*.ply"))) >= 8) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGINT)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr
+    assert stderr.strip().splitlines() == ["warp-skin: error: interrupted"]
+    written = list(out.glob("*.ply"))
+    assert written and len(written) < 2000
+    for path in written:
+        assert ws.load_mesh(path).point_count == mesh.point_count

@@ -2,7 +2,7 @@
 naming it, with no traceback, no warning text, nothing written and nothing clobbered.
 
 The cases of issue 27 each run the CLI in a subprocess, as a user does; the sweep of every option of every
-command runs ``warp_skin.cli.commands.main`` in this process (hundreds of cases), with stderr captured.
+command runs ``warp_skin.cli.app.main`` in this process (hundreds of cases), with stderr captured.
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from helpers import ROOT, SHARED_ASSETS, assert_one_line_error, run_cli
 
 import warp_skin as ws
 from warp_skin import demo
-from warp_skin.cli import commands as cli
+from warp_skin.cli import app as cli
+from warp_skin.cli.options import parse_frame_range, parse_group, parse_shape_weights
 
 RIG = ROOT / "examples" / "arm_rig.json"
 USD_SCENE = SHARED_ASSETS / "usd" / "openusd_lbs.usda"
@@ -362,7 +363,7 @@ OPTION_TEXT = st.text(alphabet=st.sampled_from(list("0123456789-.,:e+ abnf\t")),
 @given(text=OPTION_TEXT)
 def test_frame_lists_parse_or_are_refused(text):
     try:
-        frames = cli.parse_frame_range(text)
+        frames = parse_frame_range(text)
     except ws.UsageError as error:
         assert str(error).startswith("--frames: ")
         return
@@ -373,7 +374,7 @@ def test_frame_lists_parse_or_are_refused(text):
 @given(text=OPTION_TEXT)
 def test_group_specs_parse_or_are_refused(text):
     try:
-        group = cli.parse_group(text, 1000)
+        group = parse_group(text, 1000)
     except ws.UsageError as error:
         assert str(error).startswith("--group: ")
         return
@@ -384,7 +385,7 @@ def test_group_specs_parse_or_are_refused(text):
 @given(text=st.text(alphabet=st.sampled_from(list("ab=,.0123456789-e n")), max_size=24) | st.text(max_size=12))
 def test_shape_weights_parse_or_are_refused(text):
     try:
-        weights = cli.parse_shape_weights(text)
+        weights = parse_shape_weights(text)
     except ws.UsageError as error:
         assert str(error).startswith("--shape-weights: ")
         return

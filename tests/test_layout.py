@@ -107,7 +107,7 @@ def test_no_import_circle_between_modules():
         if v not in index:
             visit(v)
     assert circles == []
-    assert "warp_skin.io.mesh" in graph["warp_skin.cli.commands"]  # the scan sees lazy imports
+    assert "warp_skin.io.mesh" in graph["warp_skin.cli.convert"]  # the scan sees lazy imports
 
 
 def test_folders_import_one_way():

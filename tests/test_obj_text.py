@@ -89,18 +89,24 @@ def test_face_records_as_printf_writes_them(rng, with_normals):
     assert obj_text.format_faces(np.ones((5, 4), dtype=np.int64), with_normals) is None
 
 
-def test_obj_files_the_same_bytes_either_way(tmp_path, rng, monkeypatch):
+def test_obj_files_the_same_bytes_either_way(tmp_path, rng):
     # A mesh past the kernels' threshold, written by them and by Python's % alone.
     from warp_skin.pipeline import obj_text
 
-    obj_text.prepare()
+    records = obj_text.prepare()
+    assert isinstance(records, mesh_io.ObjRecords)
     mesh = ws.Mesh(
         points=rng.normal(size=(20_000, 3)).astype(np.float32), faces=rng.integers(0, 20_000, size=(30_000, 3))
     )
     normals = rng.normal(size=(20_000, 3)).astype(np.float32)
-    ws.save_mesh(tmp_path / "fast.obj", mesh, normals=normals)
-    monkeypatch.setattr(mesh_io, "_fast_records", None)
-    monkeypatch.setattr(mesh_io, "_fast_faces", None)
+    calls = []
+
+    def counted(prefix, rows):
+        calls.append(prefix)
+        return records.numbers(prefix, rows)
+
+    ws.save_mesh(tmp_path / "fast.obj", mesh, normals=normals, obj_records=mesh_io.ObjRecords(counted, records.faces))
+    assert sorted(calls) == ["v ", "vn "]  # both blocks went to the compiled formatter
     ws.save_mesh(tmp_path / "python.obj", mesh, normals=normals)
     assert (tmp_path / "fast.obj").read_bytes() == (tmp_path / "python.obj").read_bytes()
     back = ws.load_mesh(tmp_path / "fast.obj")
@@ -114,9 +120,10 @@ from warp_skin.pipeline import obj_text as text
 rng = np.random.default_rng(int(sys.argv[1]))
 # Before prepare(), the formatter declines; prepare() on a thread other than the main one does nothing.
 assert text.format_records("v ", np.zeros((20000, 3))) is None
-thread = threading.Thread(target=text.prepare)
+got = []
+thread = threading.Thread(target=lambda: got.append(text.prepare()))
 thread.start(); thread.join()
-assert not text.prepared()
+assert got == [None] and not text.prepared()
 text.prepare()
 assert text.prepared()
 blocks = [rng.normal(size=(30000 + 97 * i, 3)).astype(np.float32) for i in range(4)]
@@ -142,7 +149,6 @@ for i in range(4):
 import tempfile
 from pathlib import Path
 from warp_skin import demo
-from warp_skin.io import mesh as mesh_io
 from warp_skin.pipeline.animation import RigSource, animate_frames, write_frames
 folder = Path(tempfile.mkdtemp())
 (folder / "arm.obj").write_text(demo.arm_obj_text(rings=400, segments=64))
@@ -150,9 +156,10 @@ mesh = ws.load_mesh(folder / "arm.obj")
 rig = ws.Rig.load(sys.argv[2])
 capture = ws.capture_regions(mesh.points, rig, max_influences=2)
 fast = write_frames(folder / "a" / "x.$F4.obj", mesh, animate_frames(RigSource(mesh, capture, rig), range(1, 7)))
-mesh_io.use_fast_records(None, None)
-plain = write_frames(folder / "b" / "x.$F4.obj", mesh, animate_frames(RigSource(mesh, capture, rig), range(1, 7)),
-                     overlap=False)
+plain = []
+for frame in animate_frames(RigSource(mesh, capture, rig), range(1, 7)):  # Python's % alone
+    plain.append(folder / f"x.{int(frame.frame)}.obj")
+    ws.save_mesh(plain[-1], mesh, frame.points, normals=frame.normals)
 assert [p.read_bytes() for p in fast] == [p.read_bytes() for p in plain]
 print("ok")
 """

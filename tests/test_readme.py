@@ -95,5 +95,6 @@ def test_command_runs(after_quick_start, line):
 
 
 def test_the_readme_has_its_snippets():
-    # The two quick-start commands, then Python, command-line and rig-file blocks below them.
-    assert README.count("```bash") >= 7 and len(blocks("python")) == 5 and len(command_lines()) == 25
+    # The two quick-start commands, then Python, command-line and rig-file blocks below them; each of
+    # those runs in a test of its own below (however many the README holds).
+    assert README.count("```bash") >= 2 and blocks("python") and command_lines()

@@ -199,7 +199,7 @@ def test_a_long_single_file_usd_cache_is_announced():
     names --chunk) before it starts; a short one, or another format, says nothing."""
     from pathlib import Path
 
-    from warp_skin.cli.commands import usd_memory_notice
+    from warp_skin.cli.frames import usd_memory_notice
 
     line = usd_memory_notice(Path("shot.usdc"), 1_000_000, 200, normals=False)
     assert line.startswith("notice: shot.usdc holds every sample in memory until usd-core saves it (about 2.2 GiB")

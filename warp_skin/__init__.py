@@ -50,6 +50,7 @@ _LAZY = {
     "save_shapes": "io.shape_files",
     "animate_to_files": "pipeline.cluster",
     "AnimateJob": "pipeline.cluster",
+    "export_usd_skel": "pipeline.export",
     "SkinModel": "device.skinning",
     "write_usd": "io.usd",
     "Mesh": "io.mesh",

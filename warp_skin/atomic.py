@@ -106,7 +106,7 @@ def read_json_document(path, *, literals: list | None = None) -> object:
         with open(path, "rb") as stream:
             data = stream.read()
         if literals is not None:
-            literals.append(_JSON_LITERAL.search(data) is not None)  # one pass over the bytes, ~1 ms a MB
+            literals.append(_JSON_LITERAL.search(data) is not None)  # one pass over the bytes
         return json.loads(data.decode("utf-8"))
     except FileNotFoundError:
         raise FileFormatError(f"{path}: no such file") from None

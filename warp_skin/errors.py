@@ -13,8 +13,7 @@ The message always names what is at fault: the attribute, file, JSON path, acces
     └── MissingPackageError     an optional package that is not installed (also an ImportError), naming
                                 the extra that brings it
 
-``except WarpSkinError`` catches every one of them; each kind can be caught alone. (Until this layout the
-kinds derived from ``CaptureError``; they no longer do.)
+``except WarpSkinError`` catches every one of them; each kind can be caught alone.
 """
 
 __all__ = [

@@ -1,5 +1,5 @@
-"""The ``warp-skin`` command: argparse, flag checks, progress and the one-line errors (see :mod:`.commands`)."""
+"""The ``warp-skin`` command: argparse, flag checks, progress and the one-line errors (see :mod:`.app`)."""
 
-from .commands import main
+from .app import main
 
 __all__ = ["main"]

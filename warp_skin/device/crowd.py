@@ -30,7 +30,7 @@ class Crowd:
 
     Args:
         members: a sequence of ``(capture, rest_points)`` pairs, or of objects with ``capture`` and
-            ``rest_points`` (a :class:`~warp_skin.gltf.GltfMesh`); rest points shape [point_count, 3].
+            ``rest_points`` (a :class:`~warp_skin.io.gltf.GltfMesh`); rest points shape [point_count, 3].
         device, threads, storage: as for :class:`~warp_skin.Deformer`.
 
     Attributes:

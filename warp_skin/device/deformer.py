@@ -14,6 +14,7 @@ numpy in gives numpy out; a Warp array in gives a Warp array out, on its device,
 import os
 import threading
 from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -41,6 +42,16 @@ def _host_view(host: np.ndarray, dtype, pose_count: int, items: int):
     """A Warp CPU array over a C-contiguous float32 numpy array's memory (the caller keeps ``host`` alive)."""
     wp = _runtime.init_warp()
     return wp.array(ptr=host.ctypes.data, dtype=dtype, shape=(pose_count, items), device="cpu", copy=False)
+
+
+class _Output(NamedTuple):
+    """A call's output: ``array``, the Warp array its kernel writes; ``host``, the numpy array the call
+    returns (the same memory on the CPU, filled from ``array`` on a device) or None; ``fetch``: the call
+    returns ``array.numpy()`` (a fresh differentiable array for numpy input)."""
+
+    array: object
+    host: np.ndarray | None
+    fetch: bool = False
 
 
 def _default_threads() -> int:
@@ -361,7 +372,7 @@ class Deformer:
         return chosen
 
     def _output(self, out, data: skinning.PoseData, items: int, dtype, warp_out: bool, purpose: str = "result"):
-        """(the Warp array the kernel writes, what the call returns after it: a numpy array or None).
+        """Where a call's kernel writes and what the call returns after it (an :class:`_Output`).
 
         ``out`` given: a Warp array is written in place; a numpy array is written in place on the CPU and
         filled from a device scratch buffer elsewhere. Otherwise a fresh array per call.
@@ -378,31 +389,32 @@ class Deformer:
                     )
                 if not out.is_contiguous:
                     raise UsageError("out: the Warp array must be contiguous")
-                return out.reshape((pose_count, items)), None
+                return _Output(out.reshape((pose_count, items)), None)
             if not isinstance(out, np.ndarray) or out.dtype != np.float32 or out.size != pose_count * items * width:
                 raise UsageError(f"out: expected a float32 numpy array of {pose_count * items} x {width} values")
             if not out.flags.c_contiguous:
                 raise UsageError("out: the numpy array must be C-contiguous")
             if self.device.is_cpu:
-                return _host_view(out, dtype, pose_count, items), out
-            return data.buffer(purpose, items, dtype), out
+                return _Output(_host_view(out, dtype, pose_count, items), out)
+            return _Output(data.buffer(purpose, items, dtype), out)
         if warp_out or differentiable:
             array = wp.empty((pose_count, items), dtype=dtype, device=self.device, requires_grad=differentiable)
-            return array, (None if warp_out else "copy")
+            return _Output(array, None, fetch=not warp_out)
         host = np.empty((pose_count, items, width), dtype=np.float32)
         if self.device.is_cpu:
-            return _host_view(host, dtype, pose_count, items), host
-        return data.buffer(purpose, items, dtype), host
+            return _Output(_host_view(host, dtype, pose_count, items), host)
+        return _Output(data.buffer(purpose, items, dtype), host)
 
     @staticmethod
-    def _result(array, host, single: bool, out):
+    def _result(output: "_Output", single: bool, out):
         """What a call returns: the Warp array, or the host array (copied from the device where needed)."""
-        if host is None:
+        array, host = output.array, output.host
+        if output.fetch:  # a fresh device array, to the host
+            result = array.numpy()
+        elif host is None:
             result = array
         else:
-            if isinstance(host, str):  # "copy": a fresh device array, to the host
-                host = array.numpy()
-            elif not (array.device.is_cpu and array.ptr == host.ctypes.data):
+            if not (array.device.is_cpu and array.ptr == host.ctypes.data):
                 wp = _runtime.init_warp()
                 wp.copy(wp.array(host.reshape(array.shape + (-1,)), dtype=array.dtype, device="cpu", copy=False), array)
             result = host.reshape(array.shape[0], array.shape[1], -1) if out is None else host
@@ -468,7 +480,8 @@ class Deformer:
         cache, data = self._poses(xforms, object_xform, method, differentiable)
         shaped = self._shaped(shape_weights, data)
         warp_out = _runtime.is_warp_array(xforms) or self._warp_points
-        array, host = self._output(out, data, self.point_count, wp.vec3, warp_out)
+        output = self._output(out, data, self.point_count, wp.vec3, warp_out)
+        array = output.array
         skinning.skin_points(
             self.model,
             data,
@@ -482,7 +495,7 @@ class Deformer:
             cache=cache,
             pool=self._pool,
         )
-        return self._result(array, host, single, out)
+        return self._result(output, single, out)
 
     def deform_delta_mush(
         self,
@@ -544,9 +557,10 @@ class Deformer:
         pins = wp.array(held.astype(np.int32), dtype=wp.int32, device=self.device) if held.any() else None
         pins_key = hash(np.packbits(held).tobytes()) if held.any() else None
         warp_out = _runtime.is_warp_array(xforms) or self._warp_points
-        array, host = self._output(out, data, self.point_count, wp.vec3, warp_out)
+        output = self._output(out, data, self.point_count, wp.vec3, warp_out)
+        array = output.array
         self._mush.apply(skinned, array, iterations, step, pins, pins_key, cache=cache, pool=self._pool)
-        return self._result(array, host, single, out)
+        return self._result(output, single, out)
 
     def put_vectors(self, vectors, vector_points=None) -> VectorSet:
         """Rest vectors (normals, directions) checked and put on this Deformer's device once, for
@@ -622,7 +636,8 @@ class Deformer:
                 raise UsageError("shape_weights: normal offsets need one normal a point, in point order")
             vector_array = self._shaped(shape_weights, data, normals=vector_array)
         warp_out = warp_in or _runtime.is_warp_array(xforms)
-        array, host = self._output(out, data, vector_count, wp.vec3, warp_out)
+        output = self._output(out, data, vector_count, wp.vec3, warp_out)
+        array = output.array
         skin_vectors(
             self.model,
             data,
@@ -637,7 +652,7 @@ class Deformer:
             cache=cache,
             pool=self._pool,
         )
-        return self._result(array, host, single, out)
+        return self._result(output, single, out)
 
     def _vector_set(self, vectors, vector_points, names=("vectors", "vector_points")) -> VectorSet:
         """``vectors`` as a :class:`VectorSet` on this device: a VectorSet as it is, else checked and put."""
@@ -706,16 +721,16 @@ class Deformer:
             rest_normals = self._shaped(shape_weights, data, normals=rest_normals)
         # Each output as the two calls would give it: Warp for Warp poses, points or normals.
         warp_poses = _runtime.is_warp_array(xforms)
-        points_array, points_host = self._output(None, data, self.point_count, wp.vec3, warp_poses or self._warp_points)
-        normals_array, normals_host = self._output(
+        points_output = self._output(None, data, self.point_count, wp.vec3, warp_poses or self._warp_points)
+        normals_output = self._output(
             None, data, self.point_count, wp.vec3, warp_poses or _runtime.is_warp_array(normals), "normals result"
         )
         skin_points_and_normals(
             self.model,
             data,
             rest_normals,
-            points_array,
-            normals_array,
+            points_output.array,
+            normals_output.array,
             normalize=normalize,
             point_mask=self._upload_group(group),
             rest_points=shaped_points,
@@ -723,8 +738,8 @@ class Deformer:
             pool=self._pool,
         )
         return (
-            self._result(points_array, points_host, single, None),
-            self._result(normals_array, normals_host, single, None),
+            self._result(points_output, single, None),
+            self._result(normals_output, single, None),
         )
 
     def _deform_tangents(self, tangents, xforms, normals, *, shape_weights, **options):
@@ -796,7 +811,8 @@ class Deformer:
         )
         single = _single_pose(xforms)
         _, data = self._poses(xforms, object_xform, method, False)
-        array, host = self._output(out, data, self.point_count, wp.quat, False)
+        output = self._output(out, data, self.point_count, wp.quat, False)
+        array = output.array
         skin_quaternions(
             self.model,
             data,
@@ -807,7 +823,7 @@ class Deformer:
             point_mask=self._upload_group(group),
             blend=self._blend_for(method, blend),
         )
-        return self._result(array, host, single, out)
+        return self._result(output, single, out)
 
 
 def _one_shot(capture: Capture, points, device, *arrays) -> Deformer:

@@ -106,7 +106,7 @@ def skin_state_struct(influence_count: int, index_type: str = "int32", weight_ty
 
     A struct per K and storage: each point's K indices and K weights are one vector each
     (``index_type`` / ``weight_type``, keys of :data:`INDEX_TYPES` / :data:`WEIGHT_TYPES`), read in one
-    load (on the CPU 1.2x faster than K scalar loads of a 2-D array, 1.8x with uint8 indices). The
+    load (on the CPU faster than K scalar loads of a 2-D array: benchmarks/RESULTS.md). The
     kernels read them through :func:`stored_index` and :func:`stored_weight`, so the arithmetic stays
     float32 whatever the storage. Unsigned indices cannot hold -1: compact captures are uploaded with
     cleared padding (region 0, weight 0).
@@ -341,8 +341,7 @@ def skin_points_linear_kernel(
     """Linear blend skinning of points, the hot path, for K, normalize mode, grouping and storage.
 
     Its arguments are 1-D views of one pose and one chunk of points, not a struct of 2-D arrays with
-    offsets: on the CPU a struct argument costs 1.2x, 2-D indexing 1.5x and index offsets 1.1-1.3x
-    (1M points, K = 4, one thread: 7.2 ms as here against 12.4 ms).
+    offsets: on the CPU each of those costs time (measured in benchmarks/RESULTS.md).
 
     Launch: ``dim = count`` (1-D), the chunk's points: ``rest_points``, ``indices``, ``weights``,
     ``point_mask`` (or empty) and ``deformed`` are views of those points (``deformed`` of one pose's

@@ -470,7 +470,7 @@ def _blosc(raw) -> list:
 
     A chunk whose bytes are those of the same chunk in the last file this thread wrote (a sequence's
     topology and unchanged attributes: only P's and N's pages change) takes that chunk's compressed bytes
-    again: a comparison of 8-byte words (about 0.1 ms a chunk) in place of a compression (about 0.8 ms).
+    again: a comparison of 8-byte words in place of a compression (several times the cost).
     The compressor is deterministic, so the file is the same either way."""
     blosc = _blosc_module()
     view = memoryview(raw).cast("B")

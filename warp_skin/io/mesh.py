@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import threading
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from ..errors import FileFormatError, UsageError
 from ..formats import HOUDINI_SUFFIXES, MESH_SUFFIXES, has_suffix, suffix_of
 from ..model.checks import finite_array
 
-__all__ = ["Mesh", "load_mesh", "mesh_suffix_ok", "save_mesh"]
+__all__ = ["FAST_RECORDS_FROM", "Mesh", "ObjRecords", "load_mesh", "mesh_suffix_ok", "save_mesh"]
 
 
 def mesh_suffix_ok(path) -> bool:
@@ -52,7 +53,7 @@ class Mesh:
             Houdini ``name`` primitive attribute, a PLY ``part`` vertex property (the part's number).
         source: the file it was read from.
         capture: the capture a Houdini file carries (``boneCapture``), or None.
-        houdini: a Houdini file's whole tree (:class:`warp_skin.houdini.GeometryFile`), so that saving
+        houdini: a Houdini file's whole tree (:class:`warp_skin.io.houdini.GeometryFile`), so that saving
             as Houdini geometry writes back every attribute, group and primitive as read.
     """
 
@@ -105,6 +106,7 @@ def save_mesh(
     velocities=None,
     capture_form: str | None = None,
     houdini_attributes: dict | None = None,
+    obj_records: ObjRecords | None = None,
 ) -> None:
     """Write a mesh as OBJ, PLY or Houdini geometry (by extension), atomically.
 
@@ -124,7 +126,9 @@ def save_mesh(
             own capture rewritten in that form; left out, it keeps the form it was read in.
         houdini_attributes: for Houdini files read in: ``{(klass, name): values or None}``, point or vertex
             attributes replaced by new values (deformed vectors) or, for None, removed (see
-            :func:`warp_skin.houdini.deformable_attributes`).
+            :func:`warp_skin.io.houdini.deformable_attributes`).
+        obj_records: for OBJ files, compiled formatters of large record blocks (:class:`ObjRecords`, from
+            :func:`warp_skin.pipeline.obj_text.prepare`); None formats in Python. The same bytes either way.
     """
     path = Path(path)
     points = mesh.points if points is None else np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -144,13 +148,14 @@ def save_mesh(
     writer(
         path, mesh, points, normals=normals, colors=colors, point_attributes=point_attributes or {}, capture=capture,
         velocities=velocities, capture_form=capture_form, houdini_attributes=houdini_attributes,
+        obj_records=obj_records,
     )  # fmt: skip
 
 
-def _save_obj(path: Path, mesh: Mesh, points, *, normals, velocities, **_) -> None:
+def _save_obj(path: Path, mesh: Mesh, points, *, normals, velocities, obj_records, **_) -> None:
     if velocities is not None:
         raise UsageError(f"{path}: OBJ files cannot hold velocities (write .ply, .usd or a Houdini file)")
-    data = _obj_text(mesh, points, normals)
+    data = _obj_text(mesh, points, normals, obj_records)
     with atomic_write(path, "wb") as stream:
         stream.write(data)
 
@@ -390,31 +395,30 @@ def _load_obj_lines(path: Path, text: str) -> Mesh:
 
 
 FAST_RECORDS_FROM = 16384
-"""From this many rows ``v``/``vn`` records go to the compiled formatter, once one is registered
-(:func:`use_fast_records`); below it Python's ``%`` costs less than a launch."""
-
-_fast_records = None
-_fast_faces = None
+"""From this many rows ``v``/``vn``/``f`` records go to an :class:`ObjRecords` formatter when a writer is
+given one; below it Python's ``%`` costs less than a launch."""
 
 
-def use_fast_records(numbers, faces) -> None:
-    """Register compiled OBJ formatters, byte for byte what Python's ``%`` writes:
-    ``numbers(prefix, rows) -> uint8 array or None`` for large ``v``/``vn`` blocks and
-    ``faces(corners, with_normals) -> uint8 array or None`` for ``f`` blocks (1-based corners).
-    :func:`warp_skin.pipeline.obj_text.prepare` registers its CPU kernels (the I/O layer holds none);
-    None from one means "format in Python here"."""
-    global _fast_records, _fast_faces
-    _fast_records, _fast_faces = numbers, faces
+@dataclass(frozen=True)
+class ObjRecords:
+    """Compiled formatters of large OBJ record blocks, byte for byte what Python's ``%`` writes (the I/O
+    layer holds no kernels: :func:`warp_skin.pipeline.obj_text.prepare` makes one):
+    ``numbers(prefix, rows) -> uint8 array or None`` for ``v``/``vn`` blocks (rows [count, 3]) and
+    ``faces(corners, with_normals) -> uint8 array or None`` for ``f`` blocks (1-based corners [count, 3]);
+    None from either means "format this block in Python"."""
+
+    numbers: Callable[[str, np.ndarray], np.ndarray | None]
+    faces: Callable[[np.ndarray, bool], np.ndarray | None]
 
 
-def _records(kind: str, values: np.ndarray) -> bytes:
+def _records(kind: str, values: np.ndarray, records: ObjRecords | None) -> bytes:
     """``"v x y z"`` (or ``vn``) lines of shape [count, 3] values, %.9g each (the shortest text that reads
-    back to the same float32), newline-terminated, as one ASCII block: large blocks by the registered
-    compiled formatter (:func:`use_fast_records`), others by one ``%`` of a repeated template (2.5x a
-    ``%`` a line). The same bytes either way."""
+    back to the same float32), newline-terminated, as one ASCII block: large blocks by ``records``'
+    compiled formatter when given, others by one ``%`` of a repeated template (2.5x a ``%`` a line). The
+    same bytes either way."""
     rows = np.asarray(values, dtype=np.float64).reshape(-1, 3)
-    if _fast_records is not None and len(rows) >= FAST_RECORDS_FROM:
-        encoded = _fast_records(f"{kind} ", rows)
+    if records is not None and len(rows) >= FAST_RECORDS_FROM:
+        encoded = records.numbers(f"{kind} ", rows)
         if encoded is not None:
             return encoded.tobytes()
     return ((f"{kind} %.9g %.9g %.9g\n" * len(rows)) % tuple(rows.ravel().tolist())).encode("ascii")
@@ -446,12 +450,13 @@ def obj_group_name(name: str) -> str:
     return "_".join(str(name).split()) or "part"
 
 
-def _face_records(faces: np.ndarray, with_normals: bool) -> str:
+def _face_records(faces: np.ndarray, with_normals: bool, records: ObjRecords | None) -> str:
     """``f`` lines of triangles (0-based point numbers in, 1-based out; ``a//a`` corners with per-point
-    normals), newline-terminated, as one string (one ``%`` of a repeated template)."""
+    normals), newline-terminated, as one string (``records``' formatter, or one ``%`` of a repeated
+    template)."""
     corners = np.asarray(faces, dtype=np.int64).reshape(-1, 3) + 1
-    if _fast_faces is not None and len(corners) >= FAST_RECORDS_FROM:
-        encoded = _fast_faces(corners, with_normals)
+    if records is not None and len(corners) >= FAST_RECORDS_FROM:
+        encoded = records.faces(corners, with_normals)
         if encoded is not None:
             return encoded.tobytes().decode("ascii")
     if with_normals:
@@ -459,18 +464,20 @@ def _face_records(faces: np.ndarray, with_normals: bool) -> str:
     return ("f %d %d %d\n" * len(corners)) % tuple(corners.ravel().tolist())
 
 
-def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> bytes:
+def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None, records: ObjRecords | None = None) -> bytes:
     """The OBJ file's bytes (UTF-8: group names and kept lines may hold any text)."""
     if mesh._obj_lines is None:
         # A mesh from a PLY (or built in code): plain v / vn / f records, one normal per point.
         per_point_normals = normals is not None and len(normals) == len(points)
-        normal_block = _records("vn", normals) if per_point_normals else b""
+        normal_block = _records("vn", normals, records) if per_point_normals else b""
         kind = ("obj", per_point_normals, tuple((str(n), int(c)) for n, c in mesh.parts or ()))  # groups' names
-        faces = _encoded_once(kind, mesh.faces, lambda: _obj_faces(mesh, per_point_normals).encode("utf-8"))
-        return b"".join([_records("v", points), normal_block, faces])
+        faces = _encoded_once(kind, mesh.faces, lambda: _obj_faces(mesh, per_point_normals, records).encode("utf-8"))
+        return b"".join([_records("v", points, records), normal_block, faces])
     # A mesh read from an OBJ: every line as it was but the v / vn records (a v line's tail kept).
-    v_lines = _records("v", points).decode("ascii").split("\n")
-    vn_lines = _records("vn", normals).decode("ascii").split("\n") if normals is not None and len(normals) else []
+    v_lines = _records("v", points, records).decode("ascii").split("\n")
+    vn_lines = (
+        _records("vn", normals, records).decode("ascii").split("\n") if normals is not None and len(normals) else []
+    )
     out = []
     for line in mesh._obj_lines:
         if isinstance(line, str):
@@ -482,13 +489,14 @@ def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None) -> byt
     return ("\n".join(out) + "\n").encode("utf-8")
 
 
-def _obj_faces(mesh: Mesh, with_normals: bool) -> str:
+def _obj_faces(mesh: Mesh, with_normals: bool, records: ObjRecords | None) -> str:
     """The ``f`` records of a mesh from a PLY or code: one block, or a ``g name`` group a part (a face in
     the part it starts in)."""
     if not mesh.parts:
-        return _face_records(mesh.faces, with_normals)
+        return _face_records(mesh.faces, with_normals, records)
     return "".join(
-        f"g {obj_group_name(name)}\n" + _face_records(faces, with_normals) for name, _, _, faces in part_windows(mesh)
+        f"g {obj_group_name(name)}\n" + _face_records(faces, with_normals, records)
+        for name, _, _, faces in part_windows(mesh)
     )
 
 

@@ -146,7 +146,7 @@ def _prims(stage, mesh, prim_path: str) -> list:
 
 def _vt_copy(values: np.ndarray):
     """A fresh Vt.Vec3fArray holding ``values`` [count, 3] (as float32): one memcpy (or one cast) into the
-    array USD keeps, where FromNumpy goes at ~0.7 GB/s."""
+    array USD keeps, where FromNumpy converts element by element."""
     array, storage = vt_points(len(values))
     np.copyto(storage, values, casting="same_kind")
     return array
@@ -155,7 +155,7 @@ def _vt_copy(values: np.ndarray):
 def vt_points(count: int):
     """(a fresh Vt.Vec3fArray of ``count`` points, a writable float32 numpy view [count, 3] of its
     storage): the kernel writes the frame straight into the array USD keeps, no copy (FromNumpy copies
-    at ~0.7 GB/s). Safe because the array is new and not yet shared: Vt's arrays are copy-on-write, and
+    element by element). Safe because the array is new and not yet shared: Vt's arrays are copy-on-write, and
     once set on an attribute this one is never written again."""
     import ctypes
 

@@ -29,8 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import make_folders
-from ..errors import UsageError, require
-from ..formats import ALEMBIC_SUFFIXES, CACHE_SUFFIXES
+from ..errors import UsageError
 from ..model.capture import Capture
 from ..model.checks import finite_number, positive_number
 from ..model.rig import Rig
@@ -47,7 +46,6 @@ __all__ = [
     "expand_frame_tokens",
     "has_frame_token",
     "houdini_attribute_changes",
-    "save_frame",
     "weight_colors",
     "write_frames",
 ]
@@ -104,7 +102,7 @@ class Frame:
         velocities: shape [point_count, 3], units per second, or None (see :func:`with_velocities`).
         attributes: a Houdini skin's point and vertex attributes that the deformation changes,
             ``{(klass, name): values or None}`` (None: dropped, see
-            :func:`warp_skin.houdini.deformable_attributes`), or None when not asked for.
+            :func:`warp_skin.io.houdini.deformable_attributes`), or None when not asked for.
     """
 
     frame: float
@@ -502,7 +500,7 @@ def _joined(parts: list[np.ndarray]) -> np.ndarray:
 
 def houdini_attribute_changes(skins: list[Skin]):
     """What deforming a source's Houdini skin does to its other attributes
-    (:class:`warp_skin.houdini.AttributeChanges`), or None when the source is not one Houdini skin."""
+    (:class:`warp_skin.io.houdini.AttributeChanges`), or None when the source is not one Houdini skin."""
     if len(skins) != 1 or getattr(skins[0].mesh, "houdini", None) is None:
         return None
     from ..io.houdini import deformable_attributes
@@ -649,8 +647,9 @@ def write_frames(
     frame_numbers: list[float] | None = None,
     overlap: bool = True,
 ) -> list[Path]:
-    """Write frames: one USD point cache (``.usd``/``.usda``/``.usdc``), one Alembic cache (``.abc``),
-    or one OBJ, PLY or Houdini file per frame.
+    """Write frames through the output's writer (:data:`warp_skin.pipeline.writers.WRITERS`): one USD point
+    cache (``.usd``/``.usda``/``.usdc``), one Alembic cache (``.abc``), or one OBJ, PLY, Houdini or
+    ``.npz`` file per frame.
 
     Args:
         output: the file, or a pattern with ``$F``/``$F4``/``$FF`` for one file per frame; missing
@@ -670,58 +669,48 @@ def write_frames(
     Returns:
         the files written.
     """
+    from .writers import writer_for
+
     output = Path(output)
-    suffix = output.suffix.lower()
-    if suffix in ALEMBIC_SUFFIXES:
-        require("alembic3d", "alembic", "Alembic output")  # before the first frame is computed
-    from ..io.mesh import FAST_RECORDS_FROM
-
-    if suffix == ".obj" and mesh.point_count >= FAST_RECORDS_FROM:
-        from .obj_text import prepare  # the frames' numbers formatted in compiled code (the same bytes)
-
-        prepare()  # here, before the frames' thread starts its Warp work
+    writer = writer_for(output)
+    writer.check()  # a missing extra refused before the first frame is computed
+    options = writer.prepare(mesh, colors=colors, capture_form=capture_form)  # here, before the frames' thread
     frames = computed_ahead(frames) if overlap else iter(frames)
     try:
-        return _write_frames(output, suffix, mesh, frames, fps, colors, on_frame, capture_form, frame_numbers)
+        if writer.sequence:
+            return _write_sequence(writer, output, mesh, frames, fps, on_frame, frame_numbers)
+        written = []
+        for frame in frames:
+            target = Path(expand_frame_tokens(str(output), frame.frame))
+            make_folders(target)
+            writer.write_frame(target, mesh, frame, options)
+            written.append(target)
+            if on_frame is not None:
+                on_frame(frame)
+        return written
     finally:
         if hasattr(frames, "close"):
             frames.close()  # stops the frames' thread when writing ends early
 
 
-def _write_frames(output, suffix, mesh, frames, fps, colors, on_frame, capture_form, frame_numbers) -> list[Path]:
-    if suffix in CACHE_SUFFIXES:
-        make_folders(output)
-        first = next(frames, None)
-        if first is None:
-            raise UsageError(f"{output}: no frames to write")
-        # USD and Alembic vertex normals are one per point: an OBJ's vn list (per face corner) is not written.
-        with_normals = first.normals is not None and len(first.normals) == len(first.points)
+def _write_sequence(writer, output: Path, mesh, frames, fps, on_frame, frame_numbers) -> list[Path]:
+    """A sequence writer's one file (USD, Alembic) from the frames."""
+    make_folders(output)
+    first = next(frames, None)
+    if first is None:
+        raise UsageError(f"{output}: no frames to write")
+    # USD and Alembic vertex normals are one per point: an OBJ's vn list (per face corner) is not written.
+    with_normals = first.normals is not None and len(first.normals) == len(first.points)
 
-        def points_of():
-            for frame in itertools.chain([first], frames):
-                extras = {"normals": frame.normals if with_normals else None, "velocities": frame.velocities}
-                yield frame.frame, frame.points, extras
-                if on_frame is not None:
-                    on_frame(frame)
+    def samples():
+        for frame in itertools.chain([first], frames):
+            extras = {"normals": frame.normals if with_normals else None, "velocities": frame.velocities}
+            yield frame.frame, frame.points, extras
+            if on_frame is not None:
+                on_frame(frame)
 
-        if suffix in ALEMBIC_SUFFIXES:
-            from ..io.alembic import write_alembic
-
-            write_alembic(output, mesh, points_of(), fps=fps, frame_numbers=frame_numbers)
-        else:
-            from ..io.usd import write_usd
-
-            write_usd(output, mesh, points_of(), fps=fps)
-        return [output]
-    written = []
-    for frame in frames:
-        target = Path(expand_frame_tokens(str(output), frame.frame))
-        make_folders(target)
-        save_frame(target, mesh, frame, colors=colors, capture_form=capture_form)
-        written.append(target)
-        if on_frame is not None:
-            on_frame(frame)
-    return written
+    writer.write_sequence(output, mesh, samples(), fps, frame_numbers)
+    return [output]
 
 
 def computed_ahead(frames: Iterable[Frame], depth: int = 2) -> Iterator[Frame]:
@@ -772,21 +761,6 @@ def computed_ahead(frames: Iterable[Frame], depth: int = 2) -> Iterator[Frame]:
     finally:
         stop.set()
         thread.join()
-
-
-def save_frame(target, mesh, frame: Frame, *, colors=None, capture_form: str | None = None) -> None:
-    """One frame's file (OBJ, PLY, Houdini): points, normals, velocities and, for Houdini files, the
-    attributes the deformation changed; ``capture_form`` rewrites a Houdini file's capture in that form."""
-    from ..io.mesh import save_mesh
-
-    houdini_only = {}
-    if capture_form is not None:
-        houdini_only["capture_form"] = capture_form
-    if frame.attributes:
-        houdini_only["houdini_attributes"] = frame.attributes
-    save_mesh(
-        target, mesh, frame.points, normals=frame.normals, colors=colors, velocities=frame.velocities, **houdini_only
-    )
 
 
 def animate(

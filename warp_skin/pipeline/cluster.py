@@ -16,9 +16,11 @@ with the same names and the same atomic writes.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import re
+import signal
 import socket
 import threading
 import time
@@ -30,10 +32,10 @@ from pathlib import Path
 
 from ..atomic import make_folders
 from ..errors import UsageError, require
-from ..formats import USD_SUFFIXES
 from .animation import expand_frame_tokens, has_frame_token
+from .writers import writer_for
 
-__all__ = ["AnimateJob", "Manifest", "animate_to_files", "connect", "disconnect"]
+__all__ = ["AnimateJob", "Connection", "Manifest", "animate_to_files", "connect"]
 
 
 @dataclass(frozen=True)
@@ -43,7 +45,7 @@ class AnimateJob:
     Either ``mesh`` + ``rig`` or ``mesh`` + ``poses`` (a pose file's frames), with ``capture`` (default the
     mesh file's own, a Houdini file's ``boneCapture``); or ``gltf`` + ``clip`` (+ ``fps``); or ``usd``, a
     UsdSkel stage with its own animation. The
-    deformation options are those of :func:`warp_skin.animation.animate_frames` (``houdini_attributes``
+    deformation options are those of :func:`warp_skin.pipeline.animation.animate_frames` (``houdini_attributes``
     is its ``attributes``); ``capture_form`` is :func:`warp_skin.save_mesh`'s, for Houdini outputs.
     """
 
@@ -195,19 +197,6 @@ def _source(job: AnimateJob):
         return _SOURCES[key]
 
 
-def _save_points(path: Path, frame) -> None:
-    """One frame as ``.npz``: ``points`` (and ``normals``), float32, uncompressed, atomically."""
-    import numpy as np
-
-    from ..atomic import atomic_write
-
-    arrays = {"points": np.asarray(frame.points, dtype=np.float32), "frame": np.float64(frame.frame)}
-    if frame.normals is not None:
-        arrays["normals"] = np.asarray(frame.normals, dtype=np.float32)
-    with atomic_write(path, "wb") as stream:
-        np.savez(stream, **arrays)
-
-
 def _sha256(path: Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as stream:
@@ -217,7 +206,7 @@ def _sha256(path: Path) -> str:
 
 
 def _is_usd(output: str) -> bool:
-    return Path(output).suffix.lower() in USD_SUFFIXES
+    return writer_for(output).value_clips
 
 
 def clip_path(output, frames: list) -> Path:
@@ -370,16 +359,16 @@ def render_chunk(
         colors = np.concatenate([weight_colors(skin.capture) for skin in source.skins])
     start = time.perf_counter()
 
-    def write(frame) -> tuple:
-        from .animation import save_frame
+    frame_writer = writer_for(output)
+    # What the frames share (the OBJ formatters' kernels), made here before the writer threads start;
+    # on a worker's thread other than the main one the OBJ numbers are formatted in Python.
+    options = frame_writer.prepare(mesh, colors=colors, capture_form=job.capture_form)
 
+    def write(frame) -> tuple:
         target = targets[frame.frame]
         try:
             make_folders(target)
-            if target.suffix.lower() == ".npz":  # a bare point cache: points (and normals) of the frame
-                _save_points(target, frame)
-            else:
-                save_frame(target, mesh, frame, colors=colors, capture_form=job.capture_form)
+            frame_writer.write_frame(target, mesh, frame, options)
             return (
                 frame.frame,
                 {
@@ -405,10 +394,6 @@ def render_chunk(
     # At most MAX_FRAMES_IN_FLIGHT frames wait for a writer: memory stays a few frames whatever the chunk's
     # length, and on an interrupt or an error the queued writes are cancelled, so the way out waits only
     # for the writes under way (each one whole, renamed into place) rather than for the rest of the chunk.
-    if output.lower().endswith(".obj") and threading.current_thread() is threading.main_thread():
-        from .obj_text import prepare
-
-        prepare()  # the OBJ number kernels loaded here, so that the writer threads may run them
     writer = ThreadPoolExecutor(WRITER_THREADS, thread_name_prefix="warp_skin_writer")
     try:
         # With velocities the skipped frames of the chunk are deformed too (their neighbours need them).
@@ -438,9 +423,39 @@ def _quiet_worker() -> None:
     quiet_warp()
 
 
-def connect(scheduler: str):
+@dataclass
+class Connection:
+    """A Dask client from :func:`connect` and the local cluster it started (None for a scheduler's
+    address): :meth:`close` ends both."""
+
+    client: object
+    cluster: object | None = None
+
+    def close(self) -> None:
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+@contextlib.contextmanager
+def _interrupts_ignored():
+    """SIGINT ignored while the local cluster's worker processes start, so that they are born ignoring it
+    (Python installs no KeyboardInterrupt handler in a process that starts so). Ctrl-C at a terminal
+    reaches the whole process group: this process alone answers it (one line), and the workers end when
+    it closes the cluster, their writes whole. Off the main thread signals cannot be set: nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def connect(scheduler: str) -> Connection:
     """A Dask client: ``"local:N"`` starts a local cluster of N worker processes on 127.0.0.1 (closed with
-    the client); anything else is a scheduler address (``tcp://host:8786``)."""
+    the connection); anything else is a scheduler address (``tcp://host:8786``)."""
     require("dask.distributed", "cluster", "scheduler: a Dask cluster")
     from dask.distributed import Client, LocalCluster
 
@@ -448,32 +463,24 @@ def connect(scheduler: str):
         count = scheduler.split(":", 1)[1]
         if not count.isdigit() or int(count) < 1:
             raise UsageError(f"scheduler: {scheduler!r}: local:N needs a worker count, e.g. local:4")
-        cluster = LocalCluster(
-            n_workers=int(count),
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-            silence_logs=50,
-        )
+        with _interrupts_ignored():  # the worker processes inherit it (below)
+            cluster = LocalCluster(
+                n_workers=int(count),
+                threads_per_worker=1,
+                processes=True,
+                host="127.0.0.1",
+                dashboard_address=None,
+                silence_logs=50,
+            )
         client = Client(cluster)
-        client._warp_skin_cluster = cluster  # closed with the client by disconnect()
         client.run(_quiet_worker)  # our own worker processes: no Warp banner or driver warning from them
-        return client
+        return Connection(client, cluster)
     if not re.fullmatch(r"(?:[a-z]+://)?[\w.\-\[\]:]+:\d+", scheduler):
         raise UsageError(f"scheduler: {scheduler!r} is not local:N nor a scheduler address like tcp://host:8786")
     try:
-        return Client(scheduler, timeout="10s")
+        return Connection(Client(scheduler, timeout="10s"))
     except (OSError, ValueError, TimeoutError) as error:
         raise UsageError(f"scheduler: {scheduler!r}: cannot reach the scheduler ({error})") from None
-
-
-def disconnect(client) -> None:
-    """Close a client from :func:`connect`, and the local cluster it started, if any."""
-    cluster = getattr(client, "_warp_skin_cluster", None)
-    client.close()
-    if cluster is not None:
-        cluster.close()
 
 
 def animate_to_files(
@@ -537,7 +544,8 @@ def animate_to_files(
     manifest, start = Manifest(), time.perf_counter()
     owned = None
     if isinstance(client, str):
-        client = owned = connect(client)
+        owned = connect(client)
+        client = owned.client
     try:
         attempts = {tuple(c): 0 for c in chunks}
         todo = list(chunks)
@@ -560,7 +568,7 @@ def animate_to_files(
                     todo.append(retry)
     finally:
         if owned is not None:
-            disconnect(owned)
+            owned.close()
     if usd and not manifest.failed:
         write_clip_stage(output, chunks, job.fps)
     manifest.seconds = time.perf_counter() - start

@@ -1,6 +1,6 @@
 """The OBJ frames' numbers in compiled code: CPU kernels that write ``v`` and ``vn`` records byte for byte
-as C's ``printf("%.9g")`` (and so Python's ``%``) writes them, registered with the OBJ writer by
-:func:`prepare` (:func:`warp_skin.io.mesh.use_fast_records`; the I/O layer holds no kernels). The
+as C's ``printf("%.9g")`` (and so Python's ``%``) writes them, handed to the OBJ writer as an
+:class:`~warp_skin.io.mesh.ObjRecords` by :func:`prepare` (the I/O layer holds no kernels). The
 kernels beside the function that launches them.
 
 Each number is scaled in float64 to nine significant digits and rounded half to even (``wp.rint``), as
@@ -24,6 +24,7 @@ import numpy as np
 import warp as wp
 
 from .. import _runtime
+from ..io.mesh import ObjRecords
 
 __all__ = [
     "face_records_kernel",
@@ -245,13 +246,13 @@ def prepared() -> bool:
     return _ready
 
 
-def prepare() -> None:
+def prepare() -> ObjRecords | None:
     """Load the kernels (the CPU variant that runs, one thread a block) and run them once, so that their
-    argument structs are built here, then register them with the OBJ writer. On the main thread only,
-    before threads that write start; elsewhere it does nothing."""
+    argument structs are built here: the OBJ writer's formatters (``save_mesh(..., obj_records=...)``).
+    On the main thread only, before threads that write start; elsewhere None (format in Python)."""
     global _ready, _powers
     if threading.current_thread() is not threading.main_thread():
-        return  # a worker's thread (a Dask task): its writes format in Python
+        return None  # a worker's thread (a Dask task): its writes format in Python
     _runtime.init_warp()
     with _ready_lock:
         if not _ready:
@@ -261,9 +262,7 @@ def prepare() -> None:
             _format_numbers(np.zeros((1, 3)), b"v ", threads=1)
             _format_faces(np.ones((1, 3), dtype=np.int64), True, threads=1)
             _ready = True
-    from ..io.mesh import use_fast_records
-
-    use_fast_records(format_records, format_faces)
+    return ObjRecords(numbers=format_records, faces=format_faces)
 
 
 def format_records(prefix: str, values: np.ndarray, threads: int | None = None) -> np.ndarray | None:

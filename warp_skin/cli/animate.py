@@ -1,0 +1,216 @@
+"""``warp-skin animate``: a mesh through a rig's animation, a glTF clip or a UsdSkel stage, in process
+or in chunks (in this process or over Dask).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from ..atomic import make_folders
+from ..errors import UsageError
+from ..formats import GLTF_SUFFIXES
+from ..pipeline.animation import check_velocity_output
+from .deform import _mesh_and_capture
+from .frames import _attach_shapes, _check_frame_names, _mesh_output, _Progress, _run_frames
+from .options import (
+    _add_capture_form_option,
+    _add_method_options,
+    _add_progress_option,
+    _capture_form,
+    _fps,
+    _is_usd_scene,
+    _method_options,
+    _progress_every,
+    _shape_targets,
+    parse_frame_range,
+    parse_group,
+    parse_shape_weights,
+)
+
+__all__ = ["add_parser"]
+
+
+def _cmd_animate(args) -> int:
+    from ..pipeline.animation import GltfSource, RigSource
+
+    if _is_usd_scene(args.mesh):
+        from ..io.usd_scene import load_usd
+        from ..pipeline.animation import UsdSource
+
+        for option in ("capture", "rig", "animation", "shapes", "shape_target", "shape_weights"):
+            if getattr(args, option):
+                flag = "--" + option.replace("_", "-")
+                raise UsageError(f"{flag}: a USD stage carries its own skinning and animation; leave {flag} out")
+        source = UsdSource(load_usd(args.mesh))
+        if not source.skins:
+            raise UsageError(f"{args.mesh}: no skinned prim with points to write ({', '.join(source.skipped)})")
+        fps = _fps(args.fps, source.fps)
+    elif Path(args.mesh).suffix.lower() in GLTF_SUFFIXES:
+        from ..io.gltf import load_gltf
+
+        for option in ("capture", "rig"):
+            if getattr(args, option):
+                raise UsageError(f"--{option}: a .glb/.gltf carries its own; leave --{option} out")
+        asset = load_gltf(args.mesh)
+        if not args.animation:
+            raise UsageError(f"--animation: say which clip ({', '.join(asset.animations) or 'none'})")
+        source = GltfSource(asset, args.animation, _fps(args.fps, 24.0))
+        fps = source.fps
+        if args.shapes or args.shape_target or args.shape_weights:
+            raise UsageError("--shapes/--shape-target/--shape-weights: a glTF carries its morph targets and weights")
+    else:
+        from ..model.rig import Rig
+
+        if not args.rig:
+            raise UsageError("animate: a mesh needs --rig (and --capture, unless the mesh file carries one)")
+        if args.animation:
+            raise UsageError("--animation: picks a glTF clip; a rig's channels are its animation")
+        mesh, capture = _mesh_and_capture(args)
+        rig = Rig.load(args.rig)
+        source = RigSource(mesh, capture, rig, name=f"rig {args.rig}")
+        _attach_shapes(args, source)
+        fps = _fps(args.fps, source.fps)
+    frames = parse_frame_range(args.frames) if args.frames is not None else source.default_frames()
+    chunked = bool(args.scheduler or args.skip_existing or args.manifest or args.chunk or args.retries is not None)
+    output = _mesh_output(args.output, [args.mesh, args.capture, args.rig], len(frames), chunked)
+    _check_frame_names(output, frames)
+    if args.velocities:
+        check_velocity_output(output, frames)
+    if chunked:
+        return _animate_chunks(args, frames, output, fps)
+    return _run_frames(source, frames, output, args, fps)
+
+
+def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
+    """``animate`` in chunks of frames: over a Dask cluster (``--scheduler``), or here with resumable,
+    manifest-recorded writes."""
+    from ..atomic import atomic_write
+    from ..pipeline.cluster import AnimateJob, animate_to_files, connect
+
+    gltf = Path(args.mesh).suffix.lower() in GLTF_SUFFIXES
+    houdini_attributes = _houdini_attribute_changes(args, output, gltf)
+    options = _method_options(args)
+    device = options.pop("device")
+    if device != "cpu" and args.scheduler:
+        device = None  # each worker takes its own default device (one GPU a worker)
+    group = parse_group(args.group, _point_total(args, gltf)) if args.group is not None else None
+    if args.pin is not None:
+        options["pinned"] = tuple(int(p) for p in parse_group(args.pin, _point_total(args, gltf)))
+    workers = int(args.scheduler.split(":")[1]) if (args.scheduler or "").startswith("local:") else 1
+    usd = _is_usd_scene(args.mesh)
+    job = AnimateJob(
+        mesh=None if gltf or usd else args.mesh,
+        capture=args.capture,
+        rig=args.rig,
+        gltf=args.mesh if gltf else None,
+        usd=args.mesh if usd else None,
+        clip=args.animation,
+        fps=fps,
+        group=None if group is None else tuple(int(g) for g in group),
+        device=device,
+        threads=max(1, (os.cpu_count() or 1) // workers),
+        color=args.color,
+        shapes=args.shapes,
+        shape_targets=tuple(_shape_targets(args)) or None,
+        shape_weights=tuple(sorted((parse_shape_weights(args.shape_weights) or {}).items())) or None,
+        velocities=args.velocities,
+        capture_form=_capture_form(args),
+        houdini_attributes=houdini_attributes is not None,
+        **options,
+    )
+    progress = _Progress(len(frames), _progress_every(args))  # its flag checked before a cluster is joined
+    connection = connect(args.scheduler) if args.scheduler else None
+    try:
+        manifest = animate_to_files(
+            job,
+            frames,
+            output,
+            chunk=args.chunk or 16,
+            client=None if connection is None else connection.client,
+            retries=2 if args.retries is None else args.retries,
+            skip_existing=args.skip_existing,
+            gpus_per_task=args.gpus_per_task,
+            on_progress=progress.update,
+        )
+    finally:
+        progress.close()
+        if connection is not None:
+            connection.close()
+    if args.manifest:
+        make_folders(Path(args.manifest))
+        with atomic_write(args.manifest, "w") as stream:
+            json.dump(manifest.to_json(), stream, indent=1)
+            stream.write("\n")
+    print(f"warp-skin: {manifest.summary()}")
+    if houdini_attributes is not None and houdini_attributes.notice(args.mesh):
+        print(f"warp-skin: {houdini_attributes.notice(args.mesh)}")
+    return 1 if manifest.failed else 0
+
+
+def _houdini_attribute_changes(args, output: Path, gltf: bool):
+    """What a chunked run of a Houdini skin into Houdini files does to the skin's other attributes
+    (:class:`warp_skin.io.houdini.AttributeChanges`), or None for any other run."""
+    from ..io.houdini import deformable_attributes, is_houdini_path, read_geometry
+
+    if gltf or not (is_houdini_path(output) and is_houdini_path(args.mesh)):
+        return None
+    return deformable_attributes(read_geometry(args.mesh))
+
+
+def _point_total(args, gltf: bool) -> int:
+    """All the source's points (for --group): a mesh's, or every skinned mesh's of a glTF asset."""
+    if gltf:
+        from ..io.gltf import load_gltf
+
+        return sum(len(m.rest_points) for m in load_gltf(args.mesh).meshes)
+    if _is_usd_scene(args.mesh):
+        from ..io.usd_scene import load_usd
+
+        return sum(s.mesh.point_count for s in load_usd(args.mesh, faces=False).skins if s.mesh is not None)
+    from ..io.mesh import load_mesh
+
+    return load_mesh(args.mesh).point_count
+
+
+def add_parser(commands) -> None:
+    """Add this family's subcommands to the ``warp-skin`` parser's ``commands``."""
+    animate = commands.add_parser("animate", help="deform a mesh through a rig's animation, one file per frame")
+    animate.add_argument(
+        "mesh",
+        help="rest mesh (.obj, .ply, .geo, .bgeo, .bgeo.sc), a skinned .glb/.gltf, or a UsdSkel stage "
+        "(.usd, .usda, .usdc, .usdz)",
+    )
+    animate.add_argument("--capture", help="capture made for this mesh and rig (default: a Houdini mesh's own)")
+    animate.add_argument("--rig", help="rig file (.json) with the animation channels (not for .glb/.gltf)")
+    animate.add_argument("--animation", help="glTF clip to play (for .glb/.gltf)")
+    animate.add_argument("--fps", type=float, help="frames per second (default: the rig's, 24 for glTF)")
+    animate.add_argument("--frames", help="frame range, e.g. 1-48 or 1-48:2 (default: the channels' key range)")
+    animate.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="output pattern with $F/$F4 (.obj, .ply, .geo, .bgeo, .bgeo.sc), e.g. out/skin.$F4.ply, or one cache "
+        "(.usd, .usda, .usdc, .abc); missing folders are created",
+    )
+    animate.add_argument("--color", action="store_true", help="write the capture weights as PLY vertex colours")
+    animate.add_argument(
+        "--velocities",
+        action="store_true",
+        help="write point velocities (units per second; central differences of the frames): PLY vx vy vz, "
+        "USD velocities, Houdini v",
+    )
+    cluster = animate.add_argument_group("chunked and cluster runs (pip install 'warp-skin[cluster]' for Dask)")
+    cluster.add_argument("--scheduler", help="a Dask scheduler, tcp://host:8786, or local:N (N worker processes)")
+    cluster.add_argument("--chunk", type=int, help="frames a task (default 16)")
+    cluster.add_argument("--retries", type=int, help="times a chunk's failed frames are tried again (default 2)")
+    cluster.add_argument("--skip-existing", action="store_true", help="write only the frames whose file is missing")
+    cluster.add_argument("--manifest", help="write frame -> path, bytes, sha256, worker, seconds here (JSON)")
+    cluster.add_argument(
+        "--gpus-per-task", type=int, default=0, help="Dask GPU resources a task (workers --resources GPU=1)"
+    )
+    _add_capture_form_option(animate)
+    _add_method_options(animate)
+    _add_progress_option(animate)
+    animate.set_defaults(run=_cmd_animate)

@@ -1,0 +1,166 @@
+"""``warp-skin deform`` (a mesh by a pose file) and ``warp-skin capture`` (a mesh captured to a rig)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..atomic import make_folders
+from ..errors import UsageError
+from ..pipeline.animation import check_velocity_output, expand_frame_tokens, has_frame_token
+from .frames import _attach_shapes, _check_frame_names, _mesh_output, _one_file, _run_frames
+from .options import (
+    _add_capture_form_option,
+    _add_method_options,
+    _add_progress_option,
+    _device_name,
+    _fps,
+    parse_frame_range,
+)
+
+__all__ = ["add_parser"]
+
+
+def _mesh_and_capture(args):
+    """The mesh, and its capture: ``--capture``, else the one a Houdini mesh file carries."""
+    from ..io.files import load_capture
+    from ..io.mesh import load_mesh
+
+    mesh = load_mesh(args.mesh)
+    if args.capture:
+        return mesh, load_capture(args.capture)
+    if mesh.capture is None:
+        raise UsageError(f"--capture: {args.mesh} carries no capture (no boneCapture); say which capture file")
+    return mesh, mesh.capture
+
+
+def _poses(args, capture) -> dict:
+    """``--pose``: a pose file (one pose or a sequence), or KineFX skeleton files (``skel.$F4.bgeo.sc``)."""
+    from ..io.files import Pose, load_pose, load_pose_frames
+    from ..io.houdini import is_houdini_path
+
+    if not is_houdini_path(args.pose):
+        return load_pose_frames(args.pose)
+    if not has_frame_token(args.pose):
+        return {1.0: load_pose(args.pose, capture=capture)}
+    if args.frames is None:
+        raise UsageError(f"--pose {args.pose}: a skeleton sequence needs --frames (e.g. --frames 1-48)")
+    poses: dict = {}
+    for frame in parse_frame_range(args.frames):
+        pose = load_pose(expand_frame_tokens(args.pose, frame), capture=capture)
+        poses[frame] = Pose(xforms=pose.xforms, object_xform=None)
+    return poses
+
+
+def _cmd_deform(args) -> int:
+    from ..pipeline.animation import PoseSequenceSource
+
+    mesh, capture = _mesh_and_capture(args)
+    poses = _poses(args, capture)
+    if args.frame is not None:
+        if args.frame not in poses:
+            raise UsageError(f"--frame: {args.pose} has no frame {args.frame:g}")
+        poses = {args.frame: poses[args.frame]}
+    if len(poses) > 1 and not has_frame_token(args.output) and not _one_file(args.output):
+        raise UsageError(f"{args.pose} holds {len(poses)} frames: put $F or $F4 in -o, or pick one with --frame")
+    output = _mesh_output(args.output, [args.mesh, args.capture, args.pose], len(poses))
+    _check_frame_names(output, list(poses))
+    if args.frames is not None and not (Path(args.pose).suffix and has_frame_token(args.pose)):
+        wanted = parse_frame_range(args.frames)
+        missing = [f for f in wanted if f not in poses]
+        if missing:
+            raise UsageError(f"--frames: {args.pose} has no frame {missing[0]:g}")
+        poses = {f: poses[f] for f in wanted}
+    if args.velocities:
+        check_velocity_output(output, list(poses))
+    source = PoseSequenceSource(mesh, capture, poses, name=f"pose file {args.pose}")
+    _attach_shapes(args, source)
+    return _run_frames(source, list(poses), output, args, fps=_fps(args.fps, 24.0))
+
+
+def _cmd_capture(args) -> int:
+    from ..device.capturing import capture_proximity, capture_regions, outside_count
+    from ..io.files import save_capture
+    from ..io.mesh import load_mesh
+    from ..model.rig import Rig
+
+    output = Path(args.output)
+    if output.suffix.lower() not in (".json", ".npz"):
+        raise UsageError(f"-o {args.output}: capture files are .json or .npz")
+    rig = Rig.load(args.rig)
+    mesh = load_mesh(args.mesh)
+    device = _device_name(args.device)
+    if args.method == "regions":
+        capture = capture_regions(
+            mesh.points,
+            rig,
+            max_influences=args.max_influences,
+            rest_frame=args.rest_frame,
+            outside=args.outside,
+            device=device,
+        )
+    else:
+        capture = capture_proximity(
+            mesh.points,
+            rig,
+            max_influences=args.max_influences,
+            dropoff=args.dropoff,
+            rest_frame=args.rest_frame,
+            device=device,
+        )
+    make_folders(output)
+    save_capture(capture, output)
+    outside = outside_count(capture)
+    print(
+        f"warp-skin: captured {capture.point_count} points to {capture.region_count} regions "
+        f"(K={capture.max_influences}, {args.method}); {outside} points outside every region"
+        f"{' (left uncaptured: they do not move)' if outside else ''}; wrote {output}"
+    )
+    return 0
+
+
+def add_parser(commands) -> None:
+    """Add this family's subcommands to the ``warp-skin`` parser's ``commands``."""
+    deform = commands.add_parser("deform", help="deform a mesh by a pose file")
+    deform.add_argument("mesh", help="rest mesh (.obj, .ply, .geo, .bgeo, .bgeo.sc) the capture was made for")
+    deform.add_argument("--capture", help="capture file (.json, .npz, Houdini); default: the mesh file's own")
+    deform.add_argument(
+        "--pose",
+        required=True,
+        help="pose file (.json), or a KineFX skeleton (.bgeo.sc; skel.$F4.bgeo.sc with --frames for a sequence)",
+    )
+    deform.add_argument("--frames", help="frames to deform, e.g. 1-48 (a skeleton sequence, or part of a pose file)")
+    deform.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="output: frames as .obj, .ply, .geo, .bgeo, .bgeo.sc ($F/$F4 for the frame), or one cache as .usd, "
+        ".usda, .usdc, .abc; folders are created",
+    )
+    deform.add_argument("--frame", type=float, help="deform only this frame of a pose sequence")
+    deform.add_argument(
+        "--velocities",
+        action="store_true",
+        help="write point velocities of a pose sequence (units per second at --fps): PLY vx vy vz, USD, Houdini v",
+    )
+    deform.add_argument("--fps", type=float, help="frames per second of a pose sequence (default 24)")
+    _add_capture_form_option(deform)
+    _add_method_options(deform)
+    _add_progress_option(deform)
+    deform.set_defaults(run=_cmd_deform)
+
+    capture = commands.add_parser("capture", help="capture a mesh to a rig's regions (Capture / Capture Proximity)")
+    capture.add_argument("mesh", help="mesh at the capture pose (.obj or .ply)")
+    capture.add_argument("--rig", required=True, help="rig file (.json)")
+    capture.add_argument("-o", "--output", required=True, help="capture file to write (.json or .npz)")
+    capture.add_argument("--method", choices=("regions", "proximity"), default="regions")
+    capture.add_argument("--max-influences", type=int, default=4, help="K: regions kept per point")
+    capture.add_argument("--dropoff", type=float, default=2.0, help="proximity fall-off exponent")
+    capture.add_argument("--rest-frame", type=float, help="capture at this frame instead of the capture pose")
+    capture.add_argument(
+        "--outside",
+        choices=("leave", "nearest"),
+        default="leave",
+        help="points outside every region: leave uncaptured, or give to the nearest region",
+    )
+    capture.add_argument("--device", default="auto", help="cpu, cuda, cuda:N, or auto")
+    capture.set_defaults(run=_cmd_capture)
