@@ -13,7 +13,9 @@ animation in batches of 8 poses, as ``animate_frames`` deforms them. Rows, each 
 - points and normals, default: ``deform_with_normals`` as the device's default route takes it (the one
   pass on the CPU, the two kernels on CUDA);
 - ``animate_frames``, normals off and on: the whole compute path of ``warp-skin animate`` (poses from
-  the rig, frames handed out), no file.
+  the rig, frames handed out), no file;
+- on CUDA, the first four again with Warp arrays in and out (the poses put on the device beforehand, the
+  device synchronized once a pass): the kernels without the copies to the host.
 
 The issue's target (issue 25): a frame's compute within 2x of the points kernel alone.
 
@@ -52,6 +54,14 @@ def arm(point_count: int) -> tuple[ws.Mesh, ws.Rig, ws.Capture]:
     return mesh, rig, ws.capture_regions(mesh.points, rig, max_influences=2)
 
 
+def _with_normals(deformer, normal_set, batches, one_pass) -> None:
+    """``deform_with_normals`` of every batch, by the one pass (True), two kernels (False) or the default."""
+    deformer.one_pass_normals = one_pass
+    for xforms in batches:
+        deformer.deform_with_normals(xforms, normal_set)
+    deformer.one_pass_normals = None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, nargs="+", default=[200_000])
@@ -87,13 +97,7 @@ def main() -> None:
                 deformer.deform_vectors(normal_set, xforms, kind="normal")
 
         def with_normals(one_pass):
-            def run():
-                deformer.one_pass_normals = one_pass
-                for xforms in batches:
-                    deformer.deform_with_normals(xforms, normal_set)
-                deformer.one_pass_normals = None
-
-            return run
+            return lambda: _with_normals(deformer, normal_set, batches, one_pass)
 
         def animate(normals: bool):
             def run():
@@ -102,7 +106,30 @@ def main() -> None:
 
             return run
 
+        rows = []
+        if deformer.device.is_cuda:
+            import warp as wp
+
+            device_batches = [wp.array(b.astype(np.float32), dtype=wp.mat44, device=args.device) for b in batches]
+
+            def on_device(run):
+                def timed():
+                    run(device_batches)
+                    wp.synchronize_device(args.device)
+
+                return timed
+
+            rows = [
+                ("points only, Warp out", on_device(lambda bs: [deformer.deform(x) for x in bs])),
+                (
+                    "2 kernels, Warp out",
+                    on_device(lambda bs: [(deformer.deform(x), deformer.deform_vectors(normal_set, x)) for x in bs]),
+                ),
+                ("one pass, Warp out", on_device(lambda bs: _with_normals(deformer, normal_set, bs, True))),
+                ("normals, default, Warp out", on_device(lambda bs: _with_normals(deformer, normal_set, bs, None))),
+            ]
         rows = [
+            *rows,
             ("points only (deform)", points_only),
             ("points, then normals (2 kernels)", two_kernels),
             ("points and normals, one pass", with_normals(True)),
@@ -113,8 +140,8 @@ def main() -> None:
         base = None
         for name, run in rows:
             per_frame = median_seconds(run, args.repeats) / len(frames) * 1000
-            base = per_frame if base is None else base
-            print(f"{mesh.point_count:>9} | {name:>34} | {per_frame:8.2f} | {per_frame / base:8.2f}")
+            base = per_frame if name.startswith("points only") else base  # each group against its points row
+            print(f"{mesh.point_count:>9} | {name:>34} | {per_frame:8.3f} | {per_frame / base:8.2f}")
         deformer.close()
 
 

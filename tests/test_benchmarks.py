@@ -34,7 +34,8 @@ def test_bench_bake_prints_a_row_a_format():
 def test_bench_compute_prints_every_row():
     out = run_benchmark("benchmarks/bench_compute.py", "--points", "3000", "--frames", "8", "--repeats", "1")
     names = ["points only", "2 kernels", "one pass", "normals, default", "normals off", "normals on"]
-    rows = [line for line in out.splitlines() if any(name in line for name in names)]
+    # (On CUDA four more rows, "..., Warp out", time the kernels without the copies to the host.)
+    rows = [line for line in out.splitlines() if any(name in line for name in names) and "Warp out" not in line]
     assert len(rows) == len(names), out
     assert all(float(row.split("|")[2]) > 0 for row in rows), out
 
