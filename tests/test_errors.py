@@ -246,6 +246,8 @@ BASE = {
     "convert": ["convert", "arm.obj", "-o", "sweep/m.ply"],
     "skeleton": ["skeleton", str(RIG), "--frame", "1", "-o", "sweep/s.bgeo"],
     "bake": ["bake", str(USD_SCENE), "-o", "sweep/b.usdc", "--device", "cpu"],
+    "export": ["export", "arm.obj", "--capture", "cap.json", "--rig", str(RIG), "--frames", "1-2",
+               "-o", "sweep/e.usda"],
     "weights limit": ["weights", "limit", "cap.json", "--max-influences", "1", "-o", "sweep/l.json"],
     "weights prune": ["weights", "prune", "cap.json", "--threshold", "0.2", "-o", "sweep/p.json"],
     "weights normalize": ["weights", "normalize", "cap.json", "-o", "sweep/n.json"],
@@ -282,10 +284,11 @@ def option_cases():
 
 
 def base_argv(command: str) -> list[str]:
-    """A command's base arguments; ``bake`` needs the shared USD scene and usd-core (skipped without)."""
-    if command == "bake":
-        if not USD_SCENE.is_file():
-            pytest.skip(f"{USD_SCENE} is not here (../shared/assets/usd)")
+    """A command's base arguments; ``bake`` needs the shared USD scene and usd-core, ``export`` usd-core
+    (skipped without)."""
+    if command == "bake" and not USD_SCENE.is_file():
+        pytest.skip(f"{USD_SCENE} is not here (../shared/assets/usd)")
+    if command in ("bake", "export"):
         pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
     return list(BASE[command])
 

@@ -1,5 +1,8 @@
-"""``warp-skin animate``: a mesh through a rig's animation, a glTF clip or a UsdSkel stage, in process
-or in chunks (in this process or over Dask).
+"""``warp-skin animate`` and ``warp-skin bake``: frames of an animation written as files.
+
+``animate``: a mesh through a rig's animation, a glTF clip or a UsdSkel stage, in process or in chunks
+(in this process or over Dask). ``bake``: a UsdSkel stage's skinning baked into point caches, as
+UsdSkel.BakeSkinning does.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from .options import (
     _add_method_options,
     _add_progress_option,
     _capture_form,
+    _device_name,
     _fps,
     _is_usd_scene,
     _method_options,
@@ -214,3 +218,41 @@ def add_parser(commands) -> None:
     _add_method_options(animate)
     _add_progress_option(animate)
     animate.set_defaults(run=_cmd_animate)
+    _add_bake_parser(commands)
+
+
+def _cmd_bake(args) -> int:
+    from ..pipeline.bake import bake_usd
+
+    output = Path(args.output)
+    if Path(args.scene).resolve() == output.resolve():
+        raise UsageError(f"-o {args.output}: is the scene itself; write the baked stage somewhere else")
+    frames = parse_frame_range(args.frames) if args.frames is not None else None
+    progress = _Progress(None, _progress_every(args), desc="warp-skin bake")
+
+    def frame_done(done: int, total: int) -> None:
+        progress.update(1, total=total)
+
+    try:
+        report = bake_usd(args.scene, output, frames=frames, device=_device_name(args.device), progress=frame_done)
+    finally:
+        progress.close()
+    for notice in report.notices:
+        print(f"warp-skin: notice: {notice}")
+    print(
+        f"warp-skin: baked {len(report.point_prims)} point prims and {len(report.xform_prims)} rigid transforms at "
+        f"{len(report.frames)} frames to {report.output}{progress.rate()}"
+    )
+    return 0
+
+
+def _add_bake_parser(commands) -> None:
+    bake = commands.add_parser(
+        "bake", help="bake a UsdSkel stage's skinning into point caches, as UsdSkel.BakeSkinning does"
+    )
+    bake.add_argument("scene", help="a UsdSkel stage (.usd, .usda, .usdc, .usdz)")
+    bake.add_argument("-o", "--output", required=True, help="the baked stage (.usd, .usda, .usdc)")
+    bake.add_argument("--frames", help="time codes to bake, e.g. 1-48 (default: the stage's whole range)")
+    bake.add_argument("--device", default="auto", help="cpu, cuda, cuda:N, or auto (CUDA when present)")
+    _add_progress_option(bake)
+    bake.set_defaults(run=_cmd_bake)

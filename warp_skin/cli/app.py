@@ -18,7 +18,7 @@ import warnings
 import numpy as np
 
 from ..errors import WarpSkinError
-from . import animate, bake, convert, deform, export, info, skeleton, weights
+from . import animate, convert, deform, export, info, skeleton, weights
 from .options import _check_options, _in_flags, _OneLineParser
 
 __all__ = ["build_parser", "main"]
@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"warp-skin {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_OneLineParser)
 
-    for family in (info, deform, animate, convert, skeleton, bake, export, weights):
+    for family in (info, deform, animate, convert, skeleton, export, weights):
         family.add_parser(commands)
     return parser
 
