@@ -71,7 +71,7 @@ def _cmd_animate(args) -> int:
             raise UsageError("animate: a mesh needs --rig (and --capture, unless the mesh file carries one)")
         if args.animation:
             raise UsageError("--animation: picks a glTF clip; a rig's channels are its animation")
-        mesh, capture = _mesh_and_capture(args)
+        mesh, capture = _mesh_and_capture(args.mesh, args.capture)
         rig = Rig.load(args.rig)
         source = RigSource(mesh, capture, rig, name=f"rig {args.rig}")
         _attach_shapes(args, source)

@@ -20,16 +20,16 @@ from .options import (
 __all__ = ["add_parser"]
 
 
-def _mesh_and_capture(args):
+def _mesh_and_capture(mesh_path: str, capture_path: str | None):
     """The mesh, and its capture: ``--capture``, else the one a Houdini mesh file carries."""
     from ..io.files import load_capture
     from ..io.mesh import load_mesh
 
-    mesh = load_mesh(args.mesh)
-    if args.capture:
-        return mesh, load_capture(args.capture)
+    mesh = load_mesh(mesh_path)
+    if capture_path:
+        return mesh, load_capture(capture_path)
     if mesh.capture is None:
-        raise UsageError(f"--capture: {args.mesh} carries no capture (no boneCapture); say which capture file")
+        raise UsageError(f"--capture: {mesh_path} carries no capture (no boneCapture); say which capture file")
     return mesh, mesh.capture
 
 
@@ -54,7 +54,7 @@ def _poses(args, capture) -> dict:
 def _cmd_deform(args) -> int:
     from ..pipeline.animation import PoseSequenceSource
 
-    mesh, capture = _mesh_and_capture(args)
+    mesh, capture = _mesh_and_capture(args.mesh, args.capture)
     poses = _poses(args, capture)
     if args.frame is not None:
         if args.frame not in poses:

@@ -34,8 +34,7 @@ def _export_source(args):
         raise UsageError("--animation: picks a glTF clip; a mesh is animated by --rig or --pose")
     if bool(args.rig) == bool(args.pose):
         raise UsageError("export: a mesh needs --rig or --pose (one of them), and --capture unless it carries one")
-    args.mesh = args.source
-    mesh, capture = _mesh_and_capture(args)
+    mesh, capture = _mesh_and_capture(args.source, args.capture)
     if args.rig:
         from ..model.rig import Rig
 

@@ -184,6 +184,15 @@ class GltfAsset:
                 raise FileFormatError(
                     f"{path}: nodes[{i}].rotation is a zero quaternion (glTF rotations are unit quaternions)"
                 )
+        # Every node's rest translation [N, 3], rotation [N, 4] and scale [N, 3], made once (a matrix
+        # node's entries are the identity's: its matrix replaces the TRS product).
+        identity = ("trs", np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]), np.ones(3))
+        self._rest_tables = {
+            name: np.array(
+                [(trs if trs[0] == "trs" else identity)[1 + k] for trs in self._rest_trs], dtype=np.float64
+            ).reshape(len(nodes), width)
+            for k, (name, width) in enumerate((("translation", 3), ("rotation", 4), ("scale", 3)))
+        }
         self._clips = {}
         names = _unique_names([a.name or f"animation{i}" for i, a in enumerate(gltf.animations or [])])
         for name, animation in zip(names, gltf.animations or [], strict=True):
@@ -327,15 +336,7 @@ class GltfAsset:
         count, node_count = len(times), len(self._rest_trs)
         # Every node's translation, rotation and scale at every time: the rest values, the clip's
         # samplers over them; matrix nodes are not animated (glTF: TRS only) and keep their matrix.
-        trs = {}
-        for k, path in enumerate(("translation", "rotation", "scale")):
-            rest = np.array(
-                [
-                    [0.0, 0.0, 0.0, 1.0][: 4 if k == 1 else 3] if node[0] == "matrix" else node[1 + k]
-                    for node in self._rest_trs
-                ]
-            )
-            trs[path] = np.repeat(rest.reshape(1, node_count, -1), count, axis=0)
+        trs = {path: np.repeat(rest[None], count, axis=0) for path, rest in self._rest_tables.items()}
         for (node, path), sampler in samplers.items():
             if path in trs and self._rest_trs[node][0] == "trs":
                 trs[path][:, node] = sampler.evaluate_at(times)

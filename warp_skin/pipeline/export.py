@@ -212,13 +212,13 @@ def export_usd_skel(source, path, frames=None, *, fps: float | None = None, meth
             name = _prim_name(skin.name, taken)
             taken.add(f"{name}_skeleton")
             capture, mesh = skin.capture, skin.mesh
-            joints = [_prim_name(p, set()) for p in capture.paths]
-            joints = [_prim_name(j, set(joints[:i])) for i, j in enumerate(joints)]
+            joint_names: set[str] = set()
+            joints = [_prim_name(p, joint_names) for p in capture.paths]
             indices, weights, needs_rest = _influences(capture)
             bind = np.linalg.inv(np.asarray(capture.rest_inverse, dtype=np.float64))
             xforms = np.stack([capture.resolve_xforms(poses[frame][number][0]) for frame in frame_list])
             if needs_rest:
-                joints.append(_prim_name("rest", set(joints)))
+                joints.append(_prim_name("rest", joint_names))
                 bind = np.concatenate([bind, np.eye(4)[None]])
                 xforms = np.concatenate([xforms, np.broadcast_to(np.eye(4), (len(frame_list), 1, 4, 4))], axis=1)
             # A joint's scale at the first frame moves into its bind transform: the skinning transforms
@@ -235,15 +235,18 @@ def export_usd_skel(source, path, frames=None, *, fps: float | None = None, meth
             animation = UsdSkel.Animation.Define(stage, skel_path.AppendChild("animation"))
             animation.CreateJointsAttr(Vt.TokenArray(joints))
             UsdSkel.BindingAPI.Apply(skeleton.GetPrim()).CreateAnimationSourceRel().SetTargets([animation.GetPath()])
+            translations_attr = animation.CreateTranslationsAttr()
+            rotations_attr = animation.CreateRotationsAttr()
+            scales_attr = animation.CreateScalesAttr()
             for frame, frame_xforms in zip(frame_list, xforms, strict=True):
                 matrices = Vt.Matrix4dArray.FromNumpy(np.ascontiguousarray(frame_xforms, dtype=np.float64))
                 translations, rotations, scales = UsdSkel.DecomposeTransforms(matrices)
                 recomposed = np.array(UsdSkel.MakeTransforms(translations, rotations, scales))
                 _check_decomposable(frame_xforms, recomposed, joints, f"{skin.name}: frame {frame:g}")
                 time = Usd.TimeCode(frame)
-                animation.CreateTranslationsAttr().Set(translations, time)
-                animation.CreateRotationsAttr().Set(rotations, time)
-                animation.CreateScalesAttr().Set(scales, time)
+                translations_attr.Set(translations, time)
+                rotations_attr.Set(rotations, time)
+                scales_attr.Set(scales, time)
             prim = UsdGeom.Mesh.Define(stage, root.GetPath().AppendChild(name))
             points = np.asarray(mesh.points, dtype=np.float32)
             faces = np.asarray(mesh.faces, dtype=np.int32).reshape(-1, 3)

@@ -17,12 +17,16 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..atomic import atomic_write
 from ..errors import UsageError, require
 from ..formats import ALEMBIC_SUFFIXES, HOUDINI_SUFFIXES, USD_SUFFIXES, suffix_of
+
+if TYPE_CHECKING:
+    from ..io.mesh import ObjRecords
 
 __all__ = ["WRITERS", "FrameOptions", "Writer", "output_suffixes", "save_frame", "writer_for"]
 
@@ -35,7 +39,7 @@ class FrameOptions:
 
     colors: np.ndarray | None = None
     capture_form: str | None = None
-    obj_records: object | None = None
+    obj_records: ObjRecords | None = None
 
 
 @dataclass(frozen=True)
