@@ -16,30 +16,13 @@ import warp_skin as ws
 from warp_skin import demo
 from warp_skin.io.files import Pose
 from warp_skin.pipeline.animation import GltfSource, PoseSequenceSource, RigSource
-from warp_skin.pipeline.export import export_usd_skel
+from warp_skin.pipeline.export_usd import export_usd_skel
 
 pxr = pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
-from pxr import Usd, UsdGeom, UsdSkel  # noqa: E402
+from pxr import Usd, UsdSkel  # noqa: E402
+from usd_reference import baked  # noqa: E402
 
 RIG = ROOT / "examples" / "arm_rig.json"
-
-
-def baked(path, frames) -> dict:
-    """Every mesh prim's points at each frame after ``UsdSkel.BakeSkinning`` of the stage, in world space."""
-    stage = Usd.Stage.Open(str(path))
-    assert UsdSkel.BakeSkinning(stage.Traverse())
-    out = {}
-    for prim in stage.Traverse():
-        if prim.IsA(UsdGeom.Mesh):
-            mesh, cache = UsdGeom.Mesh(prim), UsdGeom.XformCache()
-            rows = []
-            for frame in frames:
-                cache.SetTime(frame)
-                world = np.array(cache.GetLocalToWorldTransform(prim))
-                points = np.array(mesh.GetPointsAttr().Get(frame), dtype=np.float64)
-                rows.append(points @ world[:3, :3] + world[3, :3])
-            out[prim.GetName()] = np.stack(rows)
-    return out
 
 
 @pytest.fixture
@@ -127,8 +110,14 @@ def test_what_a_skel_animation_cannot_hold_is_refused(tmp_path, arm):
     mesh, rig, capture = arm
     sheared = np.eye(4)
     sheared[1, 0] = 0.3
-    poses = {1.0: Pose(xforms={p: sheared for p in capture.paths}, object_xform=None)}
-    with pytest.raises(ws.UsageError, match=r"frame 1: joint 'upper_cregion_0' has a transform a SkelAnimation"):
+    rest_world = np.linalg.inv(capture.rest_inverse)
+    poses = {  # a shear held from the first frame is the joint's bind; one that changes is refused
+        1.0: Pose(xforms={p: sheared @ rest_world[r] for r, p in enumerate(capture.paths)}, object_xform=None),
+        2.0: Pose(xforms=dict(zip(capture.paths, rest_world, strict=True)), object_xform=None),
+    }
+    with pytest.raises(
+        ws.UsageError, match=r"frame 2: joint 'upper_cregion_0' has a transform a skinned character's joint cannot hold"
+    ):
         export_usd_skel(PoseSequenceSource(mesh, capture, poses), tmp_path / "x.usda")
     moved = {1.0: Pose(xforms={p: np.eye(4) for p in capture.paths}, object_xform=np.diag([2.0, 1, 1, 1]))}
     with pytest.raises(ws.UsageError, match="has an object transform"):
@@ -150,8 +139,8 @@ def test_export_cli(tmp_path, arm):
     np.testing.assert_allclose(points, expected, atol=1e-5 * np.ptp(mesh.points, axis=0).max())
     for args, match in [
         (["arm.obj", "--capture", "cap.npz", "-o", "x.usda"], "a mesh needs --rig or --pose"),
-        (["arm.obj", "--capture", "cap.npz", "--rig", RIG, "-o", "x.glb"], "glTF output is not written"),
-        (["arm.obj", "--capture", "cap.npz", "--rig", RIG, "-o", "x.ply"], "a UsdSkel character is .usd"),
+        (["arm.obj", "--capture", "cap.npz", "--rig", RIG, "-o", "x.ply"], "a skinned character is .usd, .usda"),
+        (["arm.obj", "--capture", "cap.npz", "--rig", RIG, "-o", "x.usda", "--animation", "Wave"], "picks a glTF clip"),
     ]:
         assert_one_line_error(run_cli("export", *args, cwd=tmp_path), match)
     assert not (tmp_path / "x.usda").exists()

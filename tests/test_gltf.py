@@ -19,6 +19,7 @@ from warp_skin.pipeline.animation import deform_gltf
 
 pygltflib = pytest.importorskip("pygltflib", reason="pygltflib is not installed (the gltf extra)")
 from gltf_files import MORPH_DELTAS, MORPH_KEYS, MORPH_NORMALS, MORPH_TANGENTS, two_joint_file  # noqa: E402
+from gltf_spec import column_trs  # noqa: E402
 
 # --- an independent float64 glTF skinning reference --------------------------------------------------
 _DTYPES = {5121: np.uint8, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
@@ -38,21 +39,6 @@ def raw_accessor(gltf, index):
     if accessor.normalized:
         values /= np.iinfo(dtype).max
     return values
-
-
-def column_trs(t, r, s):
-    x, y, z, w = np.asarray(r, dtype=np.float64) / np.linalg.norm(r)
-    rotation = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-    m = np.eye(4)
-    m[:3, :3] = rotation @ np.diag(s)
-    m[:3, 3] = t
-    return m
 
 
 def reference_sample(gltf, animation_name, node, path, default, time):

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from pxr import Gf, UsdSkel, Vt
+from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
 
 
 def usdskel_skin(method, points, capture, xforms):
@@ -25,3 +25,22 @@ def usdskel_skin(method, points, capture, xforms):
     )
     assert ok
     return np.asarray(out)
+
+
+def baked(path, frames, by_path: bool = False) -> dict:
+    """Every mesh (point-based) prim's points at each frame after ``UsdSkel.BakeSkinning`` of the stage, in
+    world space: prim name (or path) -> shape [frames, N, 3]."""
+    stage = Usd.Stage.Open(str(path))
+    assert UsdSkel.BakeSkinning(stage.Traverse())
+    out = {}
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.PointBased):
+            based, cache = UsdGeom.PointBased(prim), UsdGeom.XformCache()
+            rows = []
+            for frame in frames:
+                cache.SetTime(frame)
+                world = np.array(cache.GetLocalToWorldTransform(prim))
+                points = np.array(based.GetPointsAttr().Get(frame), dtype=np.float64)
+                rows.append(points @ world[:3, :3] + world[3, :3])
+            out[str(prim.GetPath()) if by_path else prim.GetName()] = np.stack(rows)
+    return out

@@ -5,11 +5,12 @@ launches them. A Deformer holds its shapes' tables; the host model keeps none.
 
 from dataclasses import dataclass
 
+import numpy as np
 import warp as wp
 
 from ..model.shapes import BlendShapes
 
-__all__ = ["ShapeTables", "apply_shapes", "put_shapes"]
+__all__ = ["ShapeTables", "apply_shapes", "put_shapes", "target_weights"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,6 +84,27 @@ def blend_shape_target_weights(
     below = wp.where(lowest, falling, wp.where(lower_is_lowest or w >= lower, rising, 0.0))
     above = wp.where(highest, rising, wp.where(w <= upper or upper_is_highest, falling, 0.0))
     target_weights[pose, target] = wp.where(w <= position, below, above)
+
+
+def target_weights(shapes: BlendShapes, shape_weights) -> np.ndarray:
+    """shape [pose_count, target_count] float32: every target's weight (all shapes' targets in order) from
+    the shapes' weights [pose_count, shape_count], as the kernels weight them (on the CPU)."""
+    from .._runtime import init_warp
+
+    init_warp()
+    weights = np.ascontiguousarray(shape_weights, dtype=np.float32).reshape(-1, shapes.shape_count)
+    table = {name: wp.array(values, device="cpu") for name, values in shapes.target_table().items()}
+    out = wp.zeros((len(weights), len(table["shape"])), dtype=wp.float32, device="cpu")
+    if out.size:
+        wp.launch(
+            blend_shape_target_weights,
+            dim=out.shape,
+            inputs=[wp.array(weights, dtype=wp.float32, device="cpu"), table["shape"], table["lower"]]
+            + [table["position"], table["upper"], table["flags"]],
+            outputs=[out],
+            device="cpu",
+        )
+    return out.numpy()
 
 
 @wp.kernel

@@ -202,6 +202,11 @@ class GltfAsset:
             raise FileFormatError(f"{path}: no mesh (no node with a mesh)")
 
     # --- nodes ---
+    @property
+    def node_parents(self) -> np.ndarray:
+        """shape [node_count], int64: each node's parent node (-1: a root of the scene)."""
+        return self._parents.copy()
+
     def _topological_order(self) -> list[int]:
         order, state = [], {}
 

@@ -44,6 +44,7 @@ import numpy as np
 
 from ..atomic import input_file
 from ..errors import (
+    CaptureError,
     FileFormatError,
     GeometryFormatError,
     MissingPackageError,
@@ -53,7 +54,7 @@ from ..errors import (
     require,
 )
 from ..formats import HOUDINI_SUFFIXES, has_suffix
-from ..model.capture import Capture
+from ..model.capture import Capture, region_parents
 from ..model.checks import finite_array
 
 __all__ = [
@@ -61,6 +62,7 @@ __all__ = [
     "HOUDINI_SUFFIXES",
     "GeometryFile",
     "AttributeChanges",
+    "capture_hierarchy",
     "deformable_attributes",
     "is_houdini_path",
     "Skeleton",
@@ -1516,6 +1518,43 @@ def save_skeleton(path, skeleton: Skeleton) -> None:
     write_geometry(path, skeleton_geometry(skeleton.names, skeleton.xforms, skeleton.parents))
 
 
+def _joint_of_region(entry: str, joints: dict) -> int | None:
+    """The joint (index in ``joints``, name -> index) a region's ``pCaptPath`` entry names: the entry
+    itself, its SOP path, or the path's last component without a ``cregion`` suffix
+    (``"arm/upper/cregion 0"`` -> ``upper``); None when none matches."""
+    candidates = [entry, entry.split(" ")[0]]
+    sop = entry.split(" ")[0].rstrip("/")
+    parts = [p for p in sop.split("/") if p]
+    if parts and parts[-1].startswith("cregion"):
+        parts = parts[:-1]
+    if parts:
+        candidates.append(parts[-1])
+    return next((joints[c] for c in candidates if c in joints), None)
+
+
+def capture_hierarchy(geometry: GeometryFile, capture: Capture) -> np.ndarray | None:
+    """shape [region_count], int64: each capture region's parent region (-1: a root), from the detail
+    arrays a KineFX capture carries (``capt_names``, ``capt_parents``), regions matched to joints by name
+    as :func:`load_skeleton_pose` matches them; None for a capture without them.
+
+    Raises:
+        GeometryFormatError: ``capt_parents`` not one index a ``capt_names`` entry, or a cycle.
+    """
+    names = geometry.string_arrays("detail", "capt_names")
+    parents = geometry.arrays("detail", "capt_parents")
+    if names is None or parents is None:
+        return None
+    names, parents = names[0], parents[0].reshape(-1).astype(np.int64)
+    if len(parents) != len(names):
+        raise GeometryFormatError(f"detail attribute capt_parents: {len(parents)} parents for {len(names)} capt_names")
+    joints = {name: i for i, name in enumerate(names)}
+    region_joints = [_joint_of_region(entry, joints) for entry in capture.paths]
+    try:
+        return region_parents([-1 if j is None else j for j in region_joints], parents)
+    except CaptureError as error:
+        raise GeometryFormatError(f"detail attribute capt_parents: {error}") from None
+
+
 def load_skeleton_pose(path, capture: Capture) -> np.ndarray:
     """Region world transforms from a KineFX skeleton file: one point per joint (``name``, ``transform``
     3x3, ``P``), joints matched to ``pCaptPath`` entries by name.
@@ -1543,14 +1582,7 @@ def load_skeleton_pose(path, capture: Capture) -> np.ndarray:
     joints = {name: i for i, name in enumerate(names)}
     xforms, missing = np.zeros((capture.region_count, 4, 4)), []
     for region, entry in enumerate(capture.paths):
-        candidates = [entry, entry.split(" ")[0]]
-        sop = entry.split(" ")[0].rstrip("/")
-        parts = [p for p in sop.split("/") if p]
-        if parts and parts[-1].startswith("cregion"):
-            parts = parts[:-1]
-        if parts:
-            candidates.append(parts[-1])
-        joint = next((joints[c] for c in candidates if c in joints), None)
+        joint = _joint_of_region(entry, joints)
         if joint is None:
             missing.append(entry)
             continue

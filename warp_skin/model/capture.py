@@ -21,6 +21,7 @@ __all__ = [
     "Capture",
     "CaptureError",
     "ordered_pairs",
+    "region_parents",
     "top_pairs",
     "REGION_SHAPE_NAMES",
     "REGION_SHAPE_OFFSET",
@@ -381,6 +382,46 @@ def _shown(value) -> str:
     """A value for a message, cut short."""
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def region_parents(region_joints, joint_parents) -> np.ndarray:
+    """shape [region_count], int64: each region's parent region (-1: a root), from the joint each region
+    follows (``region_joints``, -1 for none) and the joints' hierarchy (``joint_parents``, -1 a root): a
+    region's parent is the region of its joint's nearest ancestor that some region follows.
+
+    Raises:
+        CaptureError: the joints' hierarchy has a cycle, or a parent index out of range.
+    """
+    joints = np.asarray(region_joints, dtype=np.int64).reshape(-1)
+    parents = np.asarray(joint_parents, dtype=np.int64).reshape(-1)
+    if np.any(parents >= len(parents)) or np.any(parents < -1):
+        raise CaptureError(f"joint parents: an index past the {len(parents)} joints")
+    region_of = np.full(len(parents), -1, dtype=np.int64)
+    for region, joint in enumerate(joints):
+        if 0 <= joint < len(parents) and region_of[joint] < 0:
+            region_of[joint] = region
+    out = np.full(len(joints), -1, dtype=np.int64)
+    for region, joint in enumerate(joints):
+        if not 0 <= joint < len(parents):
+            continue
+        ancestor, steps = parents[joint], 0
+        while ancestor >= 0 and region_of[ancestor] < 0:
+            ancestor, steps = parents[ancestor], steps + 1
+            if steps > len(parents):
+                raise CaptureError(f"joint parents: joint {joint} is its own ancestor (a cycle)")
+        if ancestor >= 0:
+            out[region] = region_of[ancestor]
+    state = np.zeros(len(joints), dtype=np.int8)
+    for region in range(len(joints)):  # a cycle among the regions' own joints
+        chain = []
+        while region >= 0 and state[region] == 0:
+            state[region] = 1
+            chain.append(region)
+            region = out[region]
+        if region >= 0 and state[region] == 1:
+            raise CaptureError(f"joint parents: region {region} is its own ancestor (a cycle)")
+        state[chain] = 2
+    return out
 
 
 def ordered_pairs(indices, weights) -> tuple[np.ndarray, np.ndarray]:

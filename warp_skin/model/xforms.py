@@ -119,6 +119,57 @@ def quat_matrices(q) -> np.ndarray:
     return matrices
 
 
+def matrix_quats(rotations) -> np.ndarray:
+    """shape [..., 4]: the unit quaternions (x, y, z, w) of row-vector rotations [..., 3, 3] or [..., 4, 4]
+    (the inverse of :func:`quat_matrices`), from the largest of the four candidate divisors (Shepperd's
+    choice: no cancellation), with w >= 0."""
+    m = np.swapaxes(np.asarray(rotations, dtype=np.float64)[..., :3, :3], -1, -2)  # column-vector form
+    trace = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    candidates = np.stack(
+        [
+            # 4w^2, 4x^2, 4y^2, 4z^2 and, for each, the quaternion times 4 * that component
+            np.stack(
+                [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1], 1 + trace], -1
+            ),
+            np.stack(
+                [
+                    1 + 2 * m[..., 0, 0] - trace,
+                    m[..., 0, 1] + m[..., 1, 0],
+                    m[..., 0, 2] + m[..., 2, 0],
+                    m[..., 2, 1] - m[..., 1, 2],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    m[..., 0, 1] + m[..., 1, 0],
+                    1 + 2 * m[..., 1, 1] - trace,
+                    m[..., 1, 2] + m[..., 2, 1],
+                    m[..., 0, 2] - m[..., 2, 0],
+                ],
+                -1,
+            ),
+            np.stack(
+                [
+                    m[..., 0, 2] + m[..., 2, 0],
+                    m[..., 1, 2] + m[..., 2, 1],
+                    1 + 2 * m[..., 2, 2] - trace,
+                    m[..., 1, 0] - m[..., 0, 1],
+                ],
+                -1,
+            ),
+        ],
+        axis=-2,
+    )
+    diagonal = np.stack(
+        [1 + trace, 1 + 2 * m[..., 0, 0] - trace, 1 + 2 * m[..., 1, 1] - trace, 1 + 2 * m[..., 2, 2] - trace], -1
+    )
+    best = np.argmax(diagonal, axis=-1)
+    q = np.take_along_axis(candidates, best[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:] < 0, -q, q)
+
+
 def trs_matrix(t, r, s) -> np.ndarray:
     """shape [4, 4]: row-vector ``S . R . T`` from translation ``t``, quaternion ``r`` (x, y, z, w), scale ``s``.
 

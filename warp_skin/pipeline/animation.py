@@ -30,7 +30,7 @@ import numpy as np
 
 from ..atomic import make_folders
 from ..errors import UsageError
-from ..model.capture import Capture
+from ..model.capture import Capture, region_parents
 from ..model.checks import finite_number, positive_number
 from ..model.rig import Rig
 
@@ -81,6 +81,8 @@ class Skin:
         shapes: its blend shapes (:class:`~warp_skin.BlendShapes`), applied before skinning, or None.
         method: the skinning method its file asks for (a USD prim's ``skinningMethod``), used where a
             run's method is the default ``"linear"``; None: the run's.
+        parents: shape [region_count], int64: each region's parent region (-1: a root) where the source
+            knows a hierarchy (a glTF skin's nodes, a KineFX capture's ``capt_parents``), or None.
     """
 
     name: str
@@ -88,6 +90,17 @@ class Skin:
     capture: Capture
     shapes: object = None
     method: str | None = None
+    parents: np.ndarray | None = None
+
+
+def mesh_skin(mesh, capture: Capture) -> Skin:
+    """A mesh file's skin, with the hierarchy a Houdini file's KineFX capture carries."""
+    parents = None
+    if getattr(mesh, "houdini", None) is not None:
+        from ..io.houdini import capture_hierarchy
+
+        parents = capture_hierarchy(mesh.houdini, capture)
+    return Skin(str(getattr(mesh, "source", None) or "mesh"), mesh, capture, parents=parents)
 
 
 @dataclass(eq=False)
@@ -120,7 +133,7 @@ class RigSource:
         rig.check_capture(capture)
         self.name = name
         self.rig = rig
-        self.skins = [Skin(str(getattr(mesh, "source", None) or "mesh"), mesh, capture)]
+        self.skins = [mesh_skin(mesh, capture)]
         self.fps = rig.fps
 
     def default_frames(self) -> list[float]:
@@ -142,7 +155,14 @@ class GltfSource:
         self.asset = asset
         self.clip = clip
         self.fps = float(fps)
-        self.skins = [Skin(m.name, m.to_mesh(), m.capture, m.shapes) for m in asset.meshes]
+        self.skins = [
+            Skin(m.name, m.to_mesh(), m.capture, m.shapes, parents=region_parents(m.joint_nodes, asset.node_parents))
+            for m in asset.meshes
+        ]
+
+    def for_clip(self, clip: str) -> GltfSource:
+        """The same asset posed by another of its clips, at the same fps."""
+        return GltfSource(self.asset, clip, self.fps)
 
     def default_frames(self) -> list[float]:
         last = 1 + int(np.ceil(self.asset.durations[self.clip] * self.fps - 1e-9))
@@ -263,7 +283,7 @@ class PoseSequenceSource:
                 at = f"frame {frame:g}: " if len(poses) > 1 else ""
                 raise type(error)(f"{name}: {at}{error}") from None
         self.name = name
-        self.skins = [Skin(str(getattr(mesh, "source", None) or "mesh"), mesh, capture)]
+        self.skins = [mesh_skin(mesh, capture)]
         self._poses = poses
         self.fps = 24.0
 
