@@ -4,7 +4,9 @@ The mesh is a ``--points`` grid (two triangles a square) in the x-z plane, symme
 capture of ``--influences`` slots over ``--regions`` regions named in left/right pairs. ``transfer`` moves
 the weights onto the same grid lifted by a bump, a tenth of whose points lie past the match distance and
 are inpainted. Each cell is the median of ``--repeats`` runs after one warm-up (the warm-up compiles the
-kernels); the device is ``--device`` (CPU: Warp runs a CPU launch on one thread).
+kernels); the device is ``--device``. On the CPU, smooth and mirror run in point chunks on every core
+the process may use, and again on one thread (``threads=1``) in the same run, their ratio the last
+column.
 
     python benchmarks/bench_weights.py                     # 1M points, 32 regions, K = 4
     python benchmarks/bench_weights.py --points 200000 --device cuda:0
@@ -73,6 +75,8 @@ def main() -> None:
         f"{args.device}; {len(points)} points, {len(faces)} triangles, {args.regions} regions, K={args.influences}; "
         f"median of {args.repeats} after one warm-up"
     )
+    cpu = args.device == "cpu"
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     rows = [
         ("limit K=2", lambda: weights.limit(capture, 2)),
         ("prune 0.1", lambda: weights.prune(capture, 0.1)),
@@ -80,15 +84,27 @@ def main() -> None:
         (f"smooth x{args.iterations}", lambda: weights.smooth(capture, faces, iterations=args.iterations,
                                                              device=args.device)),
         ("mirror x", lambda: weights.mirror(capture, points, axis="x", device=args.device)),
+        *(
+            [
+                (f"smooth x{args.iterations}, 1 thread",
+                 lambda: weights.smooth(capture, faces, iterations=args.iterations, device="cpu", threads=1)),
+                ("mirror x, 1 thread", lambda: weights.mirror(capture, points, axis="x", device="cpu", threads=1)),
+            ]
+            if cpu
+            else []
+        ),
         (f"transfer ({bump.mean():.0%} inpainted)",
          lambda: weights.transfer(points, faces, capture, lifted, faces, max_distance=0.05, device=args.device)),
     ]  # fmt: skip
     print()
-    print(f"{'tool':>26} | {'seconds':>8} | {'M points/s':>10}")
-    print("-" * 52)
+    print(f"{'tool':>30} | {'seconds':>8} | {'M points/s':>10} | {f'{cores} threads / 1':>14}")
+    print("-" * 72)
+    timed = {}
     for name, run in rows:
-        seconds = median_seconds(run, args.repeats)
-        print(f"{name:>26} | {seconds:8.3f} | {len(points) / seconds / 1e6:10.2f}")
+        timed[name] = seconds = median_seconds(run, args.repeats)
+        one = timed.get(name.removesuffix(", 1 thread")) if name.endswith(", 1 thread") else None
+        ratio = f"{seconds / one:13.2f}x" if one else ""
+        print(f"{name:>30} | {seconds:8.3f} | {len(points) / seconds / 1e6:10.2f} | {ratio:>14}")
 
 
 if __name__ == "__main__":

@@ -141,3 +141,88 @@ def test_vectorized_reference_equals_the_loop_reference(rng):
             lbs(points, indices, weights, rest_inverse, xforms, normalize=normalize),
             atol=1e-10,
         )
+
+
+# --- the weight tools' CPU chunks ------------------------------------------------------------------
+WEIGHT_RUNS = 8
+GRID = 364  # 364 x 364 = 132,496 points: every one of 8 chunks of at least 16,384 points
+MIRROR_HALF = 8 * 16384 + 500  # target-side points: the nearest-point queries fill 8 chunks too
+
+WEIGHT_CHILD = """
+import sys, numpy as np, warp_skin as ws
+from warp_skin.device import weights as wt
+data = np.load(sys.argv[1])
+def capture(prefix, count):
+    return ws.Capture(indices=data[prefix + "indices"], weights=data[prefix + "weights"],
+                      paths=[str(p) for p in data["paths"]], rest_inverse=np.tile(np.eye(4), (8, 1, 1)),
+                      region_shapes=np.ones((8, 4)))
+smoothed = wt.smooth(capture("grid_", 0), data["faces"], iterations=6, step=0.5, max_influences=8, device="cpu",
+                     threads=8)
+mirrored = wt.mirror(capture("mirror_", 0), data["mirror_points"], axis="x", device="cpu", threads=8)
+np.savez(sys.argv[2], smoothed=wt.dense_weights(smoothed), indices=mirrored.indices, weights=mirrored.weights)
+"""
+
+
+def grid_faces(side: int) -> np.ndarray:
+    corner = (np.arange(side - 1)[:, None] * side + np.arange(side - 1)[None, :]).reshape(-1)
+    return np.concatenate([np.stack([corner, corner + 1, corner + side], 1),
+                           np.stack([corner + 1, corner + side + 1, corner + side], 1)])  # fmt: skip
+
+
+@pytest.mark.slow
+def test_weight_tools_in_fresh_processes_use_every_chunk_and_match_the_reference(tmp_path):
+    """smooth and mirror on 8 CPU threads, every chunk in use, in fresh processes: the smoothed weights
+    equal a float64 Laplacian of the same steps, the mirrored ones the nearest mirrored point's (k-d tree)."""
+    spatial = pytest.importorskip("scipy.spatial", reason="scipy is not installed (the weights extra)")
+    rng = np.random.default_rng(5)
+    n = GRID * GRID
+    faces = grid_faces(GRID)
+    grid_indices, grid_weights = random_capture_arrays(rng, n, 3, 8, pad_fraction=0.2)
+    right = rng.uniform(-1, 1, size=(MIRROR_HALF, 3))
+    right[:, 0] = np.abs(right[:, 0]) + 0.01
+    points = np.concatenate([right, right * [-1.0, 1.0, 1.0] + rng.normal(scale=1e-4, size=right.shape)])
+    mirror_indices, mirror_weights = random_capture_arrays(rng, len(points), 2, 8, pad_fraction=0.0)
+    paths = np.array([f"{side}_b{i}/cregion 0" for side in ("L", "R") for i in range(4)])
+    np.savez(tmp_path / "case.npz", grid_indices=grid_indices.astype(np.int32), grid_weights=grid_weights,
+             faces=faces, mirror_indices=mirror_indices.astype(np.int32), mirror_weights=mirror_weights,
+             mirror_points=points, paths=paths)  # fmt: skip
+    # float64 references
+    dense = np.zeros((n, 8))
+    np.add.at(dense, (np.repeat(np.arange(n), 3)[grid_indices.reshape(-1) >= 0], grid_indices[grid_indices >= 0]),
+              grid_weights[grid_indices >= 0])  # fmt: skip
+    sums = dense.sum(axis=1, keepdims=True)
+    dense /= np.where(sums > 0, sums, 1.0)
+    edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
+    both = np.concatenate([edges, edges[:, ::-1]])
+    counts = np.bincount(both[:, 0], minlength=n)
+    for _ in range(6):
+        total = np.zeros_like(dense)
+        np.add.at(total, both[:, 0], dense[both[:, 1]])
+        dense = np.where(counts[:, None] > 0, 0.5 * dense + 0.5 * total / np.maximum(counts, 1)[:, None], dense)
+    sums = dense.sum(axis=1, keepdims=True)  # the result's K = R pairs, renormalized (unweighted points add 0)
+    dense /= np.where(sums > 0, sums, 1.0)
+    sources, targets = np.arange(MIRROR_HALF), np.arange(MIRROR_HALF, len(points))
+    _, nearest = spatial.cKDTree(points[sources]).query(points[targets] * [-1.0, 1.0, 1.0])
+    partner = np.array([4, 5, 6, 7, 0, 1, 2, 3])
+    expected_indices = mirror_indices.copy()
+    expected_indices[targets] = partner[mirror_indices[sources[nearest]]]
+    expected_weights = mirror_weights.astype(np.float32)
+    expected_weights[targets] = expected_weights[sources[nearest]]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    command = [sys.executable, "-c", WEIGHT_CHILD, str(tmp_path / "case.npz")]
+    warm = subprocess.run([*command, str(tmp_path / "warm.npz")], capture_output=True, text=True, env=env, timeout=300)
+    assert warm.returncode == 0, warm.stderr[-2000:]  # compiles the kernels once; the runs below load them
+
+    def run(number):
+        out = str(tmp_path / f"w{number}.npz")
+        return subprocess.run([*command, out], capture_output=True, text=True, env=env, timeout=300)
+
+    with ThreadPoolExecutor(2) as pool:
+        results = list(pool.map(run, range(WEIGHT_RUNS)))
+    failures = [(run, r.returncode, r.stderr.strip()[-300:]) for run, r in enumerate(results) if r.returncode != 0]
+    assert not failures, f"{len(failures)} of {WEIGHT_RUNS} fresh processes failed: {failures[:3]}"
+    for run in range(WEIGHT_RUNS):
+        out = np.load(tmp_path / f"w{run}.npz")
+        np.testing.assert_allclose(out["smoothed"], dense, atol=2e-5)
+        np.testing.assert_array_equal(out["indices"], expected_indices)
+        np.testing.assert_array_equal(out["weights"], expected_weights)

@@ -11,7 +11,6 @@ pose count (made once) and its launch cache, and each call returns a fresh array
 numpy in gives numpy out; a Warp array in gives a Warp array out, on its device, without a host copy.
 """
 
-import os
 import threading
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple
@@ -23,7 +22,7 @@ from ..errors import RigError, ShapeError, UsageError
 from ..model.capture import Capture
 from ..model.checks import finite_array
 from . import skinning
-from .launching import CpuPool, LaunchCache
+from .launching import CpuPool, LaunchCache, default_threads
 from .options import METHODS, method_code
 from .shapes import apply_shapes, put_shapes
 from .vectors import VectorSet, put_vectors, skin_points_and_normals, skin_quaternions, skin_vectors
@@ -52,14 +51,6 @@ class _Output(NamedTuple):
     array: object
     host: np.ndarray | None
     fetch: bool = False
-
-
-def _default_threads() -> int:
-    """The cores this process may run on (its CPU affinity where the platform tells it)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on every platform
-        return os.cpu_count() or 1
 
 
 class Deformer:
@@ -126,7 +117,7 @@ class Deformer:
         )
         self.device = self.model.device
         self.requires_grad = bool(requires_grad)
-        self.threads = threads or _default_threads()
+        self.threads = threads or default_threads()
         self.blend = self._upload_blend(blend) if blend is not None else None
         self.shapes = self._check_shapes(shapes)
         # The blend shapes' device tables belong to this Deformer (made once here), not to the host model.

@@ -16,6 +16,7 @@ repacks only the arguments that changed, which on small meshes costs less than `
 them all), argument views and chunk plans. It belongs to one thread and is never shared.
 """
 
+import os
 import threading
 import weakref
 from concurrent.futures import ThreadPoolExecutor
@@ -24,7 +25,16 @@ import numpy as np
 
 from .. import _runtime
 
-__all__ = ["CPU_TILE_LOCK", "MIN_POINTS_PER_CHUNK", "CpuPool", "LaunchCache", "launch", "launch_point_chunks", "view"]
+__all__ = [
+    "CPU_TILE_LOCK",
+    "MIN_POINTS_PER_CHUNK",
+    "CpuPool",
+    "LaunchCache",
+    "default_threads",
+    "launch",
+    "launch_point_chunks",
+    "view",
+]
 
 MIN_POINTS_PER_CHUNK = 16384
 """Below this many points a CPU chunk is not worth a thread: a launch costs microseconds, a point ~20 ns."""
@@ -34,6 +44,14 @@ CPU_TILE_LOCK = threading.Lock()
 
 _pool_ready: set = set()
 _pool_ready_lock = threading.Lock()
+
+
+def default_threads() -> int:
+    """The cores this process may run on (its CPU affinity where the platform tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on every platform
+        return os.cpu_count() or 1
 
 
 class LaunchCache:

@@ -19,6 +19,7 @@ weights are non-negative and sum to 1 on every captured point. Kernels run on th
 launched from the calling thread (no worker pool).
 """
 
+import contextlib
 import dataclasses
 import math
 import re
@@ -30,6 +31,7 @@ from .. import _runtime
 from ..errors import CaptureError, UsageError, require
 from ..model.capture import Capture, ordered_pairs, top_pairs
 from ..model.checks import finite_array, finite_number, whole_number
+from .launching import CpuPool, LaunchCache, default_threads, launch_point_chunks
 
 __all__ = [
     "SIDE_PATTERNS",
@@ -99,7 +101,38 @@ def smooth_weights_step(
 
 
 @wp.kernel
+def smooth_weights_rows(
+    first: int,
+    starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+    moving: wp.array(dtype=wp.int32),
+    step: float,
+    weights: wp.array2d(dtype=wp.float32),
+    # outputs
+    smoothed: wp.array2d(dtype=wp.float32),
+):
+    """:func:`smooth_weights_step` a point at a time, every region in the thread (rows read whole: the
+    CPU's chunked form). Launch: ``dim = points of the chunk``, point ``first + tid``."""
+    point = first + wp.tid()
+    begin = starts[point]
+    count = starts[point + 1] - begin
+    regions = weights.shape[1]
+    if moving[point] == 0 or count == 0:
+        for region in range(regions):
+            smoothed[point, region] = weights[point, region]
+        return
+    share = step / float(count)
+    for region in range(regions):
+        smoothed[point, region] = (1.0 - step) * weights[point, region]
+    for k in range(count):
+        neighbour = neighbours[begin + k]
+        for region in range(regions):
+            smoothed[point, region] = smoothed[point, region] + share * weights[neighbour, region]
+
+
+@wp.kernel
 def nearest_in_grid(
+    first: int,
     grid: wp.uint64,
     grid_points: wp.array(dtype=wp.vec3),
     queries: wp.array(dtype=wp.vec3),
@@ -108,8 +141,9 @@ def nearest_in_grid(
     nearest: wp.array(dtype=wp.int32),
     distances: wp.array(dtype=wp.float32),
 ):
-    """The grid point nearest each query within ``radius`` (-1 if none); ties go to the lower index."""
-    i = wp.tid()
+    """The grid point nearest each query within ``radius`` (-1 if none); ties go to the lower index.
+    Launch: ``dim = queries of the chunk``, query ``first + tid``."""
+    i = first + wp.tid()
     q = queries[i]
     best = int(-1)  # noqa: UP018  (Warp variables the loop updates)
     best_distance = float(radius)  # noqa: UP018
@@ -258,6 +292,7 @@ def smooth(
     group=None,
     max_influences: int | None = None,
     device=None,
+    threads: int | None = None,
 ) -> Capture:
     """Laplacian smoothing of the weights over the mesh's edges.
 
@@ -275,6 +310,7 @@ def smooth(
         max_influences: K of the result (default the input's); smoothing spreads a point's weight to
             its neighbours' regions.
         device: Warp device.
+        threads: CPU cores the steps run on, in point chunks (default: the process's); ignored on CUDA.
 
     Returns:
         a new Capture.
@@ -311,9 +347,21 @@ def smooth(
             wp.array(moving, dtype=wp.int32, device=device),
             float(step),
         ]
-        for _ in range(iterations):
-            wp.launch(smooth_weights_step, dim=dense.shape, inputs=[*inputs, current], outputs=[other], device=device)
-            current, other = other, current
+        if device.is_cuda:  # a thread a (point, region): neighbouring threads read neighbouring floats
+            for _ in range(iterations):
+                wp.launch(
+                    smooth_weights_step, dim=dense.shape, inputs=[*inputs, current], outputs=[other], device=device
+                )
+                current, other = other, current
+        else:  # a thread a point, in point chunks on every core
+            with _cpu_chunks(threads) as (cache, pool):
+                for _ in range(iterations):
+                    launch_point_chunks(
+                        smooth_weights_rows, device, n, 1,
+                        lambda _pose, first, count, current=current, other=other: [first, *inputs, current, other],
+                        cache=cache, pool=pool,
+                    )  # fmt: skip
+                    current, other = other, current
         dense = current.numpy()
     held = moving == 0
     out_k = max(k, capture.max_influences) if held.any() else k
@@ -367,6 +415,7 @@ def mirror(
     rename=None,
     tolerance: float | None = None,
     device=None,
+    threads: int | None = None,
 ) -> Capture:
     """Mirror weights across the plane ``axis = 0``: each point on the target side takes the weights of the
     source-side point nearest its mirror image, with region names swapped; points on the plane (within
@@ -380,6 +429,8 @@ def mirror(
         rename: text pairs swapped both ways (``[("L_", "R_")]``); default :data:`SIDE_PATTERNS`.
         tolerance: how far from the plane a point counts as on it (default 1e-5 of the mesh's size).
         device: Warp device.
+        threads: CPU cores the nearest-point search runs on, in chunks (default: the process's); ignored
+            on CUDA.
     """
     if axis not in ("x", "y", "z"):
         raise UsageError(f"axis: {axis!r} is not x, y or z")
@@ -400,7 +451,7 @@ def mirror(
         raise UsageError(f"source: no point on the {source}{axis} side to mirror from")
     images = points[targets].copy()
     images[:, a] = -images[:, a]
-    nearest = _nearest(points[sources], images, scale, _device(device))
+    nearest = _nearest(points[sources], images, scale, _device(device), threads)
     chosen = sources[nearest]
     indices, weights = capture.indices.copy(), capture.weights.copy()
     taken = capture.indices[chosen]
@@ -409,11 +460,23 @@ def mirror(
     return _with_weights(capture, indices, weights)
 
 
-def _nearest(grid_points: np.ndarray, queries: np.ndarray, scale: float, device) -> np.ndarray:
-    """Index of the grid point nearest each query (a hash grid; the radius doubled for queries it missed)."""
+@contextlib.contextmanager
+def _cpu_chunks(threads: int | None):
+    """(a launch cache, a pool of ``threads`` workers, default the process's cores) for point chunks on
+    the CPU, the pool ended when the block does."""
+    pool = CpuPool(default_threads() if threads is None else _whole("threads", threads, 1))
+    try:
+        yield LaunchCache(), pool
+    finally:
+        pool.close()
+
+
+def _nearest(grid_points: np.ndarray, queries: np.ndarray, scale: float, device, threads: int | None) -> np.ndarray:
+    """Index of the grid point nearest each query (a hash grid; the radius doubled for queries it missed);
+    on the CPU in query chunks on ``threads`` cores."""
     grid_array = wp.array(grid_points.astype(np.float32), dtype=wp.vec3, device=device)
     count = len(grid_points)
-    radius = max(scale, 1e-6) * 2.0 / max(count, 1) ** (1.0 / 3.0)
+    radius = max(scale, 1e-6) * 2.0 / max(count, 1) ** 0.5  # a mesh is a surface: spacing ~ size / sqrt(N)
     found = np.full(len(queries), -1, dtype=np.int64)
     pending = np.arange(len(queries))
     while len(pending):
@@ -423,8 +486,13 @@ def _nearest(grid_points: np.ndarray, queries: np.ndarray, scale: float, device)
         query_array = wp.array(queries[pending].astype(np.float32), dtype=wp.vec3, device=device)
         nearest = wp.empty(len(pending), dtype=wp.int32, device=device)
         distances = wp.empty(len(pending), dtype=wp.float32, device=device)
-        wp.launch(nearest_in_grid, dim=len(pending), inputs=[grid.id, grid_array, query_array, float(radius)],
-                  outputs=[nearest, distances], device=device)  # fmt: skip
+        params = [grid.id, grid_array, query_array, float(radius), nearest, distances]
+        if device.is_cuda:
+            wp.launch(nearest_in_grid, dim=len(pending), inputs=[0, *params], device=device)
+        else:
+            with _cpu_chunks(threads) as (cache, pool):
+                chunk_params = lambda _pose, first, _count, params=params: [first, *params]  # noqa: E731
+                launch_point_chunks(nearest_in_grid, device, len(pending), 1, chunk_params, cache=cache, pool=pool)
         hits = nearest.numpy()
         found[pending[hits >= 0]] = hits[hits >= 0]
         pending = pending[hits < 0]
