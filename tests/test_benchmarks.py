@@ -48,3 +48,11 @@ def test_bench_convert_prints_every_row():
     rows = [line for line in out.splitlines() if "|" in line and any(name in line for name in names)]
     assert len(rows) == len(names) and all(float(row.split("|")[1]) > 0 for row in rows), out
     assert re.search(r"poses per clip: \d+x faster", out), out
+
+
+def test_bench_decompose_prints_ours_and_dem_bones():
+    pytest.importorskip("py_dem_bones", reason="py-dem-bones is not installed (the test extra)")
+    out = run_benchmark("benchmarks/bench_decompose.py", "--rings", "30", "--segments", "12", "--frames", "6",
+                        "--bones", "3")  # fmt: skip
+    assert "warp_skin decompose, 30 rounds" in out and "Dem Bones (py-dem-bones), 30 iterations" in out
+    assert "x Dem Bones" in out

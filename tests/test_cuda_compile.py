@@ -83,6 +83,7 @@ FEATURE_MODULES = {
     "warp_skin.device.mush": "Delta Mush smoothing, face normals, frames",
     "warp_skin.device.capturing": "Capture SOP and Capture Proximity weights",
     "warp_skin.device.weights": "the Laplacian step, the hash-grid nearest point, the closest point on a wp.Mesh",
+    "warp_skin.decomposition.bones": "the decomposition: bone fits, each point's weight solve, reconstruction",
 }
 
 

@@ -41,6 +41,8 @@ def arm(tmp_path_factory):
     xforms = dict(zip(capture.paths, rig.region_xforms(12.0), strict=True))
     ws.save_pose(folder / "pose.json", xforms)
     ws.save_pose(folder / "seq.json", {}, frames={f: {"xforms": xforms} for f in (1.0, 30.0)})
+    for frame in (1, 2, 3):  # a point sequence to decompose
+        ws.save_mesh(folder / f"arm.{frame:04d}.ply", mesh, mesh.points + 0.01 * frame * mesh.points[:, [1, 2, 0]])
     return folder
 
 
@@ -248,6 +250,8 @@ BASE = {
     "bake": ["bake", str(USD_SCENE), "-o", "sweep/b.usdc", "--device", "cpu"],
     "export": ["export", "arm.obj", "--capture", "cap.json", "--rig", str(RIG), "--frames", "1-2",
                "-o", "sweep/e.usda"],
+    "decompose": ["decompose", "arm.$F4.ply", "--frames", "1-3", "--bones", "2", "--iterations", "2",
+                  "-o", "sweep/d.npz", "--device", "cpu"],
     "weights limit": ["weights", "limit", "cap.json", "--max-influences", "1", "-o", "sweep/l.json"],
     "weights prune": ["weights", "prune", "cap.json", "--threshold", "0.2", "-o", "sweep/p.json"],
     "weights normalize": ["weights", "normalize", "cap.json", "-o", "sweep/n.json"],
@@ -333,6 +337,9 @@ MUST_FAIL = [
     ("weights smooth", "--iterations", "-1"), ("weights smooth", "--step", "0"), ("weights prune", "--threshold", "2"),
     ("weights limit", "--max-influences", "0"), ("weights transfer", "--max-angle", "nan"),
     ("weights mirror", "--rename", "L_"),
+    ("decompose", "--bones", "0"), ("decompose", "--max-influences", "9"), ("decompose", "--iterations", "-1"),
+    ("decompose", "--smoothness", "nan"), ("decompose", "--tolerance", "1"), ("decompose", "--rest-frame", "7"),
+    ("decompose", "--fps", "0"), ("decompose", "--progress-every", "-1"),
 ]  # fmt: skip
 
 

@@ -14,9 +14,9 @@ from reference import dqs, lbs_vectorized
 
 import warp_skin as ws
 from warp_skin import demo
+from warp_skin.export.usd_skel import export_usd_skel
 from warp_skin.io.files import Pose
 from warp_skin.pipeline.animation import GltfSource, PoseSequenceSource, RigSource
-from warp_skin.pipeline.export_usd import export_usd_skel
 
 pxr = pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
 from pxr import Usd, UsdSkel  # noqa: E402

@@ -308,3 +308,31 @@ def test_a_kinefx_capture_exports_its_joint_hierarchy(tmp_path, rng):
             expected = lbs_vectorized(mesh.points, capture.indices, capture.weights, capture.rest_inverse, xforms)
             np.testing.assert_allclose(points[key], expected, atol=1e-5 * size)
             np.testing.assert_allclose(spec.posed("animation", key)[glb.meshes[0]], expected, atol=1e-5 * size)
+
+
+def test_uvs_go_out_in_both_formats(tmp_path, rng):
+    """A skin's UVs a point out as glTF's TEXCOORD_0 (v flipped: glTF's origin is the top left) and UsdSkel's
+    vertex ``primvars:st``; the GLB read back gives the same UVs to the next export."""
+    capture, points, _, _, _ = random_case(rng, 60, 2, 3)
+    mesh = ws.Mesh(points=points, faces=np.arange(60).reshape(-1, 3))
+    still = {1.0: Pose(xforms={p: np.eye(4) for p in capture.paths}, object_xform=None)}
+    source = PoseSequenceSource(mesh, capture, still, name="uv")
+    uvs = rng.uniform(0.0, 1.0, size=(60, 2))
+    source.skins[0].uvs = uvs
+    report = ws.export_gltf(source, tmp_path / "uv.glb")
+    spec = SpecFile(tmp_path / "uv.glb")
+    primitive = spec.gltf.meshes[0].primitives[0]
+    np.testing.assert_allclose(
+        spec.accessor(primitive.attributes.TEXCOORD_0), np.c_[uvs[:, 0], 1 - uvs[:, 1]], atol=1e-6
+    )
+    again = GltfSource(ws.load_gltf(tmp_path / "uv.glb"), "animation")
+    np.testing.assert_allclose(again.skins[0].uvs, uvs, atol=1e-6)
+    assert report.meshes == ["mesh"]  # a mesh with no file: its skin is "mesh"
+    pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
+    from pxr import Usd, UsdGeom
+
+    usd = ws.export_usd_skel(source, tmp_path / "uv.usda")
+    stage = Usd.Stage.Open(str(tmp_path / "uv.usda"))
+    st = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(usd.meshes[0])).GetPrimvar("st")
+    assert st.GetInterpolation() == UsdGeom.Tokens.vertex
+    np.testing.assert_allclose(np.asarray(st.Get()), uvs, atol=1e-6)

@@ -23,9 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "warp_skin"
 
 # The folders, lowest first; a module may import its own folder's and lower folders' modules only.
-LAYERS = {"": 0, "model": 1, "io": 2, "device": 2, "pipeline": 3, "cli": 4}
+LAYERS = {"": 0, "model": 1, "io": 2, "device": 2, "pipeline": 3, "export": 3, "decomposition": 3, "cli": 4}
 # io and device sit side by side: neither imports the other.
-APART = {("io", "device"), ("device", "io")}
+APART = {("io", "device"), ("device", "io"), ("export", "pipeline"), ("pipeline", "export")}
 
 
 def modules() -> dict[str, Path]:

@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from .model.capture import Capture
-from .model.xforms import rotation_x, rotation_z, translation
+from .model.xforms import axis_rotation, rotation_x, rotation_z, translation
 
 __all__ = [
     "ARM_LENGTH",
@@ -20,10 +20,12 @@ __all__ = [
     "arm_points",
     "arm_region_xforms",
     "arm_twist_xforms",
+    "bending_tube",
     "ring_radii",
     "rotation_x",
     "rotation_z",
     "translation",
+    "tube_faces",
 ]
 
 ARM_LENGTH = 2.0
@@ -107,3 +109,50 @@ def arm_region_xforms(elbow_degrees: float, shoulder_degrees: float = 0.0) -> np
     upper_world = rotation_x(shoulder_degrees)
     lower_world = rotation_x(elbow_degrees) @ translation(0.0, 0.0, -ARM_LENGTH / 2.0) @ upper_world
     return np.stack([upper_world, lower_world])
+
+
+def tube_faces(rings: int, segments: int) -> np.ndarray:
+    """shape [2 * (rings - 1) * segments, 3]: the tube's (:func:`arm_points`) quads as triangles."""
+    ring = np.arange(rings - 1)[:, None] * segments
+    seg = np.arange(segments)[None, :]
+    a, b = ring + seg, ring + (seg + 1) % segments
+    c, d = a + segments, b + segments
+    return np.concatenate([np.stack([a, c, d], -1).reshape(-1, 3), np.stack([a, d, b], -1).reshape(-1, 3)])
+
+
+def bending_tube(
+    rings: int = 400, segments: int = 128, bones: int = 8, frames: int = 100, wave: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A point sequence to decompose: the arm's tube (2 units long) bent by a chain of ``bones`` joints
+    along it, each point blended between its two nearest joints (smoothstep weights), every joint
+    swinging by its own sine; ``wave`` adds a ripple running down the tube (a motion no skinning
+    reproduces exactly), its height in units.
+
+    Returns:
+        (rest points [N, 3], triangles [T, 3], frames [frames, N, 3]), float64.
+    """
+    rest = arm_points(rings, segments)
+    length = ARM_LENGTH / bones
+    along = np.clip(-rest[:, 2] / length - 0.5, 0.0, bones - 1.0)  # 0 at joint 0's middle, bones - 1 at the last
+    lower = np.minimum(np.floor(along).astype(int), bones - 2) if bones > 1 else np.zeros(len(rest), int)
+    blend = _smoothstep(along - lower) if bones > 1 else np.zeros(len(rest))
+    out = np.empty((frames, len(rest), 3))
+    for f in range(frames):
+        time = 2.0 * np.pi * f / max(frames, 1)
+        worlds, parent = [], np.eye(4)
+        for b in range(bones):
+            local = axis_rotation("x", 25.0 * np.sin(time + 0.7 * b)) @ axis_rotation("y", 15.0 * np.sin(2 * time + b))
+            pivot = translation(0.0, 0.0, -length * b)
+            world = np.linalg.inv(pivot) @ local @ pivot @ parent if b else local
+            worlds.append(world)
+            parent = world
+        worlds = np.stack(worlds)
+        homogeneous = np.c_[rest, np.ones(len(rest))]
+        first = np.einsum("ni,nij->nj", homogeneous, worlds[lower])[:, :3]
+        second = np.einsum("ni,nij->nj", homogeneous, worlds[np.minimum(lower + 1, bones - 1)])[:, :3]
+        points = (1.0 - blend)[:, None] * first + blend[:, None] * second
+        if wave:
+            radial = np.c_[rest[:, :2] / np.linalg.norm(rest[:, :2], axis=1, keepdims=True), np.zeros(len(rest))]
+            points += wave * np.sin(6.0 * rest[:, 2] - time)[:, None] * radial
+        out[f] = points
+    return rest, tube_faces(rings, segments), out

@@ -54,7 +54,7 @@ def _export_source(args, output: Path):
 
 def _cmd_export(args) -> int:
     from .. import _runtime
-    from ..pipeline.export import EXPORTERS, export_skinned
+    from ..export.skinned import EXPORTERS, export_skinned
 
     _runtime.quiet_warp()  # blend shape weights are weighted by a kernel: no banner in this process
 

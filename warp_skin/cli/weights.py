@@ -1,13 +1,29 @@
-"""``warp-skin weights``: the weight tools (limit, prune, normalize, smooth, mirror, transfer, rename)."""
+"""``warp-skin weights``: the weight tools (limit, prune, normalize, smooth, mirror, transfer, rename); and
+``warp-skin decompose``: weights and bones made from a point sequence of one topology (a ``$F4`` mesh
+sequence or a USD point cache; SSDR, as Dem Bones does): the capture, the bones' animation and, for
+``.usd*``/``.glb``/``.gltf`` outputs, a skinned character."""
 
 from __future__ import annotations
 
+import sys
+import time
 from pathlib import Path
+
+import numpy as np
 
 from ..atomic import make_folders
 from ..errors import UsageError
 from ..formats import GLTF_SUFFIXES
-from .options import _device_name, _OneLineParser, parse_group
+from ..pipeline.animation import expand_frame_tokens, has_frame_token
+from .options import (
+    _add_progress_option,
+    _device_name,
+    _fps,
+    _OneLineParser,
+    _progress_every,
+    parse_frame_range,
+    parse_group,
+)
 
 __all__ = ["add_parser"]
 
@@ -123,6 +139,8 @@ def _cmd_weights(args) -> int:
 
 
 def add_parser(commands) -> None:
+    """Add this family's subcommands (weights, decompose) to the ``warp-skin`` parser's ``commands``."""
+    _add_decompose_parser(commands)
     tools = commands.add_parser(
         "weights", help="fix capture weights: limit, prune, normalize, smooth, mirror, transfer"
     ).add_subparsers(dest="tool", required=True, parser_class=_OneLineParser)
@@ -172,3 +190,146 @@ def add_parser(commands) -> None:
             )
             tool.add_argument("--max-angle", type=float, default=30.0, help="largest normal angle accepted, degrees")
         tool.set_defaults(run=_cmd_weights)
+
+
+_CAPTURE_SUFFIXES = (".npz", ".json")
+_CHARACTER_SUFFIXES = (".usd", ".usda", ".usdc", *GLTF_SUFFIXES)
+
+
+def _sequence(args):
+    """(frame numbers, rest mesh, points [F, N, 3]) of the input sequence."""
+    from ..io.mesh import Mesh, load_mesh
+
+    source = args.frames_source
+    if Path(source).suffix.lower() == ".abc":
+        raise UsageError(f"{source}: Alembic caches are not read; decompose a $F4 mesh sequence or a USD cache")
+    if Path(source).suffix.lower() in (".usd", ".usda", ".usdc", ".usdz") and not has_frame_token(source):
+        from ..io.usd import read_point_cache
+
+        times, points, faces = read_point_cache(source)
+        if args.frames is not None:
+            wanted = parse_frame_range(args.frames)
+            missing = [f for f in wanted if f not in times]
+            if missing:
+                raise UsageError(f"--frames: {source} has no time sample {missing[0]:g}")
+            keep = [times.index(f) for f in wanted]
+            times, points = wanted, points[keep]
+        return times, Mesh(points=points[0], faces=faces, source=Path(source)), points
+    if not has_frame_token(source):
+        raise UsageError(f"{source}: a sequence is a $F4 file pattern (with --frames) or a USD point cache")
+    if args.frames is None:
+        raise UsageError(f"--frames: {source} is a sequence; say which frames (e.g. --frames 1-100)")
+    frames = parse_frame_range(args.frames)
+    first = load_mesh(expand_frame_tokens(source, frames[0]))
+    points = np.empty((len(frames), first.point_count, 3))
+    points[0] = first.points
+    for k, frame in enumerate(frames[1:], start=1):
+        path = expand_frame_tokens(source, frame)
+        mesh = load_mesh(path)
+        if mesh.point_count != first.point_count or not np.array_equal(mesh.faces, first.faces):
+            raise UsageError(
+                f"{path}: {mesh.point_count} points, {len(mesh.faces)} triangles; frame {frames[0]:g} has "
+                f"{first.point_count} and {len(first.faces)} (decomposing needs one topology)"
+            )
+        points[k] = mesh.points
+    return frames, first, points
+
+
+def _cmd_decompose(args) -> int:
+    from .. import _runtime
+    from ..decomposition.solve import decompose
+    from ..io.files import save_capture, save_pose
+    from ..io.houdini import Skeleton, is_houdini_path, save_skeleton
+    from ..io.mesh import load_mesh, save_mesh
+
+    output = Path(args.output)
+    suffix = output.suffix.lower()
+    if not (suffix in _CAPTURE_SUFFIXES or suffix in _CHARACTER_SUFFIXES or is_houdini_path(output)):
+        raise UsageError(
+            f"-o {args.output}: a capture (.npz, .json), a captured Houdini mesh (.bgeo.sc, .bgeo, .geo) or a "
+            "skinned character (.usd, .usda, .usdc, .glb, .gltf)"
+        )
+    if args.skeleton and (not is_houdini_path(args.skeleton) or not has_frame_token(args.skeleton)):
+        raise UsageError(f"--skeleton {args.skeleton}: KineFX skeletons a frame, e.g. 'skel.$F4.bgeo.sc'")
+    for name in (args.frames_source, args.rest):
+        if name and Path(name).exists() and Path(name).resolve() == output.resolve():
+            raise UsageError(f"-o {args.output}: is an input of this command; write somewhere else")
+    every = _progress_every(args)
+    device = _device_name(args.device)
+    _runtime.quiet_warp()
+    frames, mesh, points = _sequence(args)
+    if args.rest:
+        rest_mesh = load_mesh(args.rest)
+        if rest_mesh.point_count != mesh.point_count:
+            raise UsageError(f"--rest {args.rest}: {rest_mesh.point_count} points; the sequence has {mesh.point_count}")
+        mesh = rest_mesh
+    elif args.rest_frame is not None:
+        if args.rest_frame not in frames:
+            raise UsageError(f"--rest-frame: {args.rest_frame:g} is not among the frames")
+        mesh.points = points[frames.index(args.rest_frame)]
+    clock = {"last": time.perf_counter()}
+
+    def progress(done: int, rmse: float) -> None:  # a line on stderr every --progress-every seconds
+        now = time.perf_counter()
+        if every > 0 and now - clock["last"] >= every:
+            clock["last"] = now
+            print(f"warp-skin: round {done - 1}/{args.iterations}, RMSE {rmse:.4g}", file=sys.stderr, flush=True)
+
+    result = decompose(
+        points, mesh.points, bones=args.bones, max_influences=args.max_influences, iterations=args.iterations,
+        faces=mesh.faces, smoothness=args.smoothness, tolerance=args.tolerance, seed=args.seed, device=device,
+        progress=progress,
+    )  # fmt: skip
+    poses = result.poses(frames)
+    if suffix in _CAPTURE_SUFFIXES:
+        save_capture(result.capture, output)
+    elif is_houdini_path(output):
+        save_mesh(output, mesh, capture=result.capture)
+    else:
+        from ..export.skinned import export_skinned
+        from ..pipeline.animation import PoseSequenceSource
+
+        source = PoseSequenceSource(mesh, result.capture, poses, name=output.stem)
+        export_skinned(source, output, frames, fps=_fps(args.fps, 24.0))
+    if args.poses:
+        save_pose(args.poses, {}, frames={frame: {"xforms": pose.xforms} for frame, pose in poses.items()})
+    if args.skeleton:
+        for frame, pose in poses.items():
+            target = Path(expand_frame_tokens(args.skeleton, frame))
+            save_skeleton(target, Skeleton(list(result.capture.paths), np.stack(list(pose.xforms.values()))))
+    print(
+        f"warp-skin: decomposed {len(frames)} frames of {mesh.point_count} points into {args.bones} bones "
+        f"(K={result.capture.max_influences}, {len(result.rmse) - 1} rounds): RMSE {result.rmse[-1]:.3g} "
+        f"({result.rmse[-1] / result.size:.2g} of the size); wrote {output}"
+    )
+    return 0
+
+
+def _add_decompose_parser(commands) -> None:
+    parser = commands.add_parser(
+        "decompose", help="turn a point sequence into bones and weights (skinning decomposition, as Dem Bones)"
+    )
+    parser.add_argument("frames_source", metavar="FRAMES", help="a mesh sequence ('sim.$F4.ply') or a USD point cache")
+    parser.add_argument(
+        "-o", "--output", required=True,
+        help="the capture (.npz, .json), the rest mesh captured (.bgeo.sc, .bgeo, .geo), or a skinned character "
+        "(.usd, .usda, .usdc, .glb, .gltf)",
+    )  # fmt: skip
+    parser.add_argument("--frames", help="frames of a $F4 sequence (or of a USD cache's samples), e.g. 1-100")
+    parser.add_argument("--bones", type=int, required=True, help="bones to solve for")
+    parser.add_argument("--max-influences", type=int, default=4, help="weights a point (1 to 8, default 4)")
+    parser.add_argument("--iterations", type=int, default=30, help="rounds of weights and transforms (default 30)")
+    parser.add_argument("--rest", help="the rest mesh the weights apply to (default: the first frame)")
+    parser.add_argument("--rest-frame", type=float, help="the frame that is the rest pose (default: the first)")
+    parser.add_argument("--smoothness", type=float, default=1e-4, help="Laplacian weight smoothness (default 1e-4)")
+    parser.add_argument(
+        "--tolerance", type=float, default=1e-3,
+        help="stop once the RMSE falls by less than this fraction three rounds running (0: every round)",
+    )  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0, help="the clustering's seed (the same seed, the same result)")
+    parser.add_argument("--poses", help="also write the bones' world transforms a frame as a pose file (.json)")
+    parser.add_argument("--skeleton", help="also write KineFX skeletons a frame ('skel.$F4.bgeo.sc')")
+    parser.add_argument("--fps", type=float, help="frames per second of a skinned character (default 24)")
+    parser.add_argument("--device", default="auto", help="cpu, cuda, cuda:N, or auto (CUDA when present)")
+    _add_progress_option(parser)
+    parser.set_defaults(run=_cmd_decompose)

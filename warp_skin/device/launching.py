@@ -145,16 +145,25 @@ def ready_for_pool(kernel, device, command) -> None:
 
 
 def launch_point_chunks(
-    kernel, device, point_count: int, pose_count: int, params_for, *, cache: LaunchCache | None, pool
+    kernel,
+    device,
+    point_count: int,
+    pose_count: int,
+    params_for,
+    *,
+    cache: LaunchCache | None,
+    pool,
+    min_points: int = MIN_POINTS_PER_CHUNK,
 ) -> None:
     """A per-point kernel over every pose, in concurrent point chunks on the CPU (see the module docstring).
 
-    ``params_for(pose, first_point, count)`` gives the kernel's arguments for one chunk. Without a cache
-    (under a tape) or a pool, one chunk a pose in this thread.
+    ``params_for(pose, first_point, count)`` gives the kernel's arguments for one chunk; a chunk has at
+    least ``min_points`` points (fewer for a kernel that does more a point). Without a cache (under a
+    tape) or a pool, one chunk a pose in this thread.
     """
     chunks = 1
     if device.is_cpu and cache is not None and pool is not None:
-        chunks = max(1, min(pool.threads, point_count // MIN_POINTS_PER_CHUNK))
+        chunks = max(1, min(pool.threads, point_count // max(1, min_points)))
     plan = None if cache is None else cache.chunk_plans.get((point_count, pose_count, chunks))
     if plan is None:
         bounds = np.linspace(0, point_count, chunks + 1).astype(int)

@@ -1,4 +1,5 @@
-"""USD point caches out (the optional ``usd`` extra, usd-core): a UsdGeomMesh with time-sampled points.
+"""USD point caches out, and read back (the optional ``usd`` extra, usd-core): a UsdGeomMesh with
+time-sampled points.
 
 The topology (face counts and indices) is written once; points, and normals when given, are written per
 frame as time samples at the clip's frame rate. The stage's start/end time codes, time codes per second,
@@ -16,7 +17,7 @@ from ..atomic import atomic_path
 from ..errors import UsageError, require
 from .mesh import part_windows
 
-__all__ = ["vt_points", "write_usd"]
+__all__ = ["read_point_cache", "vt_points", "write_usd"]
 
 
 def write_usd(
@@ -167,3 +168,73 @@ def vt_points(count: int):
     address = np.asarray(values).__array_interface__["data"][0]
     view = np.ctypeslib.as_array((ctypes.c_float * (3 * count)).from_address(address)).reshape(count, 3)
     return values, view
+
+
+def read_point_cache(path) -> tuple[list[float], np.ndarray, np.ndarray]:
+    """A USD point cache's frames: every Mesh prim's time-sampled points in world space, the prims one
+    after another in stage order, at the time codes they share.
+
+    Returns:
+        (time codes, points [frames, point_count, 3] float64, triangles [T, 3] int64 (fan-triangulated)).
+
+    Raises:
+        FileFormatError: no Mesh prim, no time samples, prims sampled at different times or with a
+            changing point count (naming the prim and time).
+    """
+    require("pxr", "usd", "reading USD point caches")
+    from pxr import Usd, UsdGeom
+
+    from ..errors import FileFormatError
+    from .usd_diagnostics import UsdDiagnostics, usd_message
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such file")
+    _diagnostics = UsdDiagnostics()  # usd-core's messages kept off stderr while the cache is read
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Exception as error:  # usd-core raises Tf errors of its own kind
+        raise FileFormatError(f"{path}: not a USD stage usd-core can open: {usd_message(error)}") from None
+    meshes = [UsdGeom.Mesh(prim) for prim in stage.Traverse() if prim.IsA(UsdGeom.Mesh)]
+    if not meshes:
+        raise FileFormatError(f"{path}: no Mesh prim to read points from")
+    times = None
+    for mesh in meshes:
+        samples = mesh.GetPointsAttr().GetTimeSamples()
+        if not samples:
+            raise FileFormatError(f"{path}: {mesh.GetPath()}: its points have no time samples (not a cache)")
+        if times is None:
+            times = list(samples)
+        elif list(samples) != times:
+            raise FileFormatError(f"{path}: {mesh.GetPath()}: sampled at other times than {meshes[0].GetPath()}")
+    frames, faces, offset = [], [], 0
+    cache = UsdGeom.XformCache()
+    for mesh in meshes:
+        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
+        corners = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]) if len(counts) else np.zeros(0, np.int64)
+        fans = [
+            np.stack([np.full(c - 2, corners[s]), corners[s + 1 : s + c - 1], corners[s + 2 : s + c]], axis=1)
+            for s, c in zip(starts, counts, strict=True)
+            if c >= 3
+        ]
+        rows = []
+        for time in times:
+            points = np.asarray(mesh.GetPointsAttr().Get(time), dtype=np.float64)
+            if rows and len(points) != len(rows[0]):
+                raise FileFormatError(
+                    f"{path}: {mesh.GetPath()}: {len(points)} points at time {time:g}, {len(rows[0])} at {times[0]:g} "
+                    "(a changing topology)"
+                )
+            cache.SetTime(time)
+            world = np.array(cache.GetLocalToWorldTransform(mesh.GetPrim()))
+            rows.append(points @ world[:3, :3] + world[3, :3])
+        frames.append(np.stack(rows))
+        if fans:
+            faces.append(np.concatenate(fans) + offset)
+        offset += len(rows[0])
+    return (
+        [float(t) for t in times],
+        np.concatenate(frames, axis=1),
+        (np.concatenate(faces) if faces else np.zeros((0, 3), np.int64)),
+    )

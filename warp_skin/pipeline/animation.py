@@ -83,6 +83,9 @@ class Skin:
             run's method is the default ``"linear"``; None: the run's.
         parents: shape [region_count], int64: each region's parent region (-1: a root) where the source
             knows a hierarchy (a glTF skin's nodes, a KineFX capture's ``capt_parents``), or None.
+        uvs: shape [point_count, 2]: texture coordinates a point (origin at the bottom left, as USD,
+            OBJ and Houdini have them) where the source has them per point (a glTF's TEXCOORD_0, a
+            Houdini point ``uv``), or None.
     """
 
     name: str
@@ -91,16 +94,19 @@ class Skin:
     shapes: object = None
     method: str | None = None
     parents: np.ndarray | None = None
+    uvs: np.ndarray | None = None
 
 
 def mesh_skin(mesh, capture: Capture) -> Skin:
-    """A mesh file's skin, with the hierarchy a Houdini file's KineFX capture carries."""
-    parents = None
+    """A mesh file's skin, with the hierarchy a Houdini file's KineFX capture carries and its point UVs."""
+    parents = uvs = None
     if getattr(mesh, "houdini", None) is not None:
         from ..io.houdini import capture_hierarchy
 
         parents = capture_hierarchy(mesh.houdini, capture)
-    return Skin(str(getattr(mesh, "source", None) or "mesh"), mesh, capture, parents=parents)
+        uv = mesh.houdini.numeric("point", "uv")
+        uvs = None if uv is None or uv.ndim != 2 or uv.shape[1] < 2 else np.asarray(uv[:, :2], np.float64)
+    return Skin(str(getattr(mesh, "source", None) or "mesh"), mesh, capture, parents=parents, uvs=uvs)
 
 
 @dataclass(eq=False)
@@ -156,7 +162,14 @@ class GltfSource:
         self.clip = clip
         self.fps = float(fps)
         self.skins = [
-            Skin(m.name, m.to_mesh(), m.capture, m.shapes, parents=region_parents(m.joint_nodes, asset.node_parents))
+            Skin(
+                m.name,
+                m.to_mesh(),
+                m.capture,
+                m.shapes,
+                parents=region_parents(m.joint_nodes, asset.node_parents),
+                uvs=None if m.uvs is None else np.column_stack([m.uvs[:, 0], 1.0 - m.uvs[:, 1]]),
+            )  # glTF's UV origin is the top left
             for m in asset.meshes
         ]
 

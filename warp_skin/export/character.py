@@ -20,8 +20,7 @@ What a translate/rotate/scale joint cannot hold is refused by name, never approx
 transform that shears after that, and a source's object transform (the joints are written in world
 space).
 
-The writers are :mod:`.export_usd` and :mod:`.export_gltf`; :mod:`.export` maps an output's suffix to
-them.
+The writers are :mod:`.usd_skel` and :mod:`.gltf`; :mod:`.skinned` maps an output's suffix to them.
 """
 
 from __future__ import annotations

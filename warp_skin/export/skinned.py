@@ -14,13 +14,13 @@ __all__ = ["EXPORTERS", "ExportReport", "export_skinned"]
 
 
 def _export_usd(*args, **kwargs):
-    from .export_usd import export_usd_skel
+    from .usd_skel import export_usd_skel
 
     return export_usd_skel(*args, **kwargs)
 
 
 def _export_gltf(*args, **kwargs):
-    from .export_gltf import export_gltf
+    from .gltf import export_gltf
 
     return export_gltf(*args, **kwargs)
 

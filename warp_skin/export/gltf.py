@@ -1,5 +1,5 @@
 """Skinned characters as glTF 2.0 (``.glb``, or ``.gltf`` beside its ``.bin``), written through pygltflib:
-the joints, influences and clips of :func:`~warp_skin.pipeline.character.character`, which a glTF viewer
+the joints, influences and clips of :func:`~warp_skin.export.character.character`, which a glTF viewer
 (three.js, Blender, a game engine) skins itself.
 
 The layout:
@@ -8,19 +8,20 @@ The layout:
   joint, nested as the source's hierarchy (all children of the skeleton node without one), its rest
   translation, rotation and scale its first frame's, relative to its parent;
 - one mesh node a skin, with no transform of its own (glTF ignores a skinned mesh node's), its mesh one
-  triangle primitive: ``POSITION`` (rest points, with ``min``/``max``), ``NORMAL`` where the mesh has point
-  normals, ``JOINTS_0``/``WEIGHTS_0`` (and ``_1``, ... for more than four influences: glTF's sets of four;
-  three.js reads the first), one morph target a blend shape target (``POSITION`` and ``NORMAL`` deltas,
-  their names in ``extras.targetNames``, default weights 0): a shape's in-betweens are targets of their
-  own, weighted at every frame as UsdSkel weighs them (piecewise linear in the shape's weight), which is
-  the shape exactly at the frames (between frames a viewer interpolates each target's weight);
+  triangle primitive: ``POSITION`` (rest points, with ``min``/``max``), ``NORMAL`` where the mesh has
+  point normals, ``TEXCOORD_0`` where the source has UVs a point, ``JOINTS_0``/``WEIGHTS_0`` (and
+  ``_1``, ... for more than four influences: glTF's sets of four; three.js reads the first), one morph
+  target a blend shape target (``POSITION`` and ``NORMAL`` deltas, their names in
+  ``extras.targetNames``, default weights 0): a shape's in-betweens are targets of their own, weighted
+  at every frame as UsdSkel weighs them (piecewise linear in the shape's weight), which is the shape
+  exactly at the frames (between frames a viewer interpolates each target's weight);
 - one ``skin`` a mesh: its joints and their ``inverseBindMatrices``;
 - one ``animation`` a clip: translation, rotation and scale samplers (LINEAR) for each joint at every
   frame, and the morph weights of each mesh with blend shapes; the clip's first frame at time 0, a frame
   every 1/fps seconds (glTF's clips start at 0, so frame numbers become times from the clip's start).
 
 What glTF cannot hold is refused by name: dual quaternion skinning (glTF skins linearly), and what
-:func:`~warp_skin.pipeline.character.character` refuses.
+:func:`~warp_skin.export.character.character` refuses.
 """
 
 from __future__ import annotations
@@ -118,6 +119,11 @@ def _primitive(binary: _Binary, track) -> dict:
         lengths = np.linalg.norm(normals, axis=1, keepdims=True)
         unit = np.where(lengths > 0, normals / np.where(lengths > 0, lengths, 1.0), [[0.0, 0.0, 1.0]])
         attributes["NORMAL"] = binary.accessor(unit.astype(np.float32), "VEC3", target=_ARRAY_BUFFER)
+    if track.skin.uvs is not None:  # glTF's UV origin is the top left
+        uvs = np.asarray(track.skin.uvs, np.float64)
+        attributes["TEXCOORD_0"] = binary.accessor(
+            np.column_stack([uvs[:, 0], 1.0 - uvs[:, 1]]).astype(np.float32), "VEC2", target=_ARRAY_BUFFER
+        )
     count, size = track.indices.shape
     width = -(-size // 4) * 4
     indices = np.zeros((count, width), np.uint16)
@@ -168,7 +174,7 @@ def export_gltf(
         hierarchy: keep the source's joint hierarchy; False: every joint a child of the skeleton node.
 
     Returns:
-        an :class:`~warp_skin.pipeline.character.ExportReport` (its ``meshes`` and ``skeletons`` the node names).
+        an :class:`~warp_skin.export.character.ExportReport` (its ``meshes`` and ``skeletons`` the node names).
     """
     require("pygltflib", "gltf", "glTF export")
     import pygltflib

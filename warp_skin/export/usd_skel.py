@@ -1,5 +1,5 @@
 """Skinned characters as UsdSkel assets, which a UsdSkel reader (usdview, ``UsdSkel.BakeSkinning``,
-Omniverse) deforms itself: the joints, influences and frames of :func:`~warp_skin.pipeline.character.character`.
+Omniverse) deforms itself: the joints, influences and frames of :func:`~warp_skin.export.character.character`.
 
 The layout, one SkelRoot for the source:
 
@@ -9,7 +9,8 @@ The layout, one SkelRoot for the source:
   ``restTransforms`` the same relative to each parent;
 - ``/<root>/<skin>_skeleton/animation`` (``SkelAnimation``): each joint's transform relative to its
   parent at every frame as translations, rotations and scales; time code = frame;
-- ``/<root>/<skin>`` (``Mesh``): the rest points, triangles and point normals, bound to its skeleton
+- ``/<root>/<skin>`` (``Mesh``): the rest points, triangles, point normals and ``primvars:st`` (UVs a
+  point, where the source has them), bound to its skeleton
   with ``primvars:skel:jointIndices`` / ``jointWeights`` (vertex, elementSize K), an identity
   ``skel:geomBindTransform`` and ``skel:skinningMethod`` (``dualQuaternion`` for
   ``method="dual_quaternion"``).
@@ -110,10 +111,10 @@ def export_usd_skel(
         hierarchy: keep the source's joint hierarchy; False: every joint a root.
 
     Returns:
-        an :class:`~warp_skin.pipeline.character.ExportReport`.
+        an :class:`~warp_skin.export.character.ExportReport`.
     """
     require("pxr", "usd", "UsdSkel export")
-    from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
     path = Path(path)
     if path.suffix.lower() not in USD_EXPORT_SUFFIXES:
@@ -171,6 +172,11 @@ def export_usd_skel(
             if mesh.has_point_normals:
                 prim.CreateNormalsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(mesh.normals, dtype=np.float32)))
                 prim.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+            if skin.uvs is not None:
+                st = UsdGeom.PrimvarsAPI(prim).CreatePrimvar(
+                    "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex
+                )
+                st.Set(Vt.Vec2fArray.FromNumpy(np.asarray(skin.uvs, dtype=np.float32)))
             binding = UsdSkel.BindingAPI.Apply(prim.GetPrim())
             binding.CreateSkeletonRel().SetTargets([skel_path])
             size = track.indices.shape[1]

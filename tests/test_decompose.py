@@ -1,0 +1,129 @@
+"""Skinning decomposition (``ws.decompose``, ``warp-skin decompose``): a sequence made by skinning a known
+chain is recovered and deforms back through the kernels (float64 reference and Deformer), a motion no
+skinning makes decomposes with the error falling every round, Dem Bones (py-dem-bones) on the same input
+ends no better, and bad input is refused in one line."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import assert_one_line_error, run_cli
+from reference import lbs_vectorized
+
+import warp_skin as ws
+from warp_skin import demo
+from warp_skin.decomposition.solve import decompose
+
+
+@pytest.fixture(scope="module")
+def tube():
+    """A 4-joint chain bending a 1,920-point tube over 16 frames (the true rest given)."""
+    return demo.bending_tube(rings=80, segments=24, bones=4, frames=16)
+
+
+def reconstruct(result, rest):
+    capture = result.capture
+    return np.stack(
+        [lbs_vectorized(rest, capture.indices, capture.weights, capture.rest_inverse, x) for x in result.xforms]
+    )
+
+
+def test_a_skinned_sequence_is_recovered_and_deforms_back(tube, device):
+    rest, faces, frames = tube
+    result = decompose(frames, rest, bones=4, max_influences=4, faces=faces, device=device)
+    size = result.size
+    assert result.rmse[-1] <= 1e-4 * size, result.rmse
+    capture = result.capture
+    assert capture.region_count == 4 and capture.max_influences == 4
+    used = capture.indices >= 0
+    assert (capture.weights[used] >= 0).all()
+    np.testing.assert_allclose(capture.weight_sums(), 1.0, atol=1e-5)
+    again = reconstruct(result, rest)  # float64, apart from the solver
+    rmse = np.sqrt(((again - frames) ** 2).sum(axis=2).mean())
+    assert rmse <= 1e-4 * size and abs(rmse - result.rmse[-1]) <= 1e-6 * size
+    deformed = ws.Deformer(capture, rest, device="cpu").deform(result.xforms)  # the kernels themselves
+    np.testing.assert_allclose(deformed, frames, atol=2e-3 * size)
+    # The bones' rest transforms are translations to their groups, and the poses their world transforms.
+    np.testing.assert_allclose(result.rest_xforms[:, :3, :3], np.tile(np.eye(3), (4, 1, 1)))
+    poses = result.poses(range(1, len(frames) + 1))
+    np.testing.assert_array_equal(poses[3.0].xforms["bone2"], result.xforms[2, 2])
+
+
+def test_the_same_seed_gives_the_same_result(tube):
+    rest, faces, frames = tube
+    runs = [decompose(frames[:8], rest, bones=3, iterations=4, faces=faces, seed=7, device="cpu") for _ in range(2)]
+    np.testing.assert_array_equal(runs[0].capture.indices, runs[1].capture.indices)
+    np.testing.assert_array_equal(runs[0].capture.weights, runs[1].capture.weights)
+    np.testing.assert_array_equal(runs[0].xforms, runs[1].xforms)
+
+
+def test_a_motion_no_skinning_makes_decomposes_with_the_error_falling(device):
+    rest, faces, frames = demo.bending_tube(rings=60, segments=16, bones=3, frames=12, wave=0.02)
+    seen = []
+    result = decompose(frames, rest, bones=5, faces=faces, iterations=12, tolerance=0.0, device=device,
+                       progress=lambda number, rmse: seen.append((number, rmse)))  # fmt: skip
+    assert [n for n, _ in seen] == list(range(1, 14)) and [e for _, e in seen] == result.rmse
+    assert all(b <= a * (1 + 1e-4) for a, b in zip(result.rmse, result.rmse[1:], strict=False)), result.rmse
+    assert result.rmse[-1] < 0.7 * result.rmse[0]
+
+
+def test_no_worse_than_dem_bones_on_the_same_input(tube):
+    dem_bones = pytest.importorskip("py_dem_bones", reason="py-dem-bones is not installed (the test extra)")
+    rest, faces, frames = tube
+    theirs = dem_bones.solve_skinning(rest, frames, 4, faces=faces, max_influences=4, iterations=30)
+    points = np.einsum("bv,fbij,vj->fvi", theirs.weights, theirs.transforms, np.c_[rest, np.ones(len(rest))])[..., :3]
+    their_rmse = np.sqrt(((points - frames) ** 2).sum(axis=2).mean())
+    ours = decompose(frames, rest, bones=4, max_influences=4, iterations=30, faces=faces, device="cpu")
+    assert ours.rmse[-1] <= their_rmse, (ours.rmse[-1], their_rmse)
+
+
+def test_bad_input_is_refused(tube):
+    rest, faces, frames = tube
+    for kwargs, match in [
+        (dict(frames=frames[:1], bones=2), "frames: 1 frame; decomposing a motion needs at least 2"),
+        (dict(frames=frames, bones=0), "bones"),
+        (dict(frames=frames, bones=len(rest) + 1), "bones: 1921 bones for 1920 points"),
+        (dict(frames=frames, bones=2, max_influences=9), "max_influences: 9 .at most 8."),
+        (dict(frames=np.where(np.arange(3)[None, None] == 1, np.nan, frames), bones=2), "frames"),
+        (dict(frames=frames, rest=rest[:10], bones=2), "rest"),
+    ]:
+        with pytest.raises(ws.UsageError, match=match):
+            decompose(**kwargs)
+
+
+def test_decompose_cli(tmp_path, tube):
+    rest, faces, frames = tube
+    mesh = ws.Mesh(points=rest, faces=faces)
+    ws.save_mesh(tmp_path / "rest.ply", mesh)
+    for f, points in enumerate(frames, start=1):
+        ws.save_mesh(tmp_path / f"tube.{f:04d}.ply", mesh, points)
+    result = run_cli(
+        "decompose", "tube.$F4.ply", "--frames", f"1-{len(frames)}", "--bones", "4", "--rest", "rest.ply",
+        "-o", "out/tube.glb", "--poses", "out/poses.json", "--skeleton", "out/skel.$F4.bgeo.sc", "--device", "cpu",
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert f"decomposed {len(frames)} frames of 1920 points into 4 bones" in result.stdout
+    assert (tmp_path / "out" / "skel.0016.bgeo.sc").is_file()
+    asset = ws.load_gltf(tmp_path / "out" / "tube.glb")
+    skin = asset.meshes[0]
+    size = np.linalg.norm(np.ptp(rest, axis=0))
+    for f in (0, 7, 15):
+        posed = lbs_vectorized(skin.rest_points, skin.capture.indices, skin.capture.weights, skin.capture.rest_inverse,
+                               skin.region_xforms("animation", f / 24.0))  # fmt: skip
+        np.testing.assert_allclose(posed, frames[f], atol=2e-4 * size)
+    poses = ws.load_pose(tmp_path / "out" / "poses.json", frame=16)
+    assert sorted(poses.xforms) == ["bone0", "bone1", "bone2", "bone3"]
+    ws.save_mesh(tmp_path / "tube.0005.ply", ws.Mesh(points=rest[:-3], faces=faces[:10]))
+    assert_one_line_error(
+        run_cli("decompose", "tube.$F4.ply", "--frames", "1-8", "--bones", "4", "-o", "x.npz", cwd=tmp_path),
+        "tube.0005.ply: 1917 points, 10 triangles; frame 1 has 1920",
+    )
+    for args, match in [
+        (["tube.$F4.ply", "--bones", "4", "-o", "x.npz"], "--frames: tube.$F4.ply is a sequence"),
+        (["tube.$F4.ply", "--frames", "1-4", "--bones", "4", "-o", "x.ply"], "-o x.ply: a capture"),
+        (["tube.abc", "--bones", "4", "-o", "x.npz"], "Alembic caches are not read"),
+        (["tube.$F4.ply", "--frames", "1-4", "--bones", "0", "-o", "x.npz"], "bones"),
+    ]:
+        assert_one_line_error(run_cli("decompose", *args, cwd=tmp_path), match)
+    assert not (tmp_path / "x.npz").exists()
