@@ -208,7 +208,6 @@ def moments_kernel(
     chunks: int,
     rest: wp.array(dtype=wp.vec3),
     frames: wp.array2d(dtype=wp.vec3),
-    recon: wp.array2d(dtype=wp.vec3),
     rotations: wp.array2d(dtype=wp.mat33),
     translations: wp.array2d(dtype=wp.vec3),
     indices: wp.array2d(dtype=wp.int32),
@@ -221,7 +220,8 @@ def moments_kernel(
     wqp: wp.array3d(dtype=wp.mat33),
 ):
     """Item (frame, chunk): each bone's moments over the chunk's points, the target of bone b at point i
-    ``q = v - recon + w_ib T_b(p)`` (what the other bones leave): sum w^2, w^2 p, w q, w q p^T."""
+    ``q = v - recon + w_ib T_b(p)`` (what the other bones leave; the reconstruction made here, from the
+    current transforms): sum w^2, w^2 p, w q, w q p^T."""
     item = first + wp.tid()
     f = item // chunks
     chunk = item - f * chunks
@@ -233,7 +233,11 @@ def moments_kernel(
     begin, end = _chunk_range(chunk, chunks, rest.shape[0])
     for i in range(begin, end):
         p = rest[i]
-        residual = frames[f, i] - recon[f, i]
+        residual = frames[f, i]  # the point less its reconstruction under the current transforms
+        for k in range(indices.shape[1]):
+            b = indices[i, k]
+            if b >= 0:
+                residual -= weights[i, k] * (rotations[f, b] * p + translations[f, b])
         for k in range(indices.shape[1]):
             b = indices[i, k]
             w = weights[i, k]
@@ -653,12 +657,11 @@ def bone_colors(data: DecomposeData) -> list[np.ndarray]:
 
 def fit_transforms(data: DecomposeData, colors: list[np.ndarray]) -> None:
     """Every bone's transform at every frame, fitted to the weights: group by group (:func:`bone_colors`),
-    each group's bones fitted at once to what the others leave, the reconstruction made anew before each."""
+    each group's bones fitted at once to what the others leave under the transforms so far."""
     moments = [data.moments_w2, data.moments_w2p, data.moments_wq, data.moments_wqp]
-    params = [data.chunks, data.rest, data.frames, data.recon, data.rotations, data.translations]
+    params = [data.chunks, data.rest, data.frames, data.rotations, data.translations]
     for mask in colors:
         bone_mask = wp.array(mask, dtype=wp.int32, device=data.device)
-        frame_errors(data)
         _launch(
             data, moments_kernel, data.frame_count * data.chunks,
             [*params, data.indices, data.weights, bone_mask, *moments],
