@@ -127,3 +127,27 @@ def test_decompose_cli(tmp_path, tube):
     ]:
         assert_one_line_error(run_cli("decompose", *args, cwd=tmp_path), match)
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_a_usd_point_cache_decomposes(tmp_path, tube):
+    """A USD cache (as ``animate -o x.usdc`` writes it) read back as the sequence: its time samples are the
+    frames; the capture decomposed from it deforms the rest points back to the cache."""
+    pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
+    from warp_skin.io.usd import read_point_cache, write_usd
+
+    rest, faces, frames = tube
+    mesh = ws.Mesh(points=rest, faces=faces)
+    write_usd(tmp_path / "cache.usdc", mesh, [(float(f), p) for f, p in enumerate(frames[:8], start=1)])
+    times, points, triangles = read_point_cache(tmp_path / "cache.usdc")
+    assert times == [float(f) for f in range(1, 9)] and len(triangles) == len(faces)
+    np.testing.assert_allclose(points, frames[:8], atol=1e-6)
+    ws.save_mesh(tmp_path / "rest.ply", mesh)
+    result = run_cli("decompose", "cache.usdc", "--bones", "4", "--rest", "rest.ply", "-o", "cap.npz",
+                     "--device", "cpu", cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    capture = ws.load_capture(tmp_path / "cap.npz")
+    assert capture.region_count == 4 and capture.point_count == len(rest)
+    assert_one_line_error(
+        run_cli("decompose", "cache.usdc", "--frames", "1-20", "--bones", "4", "-o", "x.npz", cwd=tmp_path),
+        "--frames: cache.usdc has no time sample 9",
+    )

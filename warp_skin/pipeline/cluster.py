@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import logging
 import os
 import re
 import signal
@@ -470,7 +471,9 @@ def connect(scheduler: str) -> Connection:
                 processes=True,
                 host="127.0.0.1",
                 dashboard_address=None,
-                silence_logs=50,
+                # Above CRITICAL: the scheduler logs a closed comm at CRITICAL (with a traceback) when a
+                # Ctrl-C closes the cluster under a worker's write; the run says its own one line.
+                silence_logs=logging.CRITICAL + 1,
             )
         client = Client(cluster)
         client.run(_quiet_worker)  # our own worker processes: no Warp banner or driver warning from them
