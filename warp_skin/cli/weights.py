@@ -249,6 +249,8 @@ def _cmd_decompose(args) -> int:
             f"-o {args.output}: a capture (.npz, .json), a captured Houdini mesh (.bgeo.sc, .bgeo, .geo) or a "
             "skinned character (.usd, .usda, .usdc, .glb, .gltf)"
         )
+    if args.poses and Path(args.poses).suffix.lower() != ".json":
+        raise UsageError(f"--poses {args.poses}: a pose file is .json")
     if args.skeleton and (not is_houdini_path(args.skeleton) or not has_frame_token(args.skeleton)):
         raise UsageError(f"--skeleton {args.skeleton}: KineFX skeletons a frame, e.g. 'skel.$F4.bgeo.sc'")
     for name in (args.frames_source, args.rest):
@@ -281,9 +283,11 @@ def _cmd_decompose(args) -> int:
         progress=progress,
     )  # fmt: skip
     poses = result.poses(frames)
-    if suffix in _CAPTURE_SUFFIXES:
+    if suffix in _CAPTURE_SUFFIXES:  # missing folders made, as for every output here
+        make_folders(output)
         save_capture(result.capture, output)
     elif is_houdini_path(output):
+        make_folders(output)
         save_mesh(output, mesh, capture=result.capture)
     else:
         from ..export.skinned import export_skinned
@@ -292,10 +296,12 @@ def _cmd_decompose(args) -> int:
         source = PoseSequenceSource(mesh, result.capture, poses, name=output.stem)
         export_skinned(source, output, frames, fps=_fps(args.fps, 24.0))
     if args.poses:
+        make_folders(args.poses)
         save_pose(args.poses, {}, frames={frame: {"xforms": pose.xforms} for frame, pose in poses.items()})
     if args.skeleton:
         for frame, pose in poses.items():
             target = Path(expand_frame_tokens(args.skeleton, frame))
+            make_folders(target)
             save_skeleton(target, Skeleton(list(result.capture.paths), np.stack(list(pose.xforms.values()))))
     print(
         f"warp-skin: decomposed {len(frames)} frames of {mesh.point_count} points into {args.bones} bones "
