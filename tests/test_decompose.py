@@ -122,7 +122,7 @@ def test_decompose_cli(tmp_path, tube):
     for args, match in [
         (["tube.$F4.ply", "--bones", "4", "-o", "x.npz"], "--frames: tube.$F4.ply is a sequence"),
         (["tube.$F4.ply", "--frames", "1-4", "--bones", "4", "-o", "x.ply"], "-o x.ply: a capture"),
-        (["tube.abc", "--bones", "4", "-o", "x.npz"], "Alembic caches are not read"),
+        (["tube.abc", "--bones", "4", "-o", "x.npz"], "tube.abc: no such file"),
         (["tube.$F4.ply", "--frames", "1-4", "--bones", "0", "-o", "x.npz"], "bones"),
     ]:
         assert_one_line_error(run_cli("decompose", *args, cwd=tmp_path), match)
@@ -151,3 +151,23 @@ def test_a_usd_point_cache_decomposes(tmp_path, tube):
         run_cli("decompose", "cache.usdc", "--frames", "1-20", "--bones", "4", "-o", "x.npz", cwd=tmp_path),
         "--frames: cache.usdc has no time sample 9",
     )
+
+
+def test_an_alembic_cache_decomposes(tmp_path, tube):
+    """An Alembic cache (as ``animate -o x.abc`` writes it: clockwise polygons, samples at frame / fps) read
+    back exactly as the sequence, and decomposed from the command line."""
+    pytest.importorskip("alembic3d", reason="alembic3d is not installed (the alembic extra)")
+    from warp_skin.io.alembic import read_alembic_cache, write_alembic
+
+    rest, faces, frames = tube
+    mesh = ws.Mesh(points=rest, faces=faces)
+    write_alembic(tmp_path / "cache.abc", mesh, [(float(f), p) for f, p in enumerate(frames[:8], start=1)], fps=24.0)
+    numbers, points, triangles = read_alembic_cache(tmp_path / "cache.abc", fps=24.0)
+    assert numbers == [float(f) for f in range(1, 9)]
+    np.testing.assert_allclose(points, frames[:8], atol=1e-6)
+    np.testing.assert_array_equal(triangles, faces)  # the winding turned back
+    ws.save_mesh(tmp_path / "rest.ply", mesh)
+    result = run_cli("decompose", "cache.abc", "--bones", "4", "--rest", "rest.ply", "-o", "cap.json",
+                     "--device", "cpu", cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert ws.load_capture(tmp_path / "cap.json").region_count == 4

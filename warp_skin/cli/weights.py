@@ -1,6 +1,6 @@
 """``warp-skin weights``: the weight tools (limit, prune, normalize, smooth, mirror, transfer, rename); and
 ``warp-skin decompose``: weights and bones made from a point sequence of one topology (a ``$F4`` mesh
-sequence or a USD point cache; SSDR, as Dem Bones does): the capture, the bones' animation and, for
+sequence, a USD or an Alembic cache; SSDR, as Dem Bones does): the capture, the bones' animation and, for
 ``.usd*``/``.glb``/``.gltf`` outputs, a skinned character."""
 
 from __future__ import annotations
@@ -201,12 +201,16 @@ def _sequence(args):
     from ..io.mesh import Mesh, load_mesh
 
     source = args.frames_source
-    if Path(source).suffix.lower() == ".abc":
-        raise UsageError(f"{source}: Alembic caches are not read; decompose a $F4 mesh sequence or a USD cache")
-    if Path(source).suffix.lower() in (".usd", ".usda", ".usdc", ".usdz") and not has_frame_token(source):
-        from ..io.usd import read_point_cache
+    suffix = Path(source).suffix.lower()
+    if suffix in (".usd", ".usda", ".usdc", ".usdz", ".abc") and not has_frame_token(source):
+        if suffix == ".abc":
+            from ..io.alembic import read_alembic_cache
 
-        times, points, faces = read_point_cache(source)
+            times, points, faces = read_alembic_cache(source, _fps(args.fps, 24.0))
+        else:
+            from ..io.usd import read_point_cache
+
+            times, points, faces = read_point_cache(source)
         if args.frames is not None:
             wanted = parse_frame_range(args.frames)
             missing = [f for f in wanted if f not in times]
@@ -216,7 +220,7 @@ def _sequence(args):
             times, points = wanted, points[keep]
         return times, Mesh(points=points[0], faces=faces, source=Path(source)), points
     if not has_frame_token(source):
-        raise UsageError(f"{source}: a sequence is a $F4 file pattern (with --frames) or a USD point cache")
+        raise UsageError(f"{source}: a sequence is a $F4 file pattern (with --frames), a USD or an Alembic cache")
     if args.frames is None:
         raise UsageError(f"--frames: {source} is a sequence; say which frames (e.g. --frames 1-100)")
     frames = parse_frame_range(args.frames)
@@ -315,7 +319,9 @@ def _add_decompose_parser(commands) -> None:
     parser = commands.add_parser(
         "decompose", help="turn a point sequence into bones and weights (skinning decomposition, as Dem Bones)"
     )
-    parser.add_argument("frames_source", metavar="FRAMES", help="a mesh sequence ('sim.$F4.ply') or a USD point cache")
+    parser.add_argument(
+        "frames_source", metavar="FRAMES", help="a mesh sequence ('sim.$F4.ply'), a USD or an Alembic (.abc) cache"
+    )
     parser.add_argument(
         "-o", "--output", required=True,
         help="the capture (.npz, .json), the rest mesh captured (.bgeo.sc, .bgeo, .geo), or a skinned character "

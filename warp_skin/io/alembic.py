@@ -28,7 +28,7 @@ from ..atomic import atomic_path
 from ..errors import UsageError, require
 from .mesh import part_windows
 
-__all__ = ["write_alembic"]
+__all__ = ["read_alembic_cache", "write_alembic"]
 
 _FRAME_TOLERANCE = 1e-6
 """How far (in frames) a frame may sit from the uniform grid of the first two and still be uniform."""
@@ -203,3 +203,85 @@ class _Part:
             sample.setVelocities(imath.V3fArrayFromBuffer(np.ascontiguousarray(velocities[window])))
         self.schema.set(sample)
         self.written += 1
+
+
+def read_alembic_cache(path, fps: float = 24.0) -> tuple[list[float], np.ndarray, np.ndarray]:
+    """An Alembic cache's frames: every PolyMesh's points in world space (its parents' Xform samples
+    applied, up to one that does not inherit), the meshes one after another in archive order, at the
+    samples they share; a mesh of one sample holds still.
+
+    Returns:
+        (frame numbers = sample time x ``fps``, points [frames, point_count, 3] float64, triangles [T, 3]
+        int64: the polygons fan-triangulated, their winding turned back counter-clockwise).
+
+    Raises:
+        FileFormatError: not an Alembic archive, no PolyMesh, meshes sampled differently, a changing
+            point count (naming the mesh and sample).
+    """
+    require("alembic3d", "alembic", "reading Alembic caches")
+    import alembic3d as abc
+
+    from ..errors import FileFormatError
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileFormatError(f"{path}: no such file")
+    try:
+        archive = abc.Abc.IArchive(str(path))
+    except Exception as error:  # Alembic raises its own kinds
+        raise FileFormatError(f"{path}: not an Alembic archive ({str(error).splitlines()[0][:200]})") from None
+    meshes, stack = [], [archive.getTop()]
+    while stack:
+        node = stack.pop(0)
+        if abc.AbcGeom.IPolyMesh.matches(node.getMetaData()):
+            meshes.append(node)
+        stack[:0] = [node.getChild(i) for i in range(node.getNumChildren())]
+    if not meshes:
+        raise FileFormatError(f"{path}: no PolyMesh to read points from")
+    schemas = [abc.AbcGeom.IPolyMesh(m, abc.Abc.WrapExistingFlag.kWrapExisting).getSchema() for m in meshes]
+    counts = {s.getNumSamples() for s in schemas} - {1}
+    if len(counts) > 1:
+        raise FileFormatError(f"{path}: meshes with {sorted(counts)} samples; a sequence needs one count")
+    animated = next((s for s in schemas if s.getNumSamples() > 1), schemas[0])
+    samples = animated.getNumSamples()
+    times = [float(animated.getTimeSampling().getSampleTime(i)) for i in range(samples)]
+
+    def world(node, time: float) -> np.ndarray:
+        matrix = np.eye(4)
+        parent = node.getParent()
+        while parent is not None and parent.valid() and abc.AbcGeom.IXform.matches(parent.getMetaData()):
+            schema = abc.AbcGeom.IXform(parent, abc.Abc.WrapExistingFlag.kWrapExisting).getSchema()
+            value = schema.getValue(abc.Abc.ISampleSelector(time))
+            matrix = matrix @ np.array(value.getMatrix(), dtype=np.float64).reshape(4, 4)  # Imath: row vectors
+            if not value.getInheritsXforms():
+                break
+            parent = parent.getParent()
+        return matrix
+
+    frames, faces, offset = [], [], 0
+    for node, schema in zip(meshes, schemas, strict=True):
+        rows, first_counts = [], None
+        for index in range(samples):
+            # By time: a Python int would be taken for a time in seconds, not a sample index.
+            value = schema.getValue(abc.Abc.ISampleSelector(float(times[index])))
+            points = np.array(value.getPositions(), dtype=np.float64).reshape(-1, 3)
+            if rows and len(points) != len(rows[0]):
+                raise FileFormatError(
+                    f"{path}: {node.getFullName()}: {len(points)} points at sample {index}, {len(rows[0])} at 0 "
+                    "(a changing topology)"
+                )
+            if first_counts is None:
+                first_counts = np.array(value.getFaceCounts(), dtype=np.int64)
+                corners = np.array(value.getFaceIndices(), dtype=np.int64)
+            matrix = world(node, times[index])
+            rows.append(points @ matrix[:3, :3] + matrix[3, :3])
+        starts = np.concatenate([[0], np.cumsum(first_counts)[:-1]]) if len(first_counts) else np.zeros(0, np.int64)
+        for start, count in zip(starts, first_counts, strict=True):
+            if count >= 3:
+                polygon = np.roll(corners[start : start + count][::-1], 1)  # Alembic's clockwise, turned back
+                fan = np.stack([np.full(count - 2, polygon[0]), polygon[1:-1], polygon[2:]], axis=1)
+                faces.append(fan + offset)
+        frames.append(np.stack(rows))
+        offset += len(rows[0])
+    numbers = [round(t * fps, 6) for t in times]
+    return numbers, np.concatenate(frames, axis=1), np.concatenate(faces) if faces else np.zeros((0, 3), np.int64)
