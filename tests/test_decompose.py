@@ -171,3 +171,23 @@ def test_an_alembic_cache_decomposes(tmp_path, tube):
                      "--device", "cpu", cwd=tmp_path)  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert ws.load_capture(tmp_path / "cap.json").region_count == 4
+
+
+def test_scenes_decompose_as_they_are_deformed(tmp_path):
+    """A glTF clip (--animation) and a UsdSkel stage decompose straight from the scene (its skins deformed
+    here, the first frame the rest): the capture covers every skin's points; a glTF without --animation is
+    refused by the option's name."""
+    from helpers import ROBOT, SHARED_ASSETS, shared_asset
+
+    robot = shared_asset(ROBOT, "pygltflib", "gltf")
+    result = run_cli("decompose", robot, "--animation", "Wave", "--frames", "1-6", "--bones", "8", "--iterations", "4",
+                     "-o", "robot.npz", "--poses", "poses.json", "--device", "cpu", cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    capture = ws.load_capture(tmp_path / "robot.npz")
+    assert capture.point_count == sum(len(m.rest_points) for m in ws.load_gltf(robot).meshes)
+    assert_one_line_error(run_cli("decompose", robot, "--bones", "4", "-o", "x.npz", cwd=tmp_path), "--animation")
+    stage = shared_asset(SHARED_ASSETS / "usd" / "openusd_lbs.usda", "pxr", "usd")
+    result = run_cli("decompose", stage, "--bones", "4", "--iterations", "6", "-o", "lbs.json", "--device", "cpu",
+                     cwd=tmp_path)  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "decomposed 30 frames of 104 points into 4 bones" in result.stdout

@@ -5,6 +5,7 @@ sequence, a USD or an Alembic cache; SSDR, as Dem Bones does): the capture, the 
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -196,21 +197,57 @@ _CAPTURE_SUFFIXES = (".npz", ".json")
 _CHARACTER_SUFFIXES = (".usd", ".usda", ".usdc", *GLTF_SUFFIXES)
 
 
-def _sequence(args):
+def _scene_sequence(args, device: str):
+    """(frame numbers, rest mesh, points [F, N, 3]) of a scene deformed here: a glTF clip (--animation) or
+    a UsdSkel stage, every skin one after another (world space), the rest mesh the skins' meshes posed as
+    the first frame."""
+    from ..pipeline.animation import GltfSource, UsdSource, animate_frames, combined_mesh
+
+    source_path = args.frames_source
+    if Path(source_path).suffix.lower() in GLTF_SUFFIXES:
+        from ..io.gltf import load_gltf
+
+        asset = load_gltf(source_path)
+        if not args.animation:
+            raise UsageError(f"--animation: say which clip of {source_path} ({', '.join(asset.animations) or 'none'})")
+        source = GltfSource(asset, args.animation, _fps(args.fps, 24.0))
+    else:
+        from ..io.usd_scene import load_usd
+
+        if args.animation:
+            raise UsageError("--animation: picks a glTF clip; a UsdSkel stage has its own animation")
+        source = UsdSource(load_usd(source_path))
+    frames = parse_frame_range(args.frames) if args.frames is not None else source.default_frames()
+    points = np.stack([frame.points for frame in animate_frames(source, frames, normals=False, device=device)])
+    points = points.astype(np.float64)
+    # The rest pose is the first frame, as for a point sequence: the skins' own rest points are in their
+    # bind spaces, not where the frames are.
+    return frames, dataclasses.replace(combined_mesh(source.skins), points=points[0]), points
+
+
+def _sequence(args, device: str):
     """(frame numbers, rest mesh, points [F, N, 3]) of the input sequence."""
     from ..io.mesh import Mesh, load_mesh
 
     source = args.frames_source
     suffix = Path(source).suffix.lower()
+    if suffix in GLTF_SUFFIXES:
+        return _scene_sequence(args, device)
     if suffix in (".usd", ".usda", ".usdc", ".usdz", ".abc") and not has_frame_token(source):
         if suffix == ".abc":
             from ..io.alembic import read_alembic_cache
 
             times, points, faces = read_alembic_cache(source, _fps(args.fps, 24.0))
         else:
+            from ..errors import FileFormatError
             from ..io.usd import read_point_cache
 
-            times, points, faces = read_point_cache(source)
+            try:
+                times, points, faces = read_point_cache(source)
+            except FileFormatError as error:
+                if "no time samples" not in str(error):
+                    raise
+                return _scene_sequence(args, device)  # static meshes: a UsdSkel stage, deformed here
         if args.frames is not None:
             wanted = parse_frame_range(args.frames)
             missing = [f for f in wanted if f not in times]
@@ -219,8 +256,13 @@ def _sequence(args):
             keep = [times.index(f) for f in wanted]
             times, points = wanted, points[keep]
         return times, Mesh(points=points[0], faces=faces, source=Path(source)), points
+    if args.animation:
+        raise UsageError("--animation: picks a glTF clip; a point sequence has no clips")
     if not has_frame_token(source):
-        raise UsageError(f"{source}: a sequence is a $F4 file pattern (with --frames), a USD or an Alembic cache")
+        raise UsageError(
+            f"{source}: a sequence is a $F4 file pattern (with --frames), a USD or Alembic cache, or a scene "
+            "(.glb/.gltf with --animation, a UsdSkel stage)"
+        )
     if args.frames is None:
         raise UsageError(f"--frames: {source} is a sequence; say which frames (e.g. --frames 1-100)")
     frames = parse_frame_range(args.frames)
@@ -263,7 +305,7 @@ def _cmd_decompose(args) -> int:
     every = _progress_every(args)
     device = _device_name(args.device)
     _runtime.quiet_warp()
-    frames, mesh, points = _sequence(args)
+    frames, mesh, points = _sequence(args, device)
     if args.rest:
         rest_mesh = load_mesh(args.rest)
         if rest_mesh.point_count != mesh.point_count:
@@ -320,8 +362,12 @@ def _add_decompose_parser(commands) -> None:
         "decompose", help="turn a point sequence into bones and weights (skinning decomposition, as Dem Bones)"
     )
     parser.add_argument(
-        "frames_source", metavar="FRAMES", help="a mesh sequence ('sim.$F4.ply'), a USD or an Alembic (.abc) cache"
+        "frames_source",
+        metavar="FRAMES",
+        help="a mesh sequence ('sim.$F4.ply'), a USD or Alembic (.abc) cache, or a scene deformed here (a "
+        ".glb/.gltf clip with --animation, a UsdSkel stage)",
     )
+    parser.add_argument("--animation", help="the glTF clip to decompose (for a .glb/.gltf)")
     parser.add_argument(
         "-o", "--output", required=True,
         help="the capture (.npz, .json), the rest mesh captured (.bgeo.sc, .bgeo, .geo), or a skinned character "
