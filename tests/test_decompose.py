@@ -191,3 +191,26 @@ def test_scenes_decompose_as_they_are_deformed(tmp_path):
                      cwd=tmp_path)  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert "decomposed 30 frames of 104 points into 4 bones" in result.stdout
+
+
+def test_a_point_cache_usd_core_baked_reads_as_baked(tmp_path):
+    """``read_point_cache`` on a cache usd-core itself wrote: ``UsdSkel.BakeSkinning`` of the shared
+    openusd_lbs stage (meshes and a Points prim, time-sampled points) exported to a file reads back as
+    the baked points in world space, every point-based prim, at every time code."""
+    pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
+    from helpers import SHARED_ASSETS, shared_asset
+    from pxr import Usd, UsdGeom, UsdSkel
+    from usd_reference import baked
+
+    from warp_skin.io.usd import read_point_cache
+
+    source = shared_asset(SHARED_ASSETS / "usd" / "openusd_lbs.usda", "pxr", "usd")
+    stage = Usd.Stage.Open(str(source))
+    assert UsdSkel.BakeSkinning(stage.Traverse())
+    stage.Export(str(tmp_path / "baked.usda"))
+    times, points, _ = read_point_cache(tmp_path / "baked.usda")
+    frames = [float(t) for t in range(int(stage.GetStartTimeCode()), int(stage.GetEndTimeCode()) + 1)]
+    assert times == frames
+    expected = baked(source, frames)
+    prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.PointBased)]
+    np.testing.assert_allclose(points, np.concatenate([expected[p.GetName()] for p in prims], axis=1), atol=1e-5)

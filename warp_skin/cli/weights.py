@@ -245,7 +245,7 @@ def _sequence(args, device: str):
             try:
                 times, points, faces = read_point_cache(source)
             except FileFormatError as error:
-                if "no time samples" not in str(error):
+                if "(not a cache)" not in str(error):
                     raise
                 return _scene_sequence(args, device)  # static meshes: a UsdSkel stage, deformed here
         if args.frames is not None:

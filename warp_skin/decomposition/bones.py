@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from ..device.launching import CpuPool, LaunchCache, launch_point_chunks
+from ..device.launching import CpuPool, LaunchCache, launch_items
 
 __all__ = [
     "CANDIDATES",
@@ -79,6 +79,8 @@ class DecomposeData:
         starts, neighbours: the mesh's edge neighbours as CSR arrays (empty without faces).
         rotations: shape [F, B], mat33; translations: shape [F, B], vec3 (column vectors).
         indices: shape [N, K], int32 (-1 unused); weights: shape [N, K], float32.
+        previous_indices, previous_weights: the same, the last round's (the weight solve's smoothness reads
+            the neighbours' from them while it writes the new ones).
         labels: shape [N], int32, each point's one bone (the clustering).
         recon: shape [F, N], vec3, the last reconstruction.
         moments_w2: [F, chunks, B]; moments_w2p, moments_wq: [F, chunks, B] vec3; moments_wqp: mat33.
@@ -100,6 +102,8 @@ class DecomposeData:
     translations: wp.array
     indices: wp.array
     weights: wp.array
+    previous_indices: wp.array
+    previous_weights: wp.array
     labels: wp.array
     recon: wp.array
     moments_w2: wp.array
@@ -135,6 +139,8 @@ def make_data(rest, frames, bones: int, max_influences: int, neighbours, device,
         translations=wp.zeros((f, bones), dtype=wp.vec3, device=device),
         indices=wp.full((n, max_influences), -1, dtype=wp.int32, device=device),
         weights=wp.zeros((n, max_influences), dtype=wp.float32, device=device),
+        previous_indices=wp.full((n, max_influences), -1, dtype=wp.int32, device=device),
+        previous_weights=wp.zeros((n, max_influences), dtype=wp.float32, device=device),
         labels=wp.zeros(n, dtype=wp.int32, device=device),
         recon=wp.zeros((f, n), dtype=wp.vec3, device=device),
         moments_w2=wp.zeros(shape, dtype=wp.float32, device=device),
@@ -152,21 +158,33 @@ def make_data(rest, frames, bones: int, max_influences: int, neighbours, device,
 
 
 def _launch(data: DecomposeData, kernel, count: int, params: list, min_points: int = 64) -> None:
-    """A 1-D kernel over ``count`` items whose first argument is the first item: one launch on CUDA, chunks
-    of at least ``min_points`` items on the CPU's pool."""
-    if data.device.is_cuda:
-        wp.launch(kernel, dim=count, inputs=[0, *params], device=data.device)
-        return
-    launch_point_chunks(
-        kernel, data.device, count, 1, lambda _pose, first, _count: [first, *params], cache=data.cache,
-        pool=data.pool, min_points=min_points,
-    )  # fmt: skip
+    """A 1-D kernel over ``count`` items (its first argument the first item), on the data's device and pool."""
+    launch_items(kernel, data.device, count, params, cache=data.cache, pool=data.pool, min_points=min_points)
 
 
 # --- kernels ---------------------------------------------------------------------------------------
 @wp.func
 def _chunk_range(chunk: int, chunks: int, count: int):
     return chunk * count // chunks, (chunk + 1) * count // chunks
+
+
+@wp.func
+def _reconstructed(
+    f: int,
+    i: int,
+    p: wp.vec3,
+    rotations: wp.array2d(dtype=wp.mat33),
+    translations: wp.array2d(dtype=wp.vec3),
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+):
+    """Point i at frame f under the current transforms: sum_k w_ik (R_fb p + t_fb)."""
+    v = wp.vec3(0.0)
+    for k in range(indices.shape[1]):
+        b = indices[i, k]
+        if b >= 0:
+            v += weights[i, k] * (rotations[f, b] * p + translations[f, b])
+    return v
 
 
 @wp.kernel
@@ -190,12 +208,7 @@ def reconstruct_kernel(
     begin, end = _chunk_range(chunk, chunks, rest.shape[0])
     total = float(0.0)  # noqa: UP018
     for i in range(begin, end):
-        p = rest[i]
-        v = wp.vec3(0.0)
-        for k in range(indices.shape[1]):
-            b = indices[i, k]
-            if b >= 0:
-                v += weights[i, k] * (rotations[f, b] * p + translations[f, b])
+        v = _reconstructed(f, i, rest[i], rotations, translations, indices, weights)
         recon[f, i] = v
         d = frames[f, i] - v
         total += wp.dot(d, d)
@@ -233,11 +246,7 @@ def moments_kernel(
     begin, end = _chunk_range(chunk, chunks, rest.shape[0])
     for i in range(begin, end):
         p = rest[i]
-        residual = frames[f, i]  # the point less its reconstruction under the current transforms
-        for k in range(indices.shape[1]):
-            b = indices[i, k]
-            if b >= 0:
-                residual -= weights[i, k] * (rotations[f, b] * p + translations[f, b])
+        residual = frames[f, i] - _reconstructed(f, i, p, rotations, translations, indices, weights)
         for k in range(indices.shape[1]):
             b = indices[i, k]
             w = weights[i, k]
@@ -692,8 +701,9 @@ def assign_points(data: DecomposeData) -> np.ndarray:
 
 def solve_weights(data: DecomposeData, smoothness: float) -> None:
     """Every point's K weights, solved under the current transforms (see :func:`weights_kernel`)."""
-    previous_indices = wp.clone(data.indices)
-    previous_weights = wp.clone(data.weights)
+    previous_indices, previous_weights = data.previous_indices, data.previous_weights
+    wp.copy(previous_indices, data.indices)
+    wp.copy(previous_weights, data.weights)
     candidates = min(CANDIDATES, data.bone_count)
     pairs = [data.pair_rotation, data.pair_translation, data.pair_constant]
     wp.launch(

@@ -32,6 +32,7 @@ __all__ = [
     "LaunchCache",
     "default_threads",
     "launch",
+    "launch_items",
     "launch_point_chunks",
     "view",
 ]
@@ -196,6 +197,22 @@ def launch_point_chunks(
         wave[0].launch()
         for future in futures:
             future.result()
+
+
+def launch_items(
+    kernel, device, count: int, params: list, *, cache: LaunchCache | None, pool, min_points: int = MIN_POINTS_PER_CHUNK
+) -> None:
+    """A 1-D kernel over ``count`` items whose first argument is the first item it handles (its item is
+    ``first + tid``): one launch on CUDA; on the CPU, chunks of at least ``min_points`` items on ``pool``
+    (see :func:`launch_point_chunks`)."""
+    if device.is_cuda:
+        wp = _runtime.init_warp()
+        wp.launch(kernel, dim=count, inputs=[0, *params], device=device)
+        return
+    launch_point_chunks(
+        kernel, device, count, 1, lambda _pose, first, _count: [first, *params], cache=cache, pool=pool,
+        min_points=min_points,
+    )  # fmt: skip
 
 
 def view(array, row: int | None, first: int, count: int, cache: LaunchCache | None):

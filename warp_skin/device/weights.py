@@ -31,7 +31,7 @@ from .. import _runtime
 from ..errors import CaptureError, UsageError, require
 from ..model.capture import Capture, ordered_pairs, top_pairs
 from ..model.checks import finite_array, finite_number, whole_number
-from .launching import CpuPool, LaunchCache, default_threads, launch_point_chunks
+from .launching import CpuPool, LaunchCache, default_threads, launch_items, launch_point_chunks
 
 __all__ = [
     "SIDE_PATTERNS",
@@ -479,26 +479,22 @@ def _nearest(grid_points: np.ndarray, queries: np.ndarray, scale: float, device,
     radius = max(scale, 1e-6) * 2.0 / max(count, 1) ** 0.5  # a mesh is a surface: spacing ~ size / sqrt(N)
     found = np.full(len(queries), -1, dtype=np.int64)
     pending = np.arange(len(queries))
-    while len(pending):
-        cells = int(np.clip(scale / radius, 1, 128))
-        grid = wp.HashGrid(cells, cells, cells, device=device)
-        grid.build(grid_array, radius)
-        query_array = wp.array(queries[pending].astype(np.float32), dtype=wp.vec3, device=device)
-        nearest = wp.empty(len(pending), dtype=wp.int32, device=device)
-        distances = wp.empty(len(pending), dtype=wp.float32, device=device)
-        params = [grid.id, grid_array, query_array, float(radius), nearest, distances]
-        if device.is_cuda:
-            wp.launch(nearest_in_grid, dim=len(pending), inputs=[0, *params], device=device)
-        else:
-            with _cpu_chunks(threads) as (cache, pool):
-                chunk_params = lambda _pose, first, _count, params=params: [first, *params]  # noqa: E731
-                launch_point_chunks(nearest_in_grid, device, len(pending), 1, chunk_params, cache=cache, pool=pool)
-        hits = nearest.numpy()
-        found[pending[hits >= 0]] = hits[hits >= 0]
-        pending = pending[hits < 0]
-        radius *= 2.0
-        if radius > 4.0 * max(scale, 1e-6) + float(np.abs(queries).max(initial=0.0)) * 4.0:
-            raise UsageError("points: a mirror image is farther from every source point than the mesh is wide")
+    with _cpu_chunks(threads) as (cache, pool):  # the pool, on the CPU, across every radius
+        while len(pending):
+            cells = int(np.clip(scale / radius, 1, 128))
+            grid = wp.HashGrid(cells, cells, cells, device=device)
+            grid.build(grid_array, radius)
+            query_array = wp.array(queries[pending].astype(np.float32), dtype=wp.vec3, device=device)
+            nearest = wp.empty(len(pending), dtype=wp.int32, device=device)
+            distances = wp.empty(len(pending), dtype=wp.float32, device=device)
+            params = [grid.id, grid_array, query_array, float(radius), nearest, distances]
+            launch_items(nearest_in_grid, device, len(pending), params, cache=cache, pool=pool)
+            hits = nearest.numpy()
+            found[pending[hits >= 0]] = hits[hits >= 0]
+            pending = pending[hits < 0]
+            radius *= 2.0
+            if radius > 4.0 * max(scale, 1e-6) + float(np.abs(queries).max(initial=0.0)) * 4.0:
+                raise UsageError("points: a mirror image is farther from every source point than the mesh is wide")
     return found
 
 

@@ -171,14 +171,16 @@ def vt_points(count: int):
 
 
 def read_point_cache(path) -> tuple[list[float], np.ndarray, np.ndarray]:
-    """A USD point cache's frames: every Mesh prim's time-sampled points in world space, the prims one
-    after another in stage order, at the time codes they share.
+    """A USD point cache's frames: every point-based prim's points (Mesh, Points, curves) in world space,
+    the prims one after another in stage order, at the time codes the sampled ones share (a prim without
+    samples holds still), as usd-core's ``UsdSkel.BakeSkinning`` and point-cache exporters write them.
 
     Returns:
-        (time codes, points [frames, point_count, 3] float64, triangles [T, 3] int64 (fan-triangulated)).
+        (time codes, points [frames, point_count, 3] float64, triangles [T, 3] int64: the Mesh prims'
+        polygons fan-triangulated).
 
     Raises:
-        FileFormatError: no Mesh prim, no time samples, prims sampled at different times or with a
+        FileFormatError: no point-based prim, no time samples, prims sampled at different times or with a
             changing point count (naming the prim and time).
     """
     require("pxr", "usd", "reading USD point caches")
@@ -195,23 +197,23 @@ def read_point_cache(path) -> tuple[list[float], np.ndarray, np.ndarray]:
         stage = Usd.Stage.Open(str(path))
     except Exception as error:  # usd-core raises Tf errors of its own kind
         raise FileFormatError(f"{path}: not a USD stage usd-core can open: {usd_message(error)}") from None
-    meshes = [UsdGeom.Mesh(prim) for prim in stage.Traverse() if prim.IsA(UsdGeom.Mesh)]
+    meshes = [UsdGeom.PointBased(prim) for prim in stage.Traverse() if prim.IsA(UsdGeom.PointBased)]
     if not meshes:
-        raise FileFormatError(f"{path}: no Mesh prim to read points from")
-    times = None
-    for mesh in meshes:
-        samples = mesh.GetPointsAttr().GetTimeSamples()
-        if not samples:
-            raise FileFormatError(f"{path}: {mesh.GetPath()}: its points have no time samples (not a cache)")
-        if times is None:
-            times = list(samples)
-        elif list(samples) != times:
-            raise FileFormatError(f"{path}: {mesh.GetPath()}: sampled at other times than {meshes[0].GetPath()}")
+        raise FileFormatError(f"{path}: no point-based prim (Mesh, Points, curves) to read points from")
+    sampled = [(mesh, list(mesh.GetPointsAttr().GetTimeSamples())) for mesh in meshes]
+    sampled = [(mesh, samples) for mesh, samples in sampled if samples]
+    if not sampled:
+        raise FileFormatError(f"{path}: no prim's points have time samples (not a cache)")
+    times = sampled[0][1]
+    for mesh, samples in sampled[1:]:
+        if samples != times:
+            raise FileFormatError(f"{path}: {mesh.GetPath()}: sampled at other times than {sampled[0][0].GetPath()}")
     frames, faces, offset = [], [], 0
     cache = UsdGeom.XformCache()
-    for mesh in meshes:
-        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
-        corners = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
+    for mesh in meshes:  # a prim without samples holds still (its transform may move it)
+        polygons = UsdGeom.Mesh(mesh.GetPrim()) if mesh.GetPrim().IsA(UsdGeom.Mesh) else None
+        counts = np.asarray(polygons.GetFaceVertexCountsAttr().Get() or [] if polygons else [], dtype=np.int64)
+        corners = np.asarray(polygons.GetFaceVertexIndicesAttr().Get() or [] if polygons else [], dtype=np.int64)
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]]) if len(counts) else np.zeros(0, np.int64)
         fans = [
             np.stack([np.full(c - 2, corners[s]), corners[s + 1 : s + c - 1], corners[s + 2 : s + c]], axis=1)
