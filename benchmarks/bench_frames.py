@@ -23,7 +23,8 @@ import warp_skin as ws
 from warp_skin import demo
 from warp_skin.io.mesh import _ply_bytes as ply_bytes  # the encoder save_mesh uses, timed alone
 from warp_skin.pipeline.animation import RigSource, animate_frames
-from warp_skin.pipeline.cluster import AnimateJob, animate_to_files, connect, disconnect
+from warp_skin.pipeline.cluster import animate_to_files, connect
+from warp_skin.pipeline.job import AnimateJob
 
 RIG = Path(__file__).resolve().parents[1] / "examples" / "arm_rig.json"
 
@@ -59,7 +60,8 @@ def main() -> None:
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; PLY frames")
     print(f"{'points':>9} | {'run':>24} | {'seconds':>8} | {'frames/s':>8} | {'overlap':>7}")
     print("-" * 70)
-    clients = {} if args.skip_cluster else {n: connect(f"local:{n}") for n in (1, 2)}
+    connections = {} if args.skip_cluster else {n: connect(f"local:{n}") for n in (1, 2)}
+    clients = {n: c.client for n, c in connections.items()}
     try:
         for point_count in args.points:
             with tempfile.TemporaryDirectory() as folder:
@@ -102,8 +104,8 @@ def main() -> None:
                     rate = len(frames) / seconds
                     print(f"{mesh.point_count:>9} | {name:>24} | {seconds:8.2f} | {rate:8.1f} | {ratio:>7}")
     finally:
-        for client in clients.values():
-            disconnect(client)
+        for connection in connections.values():
+            connection.close()
 
 
 if __name__ == "__main__":

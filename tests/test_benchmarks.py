@@ -56,3 +56,19 @@ def test_bench_decompose_prints_ours_and_dem_bones():
                         "--bones", "3")  # fmt: skip
     assert "warp_skin decompose, 30 rounds" in out and "Dem Bones (py-dem-bones), 30 iterations" in out
     assert "x Dem Bones" in out
+
+
+@pytest.mark.slow
+def test_bench_scene_prints_both_routes_a_device():
+    robot = str(shared_asset(ROBOT, "pygltflib", "gltf"))
+    out = run_benchmark("benchmarks/bench_scene.py", "--asset", robot, "--devices", "cpu", "--repeats", "1",
+                        "--warmup", "0")  # fmt: skip
+    rows = [line for line in out.splitlines() if line.strip().startswith("cpu |")]
+    assert len(rows) == 2 and all(float(row.split("|")[-1].strip().rstrip("x")) > 0 for row in rows), out
+
+
+@pytest.mark.slow
+def test_bench_frames_runs_in_process_and_on_a_local_cluster():
+    pytest.importorskip("dask.distributed", reason="Dask is not installed (the cluster extra)")
+    out = run_benchmark("benchmarks/bench_frames.py", "--points", "2000", "--frames", "4")
+    assert "in-process end to end" in out and "Dask local:2" in out, out

@@ -22,7 +22,8 @@ from helpers import ROOT, SHARED_ASSETS, assert_one_line_error, run_cli
 import warp_skin as ws
 from warp_skin import demo
 from warp_skin.cli import app as cli
-from warp_skin.cli.options import parse_frame_range, parse_group, parse_shape_weights
+from warp_skin.cli.options import parse_frame_range, parse_shape_weights
+from warp_skin.io.files import read_point_group
 
 RIG = ROOT / "examples" / "arm_rig.json"
 USD_SCENE = SHARED_ASSETS / "usd" / "openusd_lbs.usda"
@@ -384,9 +385,9 @@ def test_frame_lists_parse_or_are_refused(text):
 @given(text=OPTION_TEXT)
 def test_group_specs_parse_or_are_refused(text):
     try:
-        group = parse_group(text, 1000)
+        group = read_point_group(text, 1000)
     except ws.UsageError as error:
-        assert str(error).startswith("--group: ")
+        assert str(error).startswith("group: ")
         return
     assert group.dtype == np.int64 and ((group >= 0) & (group < 1000)).all()
 

@@ -187,6 +187,7 @@ def test_truncated_and_foreign_binary_files(sample, tmp_path):
     (tmp_path / "text.bgeo").write_bytes(b"\x7fNSJx")
     with pytest.raises(ws.FileFormatError, match="text.bgeo: bad binary JSON magic at byte 1"):
         ws.load_mesh(tmp_path / "text.bgeo")
+    (tmp_path / "p.json").write_text('{"xforms": {}}')  # the pose file is there: the mesh is at fault
     before = sorted(p.name for p in tmp_path.iterdir())
     assert_one_line_error(
         run_cli("deform", "cut.bgeo", "--pose", "p.json", "-o", "x.bgeo.sc", cwd=tmp_path), "cut.bgeo: truncated"
@@ -215,7 +216,9 @@ def test_sc_chunks_taken_from_the_last_file_give_the_same_bytes(tmp_path, source
     alone.start()
     alone.join()
     assert (tmp_path / "seq.2.bgeo.sc").read_bytes() == (tmp_path / "alone.bgeo.sc").read_bytes()
-    raw = houdini._BinaryWriter()
-    raw.value(houdini.Flat(houdini.read_geometry(tmp_path / "seq.2.bgeo.sc").tree))
-    assert len(raw.bytes()) > 3 * houdini._SC_CHUNK  # several chunks, most of them reused
+    from warp_skin.io.houdini import bjson, container
+
+    raw = bjson._BinaryWriter()
+    raw.value(bjson.Flat(houdini.read_geometry(tmp_path / "seq.2.bgeo.sc").tree))
+    assert len(raw.bytes()) > 3 * container._SC_CHUNK  # several chunks, most of them reused
     np.testing.assert_allclose(ws.load_mesh(tmp_path / "seq.2.bgeo.sc").points, frames[2], atol=1e-5)

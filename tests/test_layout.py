@@ -125,31 +125,75 @@ def test_folders_import_one_way():
     assert wrong == []
 
 
+def _launches(node) -> bool:
+    return any(isinstance(n, ast.Call) and "launch" in ast.unparse(n.func) for n in ast.walk(node))
+
+
+def _launched_names(tree: ast.Module) -> set[str]:
+    """The names a module hands to a launch: loaded in a function that launches, passed to a function of
+    the module that launches, or in a module-level table such a name is bound to (strings, such as an
+    ``__all__`` entry or a docstring, are no launch)."""
+    functions = [fn for fn in ast.walk(tree) if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef))]
+    launchers = {fn.name for fn in functions if _launches(fn)}
+    found = set()
+    for fn in functions:
+        if fn.name in launchers:
+            found |= {n.id for n in ast.walk(fn) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load)}
+    for call in ast.walk(tree):
+        if isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and call.func.id in launchers:
+            found |= {n.id for arg in call.args for n in ast.walk(arg) if isinstance(n, ast.Name)}
+    changed = True
+    while changed:
+        changed = False
+        for node in tree.body:
+            if isinstance(node, (ast.Assign, ast.AnnAssign)) and node.value is not None:
+                targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                if {t.id for t in targets if isinstance(t, ast.Name)} & found:
+                    new = {n.id for n in ast.walk(node.value) if isinstance(n, ast.Name)} - found
+                    found |= new
+                    changed = changed or bool(new)
+    return found
+
+
+def kernels_not_launched(text: str) -> list[str]:
+    """The kernels (and kernel factories: module functions named ``*_kernel`` that specialize one) a
+    module's source defines and never launches."""
+    tree = ast.parse(text)
+    kernels = [
+        node.name
+        for node in ast.walk(tree)
+        if isinstance(node, ast.FunctionDef)
+        and any("kernel" in ast.unparse(d) and "func" not in ast.unparse(d) for d in node.decorator_list)
+    ]
+    factories = [
+        node.name
+        for node in tree.body
+        if isinstance(node, ast.FunctionDef) and node.name.endswith("_kernel") and "_specialized(" in ast.unparse(node)
+    ]
+    launched = _launched_names(tree)
+    return [kernel for kernel in kernels + factories if kernel not in launched]
+
+
 def test_every_module_that_defines_kernels_launches_them():
-    not_launched = []
-    for name, path in modules().items():
-        text = path.read_text()
-        tree = ast.parse(text)
-        kernels = [
-            node.name
-            for node in ast.walk(tree)
-            if isinstance(node, ast.FunctionDef)
-            and any("kernel" in ast.unparse(d) and "func" not in ast.unparse(d) for d in node.decorator_list)
-        ]
-        # A factory's kernel is returned by a function whose name ends in _kernel; its launcher calls it.
-        factories = [
-            node.name
-            for node in tree.body
-            if isinstance(node, ast.FunctionDef)
-            and node.name.endswith("_kernel")
-            and "_specialized(" in ast.unparse(node)
-        ]
-        for kernel in kernels + factories:
-            uses = len(re.findall(rf"\b{kernel}\b", text))
-            if uses < 2:  # the definition alone
-                not_launched.append(f"{name}.{kernel}")
+    not_launched = [f"{name}.{k}" for name, path in modules().items() for k in kernels_not_launched(path.read_text())]
     assert not_launched == []
     assert not (PACKAGE / "kernels.py").exists() and not (PACKAGE / "device" / "kernels.py").exists()
+
+
+def test_the_launch_check_fails_without_the_launch():
+    # The check itself: a kernel named only in __all__ and a docstring is not launched; one handed to
+    # wp.launch, to a launching helper or through a module-level table is.
+    defined = 'import warp as wp\n__all__ = ["k"]\n\n@wp.kernel\ndef k(a: wp.array(dtype=float)):\n    pass\n'
+    assert kernels_not_launched(defined + 'def run(a):\n    """Runs k."""\n    return a\n') == ["k"]
+    assert kernels_not_launched(defined + "def run(a):\n    wp.launch(k, dim=1, inputs=[a])\n") == []
+    helper = "def _go(kernel, a):\n    wp.launch(kernel, dim=1, inputs=[a])\ndef run(a):\n    _go(k, a)\n"
+    assert kernels_not_launched(defined + helper) == []
+    table = "TABLE = {'x': k}\ndef run(a):\n    wp.launch(TABLE['x'], dim=1, inputs=[a])\n"
+    assert kernels_not_launched(defined + table) == []
+    # Every real kernel module fails the check once its launches are taken out.
+    for path in (PACKAGE / "device" / "skinning.py", PACKAGE / "decomposition" / "bones.py"):
+        stripped = re.sub(r"\w*launch\w*\(", "not_run(", path.read_text())
+        assert kernels_not_launched(stripped), path
 
 
 def test_no_folder_holds_more_than_ten_modules():

@@ -66,8 +66,11 @@ def test_blend_read_from_a_capture_attribute(device, rng):
     amount = rng.random(200)
     with_attribute = ws.Capture.from_attributes(**cap.to_attributes(), dqblend=amount)
     deformer = ws.Deformer(with_attribute, points, device=device, blend="dqblend")
-    expected = ws.deform(points, cap, xforms, method="blend", blend=amount, device=device)
-    np.testing.assert_array_equal(deformer.deform(xforms, method="blend"), expected)
+    linear = lbs(points, cap.indices, cap.weights, cap.rest_inverse, xforms)
+    dual = dqs(points, cap.indices, cap.weights, cap.rest_inverse, xforms)
+    expected = (1 - amount[:, None]) * linear + amount[:, None] * dual  # rigid influences mix linearly
+    got = deformer.deform(xforms, method="blend")
+    np.testing.assert_allclose(got, expected, atol=2e-5 * np.abs(expected).max())
     with pytest.raises(ws.UsageError, match="no point attribute 'nope'"):
         ws.Deformer(with_attribute, points, device=device, blend="nope")
 

@@ -9,6 +9,7 @@ import os
 import numpy as np
 import pytest
 from helpers import ROBOT, ROOT, assert_one_line_error, run_cli, shared_asset
+from reference import lbs_vectorized
 
 import warp_skin as ws
 from warp_skin import demo
@@ -171,7 +172,8 @@ def test_ascii_ply_written_by_trimesh_deforms(arm):
         "deform", "ascii.ply", "--capture", "cap.json", "--pose", "pose.json", "-o", "bent.ply", cwd=folder
     )
     assert result.returncode == 0, result.stderr
-    expected = ws.deform(mesh.points, capture, demo.arm_region_xforms(30.0), device="cpu")
+    pose = demo.arm_region_xforms(30.0)
+    expected = lbs_vectorized(mesh.points, capture.indices, capture.weights, capture.rest_inverse, pose)
     np.testing.assert_allclose(ws.load_mesh(folder / "bent.ply").points, expected, atol=1e-5)
 
 

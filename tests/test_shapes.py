@@ -212,14 +212,15 @@ def test_shape_files_round_trip(tmp_path, rng):
     spec = random_shapes(rng, n)
     spec["sparse"]["normal_offsets"] = rng.normal(size=(len(spec["sparse"]["indices"]), 3))
     shapes = ws.BlendShapes.from_offsets(n, spec)
-    cap, points, xforms, *_ = random_case(rng, n, 2, 3)
-    expected = ws.Deformer(cap, points, shapes=shapes).deform(xforms, shape_weights=SHAPE_WEIGHTS[2])
+    cap, points, xforms, indices, weights = random_case(rng, n, 2, 3)
+    shaped = shaped_reference(points, spec, SHAPE_WEIGHTS[2])
+    expected = lbs_vectorized(shaped, indices, weights, cap.rest_inverse, xforms)
     for suffix in ("json", "npz"):
         path = ws.save_shapes(tmp_path / f"shapes.{suffix}", shapes)
         loaded = ws.load_shapes(path, point_count=n)
         assert loaded.names == ["dense", "sparse", "tiered", "wide"] and loaded.has_normal_offsets
         got = ws.Deformer(cap, points, shapes=loaded).deform(xforms, shape_weights=SHAPE_WEIGHTS[2])
-        np.testing.assert_allclose(got, expected, atol=1e-6)
+        assert_close(got, expected)
 
 
 def test_bad_shapes_are_one_clear_error(tmp_path, rng):

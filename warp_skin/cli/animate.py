@@ -15,115 +15,73 @@ from ..atomic import make_folders
 from ..errors import UsageError
 from ..formats import GLTF_SUFFIXES
 from ..pipeline.animation import check_velocity_output
-from .deform import _mesh_and_capture
-from .frames import _attach_shapes, _check_frame_names, _mesh_output, _Progress, _run_frames
+from .frames import _check_frame_names, _mesh_output, _Progress, _run_frames
 from .options import (
     _add_capture_form_option,
     _add_method_options,
     _add_progress_option,
-    _capture_form,
     _device_name,
-    _fps,
     _is_usd_scene,
-    _method_options,
+    _job,
     _progress_every,
-    _shape_targets,
     parse_frame_range,
-    parse_group,
-    parse_shape_weights,
 )
 
 __all__ = ["add_parser"]
 
 
 def _cmd_animate(args) -> int:
-    from ..pipeline.animation import GltfSource, RigSource
+    from ..pipeline.job import open_source
 
-    if _is_usd_scene(args.mesh):
-        from ..io.usd_scene import load_usd
-        from ..pipeline.animation import UsdSource
-
+    usd, gltf = _is_usd_scene(args.mesh), Path(args.mesh).suffix.lower() in GLTF_SUFFIXES
+    if usd:
         for option in ("capture", "rig", "animation", "shapes", "shape_target", "shape_weights"):
             if getattr(args, option):
                 flag = "--" + option.replace("_", "-")
                 raise UsageError(f"{flag}: a USD stage carries its own skinning and animation; leave {flag} out")
-        source = UsdSource(load_usd(args.mesh))
-        if not source.skins:
-            raise UsageError(f"{args.mesh}: no skinned prim with points to write ({', '.join(source.skipped)})")
-        fps = _fps(args.fps, source.fps)
-    elif Path(args.mesh).suffix.lower() in GLTF_SUFFIXES:
-        from ..io.gltf import load_gltf
-
+        inputs = dict(usd=args.mesh)
+    elif gltf:
         for option in ("capture", "rig"):
             if getattr(args, option):
                 raise UsageError(f"--{option}: a .glb/.gltf carries its own; leave --{option} out")
-        asset = load_gltf(args.mesh)
-        if not args.animation:
-            raise UsageError(f"--animation: say which clip ({', '.join(asset.animations) or 'none'})")
-        source = GltfSource(asset, args.animation, _fps(args.fps, 24.0))
-        fps = source.fps
         if args.shapes or args.shape_target or args.shape_weights:
             raise UsageError("--shapes/--shape-target/--shape-weights: a glTF carries its morph targets and weights")
+        inputs = dict(gltf=args.mesh, clip=args.animation)
     else:
-        from ..model.rig import Rig
-
         if not args.rig:
             raise UsageError("animate: a mesh needs --rig (and --capture, unless the mesh file carries one)")
         if args.animation:
             raise UsageError("--animation: picks a glTF clip; a rig's channels are its animation")
-        mesh, capture = _mesh_and_capture(args.mesh, args.capture)
-        rig = Rig.load(args.rig)
-        source = RigSource(mesh, capture, rig, name=f"rig {args.rig}")
-        _attach_shapes(args, source)
-        fps = _fps(args.fps, source.fps)
-    frames = parse_frame_range(args.frames) if args.frames is not None else source.default_frames()
+        inputs = dict(mesh=args.mesh, capture=args.capture, rig=args.rig)
+    job = _job(args, args.output, **inputs)
     chunked = bool(args.scheduler or args.skip_existing or args.manifest or args.chunk or args.retries is not None)
+    frames = parse_frame_range(args.frames) if args.frames is not None else None
+    # The output's format checked before any input is read.
+    _mesh_output(args.output, [args.mesh, args.capture, args.rig], 1 if frames is None else len(frames), chunked)
+    source = open_source(job)
+    frames = source.default_frames() if frames is None else frames
     output = _mesh_output(args.output, [args.mesh, args.capture, args.rig], len(frames), chunked)
     _check_frame_names(output, frames)
     if args.velocities:
         check_velocity_output(output, frames)
     if chunked:
-        return _animate_chunks(args, frames, output, fps)
-    return _run_frames(source, frames, output, args, fps)
+        return _animate_chunks(args, job, frames, output)
+    return _run_frames(source, frames, output, job, args)
 
 
-def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
+def _animate_chunks(args, job, frames: list, output: Path) -> int:
     """``animate`` in chunks of frames: over a Dask cluster (``--scheduler``), or here with resumable,
     manifest-recorded writes."""
-    from ..atomic import atomic_write
-    from ..pipeline.cluster import AnimateJob, animate_to_files, connect
+    import dataclasses
 
-    gltf = Path(args.mesh).suffix.lower() in GLTF_SUFFIXES
-    houdini_attributes = _houdini_attribute_changes(args, output, gltf)
-    options = _method_options(args)
-    device = options.pop("device")
+    from ..atomic import atomic_write
+    from ..pipeline.cluster import animate_to_files, connect
+
+    workers = int(args.scheduler.split(":")[1]) if (args.scheduler or "").startswith("local:") else 1
+    device = job.device
     if device != "cpu" and args.scheduler:
         device = None  # each worker takes its own default device (one GPU a worker)
-    group = parse_group(args.group, _point_total(args, gltf)) if args.group is not None else None
-    if args.pin is not None:
-        options["pinned"] = tuple(int(p) for p in parse_group(args.pin, _point_total(args, gltf)))
-    workers = int(args.scheduler.split(":")[1]) if (args.scheduler or "").startswith("local:") else 1
-    usd = _is_usd_scene(args.mesh)
-    job = AnimateJob(
-        mesh=None if gltf or usd else args.mesh,
-        capture=args.capture,
-        rig=args.rig,
-        gltf=args.mesh if gltf else None,
-        usd=args.mesh if usd else None,
-        clip=args.animation,
-        fps=fps,
-        group=None if group is None else tuple(int(g) for g in group),
-        device=device,
-        threads=max(1, (os.cpu_count() or 1) // workers),
-        color=args.color,
-        shapes=args.shapes,
-        shape_targets=tuple(_shape_targets(args)) or None,
-        shape_weights=tuple(sorted((parse_shape_weights(args.shape_weights) or {}).items())) or None,
-        velocities=args.velocities,
-        capture_form=_capture_form(args),
-        houdini_attributes=houdini_attributes is not None,
-        **options,
-    )
+    job = dataclasses.replace(job, device=device, threads=max(1, (os.cpu_count() or 1) // workers))
     progress = _Progress(len(frames), _progress_every(args))  # its flag checked before a cluster is joined
     connection = connect(args.scheduler) if args.scheduler else None
     try:
@@ -148,34 +106,9 @@ def _animate_chunks(args, frames: list, output: Path, fps: float) -> int:
             json.dump(manifest.to_json(), stream, indent=1)
             stream.write("\n")
     print(f"warp-skin: {manifest.summary()}")
-    if houdini_attributes is not None and houdini_attributes.notice(args.mesh):
-        print(f"warp-skin: {houdini_attributes.notice(args.mesh)}")
+    for line in manifest.notices:
+        print(f"warp-skin: {line}")
     return 1 if manifest.failed else 0
-
-
-def _houdini_attribute_changes(args, output: Path, gltf: bool):
-    """What a chunked run of a Houdini skin into Houdini files does to the skin's other attributes
-    (:class:`warp_skin.io.houdini.AttributeChanges`), or None for any other run."""
-    from ..io.houdini import deformable_attributes, is_houdini_path, read_geometry
-
-    if gltf or not (is_houdini_path(output) and is_houdini_path(args.mesh)):
-        return None
-    return deformable_attributes(read_geometry(args.mesh))
-
-
-def _point_total(args, gltf: bool) -> int:
-    """All the source's points (for --group): a mesh's, or every skinned mesh's of a glTF asset."""
-    if gltf:
-        from ..io.gltf import load_gltf
-
-        return sum(len(m.rest_points) for m in load_gltf(args.mesh).meshes)
-    if _is_usd_scene(args.mesh):
-        from ..io.usd_scene import load_usd
-
-        return sum(s.mesh.point_count for s in load_usd(args.mesh, faces=False).skins if s.mesh is not None)
-    from ..io.mesh import load_mesh
-
-    return load_mesh(args.mesh).point_count
 
 
 def add_parser(commands) -> None:

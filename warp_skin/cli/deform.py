@@ -6,14 +6,14 @@ from pathlib import Path
 
 from ..atomic import make_folders
 from ..errors import UsageError
-from ..pipeline.animation import check_velocity_output, expand_frame_tokens, has_frame_token
-from .frames import _attach_shapes, _check_frame_names, _mesh_output, _one_file, _run_frames
+from ..pipeline.animation import check_velocity_output, has_frame_token
+from .frames import _check_frame_names, _mesh_output, _one_file, _run_frames
 from .options import (
     _add_capture_form_option,
     _add_method_options,
     _add_progress_option,
     _device_name,
-    _fps,
+    _job,
     parse_frame_range,
 )
 
@@ -33,48 +33,36 @@ def _mesh_and_capture(mesh_path: str, capture_path: str | None):
     return mesh, mesh.capture
 
 
-def _poses(args, capture) -> dict:
-    """``--pose``: a pose file (one pose or a sequence), or KineFX skeleton files (``skel.$F4.bgeo.sc``)."""
-    from ..io.files import Pose, load_pose, load_pose_frames
-    from ..io.houdini import is_houdini_path
-
-    if not is_houdini_path(args.pose):
-        return load_pose_frames(args.pose)
-    if not has_frame_token(args.pose):
-        return {1.0: load_pose(args.pose, capture=capture)}
-    if args.frames is None:
-        raise UsageError(f"--pose {args.pose}: a skeleton sequence needs --frames (e.g. --frames 1-48)")
-    poses: dict = {}
-    for frame in parse_frame_range(args.frames):
-        pose = load_pose(expand_frame_tokens(args.pose, frame), capture=capture)
-        poses[frame] = Pose(xforms=pose.xforms, object_xform=None)
-    return poses
-
-
 def _cmd_deform(args) -> int:
-    from ..pipeline.animation import PoseSequenceSource
+    from ..pipeline.job import open_source
 
-    mesh, capture = _mesh_and_capture(args.mesh, args.capture)
-    poses = _poses(args, capture)
+    pattern = bool(Path(args.pose).suffix) and has_frame_token(args.pose)  # KineFX skeletons a frame
+    if pattern and args.frames is None:
+        raise UsageError(f"--pose {args.pose}: a skeleton sequence needs --frames (e.g. --frames 1-48)")
+    wanted = parse_frame_range(args.frames) if args.frames is not None else None
+    inputs = dict(mesh=args.mesh, capture=args.capture, poses=args.pose)
+    if pattern:
+        inputs["pose_frames"] = tuple(wanted)
+    job = _job(args, args.output, **inputs)
+    _mesh_output(args.output, [args.mesh, args.capture, args.pose], 1)  # the format, before any input is read
+    source = open_source(job)
+    frames = source.default_frames()
     if args.frame is not None:
-        if args.frame not in poses:
+        if args.frame not in frames:
             raise UsageError(f"--frame: {args.pose} has no frame {args.frame:g}")
-        poses = {args.frame: poses[args.frame]}
-    if len(poses) > 1 and not has_frame_token(args.output) and not _one_file(args.output):
-        raise UsageError(f"{args.pose} holds {len(poses)} frames: put $F or $F4 in -o, or pick one with --frame")
-    output = _mesh_output(args.output, [args.mesh, args.capture, args.pose], len(poses))
-    _check_frame_names(output, list(poses))
-    if args.frames is not None and not (Path(args.pose).suffix and has_frame_token(args.pose)):
-        wanted = parse_frame_range(args.frames)
-        missing = [f for f in wanted if f not in poses]
+        frames = [args.frame]
+    if len(frames) > 1 and not has_frame_token(args.output) and not _one_file(args.output):
+        raise UsageError(f"{args.pose} holds {len(frames)} frames: put $F or $F4 in -o, or pick one with --frame")
+    output = _mesh_output(args.output, [args.mesh, args.capture, args.pose], len(frames))
+    _check_frame_names(output, frames)
+    if wanted is not None and not pattern:
+        missing = [f for f in wanted if f not in frames]
         if missing:
             raise UsageError(f"--frames: {args.pose} has no frame {missing[0]:g}")
-        poses = {f: poses[f] for f in wanted}
+        frames = wanted
     if args.velocities:
-        check_velocity_output(output, list(poses))
-    source = PoseSequenceSource(mesh, capture, poses, name=f"pose file {args.pose}")
-    _attach_shapes(args, source)
-    return _run_frames(source, list(poses), output, args, fps=_fps(args.fps, 24.0))
+        check_velocity_output(output, frames)
+    return _run_frames(source, frames, output, job, args)
 
 
 def _cmd_capture(args) -> int:

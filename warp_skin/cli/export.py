@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..errors import UsageError
 from ..formats import GLTF_SUFFIXES
-from .deform import _mesh_and_capture, _poses
+from ..pipeline.animation import has_frame_token
 from .options import _fps, _is_usd_scene, parse_frame_range
 
 __all__ = ["add_parser"]
@@ -17,7 +17,8 @@ def _export_source(args, output: Path):
     """(the pose source the arguments name, the clips to write or None): a mesh with --rig or --pose (its
     capture from --capture or its own file), a glTF asset (--animation, or every clip into glTF), or a
     UsdSkel stage."""
-    from ..pipeline.animation import GltfSource, PoseSequenceSource, RigSource, UsdSource
+    from ..pipeline.animation import GltfSource
+    from ..pipeline.job import AnimateJob, open_source
 
     glb_source = Path(args.source).suffix.lower() in GLTF_SUFFIXES
     if _is_usd_scene(args.source) or glb_source:
@@ -25,11 +26,9 @@ def _export_source(args, output: Path):
             if getattr(args, option):
                 raise UsageError(f"--{option}: {args.source} carries its own; leave --{option} out")
     if _is_usd_scene(args.source):
-        from ..io.usd_scene import load_usd
-
         if args.animation:
             raise UsageError("--animation: picks a glTF clip; a UsdSkel stage has its own animation")
-        return UsdSource(load_usd(args.source)), None
+        return open_source(AnimateJob(usd=args.source)), None
     if glb_source:
         from ..io.gltf import load_gltf
 
@@ -44,12 +43,12 @@ def _export_source(args, output: Path):
         raise UsageError("--animation: picks a glTF clip; a mesh is animated by --rig or --pose")
     if bool(args.rig) == bool(args.pose):
         raise UsageError("export: a mesh needs --rig or --pose (one of them), and --capture unless it carries one")
-    mesh, capture = _mesh_and_capture(args.source, args.capture)
-    if args.rig:
-        from ..model.rig import Rig
-
-        return RigSource(mesh, capture, Rig.load(args.rig), name=Path(args.source).stem), None
-    return PoseSequenceSource(mesh, capture, _poses(args, capture), name=Path(args.source).stem), None
+    pattern = bool(args.pose) and has_frame_token(args.pose)  # KineFX skeletons a frame
+    if pattern and args.frames is None:
+        raise UsageError(f"--pose {args.pose}: a skeleton sequence needs --frames (e.g. --frames 1-48)")
+    frames = tuple(parse_frame_range(args.frames)) if pattern else None
+    job = AnimateJob(mesh=args.source, capture=args.capture, rig=args.rig, poses=args.pose, pose_frames=frames)
+    return open_source(job), None
 
 
 def _cmd_export(args) -> int:

@@ -14,7 +14,7 @@ import numpy as np
 from ..errors import UsageError
 from ..formats import suffix_of
 from ..pipeline.animation import expand_frame_tokens, has_frame_token
-from .options import _capture_form, _method_options, _progress_every, _shape_targets, parse_group, parse_shape_weights
+from .options import _progress_every
 
 __all__ = ["usd_memory_notice"]
 
@@ -63,16 +63,6 @@ def _check_frame_names(output: Path, frames: list) -> None:
         seen[name] = frame
 
 
-def _attach_shapes(args, source) -> None:
-    """--shapes / --shape-target: the blend shapes of a one-mesh source's skin."""
-    from ..io.shape_files import shapes_of
-
-    if not (args.shapes or args.shape_target) and args.shape_weights:
-        raise UsageError("--shape-weights: give the shapes too (--shapes FILE or --shape-target NAME=MESH)")
-    skin = source.skins[0]
-    skin.shapes = shapes_of(skin.mesh.points, args.shapes, _shape_targets(args)) or skin.shapes
-
-
 USD_HELD_NOTICE_BYTES = 2 << 30
 """A single-file USD cache holding more point samples than this gets a notice before the run starts."""
 
@@ -93,35 +83,29 @@ def usd_memory_notice(output: Path, point_count: int, frame_count: int, normals:
     )
 
 
-def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
-    """Deform and write a source's frames: the one path every frame-producing command takes."""
+def _run_frames(source, frames: list, output: Path, job, args) -> int:
+    """Deform and write a job's frames from its source (:func:`warp_skin.pipeline.job.open_source`) in
+    this process: the one path every frame-producing command takes outside chunked runs."""
     from ..pipeline.animation import animate_frames, combined_mesh, weight_colors, write_frames
+    from ..pipeline.job import deform_options
 
     mesh = combined_mesh(source.skins)
     notice = usd_memory_notice(output, mesh.point_count, len(frames), mesh.normals is not None)
     if notice is not None:
         print(f"warp-skin: {notice}", flush=True)
     colors = None
-    if getattr(args, "color", False):
+    if job.color:
         if output.suffix.lower() != ".ply":
             raise UsageError(f"--color writes PLY vertex colours: -o {output} is not a .ply")
         colors = np.concatenate([weight_colors(skin.capture) for skin in source.skins])
-    group = parse_group(args.group, mesh.point_count) if args.group is not None else None
-    options = _method_options(args)
-    if args.pin is not None:
-        options["pinned"] = parse_group(args.pin, mesh.point_count)
-    shape_weights = parse_shape_weights(args.shape_weights)
-    if shape_weights is not None:
-        options["shape_weights"] = shape_weights
-    from ..io.houdini import is_houdini_path
     from ..pipeline.animation import houdini_attribute_changes
 
-    changes = houdini_attribute_changes(source.skins) if is_houdini_path(output) else None
-    frame_iter = animate_frames(source, frames, group=group, attributes=changes is not None, **options)
-    if getattr(args, "velocities", False):
+    changes = houdini_attribute_changes(source.skins) if job.houdini_attributes else None
+    frame_iter = animate_frames(source, frames, **deform_options(job, source))
+    if job.velocities:
         from ..pipeline.animation import with_velocities
 
-        frame_iter = with_velocities(frame_iter, fps)
+        frame_iter = with_velocities(frame_iter, source.fps)
     progress = _Progress(len(frames), _progress_every(args))
     # Warp compiles the kernels on a first run (later runs load them from its cache); say so on a
     # terminal if the first frame is slow to come.
@@ -141,10 +125,10 @@ def _run_frames(source, frames: list, output: Path, args, fps: float) -> int:
             output,
             mesh,
             frame_iter,
-            fps=fps,
+            fps=source.fps,
             colors=colors,
             on_frame=frame_written,
-            capture_form=_capture_form(args),
+            capture_form=job.capture_form,
             frame_numbers=frames,
         )
     finally:

@@ -6,7 +6,6 @@ options, library parameter names mapped to flags.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import re
 from pathlib import Path
@@ -18,7 +17,7 @@ from ..errors import UsageError
 from ..formats import USD_SUFFIXES
 from ..model.checks import positive_number
 
-__all__ = ["parse_frame_range", "parse_group", "parse_shape_weights"]
+__all__ = ["parse_frame_range", "parse_shape_weights"]
 
 
 def _whole(low: int, high: int | None = None):
@@ -61,7 +60,9 @@ def _check_options(args, parser: argparse.ArgumentParser) -> None:
 
 
 # Library parameters whose command-line option has another name.
-_PARAMETER_OPTIONS = {"clip": "animation", "blend": "blend_attrib", "shape_targets": "shape_target"}
+_PARAMETER_OPTIONS = {
+    "clip": "animation", "blend": "blend_attrib", "shape_targets": "shape_target", "pinned": "pin", "poses": "pose",
+}  # fmt: skip
 
 
 def _flag_of(parser: argparse.ArgumentParser, args, dest: str) -> str:
@@ -127,48 +128,6 @@ def parse_frame_range(text: str) -> list[float]:
     return frames
 
 
-def parse_group(text: str, point_count: int) -> np.ndarray:
-    """A group: a file of point numbers (whitespace, comma or JSON list) or ranges like ``0-99 200``."""
-    path = Path(text)
-    if not text.strip():
-        raise UsageError("--group: empty (point numbers, ranges like 0-99, or a file of them)")
-    if path.is_file():
-        try:
-            content = path.read_text(encoding="utf-8")
-        except UnicodeDecodeError:
-            raise UsageError(f"--group: {path} is not a text file of point numbers (not UTF-8)") from None
-        try:
-            values = json.loads(content)
-        except (json.JSONDecodeError, ValueError, RecursionError):
-            values = None
-        if isinstance(values, list):
-            for value in values:
-                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                    raise UsageError(f"--group: {path}: {value!r} is not a point number (a whole number, 0 or more)")
-                if value >= point_count:
-                    raise UsageError(f"--group: {path}: point {value} is out of range for {point_count} points")
-            return np.asarray(values, dtype=np.int64)
-        text = content
-    numbers = []
-    for token in re.split(r"[\s,]+", text.strip()):
-        if not token:
-            continue
-        match = re.fullmatch(r"(\d+)(?:-(\d+))?", token)
-        if not match or len(token) > 40:
-            raise UsageError(f"--group: {token[:40]!r} is neither a point number, a range like 0-99, nor a file")
-        first = int(match.group(1))
-        last = int(match.group(2)) if match.group(2) else first
-        if last < first:
-            raise UsageError(f"--group: range {token!r} runs backwards")
-        if last >= point_count:  # before the range is built: 0-100000000000 must not fill the memory
-            raise UsageError(f"--group: point {last} is out of range for {point_count} points")
-        numbers.extend(range(first, last + 1))
-    array = np.asarray(numbers, dtype=np.int64)
-    if array.size and array.max() >= point_count:
-        raise UsageError(f"--group: point {int(array.max())} is out of range for {point_count} points")
-    return array
-
-
 def _device_name(requested: str) -> str:
     wp = _runtime.quiet_warp()
     if requested == "auto":
@@ -177,23 +136,42 @@ def _device_name(requested: str) -> str:
         return str(_runtime.resolve_device(requested))
 
 
-def _method_options(args) -> dict:
-    """The deformation options every source takes, from the command line."""
+def _job(args, output, **inputs):
+    """The run the flags describe, as a :class:`~warp_skin.pipeline.job.AnimateJob` of ``inputs`` (its
+    files), the flags mapped to its options; nothing is read."""
+    from ..io.houdini import is_houdini_path
+    from ..pipeline.job import AnimateJob
+
     if args.batch < 1:
         raise UsageError(f"--batch: {args.batch} (at least 1)")
-    options = dict(
+    if args.method != "delta_mush" and args.pin is not None:
+        raise UsageError(f"--pin: for --method delta_mush, not {args.method}")
+    shapes = getattr(args, "shapes", None)
+    targets = tuple(_shape_targets(args)) if getattr(args, "shape_target", None) else None
+    weights = parse_shape_weights(getattr(args, "shape_weights", None))
+    if weights and not (shapes or targets):
+        raise UsageError("--shape-weights: give the shapes too (--shapes FILE or --shape-target NAME=MESH)")
+    return AnimateJob(
+        **inputs,
+        fps=args.fps,
         method=args.method,
         normalize=not args.no_normalize,
+        group=args.group,
         blend=args.blend_attrib if args.method == "blend" else None,
         normals=not args.no_normals,
         batch=args.batch,
         device=_device_name(args.device),
+        color=getattr(args, "color", False),
+        smooth_iterations=args.smooth_iterations,
+        smooth_step=args.smooth_step,
+        pinned=args.pin,
+        shapes=shapes,
+        shape_targets=targets,
+        shape_weights=tuple(sorted(weights.items())) if weights else None,
+        velocities=getattr(args, "velocities", False),
+        capture_form=_capture_form(args),
+        houdini_attributes=is_houdini_path(output),
     )
-    if args.method == "delta_mush":
-        options.update(smooth_iterations=args.smooth_iterations, smooth_step=args.smooth_step)
-    elif args.pin is not None:
-        raise UsageError(f"--pin: for --method delta_mush, not {args.method}")
-    return options
 
 
 def parse_shape_weights(text: str | None) -> dict | None:

@@ -23,7 +23,6 @@ from .options import (
     _OneLineParser,
     _progress_every,
     parse_frame_range,
-    parse_group,
 )
 
 __all__ = ["add_parser"]
@@ -104,6 +103,7 @@ def _parse_renames(texts) -> list | None:
 
 def _cmd_weights(args) -> int:
     from ..device import weights
+    from ..io.files import read_point_group
 
     tool = args.tool
     need_mesh = tool in ("smooth", "mirror", "transfer")
@@ -116,7 +116,7 @@ def _cmd_weights(args) -> int:
     elif tool == "normalize":
         result = weights.normalize(capture)
     elif tool == "smooth":
-        group = parse_group(args.group, mesh.point_count) if args.group is not None else None
+        group = read_point_group(args.group, mesh.point_count) if args.group is not None else None
         result = weights.smooth(
             capture, mesh.faces, iterations=args.iterations, step=args.step, group=group,
             max_influences=args.max_influences, device=_device_name(args.device),

@@ -89,7 +89,7 @@ class DecomposeData:
             (:func:`pair_moments_kernel`), float64.
     """
 
-    device: object
+    device: wp.Device
     point_count: int
     frame_count: int
     bone_count: int

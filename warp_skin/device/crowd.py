@@ -19,7 +19,7 @@ import numpy as np
 
 from .. import _runtime
 from ..errors import RigError, UsageError
-from ..model.capture import Capture
+from ..model.capture import Capture, concatenate_captures
 from .deformer import Deformer
 
 __all__ = ["Crowd"]
@@ -43,34 +43,20 @@ class Crowd:
         pairs = [(m.capture, m.rest_points) if hasattr(m, "capture") else tuple(m) for m in members]
         if not pairs:
             raise UsageError("members: a crowd needs at least one member")
-        influences = max(capture.max_influences for capture, _ in pairs)
-        indices, weights, paths, rest_inverse, shapes, points = [], [], [], [], [], []
         self.point_ranges, self.region_ranges = [], []
         point_start = region_start = 0
+        points = []
         for i, (capture, rest_points) in enumerate(pairs):
             if not isinstance(capture, Capture):
                 raise UsageError(f"members[{i}]: expected a (Capture, rest points) pair")
             member_points = np.asarray(rest_points, dtype=np.float64).reshape(-1, 3)
             capture.check_point_count(len(member_points), what=f"members[{i}] rest points")
-            pad = influences - capture.max_influences
-            member_indices = np.pad(capture.indices, ((0, 0), (0, pad)), constant_values=-1)
-            indices.append(np.where(member_indices >= 0, member_indices + region_start, -1))
-            weights.append(np.pad(capture.weights, ((0, 0), (0, pad)), constant_values=-1.0))
-            paths += [f"member{i}/{path}" for path in capture.paths]
-            rest_inverse.append(capture.rest_inverse)
-            shapes.append(capture.region_shapes)
             points.append(member_points)
             self.point_ranges.append((point_start, point_start + len(member_points)))
             self.region_ranges.append((region_start, region_start + capture.region_count))
             point_start += len(member_points)
             region_start += capture.region_count
-        combined = Capture(
-            indices=np.concatenate(indices),
-            weights=np.concatenate(weights),
-            paths=paths,
-            rest_inverse=np.concatenate(rest_inverse),
-            region_shapes=np.concatenate(shapes),
-        )
+        combined = concatenate_captures([capture for capture, _ in pairs])
         self.deformer = Deformer(combined, np.concatenate(points), device=device, threads=threads, storage=storage)
         self.device = self.deformer.device
 

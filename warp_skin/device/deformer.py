@@ -228,10 +228,10 @@ class Deformer:
             host = self.shapes.resolve_weights(shape_weights, pose_count)
             weights = wp.array(host, dtype=wp.float32, device=self.device)
         base = self.model.rest_points if normals is None else normals
-        purpose = "shaped points" if normals is None else "shaped normals"
+        purpose = skinning.Scratch.SHAPED_POINTS if normals is None else skinning.Scratch.SHAPED_NORMALS
         shaped = data.buffer(purpose, int(base.shape[0]), wp.vec3)
         tables = self._shape_tables
-        target_weights = data.buffer("target weights", tables.target_count, wp.float32)
+        target_weights = data.buffer(skinning.Scratch.TARGET_WEIGHTS, tables.target_count, wp.float32)
         apply_shapes(tables, weights, base, shaped, normals=normals is not None, target_weights=target_weights)
         return shaped
 
@@ -362,7 +362,15 @@ class Deformer:
             raise UsageError('blend: method="blend" needs a per-point blend array or attribute name')
         return chosen
 
-    def _output(self, out, data: skinning.PoseData, items: int, dtype, warp_out: bool, purpose: str = "result"):
+    def _output(
+        self,
+        out,
+        data: skinning.PoseData,
+        items: int,
+        dtype,
+        warp_out: bool,
+        purpose: skinning.Scratch = skinning.Scratch.RESULT,
+    ):
         """Where a call's kernel writes and what the call returns after it (an :class:`_Output`).
 
         ``out`` given: a Warp array is written in place; a numpy array is written in place on the CPU and
@@ -526,7 +534,7 @@ class Deformer:
         single = _single_pose(xforms)
         cache, data = self._poses(xforms, object_xform, "linear", False)
         mask = self._upload_group(group)
-        skinned = data.buffer("delta mush linear", self.point_count, wp.vec3)  # apart from the result buffer
+        skinned = data.buffer(skinning.Scratch.MUSH_LINEAR, self.point_count, wp.vec3)  # apart from the result buffer
         skinning.skin_points(
             self.model,
             data,
@@ -714,7 +722,12 @@ class Deformer:
         warp_poses = _runtime.is_warp_array(xforms)
         points_output = self._output(None, data, self.point_count, wp.vec3, warp_poses or self._warp_points)
         normals_output = self._output(
-            None, data, self.point_count, wp.vec3, warp_poses or _runtime.is_warp_array(normals), "normals result"
+            None,
+            data,
+            self.point_count,
+            wp.vec3,
+            warp_poses or _runtime.is_warp_array(normals),
+            skinning.Scratch.NORMALS_RESULT,
         )
         skin_points_and_normals(
             self.model,

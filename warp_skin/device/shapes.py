@@ -27,13 +27,13 @@ class ShapeTables:
     """
 
     target_count: int
-    shape: object
-    lower: object
-    position: object
-    upper: object
-    flags: object
-    points: tuple
-    normals: tuple
+    shape: wp.array
+    lower: wp.array
+    position: wp.array
+    upper: wp.array
+    flags: wp.array
+    points: tuple[wp.array, wp.array, wp.array]
+    normals: tuple[wp.array, wp.array, wp.array]
 
 
 def put_shapes(shapes: BlendShapes, device) -> ShapeTables:

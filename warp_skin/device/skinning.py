@@ -23,6 +23,7 @@ staged kernel's layout. CPU launches run in point chunks on a pool (:mod:`warp_s
 whose thread-safety rules every launch here keeps).
 """
 
+import enum
 import functools
 from dataclasses import dataclass
 
@@ -430,10 +431,10 @@ scattered: the gather kernel's reads no longer share cache lines (real skins rea
 
 
 def prefer_staged(on_cuda: bool, pose_count: int, scattered: bool) -> bool:
-    """Whether the staged kernel is the faster on this layout, from the H100 measurements
-    (benchmarks/RESULTS.md): on CUDA, for many poses (2.5-2.8x, mesh-ordered or not) and for one pose of
-    scattered influences (1.1-1.6x); the gather kernel for one pose of a mesh-ordered skin (1.08-1.11x).
-    Never on the CPU, where the staged kernel is far slower."""
+    """Whether the staged kernel is the faster on this layout, as measured on CUDA (the figures are in
+    benchmarks/RESULTS.md): on CUDA, for many poses (mesh-ordered or not) and for one pose of scattered
+    influences; the gather kernel for one pose of a mesh-ordered skin. Never on the CPU, where the staged
+    kernel is far slower."""
     return on_cuda and (pose_count > 1 or scattered)
 
 
@@ -552,15 +553,15 @@ class SkinModel:
         no_floats, no_ints: empty arrays standing for "no blend" and "no group" in the kernels' state.
     """
 
-    device: object
-    indices: object
-    weights: object
-    rest_inverse: object
-    rest_points: object
+    device: wp.Device
+    indices: wp.array
+    weights: wp.array
+    rest_inverse: wp.array
+    rest_points: wp.array
     padding_cleared: bool
-    storage: tuple
-    no_floats: object
-    no_ints: object
+    storage: tuple[str, str]
+    no_floats: wp.array
+    no_ints: wp.array
 
     @property
     def point_count(self) -> int:
@@ -700,6 +701,18 @@ def region_dual_quaternions(
 
 
 # --- each call's pose data ------------------------------------------------------------------------
+class Scratch(enum.Enum):
+    """What a :meth:`PoseData.buffer` holds within a call: a result on its way to the host, or a
+    kernel's output that the next kernel of the call reads."""
+
+    RESULT = enum.auto()  # points, vectors or quaternions copied to the caller's host array
+    NORMALS_RESULT = enum.auto()  # the normals of a points-and-normals call
+    SHAPED_POINTS = enum.auto()  # each pose's rest points with the blend shapes applied
+    SHAPED_NORMALS = enum.auto()  # each pose's rest normals with the shapes' normal offsets
+    TARGET_WEIGHTS = enum.auto()  # each pose's blend-shape target weights
+    MUSH_LINEAR = enum.auto()  # Delta Mush's linear pass, before its smoothing
+
+
 @dataclass(eq=False)
 class PoseData:
     """The device data of calls of P poses through one :class:`SkinModel` (as mujoco_warp's ``Data``).
@@ -724,28 +737,28 @@ class PoseData:
             stretch (filled for the dual quaternion and blend methods only).
         state, state_fields: the kernels' skin state struct made for these arrays and the arrays it holds
             (remade when one changes), so that a replayed launch need not repack it.
-        outputs: (purpose, items, dtype) -> device buffer, for results copied to the host or fed to the
-            next kernel within a call (blend-shaped points, Delta Mush's linear pass).
+        outputs: (:class:`Scratch`, items, dtype) -> device buffer, for results copied to the host or fed
+            to the next kernel within a call (blend-shaped points, Delta Mush's linear pass).
     """
 
     pose_count: int
     differentiable: bool
-    upload: object
+    upload: wp.array
     upload_host: np.ndarray | None
-    identities: object
-    region_xforms: object
-    object_xforms: object
-    object_inverses: object
-    skin_xforms: object
-    skin_rows: object
-    dq_real: object
-    dq_dual: object
-    stretch: object
-    state: object = None
+    identities: wp.array
+    region_xforms: wp.array
+    object_xforms: wp.array
+    object_inverses: wp.array
+    skin_xforms: wp.array
+    skin_rows: wp.array
+    dq_real: wp.array
+    dq_dual: wp.array
+    stretch: wp.array
+    state: object = None  # the skin state struct (a Warp struct instance), see skin_points
     state_fields: tuple = ()
-    outputs: dict | None = None
+    outputs: dict[tuple, wp.array] | None = None
 
-    def buffer(self, purpose: str, items: int, dtype):
+    def buffer(self, purpose: Scratch, items: int, dtype):
         """A device buffer of shape [pose_count, items] kept for ``purpose`` (fresh when differentiable)."""
         if self.differentiable:
             return wp.empty((self.pose_count, items), dtype=dtype, device=self.upload.device, requires_grad=True)

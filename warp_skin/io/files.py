@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import zipfile
 from pathlib import Path
 
@@ -28,6 +29,7 @@ __all__ = [
     "load_capture",
     "load_pose",
     "load_pose_frames",
+    "read_point_group",
     "save_capture",
     "save_pose",
 ]
@@ -312,3 +314,50 @@ def save_pose(path, xforms: dict, object_xform=None, frames: dict | None = None)
     text = json.dumps(document)  # one string: json's C encoder (json.dump's chunks are Python's)
     with atomic_write(path, "w") as stream:
         stream.write(text + "\n")
+
+
+def read_point_group(text: str, point_count: int, *, name: str = "group") -> np.ndarray:
+    """shape [count] int64: a group's point numbers, from ranges like ``0-99 200`` or a file of point
+    numbers (whitespace, comma or a JSON list), each checked against ``point_count``.
+
+    Raises:
+        UsageError: named by ``name``: not numbers, a range that runs backwards, a point out of range.
+    """
+    path = Path(text)
+    if not text.strip():
+        raise UsageError(f"{name}: empty (point numbers, ranges like 0-99, or a file of them)")
+    if path.is_file():
+        try:
+            content = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise UsageError(f"{name}: {path} is not a text file of point numbers (not UTF-8)") from None
+        try:
+            values = json.loads(content)
+        except (json.JSONDecodeError, ValueError, RecursionError):
+            values = None
+        if isinstance(values, list):
+            for value in values:
+                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                    raise UsageError(f"{name}: {path}: {value!r} is not a point number (a whole number, 0 or more)")
+                if value >= point_count:
+                    raise UsageError(f"{name}: {path}: point {value} is out of range for {point_count} points")
+            return np.asarray(values, dtype=np.int64)
+        text = content
+    numbers = []
+    for token in re.split(r"[\s,]+", text.strip()):
+        if not token:
+            continue
+        match = re.fullmatch(r"(\d+)(?:-(\d+))?", token)
+        if not match or len(token) > 40:
+            raise UsageError(f"{name}: {token[:40]!r} is neither a point number, a range like 0-99, nor a file")
+        first = int(match.group(1))
+        last = int(match.group(2)) if match.group(2) else first
+        if last < first:
+            raise UsageError(f"{name}: range {token!r} runs backwards")
+        if last >= point_count:  # before the range is built: 0-100000000000 must not fill the memory
+            raise UsageError(f"{name}: point {last} is out of range for {point_count} points")
+        numbers.extend(range(first, last + 1))
+    array = np.asarray(numbers, dtype=np.int64)
+    if array.size and array.max() >= point_count:
+        raise UsageError(f"{name}: point {int(array.max())} is out of range for {point_count} points")
+    return array

@@ -10,7 +10,6 @@ line for line. ``Mesh.to_trimesh()`` gives a trimesh object for anything else.
 
 from __future__ import annotations
 
-import threading
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -68,6 +67,7 @@ class Mesh:
     houdini: object = field(default=None, repr=False)
     parts: tuple | None = None
     _obj_lines: list | None = field(default=None, repr=False)
+    _encoded_faces: dict = field(default_factory=dict, repr=False)  # kind -> (faces, bytes), see _encoded_once
 
     @property
     def point_count(self) -> int:
@@ -414,7 +414,7 @@ class ObjRecords:
 def _records(kind: str, values: np.ndarray, records: ObjRecords | None) -> bytes:
     """``"v x y z"`` (or ``vn``) lines of shape [count, 3] values, %.9g each (the shortest text that reads
     back to the same float32), newline-terminated, as one ASCII block: large blocks by ``records``'
-    compiled formatter when given, others by one ``%`` of a repeated template (2.5x a ``%`` a line). The
+    compiled formatter when given, others by one ``%`` of a repeated template (faster than a ``%`` a line). The
     same bytes either way."""
     rows = np.asarray(values, dtype=np.float64).reshape(-1, 3)
     if records is not None and len(rows) >= FAST_RECORDS_FROM:
@@ -471,7 +471,7 @@ def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None, record
         per_point_normals = normals is not None and len(normals) == len(points)
         normal_block = _records("vn", normals, records) if per_point_normals else b""
         kind = ("obj", per_point_normals, tuple((str(n), int(c)) for n, c in mesh.parts or ()))  # groups' names
-        faces = _encoded_once(kind, mesh.faces, lambda: _obj_faces(mesh, per_point_normals, records).encode("utf-8"))
+        faces = _encoded_once(kind, mesh, lambda: _obj_faces(mesh, per_point_normals, records).encode("utf-8"))
         return b"".join([_records("v", points, records), normal_block, faces])
     # A mesh read from an OBJ: every line as it was but the v / vn records (a v line's tail kept).
     v_lines = _records("v", points, records).decode("ascii").split("\n")
@@ -564,9 +564,6 @@ _PLY_TYPES = {
     "u1": "uchar",
 }  # numpy dtype -> PLY property type, as trimesh names them
 
-_FACE_BLOCKS: dict[tuple, tuple] = {}  # (kind, id(faces)) -> (faces, encoded): a sequence's topology once
-_FACE_BLOCKS_LOCK = threading.Lock()
-
 
 def _ply_bytes(mesh: Mesh, points, normals, colors, point_attributes: dict) -> bytes:
     """A binary PLY of the mesh with these points (and normals, colours, per-point properties): the bytes
@@ -615,7 +612,7 @@ def _ply_parts(mesh: Mesh, points, normals, colors, point_attributes: dict) -> l
     faces = mesh.faces
     lines += [f"element face {len(faces)}", "property list uchar int vertex_indices"]  # as trimesh, even 0
     header = ("\n".join(lines) + "\nend_header\n").encode("ascii")
-    return [header, vertices.reshape(-1).view(np.uint8), _face_block(faces)]
+    return [header, vertices.reshape(-1).view(np.uint8), _face_block(mesh)]
 
 
 def _structured_vertices(points, normals, colors, columns, fields) -> np.ndarray:
@@ -638,31 +635,28 @@ def _structured_vertices(points, normals, colors, columns, fields) -> np.ndarray
     return vertices
 
 
-def _face_block(faces) -> bytes:
-    """A PLY face element's bytes (a uchar 3, three int32 corners a triangle), encoded once per array."""
+def _face_block(mesh: Mesh) -> bytes:
+    """A PLY face element's bytes (a uchar 3, three int32 corners a triangle), encoded once per mesh."""
 
     def encode() -> bytes:
-        triangles = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        triangles = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)
         records = np.empty(len(triangles), dtype=np.dtype([("count", "u1"), ("corners", "<i4", (3,))]))
         records["count"] = 3
         records["corners"] = triangles
         return records.tobytes()
 
-    return _encoded_once(("ply",), faces, encode)
+    return _encoded_once(("ply",), mesh, encode)
 
 
-def _encoded_once(kind: tuple, faces, encode):
-    """``encode()``, the encoded topology of ``faces`` (a PLY face element, an OBJ's ``f`` records), made
-    once per faces array and ``kind`` and reused for every frame of a sequence."""
-    key = (*kind, id(faces))
-    cached = _FACE_BLOCKS.get(key)
-    if cached is not None and cached[0] is faces:
+def _encoded_once(kind: tuple, mesh: Mesh, encode):
+    """``encode()``, the encoded topology of ``mesh`` (a PLY face element, an OBJ's ``f`` records), kept
+    on the mesh by ``kind`` while its faces array is the same and reused for every frame of a sequence
+    (two writer threads may both encode it once: the same bytes)."""
+    cached = mesh._encoded_faces.get(kind)
+    if cached is not None and cached[0] is mesh.faces:
         return cached[1]
     encoded = encode()
-    with _FACE_BLOCKS_LOCK:  # a chunk's writer threads share the cache
-        if len(_FACE_BLOCKS) >= 8:  # a few sequences at a time; the oldest goes
-            _FACE_BLOCKS.pop(next(iter(_FACE_BLOCKS)))
-        _FACE_BLOCKS[key] = (faces, encoded)
+    mesh._encoded_faces[kind] = (mesh.faces, encoded)
     return encoded
 
 

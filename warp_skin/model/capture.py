@@ -20,6 +20,7 @@ __all__ = [
     "resolve_region_path",
     "Capture",
     "CaptureError",
+    "concatenate_captures",
     "ordered_pairs",
     "region_parents",
     "top_pairs",
@@ -422,6 +423,38 @@ def region_parents(region_joints, joint_parents) -> np.ndarray:
             raise CaptureError(f"joint parents: region {region} is its own ancestor (a cycle)")
         state[chain] = 2
     return out
+
+
+def concatenate_captures(captures: Sequence[Capture], labels: Sequence[str] | None = None) -> Capture:
+    """Many skins' captures as one: their points one after the other, their regions one after the other
+    (each capture's region indices offset by the regions before it), padded to the largest K with
+    Houdini's unused ``(-1, -1)`` pairs; path ``p`` of capture ``i`` becomes ``f"{labels[i]}/{p}"``
+    (labels default to ``member0``, ``member1``...). Point attributes of the captures (``extra``,
+    ``alpha``) are not carried.
+
+    Raises:
+        CaptureError: no captures.
+    """
+    if not captures:
+        raise CaptureError("captures: nothing to concatenate")
+    labels = [f"member{i}" for i in range(len(captures))] if labels is None else list(labels)
+    influences = max(capture.max_influences for capture in captures)
+    indices, weights, paths = [], [], []
+    region_start = 0
+    for label, capture in zip(labels, captures, strict=True):
+        pad = influences - capture.max_influences
+        padded = np.pad(capture.indices, ((0, 0), (0, pad)), constant_values=-1)
+        indices.append(np.where(padded >= 0, padded + region_start, -1))
+        weights.append(np.pad(capture.weights, ((0, 0), (0, pad)), constant_values=-1.0))
+        paths += [f"{label}/{path}" for path in capture.paths]
+        region_start += capture.region_count
+    return Capture(
+        indices=np.concatenate(indices),
+        weights=np.concatenate(weights),
+        paths=paths,
+        rest_inverse=np.concatenate([c.rest_inverse for c in captures]),
+        region_shapes=np.concatenate([c.region_shapes for c in captures]),
+    )
 
 
 def ordered_pairs(indices, weights) -> tuple[np.ndarray, np.ndarray]:

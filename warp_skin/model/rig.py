@@ -72,7 +72,7 @@ class Region:
         return srt_matrix(self.center, self.r)
 
     def shape_floats(self) -> np.ndarray:
-        """``pCaptData`` 16..19, in the order of :data:`warp_skin.capture.REGION_SHAPE_NAMES`."""
+        """``pCaptData`` 16..19, in the order of :data:`warp_skin.model.capture.REGION_SHAPE_NAMES`."""
         values = {
             "top_height": self.top_height,
             "bottom_height": self.bottom_height,

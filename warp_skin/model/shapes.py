@@ -90,6 +90,28 @@ class BlendShapes:
             ),
         )
 
+    @classmethod
+    def concatenate(cls, parts: Sequence[tuple[BlendShapes | None, int]], labels: Sequence[str]) -> BlendShapes:
+        """Many meshes' blend shapes as those of one mesh, their points one after the other.
+
+        Args:
+            parts: per mesh, its blend shapes (None: it has none) and its point count.
+            labels: per mesh, the prefix of its shapes' names (``f"{label}/{name}"``).
+
+        Every target becomes sparse over the joined points; the weights of the joined shapes are each
+        mesh's :meth:`resolve_weights` side by side, in the parts' order.
+        """
+        shapes, start = [], 0
+        for (part, point_count), label in zip(parts, labels, strict=True):
+            for shape in () if part is None else part.shapes:
+                targets = []
+                for target in shape.targets:
+                    where = np.arange(point_count) if target.indices is None else np.asarray(target.indices)
+                    targets.append(replace(target, indices=where.astype(np.int64) + start))
+                shapes.append(Shape(name=f"{label}/{shape.name}", targets=tuple(targets)))
+            start += point_count
+        return cls(point_count=start, shapes=tuple(shapes))
+
     @property
     def names(self) -> list[str]:
         return [shape.name for shape in self.shapes]

@@ -33,6 +33,7 @@ from ..errors import UsageError
 from ..model.capture import Capture, region_parents
 from ..model.checks import finite_number, positive_number
 from ..model.rig import Rig
+from .scene import Skin, combined_mesh, mesh_skin
 
 __all__ = [
     "Frame",
@@ -68,45 +69,6 @@ def expand_frame_tokens(pattern: str, frame: float) -> str:
 def has_frame_token(pattern: str) -> bool:
     """Whether a file name holds a ``$F``, ``$F4`` or ``$FF`` token."""
     return bool(_FRAME_TOKEN.search(pattern))
-
-
-@dataclass(eq=False)
-class Skin:
-    """One deformable mesh of a source.
-
-    Attributes:
-        name: for messages (``"arm.obj"``, ``"Hand/0"``).
-        mesh: its rest mesh (:class:`warp_skin.Mesh`): points, faces, normals, point attributes.
-        capture: its capture, made for the mesh's points.
-        shapes: its blend shapes (:class:`~warp_skin.BlendShapes`), applied before skinning, or None.
-        method: the skinning method its file asks for (a USD prim's ``skinningMethod``), used where a
-            run's method is the default ``"linear"``; None: the run's.
-        parents: shape [region_count], int64: each region's parent region (-1: a root) where the source
-            knows a hierarchy (a glTF skin's nodes, a KineFX capture's ``capt_parents``), or None.
-        uvs: shape [point_count, 2]: texture coordinates a point (origin at the bottom left, as USD,
-            OBJ and Houdini have them) where the source has them per point (a glTF's TEXCOORD_0, a
-            Houdini point ``uv``), or None.
-    """
-
-    name: str
-    mesh: object
-    capture: Capture
-    shapes: object = None
-    method: str | None = None
-    parents: np.ndarray | None = None
-    uvs: np.ndarray | None = None
-
-
-def mesh_skin(mesh, capture: Capture) -> Skin:
-    """A mesh file's skin, with the hierarchy a Houdini file's KineFX capture carries and its point UVs."""
-    parents = uvs = None
-    if getattr(mesh, "houdini", None) is not None:
-        from ..io.houdini import capture_hierarchy
-
-        parents = capture_hierarchy(mesh.houdini, capture)
-        uv = mesh.houdini.numeric("point", "uv")
-        uvs = None if uv is None or uv.ndim != 2 or uv.shape[1] < 2 else np.asarray(uv[:, :2], np.float64)
-    return Skin(str(getattr(mesh, "source", None) or "mesh"), mesh, capture, parents=parents, uvs=uvs)
 
 
 @dataclass(eq=False)
@@ -182,8 +144,12 @@ class GltfSource:
         return [float(f) for f in range(1, last + 1)]
 
     def poses(self, frame: float) -> list[tuple[np.ndarray, np.ndarray | None]]:
-        worlds = self.asset.node_worlds(self.clip, (frame - 1.0) / self.fps)
-        return [(worlds[m.joint_nodes], None) for m in self.asset.meshes]
+        return self.poses_at([frame])[0]
+
+    def poses_at(self, frames: list[float]) -> list[list[tuple[np.ndarray, None]]]:
+        """:meth:`poses` of many frames, the clip's node tree walked once for all of them."""
+        worlds = self.asset.node_worlds_at(self.clip, (np.asarray(frames, dtype=np.float64) - 1.0) / self.fps)
+        return [[(at[m.joint_nodes], None) for m in self.asset.meshes] for at in worlds]
 
     def shape_weights(self, frame: float) -> list[np.ndarray | None]:
         """Each skin's morph weights at the frame (None for a skin without morph targets)."""
@@ -310,28 +276,6 @@ class PoseSequenceSource:
         return [(pose.xforms, pose.object_xform)]
 
 
-def combined_mesh(skins: list[Skin]):
-    """The skins' meshes as one (points, faces, normals concatenated), for one file per frame; a single
-    skin's own mesh as it is (an OBJ keeps its file structure)."""
-    from ..io.mesh import Mesh
-
-    if len(skins) == 1:
-        return skins[0].mesh
-    meshes = [skin.mesh for skin in skins]
-    offsets = np.cumsum([0] + [m.point_count for m in meshes])
-    normals = normal_points = None
-    if all(m.has_point_normals for m in meshes):
-        normals = np.concatenate([m.normals for m in meshes])
-        normal_points = np.concatenate([m.normal_points + offsets[i] for i, m in enumerate(meshes)])
-    return Mesh(
-        points=np.concatenate([m.points for m in meshes]),
-        faces=np.concatenate([m.faces + offsets[i] for i, m in enumerate(meshes)]),
-        normals=normals,
-        normal_points=normal_points,
-        parts=tuple((skin.name, skin.mesh.point_count) for skin in skins),
-    )
-
-
 def _split(name: str, values, skins: list[Skin], source_name: str) -> list:
     """A per-point array over all skins' points, as one array per skin."""
     total = sum(skin.mesh.point_count for skin in skins)
@@ -435,7 +379,7 @@ def animate_frames(
         from ..device.mush import check_settings
 
         check_settings(smooth_iterations, smooth_step, ("smooth_iterations", "smooth_step"))
-    blends = _blend_values(blend, skins, source.name) if method == "blend" else [None] * len(skins)
+    blends = _blend_values(blend, skins, source.name) if method == "blend" else None
     if method != "blend" and blend is not None:
         raise UsageError(f"blend: given, but method is {method!r} (it is for method='blend')")
     deform_normals = normals and all(skin.mesh.has_point_normals for skin in skins)
@@ -444,63 +388,59 @@ def animate_frames(
     for skin in skins:
         if skin.shapes is not None and shape_weights is not None:
             skin.shapes.resolve_weights(shape_weights)  # an unknown name fails before any frame
-    _check_poses(source, frame_list)
+    from .scene import frame_poses, skin_groups
+
+    poses = frame_poses(source, frame_list, shape_weights)  # evaluated and checked once, used below
+    groups = skin_groups(skins, method, poses)
+    whole = len(groups) == 1  # one deformer for the source: its results are the frames as they are
     from ..device.deformer import Deformer  # imports Warp: not at this module's import (the CLI's start-up)
+
+    def joined(values: list | None, members: list):
+        return None if values is None else _joined([values[m] for m in members])
 
     deformers = [
         Deformer(
-            skin.capture,
-            skin.mesh.points,
+            group.skin.capture,
+            group.skin.mesh.points,
             device=device,
             threads=threads,
-            blend=blends[i],
-            shapes=skin.shapes,
-            faces=skin.mesh.faces if mush else None,
+            blend=joined(blends, group.members),
+            shapes=group.skin.shapes,
+            faces=group.skin.mesh.faces if mush else None,
         )
-        for i, skin in enumerate(skins)
+        for group in groups
     ]
     changes = houdini_attribute_changes(skins) if attributes else None
     rest_normals = [
-        _rest_normals(deformer, skin.mesh) if deform_normals and not mush else None
-        for skin, deformer in zip(skins, deformers, strict=True)
+        _rest_normals(deformer, group.skin.mesh) if deform_normals and not mush else None
+        for group, deformer in zip(groups, deformers, strict=True)
     ]
     try:
         for start in range(0, len(frame_list), batch):
-            chunk = frame_list[start : start + batch]
-            per_frame = [source.poses(frame) for frame in chunk]
-            per_frame_shapes = [
-                [shape_weights if w is None else w for w in _source_shape_weights(source, frame)] for frame in chunk
-            ]
+            chunk = poses[start : start + batch]
             points, normal_parts = [], []
-            for i, (skin, deformer) in enumerate(zip(skins, deformers, strict=True)):
-                xforms = np.stack([skin.capture.resolve_xforms(poses[i][0]) for poses in per_frame])
-                objects = [poses[i][1] for poses in per_frame]
-                object_xform = (
-                    None
-                    if all(o is None for o in objects)
-                    else np.stack([np.eye(4) if o is None else o for o in objects])
-                )
+            for g, (group, deformer) in enumerate(zip(groups, deformers, strict=True)):
+                xforms = group.xforms(chunk)
                 options = dict(
-                    object_xform=object_xform,
+                    object_xform=group.objects(chunk),
                     normalize=normalize,
-                    method=skin.method if method == "linear" and skin.method else method,
-                    group=None if masks is None else masks[i],
+                    method=group.method,
+                    group=joined(masks, group.members),
                 )
-                if skin.shapes is not None and not mush and per_frame_shapes[0][i] is not None:
-                    options["shape_weights"] = np.concatenate(
-                        [skin.shapes.resolve_weights(weights[i]) for weights in per_frame_shapes]
-                    )
+                weights = None if mush else group.shape_weights(chunk)
+                if weights is not None:
+                    options["shape_weights"] = weights
                 if mush:
                     del options["method"]
-                    held = None if pins is None else pins[i]
+                    held = joined(pins, group.members)
                     mush_options = dict(iterations=smooth_iterations, step=smooth_step, pinned=held)
                     points.append(deformer.deform_delta_mush(xforms, **options, **mush_options))
                     if deform_normals:
-                        normal_parts.append(_surface_normals(skin.mesh, points[-1]))
+                        normal_parts.append(_surface_normals(group.skin.mesh, points[-1]))
                     continue
                 if deform_normals:
                     moved_points, moved_normals = _deformed_with_normals(
-                        deformer, skin.mesh, rest_normals[i], xforms, options
+                        deformer, group.skin.mesh, rest_normals[g], xforms, options
                     )
                     points.append(moved_points)
                     normal_parts.append(moved_normals)
@@ -512,9 +452,13 @@ def animate_frames(
                 deformed_attributes = _deformed_attributes(
                     deformers[0], skins[0].mesh, changes, xforms, points[0], linear
                 )
-            for b, frame in enumerate(chunk):
+            if not whole:  # the groups' results back in the source's skin order
+                points = _in_skin_order(groups, points, "point_ranges", len(skins))
+                if deform_normals:
+                    normal_parts = _in_skin_order(groups, normal_parts, "normal_ranges", len(skins))
+            for b, frame_poses_b in enumerate(chunk):
                 yield Frame(
-                    frame=frame,
+                    frame=frame_poses_b.frame,
                     points=_joined([p[b] for p in points]),
                     normals=_joined([n[b] for n in normal_parts]) if deform_normals else None,
                     attributes=None
@@ -524,6 +468,15 @@ def animate_frames(
     finally:
         for deformer in deformers:
             deformer.close()
+
+
+def _in_skin_order(groups: list, results: list, ranges: str, skin_count: int) -> list:
+    """Per skin in the source's order, its view of its group's batch result ([batch, items, 3])."""
+    out = [None] * skin_count
+    for group, result in zip(groups, results, strict=True):
+        for member, (first, end) in zip(group.members, getattr(group, ranges), strict=True):
+            out[member] = result[:, first:end]
+    return out
 
 
 def _joined(parts: list[np.ndarray]) -> np.ndarray:
@@ -561,32 +514,6 @@ def _deformed_attributes(deformer, mesh, changes, xforms: np.ndarray, points, op
         else:
             out[(klass, name)] = deformer.deform_vectors(values, xforms, kind=kind, vector_points=owners, **options)
     return out
-
-
-def _check_poses(source, frames: list) -> None:
-    """Every frame's poses evaluated and checked before the first frame is deformed, so that a sequence
-    never stops half-way with frames written (a glTF clip with a NaN key, a channel that overflows)."""
-    from ..errors import RigError, WarpSkinError
-    from ..model.checks import finite_array
-
-    for frame in frames:
-        try:
-            shape_weights = _source_shape_weights(source, frame)
-            for i, (skin, (xforms, object_xform)) in enumerate(zip(source.skins, source.poses(frame), strict=True)):
-                skin.capture.resolve_xforms(xforms)
-                if object_xform is not None:
-                    finite_array("object_xform", object_xform, error=RigError)
-                if skin.shapes is not None and shape_weights[i] is not None:
-                    skin.shapes.resolve_weights(shape_weights[i])
-        except WarpSkinError as error:
-            raise type(error)(f"frame {frame:g}: {error}") from None
-
-
-def _source_shape_weights(source, frame: float) -> list:
-    """Each skin's blend shape weights at a frame, from sources that animate them (else all None)."""
-    if hasattr(source, "shape_weights"):
-        return source.shape_weights(frame)
-    return [None] * len(source.skins)
 
 
 def _surface_normals(mesh, points: np.ndarray) -> np.ndarray:

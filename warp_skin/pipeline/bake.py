@@ -176,7 +176,7 @@ def bake_usd(
                     points_attr.Set(values, at)
                     if normals_attr is not None and normals is not None:
                         normals_attr.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(normals, dtype=np.float32)), at)
-                    # usd-core's own extent, one pass in C++ (numpy's min over axis 0 of [N, 3] is 10x slower).
+                    # usd-core's own extent, one pass in C++ (faster than numpy's min over axis 0 of [N, 3]).
                     extent_attr.Set(UsdGeom.PointBased.ComputeExtent(values), at)
                 for skin in xform_skins:
                     if done > 1 and skin.path in static:

@@ -28,71 +28,16 @@ import time
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..atomic import make_folders
 from ..errors import UsageError, require
 from .animation import expand_frame_tokens, has_frame_token
+from .job import AnimateJob, deform_options, open_source, resolved
 from .writers import writer_for
 
 __all__ = ["AnimateJob", "Connection", "Manifest", "animate_to_files", "connect"]
-
-
-@dataclass(frozen=True)
-class AnimateJob:
-    """What to animate, as files (small enough to send to every worker).
-
-    Either ``mesh`` + ``rig`` or ``mesh`` + ``poses`` (a pose file's frames), with ``capture`` (default the
-    mesh file's own, a Houdini file's ``boneCapture``); or ``gltf`` + ``clip`` (+ ``fps``); or ``usd``, a
-    UsdSkel stage with its own animation. The
-    deformation options are those of :func:`warp_skin.pipeline.animation.animate_frames` (``houdini_attributes``
-    is its ``attributes``); ``capture_form`` is :func:`warp_skin.save_mesh`'s, for Houdini outputs.
-    """
-
-    mesh: str | None = None
-    capture: str | None = None
-    rig: str | None = None
-    poses: str | None = None
-    gltf: str | None = None
-    usd: str | None = None
-    clip: str | None = None
-    fps: float = 24.0
-    method: str = "linear"
-    normalize: bool = True
-    group: tuple | None = None
-    blend: str | None = None
-    normals: bool = True
-    batch: int = 8
-    device: str | None = "cpu"
-    threads: int | None = None
-    color: bool = False
-    smooth_iterations: int = 10
-    smooth_step: float = 0.5
-    pinned: tuple | None = None
-    shapes: str | None = None
-    shape_targets: tuple | None = None
-    shape_weights: tuple | None = None
-    velocities: bool = False
-    capture_form: str | None = None
-    houdini_attributes: bool = False
-
-    def files(self) -> list[str]:
-        targets = [path for _, path in self.shape_targets or ()]
-        inputs = (self.mesh, self.capture, self.rig, self.poses, self.gltf, self.usd, self.shapes, *targets)
-        return [p for p in inputs if p]
-
-    def check(self) -> None:
-        """Refuse an incomplete job before anything is sent anywhere."""
-        if [bool(self.gltf), bool(self.mesh), bool(self.usd)].count(True) != 1:
-            raise UsageError("job: give one of a mesh (with a rig), a glTF asset (with a clip) or a USD stage")
-        if self.mesh and bool(self.rig) == bool(self.poses):
-            raise UsageError("job: a mesh needs a rig or a pose file (one of them)")
-        if self.gltf and not self.clip:
-            raise UsageError("job: a glTF asset needs a clip")
-        for path in self.files():
-            if not Path(path).is_file():
-                raise UsageError(f"job: no such file {path}")
 
 
 @dataclass
@@ -104,6 +49,7 @@ class Manifest:
     failed: dict = field(default_factory=dict)  # frame -> error
     retried: int = 0
     seconds: float = 0.0
+    notices: list = field(default_factory=list)  # lines about the run as a whole (a lenient read, attributes)
 
     @property
     def written(self) -> int:
@@ -145,58 +91,6 @@ WRITER_THREADS = 2
 MAX_FRAMES_IN_FLIGHT = 2 * WRITER_THREADS
 """Deformed frames a chunk holds queued for its writers, at most."""
 
-_SOURCES: dict = {}
-_SOURCES_LOCK = threading.Lock()
-
-
-def _content_key(job: AnimateJob) -> str:
-    digest = hashlib.sha256(repr(sorted(asdict(job).items())).encode())
-    for path in job.files():
-        with open(path, "rb") as stream:
-            for block in iter(lambda s=stream: s.read(1 << 20), b""):
-                digest.update(block)
-    return digest.hexdigest()
-
-
-def _source(job: AnimateJob):
-    """The job's source, loaded once per worker process and content (files changed: loaded anew)."""
-    from .animation import GltfSource, RigSource
-
-    key = _content_key(job)
-    with _SOURCES_LOCK:
-        if key not in _SOURCES:
-            if job.gltf:
-                from ..io.gltf import load_gltf
-
-                source = GltfSource(load_gltf(job.gltf), job.clip, job.fps)
-            elif job.usd:
-                from ..io.usd_scene import load_usd
-                from .animation import UsdSource
-
-                source = UsdSource(load_usd(job.usd))
-            else:
-                from ..io.files import load_capture, load_pose_frames
-                from ..io.mesh import load_mesh
-                from ..model.rig import Rig
-                from .animation import PoseSequenceSource
-
-                mesh = load_mesh(job.mesh)
-                capture = load_capture(job.capture) if job.capture else mesh.capture
-                if capture is None:
-                    raise UsageError(f"job: {job.mesh} carries no capture; give one")
-                if job.rig:
-                    source = RigSource(mesh, capture, Rig.load(job.rig), name=f"rig {job.rig}")
-                else:
-                    source = PoseSequenceSource(
-                        mesh, capture, load_pose_frames(job.poses), name=f"pose file {job.poses}"
-                    )
-                from ..io.shape_files import shapes_of
-
-                source.skins[0].shapes = shapes_of(mesh.points, job.shapes, job.shape_targets)
-            _SOURCES.clear()  # one job at a time a worker: keep memory to one source
-            _SOURCES[key] = source
-        return _SOURCES[key]
-
 
 def _sha256(path: Path) -> str:
     digest = hashlib.sha256()
@@ -223,13 +117,13 @@ def _deformed(job: AnimateJob, source, frames: list, neighbours: dict | None) ->
     from .animation import animate_frames, with_velocities
 
     if not job.velocities:
-        yield from animate_frames(source, frames, **_options(job))
+        yield from animate_frames(source, frames, **deform_options(job, source))
         return
     wanted = set(frames)
     extra = {n for f in frames for n in (neighbours or {}).get(f, (None, None)) if n is not None}
     # In increasing order the chunk's frames and their neighbours are each frame's neighbours in the run.
     stream = sorted(wanted | extra)
-    for frame in with_velocities(animate_frames(source, stream, **_options(job)), job.fps):
+    for frame in with_velocities(animate_frames(source, stream, **deform_options(job, source)), source.fps):
         if frame.frame in wanted:
             yield frame
 
@@ -242,7 +136,7 @@ def _render_usd_chunk(job: AnimateJob, frames: list, output: str, skip_existing:
     target = clip_path(output, frames)
     if skip_existing and target.is_file():
         return {"rows": {}, "skipped": list(frames), "failed": {}}
-    source = _source(job)
+    source = open_source(job)
     mesh = combined_mesh(source.skins)
     start = time.perf_counter()
     deformed = list(_deformed(job, source, frames, neighbours))
@@ -253,31 +147,13 @@ def _render_usd_chunk(job: AnimateJob, frames: list, output: str, skip_existing:
             (f.frame, f.points, {"normals": f.normals if per_point else None, "velocities": f.velocities})
             for f in deformed
         ]
-        write_usd(target, mesh, samples, fps=job.fps)
+        write_usd(target, mesh, samples, fps=source.fps)
     except (OSError, ValueError) as error:
         return {"rows": {}, "skipped": [], "failed": dict.fromkeys(frames, f"{target}: {error}")}
     row = {"path": str(target), "bytes": target.stat().st_size, "sha256": _sha256(target),
            "worker": f"{socket.gethostname()}:{os.getpid()}",
            "seconds": round((time.perf_counter() - start) / len(frames), 6)}  # fmt: skip
     return {"rows": {frame: dict(row) for frame in frames}, "skipped": [], "failed": {}}
-
-
-def _options(job: AnimateJob) -> dict:
-    return dict(
-        method=job.method,
-        normalize=job.normalize,
-        group=None if job.group is None else list(job.group),
-        blend=job.blend if job.method == "blend" else None,
-        normals=job.normals,
-        batch=job.batch,
-        device=job.device,
-        threads=job.threads,
-        smooth_iterations=job.smooth_iterations,
-        smooth_step=job.smooth_step,
-        pinned=None if job.pinned is None else list(job.pinned),
-        shape_weights=None if job.shape_weights is None else dict(job.shape_weights),
-        attributes=job.houdini_attributes,
-    )
 
 
 def write_clip_stage(output, chunks: list[list], fps: float) -> None:
@@ -349,7 +225,7 @@ def render_chunk(
     result = {"rows": {}, "skipped": skipped, "failed": {}}
     if not todo:
         return result
-    source = _source(job)
+    source = open_source(job)
     mesh = combined_mesh(source.skins)
     colors = None
     if job.color:
@@ -539,12 +415,20 @@ def animate_to_files(
         neighbours = {f: (frames[i - 1] if i else None, frames[i + 1] if i + 1 < len(frames) else None)
                       for i, f in enumerate(frames)}  # fmt: skip
     chunks = [frames[i : i + chunk] for i in range(0, len(frames), chunk)]
-    from .animation import _check_poses
+    from .animation import houdini_attribute_changes
+    from .scene import frame_poses
 
     # Every input and every frame's pose checked here, before a task is sent or a frame written: a NaN
-    # key at frame 900 fails the run now, not after 56 chunks have been written.
-    _check_poses(_source(job), frames)
+    # key at frame 900 fails the run now, not after 56 chunks have been written. Workers are sent the
+    # job with its groups as point numbers (a group file read here, once).
+    source = open_source(job)
+    job = resolved(job, source)
+    frame_poses(source, frames, deform_options(job, source)["shape_weights"])
     manifest, start = Manifest(), time.perf_counter()
+    manifest.notices += [f"notice: {line}" for line in getattr(getattr(source, "scene", None), "notices", ())]
+    changes = houdini_attribute_changes(source.skins) if job.houdini_attributes else None
+    if changes is not None and changes.notice(source.skins[0].name):
+        manifest.notices.append(changes.notice(source.skins[0].name))
     owned = None
     if isinstance(client, str):
         owned = connect(client)
@@ -573,7 +457,7 @@ def animate_to_files(
         if owned is not None:
             owned.close()
     if usd and not manifest.failed:
-        write_clip_stage(output, chunks, job.fps)
+        write_clip_stage(output, chunks, source.fps)
     manifest.seconds = time.perf_counter() - start
     return manifest
 
