@@ -4,8 +4,9 @@ The caches are ``demo.bending_tube``: a tube 2 units long bent by a chain of joi
 between its two nearest (an exactly skinned motion), and the same with a ripple running down it
 (``--wave``, a motion no skinning reproduces). Each row: RMSE over every point of every frame (and as a
 fraction of the size), seconds for the whole solve (ours: clustering, rounds, the capture; Dem Bones:
-its ``compute``), warm (kernels compiled), one run each. Ours runs at the default 30 rounds with Dem
-Bones' convergence test, and at 5 rounds; Dem Bones at 30 iterations.
+its ``compute``), warm (kernels compiled), one run each. Ours runs at its defaults (30 rounds, Dem Bones'
+convergence test, and the stop at an RMSE of ``PRECISION`` of the size), at 30 rounds without that
+stop, and at 5; Dem Bones at 30 iterations.
 
     python benchmarks/bench_decompose.py                                 # 51,200 x 100 x 8 bones
     python benchmarks/bench_decompose.py --rings 1000 --segments 200 --frames 200 --bones 32 --device cuda:0
@@ -21,7 +22,7 @@ import time
 import numpy as np
 
 from warp_skin import demo
-from warp_skin.decomposition.solve import decompose
+from warp_skin.decomposition.solve import PRECISION, decompose
 
 
 def rmse(frames, points) -> float:
@@ -49,11 +50,16 @@ def main() -> None:
     )
     decompose(frames[:3], rest, bones=args.bones, iterations=1, faces=faces, device=args.device)  # compile
     rows = []
-    for label, iterations in (("warp_skin decompose, 30 rounds", 30), ("warp_skin decompose, 5 rounds", 5)):
+    runs = (
+        ("warp_skin decompose, defaults", 30, PRECISION),
+        ("warp_skin decompose, 30 rounds", 30, 0.0),
+        ("warp_skin decompose, 5 rounds", 5, 0.0),
+    )
+    for label, iterations, precision in runs:
         start = time.perf_counter()
         result = decompose(
             frames, rest, bones=args.bones, max_influences=args.influences, iterations=iterations, faces=faces,
-            device=args.device,
+            precision=precision, device=args.device,
         )  # fmt: skip
         rows.append((f"{label} ({len(result.rmse) - 1} run)", time.perf_counter() - start, result.rmse[-1]))
     if not args.no_dem_bones:

@@ -279,3 +279,17 @@ def delta_mush(rest, skinned, faces, iterations, step, pinned=None):
     out = np.stack([smoothed[i] + frame(smoothed, posed_normals[i], i).T @ deltas[i] for i in range(n)])
     out[pinned] = skinned[pinned]
     return out
+
+
+def gltf_mesh_reference(mesh, clip: str, time: float) -> np.ndarray:
+    """A glTF mesh (a ``GltfMesh``) at ``time`` seconds of a clip, in float64: its morph targets at the
+    clip's weights (glTF has no in-betweens: ``w * d``), then linear blending by its joints' worlds."""
+    points = np.asarray(mesh.rest_points, np.float64).copy()
+    weights = mesh.shape_weights(clip, time)
+    if weights is not None:
+        for weight, shape in zip(weights, mesh.shapes.shapes, strict=True):
+            target = shape.targets[0]
+            where = slice(None) if target.indices is None else target.indices
+            points[where] += weight * np.asarray(target.offsets, np.float64)
+    cap = mesh.capture
+    return lbs_vectorized(points, cap.indices, cap.weights, cap.rest_inverse, mesh.region_xforms(clip, time))

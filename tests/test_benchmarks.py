@@ -27,7 +27,9 @@ def test_bench_bake_prints_a_row_a_format():
         row = re.search(rf"^\s*{re.escape(suffix)} \|(.*)$", out, flags=re.M)
         assert row, f"no {suffix} row in:\n{out}"
         cells = [cell.strip() for cell in row.group(1).split("|")]
-        assert len(cells) == 10 and all(float(cells[i]) > 0 for i in (0, 1, 3, 4, 7)), row.group(0)
+        # (At 3,000 points a frame's seconds may print as 0.0000.)
+        assert len(cells) == 10 and all(float(cells[i]) > 0 for i in (0, 7)), row.group(0)
+        assert all(float(cells[i]) >= 0 for i in (1, 3, 4)), row.group(0)
 
 
 @pytest.mark.slow

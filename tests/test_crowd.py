@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from helpers import ROBOT, assert_close, random_case, shared_asset
-from reference import lbs_vectorized
+from reference import gltf_mesh_reference, lbs_vectorized
 
 import warp_skin as ws
 
@@ -93,20 +93,6 @@ def _counted_launches(monkeypatch) -> tuple[list, dict]:
     return made, launches
 
 
-def _shaped_reference(mesh, clip: str, time: float) -> np.ndarray:
-    """A glTF mesh at ``time`` of a clip in float64: its morph targets (no in-betweens in glTF), then LBS."""
-    points = np.asarray(mesh.rest_points, np.float64)
-    weights = mesh.shape_weights(clip, time)
-    if weights is not None:
-        for weight, shape in zip(weights, mesh.shapes.shapes, strict=True):
-            target = shape.targets[0]
-            where = slice(None) if target.indices is None else target.indices
-            points = points.copy()
-            points[where] += weight * target.offsets
-    cap = mesh.capture
-    return lbs_vectorized(points, cap.indices, cap.weights, cap.rest_inverse, mesh.region_xforms(clip, time))
-
-
 def test_a_many_mesh_gltf_is_one_deformer_and_one_point_launch_a_frame(monkeypatch):
     from warp_skin.pipeline.animation import GltfSource, animate_frames
 
@@ -124,7 +110,7 @@ def test_a_many_mesh_gltf_is_one_deformer_and_one_point_launch_a_frame(monkeypat
     assert sum(launches.values()) == len(frames) + 3 * 3, launches
     for frame, got in zip(frames, out, strict=True):
         time = (frame - 1.0) / 24.0
-        expected = np.concatenate([_shaped_reference(m, "Wave", time) for m in asset.meshes])
+        expected = np.concatenate([gltf_mesh_reference(m, "Wave", time) for m in asset.meshes])
         np.testing.assert_allclose(got.points, expected, atol=2e-6 * np.abs(expected).max())
 
 

@@ -67,6 +67,19 @@ def test_a_motion_no_skinning_makes_decomposes_with_the_error_falling(device):
     assert result.rmse[-1] < 0.7 * result.rmse[0]
 
 
+def test_the_rounds_stop_at_the_precision_asked_for(tube):
+    rest, faces, frames = tube
+    exact = decompose(frames, rest, bones=4, faces=faces, tolerance=0.0, precision=0.0, iterations=12, device="cpu")
+    assert len(exact.rmse) == 13  # every round: neither test ends them
+    for precision in (1e-3, 1e-4):
+        early = decompose(frames, rest, bones=4, faces=faces, tolerance=0.0, precision=precision, device="cpu")
+        assert early.rmse[-1] <= precision * early.size
+        # The first round at or under the precision is the last one run.
+        assert all(r > precision * early.size for r in early.rmse[:-1]), early.rmse
+    with pytest.raises(ws.UsageError, match="precision: 1.5"):
+        decompose(frames, rest, bones=4, precision=1.5)
+
+
 def test_no_worse_than_dem_bones_on_the_same_input(tube):
     dem_bones = pytest.importorskip("py_dem_bones", reason="py-dem-bones is not installed (the test extra)")
     rest, faces, frames = tube

@@ -12,7 +12,7 @@ import threading
 import numpy as np
 import pytest
 from helpers import ROBOT, assert_close, assert_one_line_error, random_case, run_cli, shared_asset
-from reference import lbs, lbs_vectorized, random_affine
+from reference import gltf_mesh_reference, lbs, lbs_vectorized, random_affine
 
 import warp_skin as ws
 from warp_skin import _runtime, demo
@@ -167,7 +167,7 @@ def test_every_animate_option_is_honoured_for_gltf(tmp_path, robot):
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     frame3 = ws.load_mesh(tmp_path / "robot.0003.ply")
-    expected = np.concatenate(deform_gltf(robot, "Wave", 2 / 24.0, device="cpu"))
+    expected = np.concatenate([gltf_mesh_reference(m, "Wave", 2 / 24.0) for m in robot.meshes])
     # --group 0-5: only those points move; the rest stay at rest. --no-normalize: the asset's weights
     # sum to 1 (renormalized on load), so the moved points match the normalized reference.
     np.testing.assert_allclose(frame3.points[:6], expected[:6], atol=1e-5)
@@ -180,7 +180,7 @@ def test_every_animate_option_is_honoured_for_gltf(tmp_path, robot):
     )  # fmt: skip
     assert dq.returncode == 0, dq.stderr
     moved = ws.load_mesh(tmp_path / "dq.ply").points
-    linear = np.concatenate(deform_gltf(robot, "Wave", 1 / 24.0, device="cpu"))
+    linear = np.concatenate([gltf_mesh_reference(m, "Wave", 1 / 24.0) for m in robot.meshes])
     assert np.abs(moved - linear).max() < 0.05 * np.ptp(linear)  # DQS near LBS on a rigid-ish robot, not equal
     blend = run_cli(
         "animate", ROBOT, "--animation", "Wave", "--frames", "2", "-o", "b.ply", "--method", "blend", cwd=tmp_path
@@ -199,6 +199,10 @@ def test_gltf_deformers_made_once_give_what_fresh_ones_give(robot):
         np.testing.assert_array_equal(a, b)
     for a, b in zip(second, deform_gltf(robot, "Wave", 0.7, device="cpu"), strict=True):
         np.testing.assert_array_equal(a, b)
+    for mesh, got in zip(robot.meshes, second, strict=True):
+        expected = gltf_mesh_reference(mesh, "Wave", 0.7)
+        np.testing.assert_allclose(got, expected, atol=2e-6 * np.abs(expected).max())
+    deformers.close()
 
 
 def test_pose_file_sequence_goes_through_the_pipeline(tmp_path):
@@ -258,12 +262,12 @@ def test_two_frames_onto_one_name_are_refused(arm_rig_files):
     assert not (folder / "out").exists()
 
 
-def frames_threads() -> list[str]:
-    return [t.name for t in threading.enumerate() if t.name == "warp_skin_frames"]
+def writer_threads() -> list[str]:
+    return [t.name for t in threading.enumerate() if t.name.startswith("warp_skin_writer") or "sequence" in t.name]
 
 
 @pytest.mark.parametrize("suffix", [".$F4.ply", ".$F4.obj", ".usdc"])
-def test_frames_computed_ahead_write_what_one_thread_writes(arm_rig_files, suffix):
+def test_frames_written_beside_the_compute_match_one_thread(arm_rig_files, suffix):
     from warp_skin.pipeline.animation import RigSource, animate_frames, write_frames
 
     folder, rig, capture = arm_rig_files
@@ -288,37 +292,44 @@ def test_frames_computed_ahead_write_what_one_thread_writes(arm_rig_files, suffi
             np.testing.assert_array_equal(a, b)
     else:
         assert runs[True] == runs[False]
-    assert frames_threads() == []
+    assert writer_threads() == []
 
 
-def test_frames_computed_ahead_raise_in_order_and_stop_when_writing_stops(tmp_path, arm_rig_files):
+@pytest.mark.parametrize("suffix", [".$F4.ply", ".usda"])
+def test_frames_raise_in_order_and_stop_when_writing_stops(tmp_path, arm_rig_files, suffix):
     from warp_skin.pipeline.animation import Frame, write_frames
 
+    if suffix == ".usda":
+        pytest.importorskip("pxr", reason="usd-core is not installed (the usd extra)")
     folder, _, _ = arm_rig_files
     mesh = ws.load_mesh(folder / "arm.obj")
     closed = []
+    here = threading.current_thread().name
 
     def frames(failing_at):
         try:
             for number in range(1, 10):
                 if number == failing_at:
                     raise ws.UsageError(f"frame {number}: no pose")
-                assert threading.current_thread().name == "warp_skin_frames"
+                assert threading.current_thread().name == here  # computed on the calling thread
                 yield Frame(frame=number, points=mesh.points, normals=None)
         finally:
             closed.append(threading.current_thread().name)
 
-    # An error while computing: the frames before it are written, then it is raised here.
+    # An error while computing: files a frame keep the frames before it; a sequence file is not written.
     with pytest.raises(ws.UsageError, match="frame 4: no pose"):
-        write_frames(tmp_path / "a" / "x.$F4.ply", mesh, frames(4))
-    assert sorted(p.name for p in (tmp_path / "a").iterdir()) == ["x.0001.ply", "x.0002.ply", "x.0003.ply"]
+        write_frames(tmp_path / "a" / f"x{suffix}", mesh, frames(4))
+    left = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert left == (["x.0001.ply", "x.0002.ply", "x.0003.ply"] if suffix != ".usda" else [])
 
-    # An error while writing: the frames' thread stops, its generator closed on its own thread.
+    # An interrupt while writing: the frames stop, their generator closed on the computing thread.
     def stop_at_two(frame):
         if frame.frame == 2:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        write_frames(tmp_path / "b" / "x.$F4.ply", mesh, frames(None), on_frame=stop_at_two)
-    assert closed == ["warp_skin_frames", "warp_skin_frames"]
-    assert frames_threads() == []
+        write_frames(tmp_path / "b" / f"x{suffix}", mesh, frames(None), on_frame=stop_at_two)
+    assert closed == [here, here]
+    assert writer_threads() == []
+    if suffix == ".usda":
+        assert sorted(p.name for p in (tmp_path / "b").iterdir()) == []  # no half-written cache

@@ -325,8 +325,8 @@ def _cmd_decompose(args) -> int:
 
     result = decompose(
         points, mesh.points, bones=args.bones, max_influences=args.max_influences, iterations=args.iterations,
-        faces=mesh.faces, smoothness=args.smoothness, tolerance=args.tolerance, seed=args.seed, device=device,
-        progress=progress,
+        faces=mesh.faces, smoothness=args.smoothness, tolerance=args.tolerance, precision=args.precision,
+        seed=args.seed, device=device, progress=progress,
     )  # fmt: skip
     poses = result.poses(frames)
     if suffix in _CAPTURE_SUFFIXES:  # missing folders made, as for every output here
@@ -383,6 +383,10 @@ def _add_decompose_parser(commands) -> None:
     parser.add_argument(
         "--tolerance", type=float, default=1e-3,
         help="stop once the RMSE falls by less than this fraction three rounds running (0: every round)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--precision", type=float, default=5e-5,
+        help="stop once the RMSE is at most this fraction of the rest mesh's size (bounding-box diagonal; 0: off)",
     )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="the clustering's seed (the same seed, the same result)")
     parser.add_argument("--poses", help="also write the bones' world transforms a frame as a pose file (.json)")

@@ -339,7 +339,7 @@ def point_errors_kernel(
 
 
 @wp.kernel
-def assign_kernel(
+def assign_two_kernel(
     first: int,
     rest: wp.array(dtype=wp.vec3),
     frames: wp.array2d(dtype=wp.vec3),
@@ -347,21 +347,35 @@ def assign_kernel(
     translations: wp.array2d(dtype=wp.vec3),
     # outputs
     labels: wp.array(dtype=wp.int32),
+    best_errors: wp.array(dtype=wp.float32),
+    seconds: wp.array(dtype=wp.int32),
+    second_errors: wp.array(dtype=wp.float32),
 ):
-    """Point ``first + tid``: the bone whose transforms alone reproduce its trajectory best (ties: lower)."""
+    """Point ``first + tid``: the bone whose transforms alone reproduce its trajectory best (ties: the
+    lower) and the second best, with the squared errors over the frames of each alone."""
     i = first + wp.tid()
     p = rest[i]
     best = int(0)  # noqa: UP018
     best_error = float(1e30)  # noqa: UP018
+    second = int(0)  # noqa: UP018
+    second_error = float(1e30)  # noqa: UP018
     for b in range(rotations.shape[1]):
         error = float(0.0)  # noqa: UP018
         for f in range(frames.shape[0]):
             d = frames[f, i] - (rotations[f, b] * p + translations[f, b])
             error += wp.dot(d, d)
         if error < best_error:
+            second = best
+            second_error = best_error
             best = b
             best_error = error
+        elif error < second_error:
+            second = b
+            second_error = error
     labels[i] = best
+    best_errors[i] = best_error
+    seconds[i] = second
+    second_errors[i] = second_error
 
 
 @wp.func
@@ -694,9 +708,18 @@ def point_errors(data: DecomposeData) -> np.ndarray:
 
 def assign_points(data: DecomposeData) -> np.ndarray:
     """shape [N], int32: each point's one best bone under the current transforms."""
-    params = [data.rest, data.frames, data.rotations, data.translations, data.labels]
-    _launch(data, assign_kernel, data.point_count, params)
-    return data.labels.numpy()
+    return assign_two(data)[0]
+
+
+def assign_two(data: DecomposeData) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(best bone [N] int32, its error [N], second best bone [N], its error [N]) of every point under the
+    current transforms, each bone alone (errors: squared, summed over the frames)."""
+    n = data.point_count
+    outputs = [wp.empty(n, dtype=dtype, device=data.device) for dtype in (wp.float32, wp.int32, wp.float32)]
+    params = [data.rest, data.frames, data.rotations, data.translations, data.labels, *outputs]
+    _launch(data, assign_two_kernel, n, params)
+    best_errors, seconds, second_errors = (a.numpy() for a in outputs)
+    return data.labels.numpy(), best_errors, seconds, second_errors
 
 
 def solve_weights(data: DecomposeData, smoothness: float) -> None:

@@ -3,7 +3,8 @@ Deng 2012, as Dem Bones and SideFX Labs' Skinning Converter do), on Warp kernels
 
 The steps: the points are clustered into ``bones`` groups, each group's rigid transform a frame fitted
 and each point moved to the bone that reproduces its trajectory best (SSDR's initialization), the bones
-made one split at a time as Dem Bones makes them (the worst reproduced bone split at its worst point);
+made one split at a time as Dem Bones makes them (the worst reproduced bone split at its worst point)
+and duplicate bones moved to where the error is, on :data:`INIT_FRAMES` frames spread over the sequence;
 then ``iterations`` rounds of weights (K a point, non-negative, summing to 1,
 Laplacian-smoothed) and transforms. The reconstruction error (RMSE over every point of every frame) is
 reported after each round.
@@ -31,6 +32,10 @@ __all__ = ["Decomposition", "decompose"]
 INIT_ROUNDS = 3
 """Rounds of the clustering once every bone is seeded."""
 
+INIT_FRAMES = 24
+"""Frames the clustering fits to, spread evenly over the sequence (first and last included): which bone
+a point follows shows in a few poses; the rounds after it fit every frame."""
+
 SPLIT_ROUNDS = 1
 """Rounds of the clustering after each bone split."""
 
@@ -38,8 +43,24 @@ SPLIT_SHARE = 0.2
 """The share of a split bone's points, the nearest (at rest) to its worst reproduced point, that start the
 new bone; the rounds then move every point to the bone whose motion reproduces it best."""
 
+MOVES_PER_BONE = 2
+"""Tries a bone at most of moving a duplicate bone to the worst reproduced one (:func:`_moved_bones`)."""
+
+MOVE_COST = 1.0
+"""The most a bone may cost to lose, as a share of the clustering's total error, to be moved."""
+
+MOVE_ROUNDS = 2
+"""Rounds of the clustering after each move."""
+
+MOVE_GAIN = 0.003
+"""The share by which a move must lower the clustering's total error to be kept."""
+
 PATIENCE = 3
 """Rounds running whose RMSE falls by less than the tolerance that end the solve (Dem Bones' patience)."""
+
+PRECISION = 5e-5
+"""The RMSE, as a fraction of the rest points' size (their bounding-box diagonal), below which the
+rounds stop: 0.1 mm on a 2 m character."""
 
 
 @dataclass
@@ -71,7 +92,7 @@ class Decomposition:
         }
 
 
-def _check(frames, rest, bones, max_influences, iterations, smoothness, tolerance, seed, faces):
+def _check(frames, rest, bones, max_influences, iterations, smoothness, tolerance, precision, seed, faces):
     frames = finite_array("frames", frames, shape=(None, None, 3), error=UsageError)
     if len(frames) < 2:
         raise UsageError(f"frames: {len(frames)} frame; decomposing a motion needs at least 2")
@@ -93,11 +114,15 @@ def _check(frames, rest, bones, max_influences, iterations, smoothness, toleranc
     tolerance = finite_number("tolerance", tolerance, error=UsageError)
     if not 0 <= tolerance < 1:
         raise UsageError(f"tolerance: {tolerance} (0 to below 1)")
+    precision = finite_number("precision", precision, error=UsageError)
+    if not 0 <= precision < 1:
+        raise UsageError(f"precision: {precision} (0 to below 1)")
     if faces is not None:
         faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         if faces.size and (faces.min() < 0 or faces.max() >= count):
             raise UsageError(f"faces: a corner is past the {count} points")
-    return frames, rest, bones, min(max_influences, bones), iterations, smoothness, tolerance, seed, faces
+    k = min(max_influences, bones)
+    return frames, rest, bones, k, iterations, smoothness, tolerance, precision, seed, faces
 
 
 def _rounds(kernels, data, labels: np.ndarray, rounds: int) -> np.ndarray:
@@ -120,25 +145,66 @@ def _rounds(kernels, data, labels: np.ndarray, rounds: int) -> np.ndarray:
     return labels
 
 
+def _split(kernels, data, rest: np.ndarray, labels: np.ndarray, new: int, rng, bones: int) -> np.ndarray:
+    """The bone whose points are worst reproduced gives the :data:`SPLIT_SHARE` of its points nearest (at
+    rest) to its worst point to bone ``new``; the seed breaks ties among equally bad points."""
+    errors = kernels.point_errors(data).astype(np.float64)
+    errors += rng.uniform(0.0, 1e-12, len(errors)) * max(float(errors.max()), 1e-30)
+    per_bone = np.bincount(labels, weights=errors, minlength=bones)
+    per_bone[new] = -1.0  # (an emptied bone is no candidate)
+    worst_bone = int(np.argmax(per_bone))
+    members = np.nonzero(labels == worst_bone)[0]
+    far = members[np.argmax(errors[members])]
+    distances = np.linalg.norm(rest[members] - rest[far], axis=1)
+    nearer = distances <= np.quantile(distances, SPLIT_SHARE)  # a blob around the worst point
+    labels = labels.copy()
+    labels[members[nearer]] = new
+    return labels
+
+
 def _split_bones(kernels, data, rest: np.ndarray, bones: int, seed: int) -> np.ndarray:
     """The clustering that starts the solve, one bone split at a time (as Dem Bones starts): all points
-    on one bone; then, until there are ``bones``, the bone whose points are worst reproduced gives the
-    :data:`SPLIT_SHARE` of its points nearest (at rest) to its worst point to a new bone, and a few rounds
-    (:func:`_rounds`) settle every bone; the seed breaks ties among equally bad points."""
+    on one bone; then, until there are ``bones``, the worst reproduced bone split (:func:`_split`) and a
+    few rounds (:func:`_rounds`) settling every bone; then :func:`_moved_bones`."""
     rng = np.random.default_rng(seed)
     labels = np.zeros(len(rest), dtype=np.int32)
     labels = _rounds(kernels, data, labels, 1)
     for new in range(1, bones):
-        errors = kernels.point_errors(data).astype(np.float64)
-        errors += rng.uniform(0.0, 1e-12, len(errors)) * max(float(errors.max()), 1e-30)
-        worst_bone = int(np.argmax(np.bincount(labels, weights=errors, minlength=new)))
-        members = np.nonzero(labels == worst_bone)[0]
-        far = members[np.argmax(errors[members])]
-        distances = np.linalg.norm(rest[members] - rest[far], axis=1)
-        nearer = distances <= np.quantile(distances, SPLIT_SHARE)  # a blob around the worst point
-        labels[members[nearer]] = new
+        labels = _split(kernels, data, rest, labels, new, rng, new + 1)
         labels = _rounds(kernels, data, labels, SPLIT_ROUNDS)
-    return _rounds(kernels, data, labels, INIT_ROUNDS)
+    labels = _rounds(kernels, data, labels, INIT_ROUNDS)
+    return _moved_bones(kernels, data, rest, labels, bones, rng)
+
+
+def _moved_bones(kernels, data, rest: np.ndarray, labels: np.ndarray, bones: int, rng) -> np.ndarray:
+    """Bones that duplicate another (two on one stretch of the motion, a local minimum of the clustering)
+    moved to where the error is: a bone that costs little to lose (its points to their second-best
+    bones: at most :data:`MOVE_COST` of the total error) is emptied, the worst reproduced bone split into
+    it and :data:`MOVE_ROUNDS` rounds run. A move is kept when the total error falls by :data:`MOVE_GAIN`
+    or more, else undone and the next cheapest bone tried; at most ``MOVES_PER_BONE * bones`` tries, and
+    none once every cheap bone has failed since the last kept move."""
+    if bones < 3:
+        return labels
+    total = float(kernels.point_errors(data).sum())
+    failed: set[int] = set()
+    for _ in range(MOVES_PER_BONE * bones):
+        best, best_errors, second, second_errors = kernels.assign_two(data)
+        cost = np.bincount(best, weights=(second_errors - best_errors).astype(np.float64), minlength=bones)
+        cost[list(failed)] = np.inf
+        victim = int(np.argmin(cost))
+        if not cost[victim] <= MOVE_COST * total:
+            break
+        moved = np.where(best == victim, second, best).astype(np.int32)
+        kernels.set_labels(data, moved)
+        kernels.fit_transforms(data, [np.ones(bones, np.int32)])
+        moved = _rounds(kernels, data, _split(kernels, data, rest, moved, victim, rng, bones), MOVE_ROUNDS)
+        after = float(kernels.point_errors(data).sum())
+        if after <= (1.0 - MOVE_GAIN) * total:
+            labels, total, failed = moved, after, set()
+        else:
+            failed.add(victim)
+            _rounds(kernels, data, labels, 0)  # back to the clustering before the move
+    return labels
 
 
 def decompose(
@@ -151,6 +217,7 @@ def decompose(
     faces=None,
     smoothness: float = 1e-4,
     tolerance: float = 1e-3,
+    precision: float = PRECISION,
     seed: int = 0,
     device=None,
     threads: int | None = None,
@@ -168,6 +235,9 @@ def decompose(
         smoothness: Dem Bones' Laplacian weight smoothness (relative to each point's fit; 0: none).
         tolerance: Dem Bones' convergence test: the rounds stop once the RMSE has fallen by less than this
             fraction in :data:`PATIENCE` rounds running (0: always ``iterations`` rounds).
+        precision: the rounds stop once the RMSE is at most this fraction of the rest points' size (their
+            bounding-box diagonal; default :data:`PRECISION`); 0: only ``iterations`` and ``tolerance``
+            end them.
         seed: picks the first cluster seed; the same seed gives the same result.
         device: Warp device.
         threads: CPU cores (default: the process's); ignored on CUDA.
@@ -179,9 +249,10 @@ def decompose(
     Raises:
         UsageError: fewer than 2 frames, frames of another point count, NaN, ``bones`` out of range.
     """
-    frames, rest, bones, k, iterations, smoothness, tolerance, seed, faces = _check(
-        frames, rest, bones, max_influences, iterations, smoothness, tolerance, seed, faces
+    frames, rest, bones, k, iterations, smoothness, tolerance, precision, seed, faces = _check(
+        frames, rest, bones, max_influences, iterations, smoothness, tolerance, precision, seed, faces
     )
+    size = float(np.linalg.norm(np.ptp(rest, axis=0)))
     _runtime.init_warp()
     from ..device.launching import default_threads
     from ..device.mush import mesh_neighbours
@@ -202,10 +273,27 @@ def decompose(
             if progress is not None:
                 progress(len(rmse), rmse[-1])
 
-        labels = _split_bones(kernels, data, rest, bones, seed)
+        spread = np.unique(np.round(np.linspace(0, f - 1, min(f, INIT_FRAMES))).astype(int))
+        if len(spread) < f:  # the clustering on a few frames, then every frame's transforms from it
+            few = kernels.make_data(
+                rest.astype(np.float32), frames[spread].astype(np.float32), bones, k, neighbours, device,
+                data.pool.threads if data.pool is not None else 1,
+            )  # fmt: skip
+            try:
+                labels = _split_bones(kernels, few, rest, bones, seed)
+            finally:
+                if few.pool is not None:
+                    few.pool.close()
+                del few
+            kernels.set_labels(data, labels)
+            kernels.fit_transforms(data, [np.ones(bones, np.int32)])
+        else:
+            labels = _split_bones(kernels, data, rest, bones, seed)
         report(kernels.frame_errors(data))
         stalled = 0
         for _ in range(iterations):
+            if rmse[-1] <= precision * size:
+                break
             kernels.solve_weights(data, smoothness)
             kernels.fit_transforms(data, kernels.bone_colors(data))
             report(kernels.frame_errors(data))
@@ -230,5 +318,4 @@ def decompose(
     pcapt = np.stack([indices.astype(np.float32), np.where(indices >= 0, weights, -1.0)], axis=2).reshape(n, -1)
     data_rows = np.concatenate([np.linalg.inv(rest_xforms).reshape(bones, 16), np.ones((bones, 4))], axis=1)
     capture = Capture.from_attributes(pCapt=pcapt, pCaptPath=paths, pCaptData=data_rows.reshape(-1))
-    size = float(np.linalg.norm(np.ptp(rest, axis=0)))
     return Decomposition(capture=capture, xforms=xforms, rest_xforms=rest_xforms, rmse=rmse, size=size)

@@ -18,10 +18,7 @@ A frame flows: source (poses) -> Deformer (device) -> :class:`Frame` (host array
 from __future__ import annotations
 
 import dataclasses
-import itertools
-import queue
 import re
-import threading
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -212,12 +209,34 @@ def bound_shapes(skin):
     return skin.shapes.transformed(skin.geom_bind[:3, :3])
 
 
-def gltf_deformers(asset, *, device=None) -> list:
-    """One :class:`~warp_skin.Deformer` per mesh of a glTF asset (skinned or rigid), with its morph
-    targets: made once and passed to :func:`deform_gltf` call after call."""
-    from ..device.deformer import Deformer
+class _AssetPose:
+    """A glTF asset's meshes (skinned or rigid) at one time of a clip: a source of one frame, 0."""
 
-    return [Deformer(m.capture, m.rest_points, device=device, shapes=m.shapes) for m in asset.meshes]
+    def __init__(self, asset, skins: list, animation: str | None, time: float):
+        self.asset, self.skins, self.animation, self.time = asset, skins, animation, time
+        self.name = f"glTF {Path(asset.path).name}"
+
+    def poses(self, frame: float) -> list[tuple[np.ndarray, None]]:
+        worlds = self.asset.node_worlds(self.animation, self.time)
+        return [(worlds[m.joint_nodes], None) for m in self.asset.meshes]
+
+    def shape_weights(self, frame: float) -> list[np.ndarray | None]:
+        return [m.shape_weights(self.animation, self.time) for m in self.asset.meshes]
+
+
+def _asset_skins(asset) -> list[Skin]:
+    return [Skin(m.name, m.to_mesh(), m.capture, m.shapes) for m in asset.meshes]
+
+
+def gltf_deformers(asset, *, device=None):
+    """Every mesh of a glTF asset (skinned or rigid) with its morph targets on ``device``, in one
+    :class:`~warp_skin.pipeline.deforming.SceneDeformer` (one Deformer for them all): made once and
+    passed to :func:`deform_gltf` call after call."""
+    from .deforming import SceneDeformer
+    from .scene import skin_groups
+
+    skins = _asset_skins(asset)
+    return SceneDeformer(skin_groups(skins, "linear", []), device=device)
 
 
 def deform_gltf(asset, animation: str | None = None, time: float = 0.0, *, device=None, deformers=None) -> list:
@@ -227,25 +246,27 @@ def deform_gltf(asset, animation: str | None = None, time: float = 0.0, *, devic
         asset: from :func:`warp_skin.load_gltf`.
         animation: a clip's name, or None.
         time: seconds into the clip.
-        device: Warp device (for the Deformers made here).
+        device: Warp device (for the deformers made here).
         deformers: from :func:`gltf_deformers`, reused; None makes them for this call.
 
     Returns:
-        a list of shape [point_count, 3] arrays, one per mesh in the asset's order.
+        a list of shape [point_count, 3] arrays, one per mesh in the asset's order (views of one array).
     """
     from ..errors import WarpSkinError
+    from .scene import frame_poses
 
-    if deformers is None:
-        deformers = gltf_deformers(asset, device=device)
+    scene = gltf_deformers(asset, device=device) if deformers is None else deformers
     try:
-        worlds = asset.node_worlds(animation, time)
-        return [
-            d.deform(worlds[m.joint_nodes], shape_weights=m.shape_weights(animation, time))
-            for d, m in zip(deformers, asset.meshes, strict=True)
-        ]
+        at = _AssetPose(asset, scene.skins, animation, time)
+        points, _ = scene.deform(frame_poses(at, [0.0]))
     except WarpSkinError as error:  # e.g. transforms that overflow as the hierarchy composes them
-        message = str(error)
+        message = str(error).removeprefix("frame 0: ")
         raise type(error)(message if str(asset.path) in message else f"{asset.path}: {message}") from None
+    finally:
+        if deformers is None:
+            scene.close()
+    bounds = np.cumsum([len(m.rest_points) for m in asset.meshes])[:-1]
+    return np.split(points[0], bounds)
 
 
 class PoseSequenceSource:
@@ -392,96 +413,34 @@ def animate_frames(
 
     poses = frame_poses(source, frame_list, shape_weights)  # evaluated and checked once, used below
     groups = skin_groups(skins, method, poses)
-    whole = len(groups) == 1  # one deformer for the source: its results are the frames as they are
-    from ..device.deformer import Deformer  # imports Warp: not at this module's import (the CLI's start-up)
+    from .deforming import SceneDeformer
 
-    def joined(values: list | None, members: list):
-        return None if values is None else _joined([values[m] for m in members])
-
-    deformers = [
-        Deformer(
-            group.skin.capture,
-            group.skin.mesh.points,
-            device=device,
-            threads=threads,
-            blend=joined(blends, group.members),
-            shapes=group.skin.shapes,
-            faces=group.skin.mesh.faces if mush else None,
-        )
-        for group in groups
-    ]
+    scene = SceneDeformer(groups, device=device, threads=threads, blends=blends, mush=mush, normals=deform_normals)
     changes = houdini_attribute_changes(skins) if attributes else None
-    rest_normals = [
-        _rest_normals(deformer, group.skin.mesh) if deform_normals and not mush else None
-        for group, deformer in zip(groups, deformers, strict=True)
-    ]
     try:
         for start in range(0, len(frame_list), batch):
             chunk = poses[start : start + batch]
-            points, normal_parts = [], []
-            for g, (group, deformer) in enumerate(zip(groups, deformers, strict=True)):
-                xforms = group.xforms(chunk)
-                options = dict(
-                    object_xform=group.objects(chunk),
-                    normalize=normalize,
-                    method=group.method,
-                    group=joined(masks, group.members),
-                )
-                weights = None if mush else group.shape_weights(chunk)
-                if weights is not None:
-                    options["shape_weights"] = weights
-                if mush:
-                    del options["method"]
-                    held = joined(pins, group.members)
-                    mush_options = dict(iterations=smooth_iterations, step=smooth_step, pinned=held)
-                    points.append(deformer.deform_delta_mush(xforms, **options, **mush_options))
-                    if deform_normals:
-                        normal_parts.append(_surface_normals(group.skin.mesh, points[-1]))
-                    continue
-                if deform_normals:
-                    moved_points, moved_normals = _deformed_with_normals(
-                        deformer, group.skin.mesh, rest_normals[g], xforms, options
-                    )
-                    points.append(moved_points)
-                    normal_parts.append(moved_normals)
-                else:
-                    points.append(deformer.deform(xforms, **options))
+            points, moved_normals = scene.deform(
+                chunk, normalize=normalize, masks=masks, pins=pins, smoothing=(smooth_iterations, smooth_step)
+            )
             deformed_attributes = None
-            if changes is not None:
+            if changes is not None:  # one Houdini skin: one group
+                options = scene.options(0, chunk, normalize=normalize, masks=masks)
                 linear = {**options, "method": "linear"} if mush else options
                 deformed_attributes = _deformed_attributes(
-                    deformers[0], skins[0].mesh, changes, xforms, points[0], linear
+                    scene.deformers[0], skins[0].mesh, changes, groups[0].xforms(chunk), points, linear
                 )
-            if not whole:  # the groups' results back in the source's skin order
-                points = _in_skin_order(groups, points, "point_ranges", len(skins))
-                if deform_normals:
-                    normal_parts = _in_skin_order(groups, normal_parts, "normal_ranges", len(skins))
-            for b, frame_poses_b in enumerate(chunk):
+            for b, pose in enumerate(chunk):
                 yield Frame(
-                    frame=frame_poses_b.frame,
-                    points=_joined([p[b] for p in points]),
-                    normals=_joined([n[b] for n in normal_parts]) if deform_normals else None,
+                    frame=pose.frame,
+                    points=points[b],
+                    normals=None if moved_normals is None else moved_normals[b],
                     attributes=None
                     if deformed_attributes is None
                     else {key: None if values is None else values[b] for key, values in deformed_attributes.items()},
                 )
     finally:
-        for deformer in deformers:
-            deformer.close()
-
-
-def _in_skin_order(groups: list, results: list, ranges: str, skin_count: int) -> list:
-    """Per skin in the source's order, its view of its group's batch result ([batch, items, 3])."""
-    out = [None] * skin_count
-    for group, result in zip(groups, results, strict=True):
-        for member, (first, end) in zip(group.members, getattr(group, ranges), strict=True):
-            out[member] = result[:, first:end]
-    return out
-
-
-def _joined(parts: list[np.ndarray]) -> np.ndarray:
-    """The skins' arrays of a frame as one: the one skin's own array (a view, no copy), or joined."""
-    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+        scene.close()
 
 
 def houdini_attribute_changes(skins: list[Skin]):
@@ -514,42 +473,6 @@ def _deformed_attributes(deformer, mesh, changes, xforms: np.ndarray, points, op
         else:
             out[(klass, name)] = deformer.deform_vectors(values, xforms, kind=kind, vector_points=owners, **options)
     return out
-
-
-def _surface_normals(mesh, points: np.ndarray) -> np.ndarray:
-    """shape [batch, normal_count, 3]: normals of the deformed surface (Delta Mush's), per point, taken
-    through the mesh's normal-to-point map (an OBJ's ``vn`` lines get their point's)."""
-    from ..device.mush import surface_normals
-
-    normals = surface_normals(points, mesh.faces).astype(np.float32)
-    used = mesh.normal_points >= 0
-    out = np.broadcast_to(mesh.normals, (len(points), *mesh.normals.shape)).astype(np.float32)
-    out[:, used] = normals[:, mesh.normal_points[used]]
-    return out
-
-
-def _rest_normals(deformer, mesh):
-    """(the mesh's used normals on the Deformer's device, made once a sequence; the mask of used
-    normals, or None when every one is used). An OBJ ``vn`` line no face corner names is unused."""
-    used = mesh.normal_points >= 0
-    if not np.any(used):
-        return None, used
-    normal_set = deformer.put_vectors(mesh.normals[used], mesh.normal_points[used])
-    return normal_set, None if used.all() else used
-
-
-def _deformed_with_normals(deformer, mesh, rest_normals, xforms: np.ndarray, options: dict):
-    """(points, normals) of a batch, shape [batch, point_count, 3] and [batch, normal_count, 3], float32:
-    in one pass of the points and normals kernel where every normal is used (one a point, linear
-    blending); unused OBJ ``vn`` lines are copied as they are."""
-    normal_set, used = rest_normals
-    if normal_set is not None and used is None:
-        return deformer.deform_with_normals(xforms, normal_set, **options)
-    points = deformer.deform(xforms, **options)
-    normals = np.broadcast_to(mesh.normals, (len(xforms), *mesh.normals.shape)).astype(np.float32)
-    if normal_set is not None:
-        normals[:, used] = deformer.deform_vectors(normal_set, xforms, kind="normal", **options)
-    return points, normals
 
 
 def check_velocity_output(output, frames: list) -> None:
@@ -622,105 +545,93 @@ def write_frames(
         capture_form: a Houdini output's capture form (see :func:`warp_skin.save_mesh`).
         frame_numbers: every frame number ``frames`` gives, when known (an Alembic cache of frames that
             are not evenly spaced gets an acyclic time sampling from them).
-        overlap: compute the frames on a thread of their own (:func:`computed_ahead`) while this thread
-            writes, so that a run takes about as long as the slower of the two; False computes each
-            frame here, between the writes.
+        overlap: write on writer threads while this thread computes the next frames
+            (:mod:`warp_skin.pipeline.overlap`), so that a run takes about as long as the slower of the
+            two; False writes each frame here, between the frames. ``on_frame`` is called here either
+            way (for a sequence file, as each frame is handed to its writer).
 
     Returns:
         the files written.
     """
+    from .overlap import write_each
     from .writers import writer_for
 
     output = Path(output)
     writer = writer_for(output)
     writer.check()  # a missing extra refused before the first frame is computed
-    options = writer.prepare(mesh, colors=colors, capture_form=capture_form)  # here, before the frames' thread
-    frames = computed_ahead(frames) if overlap else iter(frames)
-    try:
-        if writer.sequence:
-            return _write_sequence(writer, output, mesh, frames, fps, on_frame, frame_numbers)
-        written = []
-        for frame in frames:
-            target = Path(expand_frame_tokens(str(output), frame.frame))
-            make_folders(target)
-            writer.write_frame(target, mesh, frame, options)
-            written.append(target)
-            if on_frame is not None:
-                on_frame(frame)
-        return written
-    finally:
-        if hasattr(frames, "close"):
-            frames.close()  # stops the frames' thread when writing ends early
+    options = writer.prepare(mesh, colors=colors, capture_form=capture_form)  # here, before writer threads
+    if writer.sequence:
+        return _write_sequence(writer, output, mesh, frames, fps, on_frame, frame_numbers, overlap)
+    written = []
+
+    def write(frame: Frame) -> Path:
+        target = Path(expand_frame_tokens(str(output), frame.frame))
+        make_folders(target)
+        writer.write_frame(target, mesh, frame, options)
+        return target
+
+    def done(frame: Frame, target: Path) -> None:
+        written.append(target)
+        if on_frame is not None:
+            on_frame(frame)
+
+    if overlap:
+        write_each(frames, write, done=done)
+    else:
+        iterator = iter(frames)
+        try:
+            for frame in iterator:
+                done(frame, write(frame))
+        finally:
+            if hasattr(iterator, "close"):
+                iterator.close()
+    return written
 
 
-def _write_sequence(writer, output: Path, mesh, frames, fps, on_frame, frame_numbers) -> list[Path]:
-    """A sequence writer's one file (USD, Alembic) from the frames."""
+def _write_sequence(writer, output: Path, mesh, frames, fps, on_frame, frame_numbers, overlap: bool) -> list[Path]:
+    """A sequence writer's one file (USD, Alembic) from the frames, written on a thread of its own while
+    the frames are computed here (``overlap``), or here between them."""
+    from .overlap import write_sequence
+
     make_folders(output)
-    first = next(frames, None)
+    iterator = iter(frames)
+    first = next(iterator, None)
     if first is None:
         raise UsageError(f"{output}: no frames to write")
     # USD and Alembic vertex normals are one per point: an OBJ's vn list (per face corner) is not written.
     with_normals = first.normals is not None and len(first.normals) == len(first.points)
 
-    def samples():
-        for frame in itertools.chain([first], frames):
-            extras = {"normals": frame.normals if with_normals else None, "velocities": frame.velocities}
-            yield frame.frame, frame.points, extras
+    def every() -> Iterator[Frame]:
+        try:
+            yield first
+            yield from iterator
+        finally:
+            if hasattr(iterator, "close"):
+                iterator.close()
+
+    def consume(sequence: Iterable[Frame]) -> None:
+        samples = (
+            (f.frame, f.points, {"normals": f.normals if with_normals else None, "velocities": f.velocities})
+            for f in sequence
+        )
+        writer.write_sequence(output, mesh, samples, fps, frame_numbers)
+
+    if overlap:
+        write_sequence(every(), consume, handed=on_frame)
+        return [output]
+
+    def counted() -> Iterator[Frame]:
+        for frame in every():
+            yield frame
             if on_frame is not None:
                 on_frame(frame)
 
-    writer.write_sequence(output, mesh, samples(), fps, frame_numbers)
-    return [output]
-
-
-def computed_ahead(frames: Iterable[Frame], depth: int = 2) -> Iterator[Frame]:
-    """The frames, computed on a thread of their own up to ``depth`` ahead of the caller, who writes the
-    one before meanwhile (Warp's launches, blosc, the file writes and the USD and Alembic libraries'
-    copies run beside each other; on two cores the compute's own pool shares them).
-
-    The thread does all the Warp work of ``frames`` (its Deformers are made, loaded and launched there),
-    so no two threads load or record the same kernels. An error there is raised here, in order, after the
-    frames before it; closing this iterator (an error or an interrupt while writing) stops the thread
-    after its current batch, closes ``frames`` there and waits for it.
-    """
-    items: queue.Queue = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-
-    def offer(item) -> bool:
-        while not stop.is_set():
-            try:
-                items.put(item, timeout=0.05)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def produce() -> None:
-        iterator = iter(frames)
-        try:
-            for frame in iterator:
-                if not offer(("frame", frame)):
-                    return
-            offer(("done", None))
-        except BaseException as error:  # noqa: BLE001 (handed to the caller's thread, raised there)
-            offer(("error", error))
-        finally:
-            if hasattr(iterator, "close"):
-                iterator.close()  # the Deformers' pools end on this thread, which ran them
-
-    thread = threading.Thread(target=produce, name="warp_skin_frames", daemon=True)
-    thread.start()
+    frames_here = counted()
     try:
-        while True:
-            kind, item = items.get()
-            if kind == "done":
-                return
-            if kind == "error":
-                raise item
-            yield item
+        consume(frames_here)
     finally:
-        stop.set()
-        thread.join()
+        frames_here.close()
+    return [output]
 
 
 def animate(

@@ -25,9 +25,7 @@ import signal
 import socket
 import threading
 import time
-from collections import deque
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,6 +33,7 @@ from ..atomic import make_folders
 from ..errors import UsageError, require
 from .animation import expand_frame_tokens, has_frame_token
 from .job import AnimateJob, deform_options, open_source, resolved
+from .overlap import write_each
 from .writers import writer_for
 
 __all__ = ["AnimateJob", "Connection", "Manifest", "animate_to_files", "connect"]
@@ -86,12 +85,6 @@ class Manifest:
 
 
 # --- on a worker ----------------------------------------------------------------------------------
-WRITER_THREADS = 2
-"""Threads a chunk writes its frames on, beside the thread that deforms them."""
-MAX_FRAMES_IN_FLIGHT = 2 * WRITER_THREADS
-"""Deformed frames a chunk holds queued for its writers, at most."""
-
-
 def _sha256(path: Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as stream:
@@ -130,24 +123,15 @@ def _deformed(job: AnimateJob, source, frames: list, neighbours: dict | None) ->
 
 def _render_usd_chunk(job: AnimateJob, frames: list, output: str, skip_existing: bool, neighbours=None) -> dict:
     """A chunk of a USD output: one value-clip layer with the chunk's time samples."""
-    from ..io.usd import write_usd
-    from .animation import combined_mesh
+    from .animation import combined_mesh, write_frames
 
     target = clip_path(output, frames)
     if skip_existing and target.is_file():
         return {"rows": {}, "skipped": list(frames), "failed": {}}
     source = open_source(job)
-    mesh = combined_mesh(source.skins)
     start = time.perf_counter()
-    deformed = list(_deformed(job, source, frames, neighbours))
-    per_point = deformed[0].normals is not None and len(deformed[0].normals) == len(deformed[0].points)
     try:
-        make_folders(target)
-        samples = [
-            (f.frame, f.points, {"normals": f.normals if per_point else None, "velocities": f.velocities})
-            for f in deformed
-        ]
-        write_usd(target, mesh, samples, fps=source.fps)
+        write_frames(target, combined_mesh(source.skins), _deformed(job, source, frames, neighbours), fps=source.fps)
     except (OSError, ValueError) as error:
         return {"rows": {}, "skipped": [], "failed": dict.fromkeys(frames, f"{target}: {error}")}
     row = {"path": str(target), "bytes": target.stat().st_size, "sha256": _sha256(target),
@@ -259,33 +243,26 @@ def render_chunk(
         except (OSError, ValueError) as error:
             return frame.frame, None, f"{target}: {error}"
 
-    def collect(future) -> None:
-        frame, row, error = future.result()
+    def collect(outcome: tuple) -> None:
+        frame, row, error = outcome
         if error is None:
             result["rows"][frame] = row
         else:
             result["failed"][frame] = error
 
-    # Writer threads: frames are encoded, written and hashed while the next ones are deformed (Warp, file
-    # writes and hashlib release the GIL). Two, since encoding a frame takes longer than deforming it.
-    # At most MAX_FRAMES_IN_FLIGHT frames wait for a writer: memory stays a few frames whatever the chunk's
-    # length, and on an interrupt or an error the queued writes are cancelled, so the way out waits only
-    # for the writes under way (each one whole, renamed into place) rather than for the rest of the chunk.
-    writer = ThreadPoolExecutor(WRITER_THREADS, thread_name_prefix="warp_skin_writer")
-    try:
+    wanted = set(todo)
+
+    def to_write() -> Iterator:
         # With velocities the skipped frames of the chunk are deformed too (their neighbours need them).
         deformed = _deformed(job, source, frames if job.velocities else todo, neighbours)
-        wanted = set(todo)
-        in_flight: deque = deque()
-        for frame in deformed:
-            if frame.frame in wanted:
-                in_flight.append(writer.submit(write, frame))
-                while len(in_flight) > MAX_FRAMES_IN_FLIGHT:
-                    collect(in_flight.popleft())
-        while in_flight:
-            collect(in_flight.popleft())
-    finally:
-        writer.shutdown(wait=True, cancel_futures=True)
+        try:
+            for frame in deformed:
+                if frame.frame in wanted:
+                    yield frame
+        finally:
+            deformed.close()
+
+    write_each(to_write(), write, done=lambda frame, outcome: collect(outcome))
     seconds = (time.perf_counter() - start) / max(len(todo), 1)
     for row in result["rows"].values():
         row["seconds"] = round(seconds, 6)

@@ -1,7 +1,7 @@
 """``warp_skin.load_gltf``: a glTF asset that also deforms itself (``asset.deform(animation, time)``).
 
 The reader (:mod:`warp_skin.io.gltf`) knows no kernels; this subclass adds the deformation through
-:func:`warp_skin.pipeline.animation.deform_gltf`. It keeps no device data: each call makes its Deformers,
+:func:`warp_skin.pipeline.animation.deform_gltf`. It keeps no device data: each call makes its deformer,
 so a sequence of frames is faster through ``gltf_deformers`` + ``deform_gltf`` or ``warp-skin animate``.
 """
 
