@@ -742,9 +742,9 @@ def solve_weights(data: DecomposeData, smoothness: float) -> None:
 
 
 def set_labels(data: DecomposeData, labels: np.ndarray) -> None:
-    """Every point bound to its one bone ``labels[i]`` at weight 1."""
+    """Every point bound to its one bone ``labels[i]`` at weight 1 (-1: to none, left out of the fits)."""
     indices = np.full((data.point_count, data.max_influences), -1, np.int32)
     weights = np.zeros((data.point_count, data.max_influences), np.float32)
-    indices[:, 0], weights[:, 0] = labels, 1.0
+    indices[:, 0], weights[:, 0] = labels, np.where(labels >= 0, 1.0, 0.0)
     data.indices.assign(indices)
     data.weights.assign(weights)

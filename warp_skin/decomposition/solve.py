@@ -36,6 +36,10 @@ INIT_FRAMES = 24
 """Frames the clustering fits to, spread evenly over the sequence (first and last included): which bone
 a point follows shows in a few poses; the rounds after it fit every frame."""
 
+INIT_POINTS = 4096
+"""Points the clustering fits to at most, a seeded random choice: a bone needs tens of points, not
+thousands; every point then goes to the bone that reproduces it best over every frame."""
+
 SPLIT_ROUNDS = 1
 """Rounds of the clustering after each bone split."""
 
@@ -45,6 +49,9 @@ new bone; the rounds then move every point to the bone whose motion reproduces i
 
 MOVES_PER_BONE = 2
 """Tries a bone at most of moving a duplicate bone to the worst reproduced one (:func:`_moved_bones`)."""
+
+MOVE_PATIENCE = 4
+"""Undone moves in a row that end the moves."""
 
 MOVE_COST = 1.0
 """The most a bone may cost to lose, as a share of the clustering's total error, to be moved."""
@@ -181,8 +188,8 @@ def _moved_bones(kernels, data, rest: np.ndarray, labels: np.ndarray, bones: int
     moved to where the error is: a bone that costs little to lose (its points to their second-best
     bones: at most :data:`MOVE_COST` of the total error) is emptied, the worst reproduced bone split into
     it and :data:`MOVE_ROUNDS` rounds run. A move is kept when the total error falls by :data:`MOVE_GAIN`
-    or more, else undone and the next cheapest bone tried; at most ``MOVES_PER_BONE * bones`` tries, and
-    none once every cheap bone has failed since the last kept move."""
+    or more, else undone and the next cheapest bone tried; at most ``MOVES_PER_BONE * bones`` tries,
+    ending after :data:`MOVE_PATIENCE` undone in a row."""
     if bones < 3:
         return labels
     total = float(kernels.point_errors(data).sum())
@@ -201,9 +208,11 @@ def _moved_bones(kernels, data, rest: np.ndarray, labels: np.ndarray, bones: int
         after = float(kernels.point_errors(data).sum())
         if after <= (1.0 - MOVE_GAIN) * total:
             labels, total, failed = moved, after, set()
-        else:
-            failed.add(victim)
-            _rounds(kernels, data, labels, 0)  # back to the clustering before the move
+            continue
+        failed.add(victim)
+        _rounds(kernels, data, labels, 0)  # back to the clustering before the move
+        if len(failed) >= MOVE_PATIENCE:
+            break
     return labels
 
 
@@ -274,19 +283,30 @@ def decompose(
                 progress(len(rmse), rmse[-1])
 
         spread = np.unique(np.round(np.linspace(0, f - 1, min(f, INIT_FRAMES))).astype(int))
-        if len(spread) < f:  # the clustering on a few frames, then every frame's transforms from it
+        chosen = np.arange(n)
+        if n > max(INIT_POINTS, 4 * bones):
+            chosen = np.sort(np.random.default_rng(seed).choice(n, max(INIT_POINTS, 4 * bones), replace=False))
+        if len(spread) < f or len(chosen) < n:
+            # The clustering on a few frames and points; then every frame's transforms fitted to the
+            # chosen points, every point moved to its best bone and the transforms fitted again.
             few = kernels.make_data(
-                rest.astype(np.float32), frames[spread].astype(np.float32), bones, k, neighbours, device,
-                data.pool.threads if data.pool is not None else 1,
+                rest[chosen].astype(np.float32), frames[spread][:, chosen].astype(np.float32), bones, k,
+                (np.zeros(len(chosen) + 1, np.int32), []), device, data.pool.threads if data.pool is not None else 1,
             )  # fmt: skip
             try:
-                labels = _split_bones(kernels, few, rest, bones, seed)
+                chosen_labels = _split_bones(kernels, few, rest[chosen], bones, seed)
             finally:
                 if few.pool is not None:
                     few.pool.close()
                 del few
+            labels = np.full(n, -1, np.int32)
+            labels[chosen] = chosen_labels
+            every_bone = [np.ones(bones, np.int32)]
             kernels.set_labels(data, labels)
-            kernels.fit_transforms(data, [np.ones(bones, np.int32)])
+            kernels.fit_transforms(data, every_bone)
+            labels = kernels.assign_points(data)
+            kernels.set_labels(data, labels)
+            kernels.fit_transforms(data, every_bone)
         else:
             labels = _split_bones(kernels, data, rest, bones, seed)
         report(kernels.frame_errors(data))
