@@ -153,7 +153,8 @@ def _checked(source, frames: list, poses: list, shape_weights) -> list[FramePose
 
 def frame_poses(source, frames: list, shape_weights=None) -> list[FramePoses]:
     """Every frame's poses, evaluated once and checked (see the module docstring), :data:`POSE_WINDOW`
-    frames at a time.
+    frames at a time; a run holds them all (64 bytes a region a frame: 13 MB for 1,000 frames of 200
+    regions).
 
     Args:
         source: a pose source (``skins``, ``poses(frame)``, optionally ``poses_at(frames)`` and
