@@ -91,12 +91,27 @@ _SOURCES: dict = {}
 _SOURCES_LOCK = threading.Lock()
 
 
+_FILE_DIGESTS: dict = {}  # (path, size, mtime) -> sha256: a chunk's open_source hashes no unchanged file again
+
+
+def _file_digest(path: str) -> str:
+    stat = Path(path).stat()
+    key = (str(Path(path).resolve()), stat.st_size, stat.st_mtime_ns)
+    if key not in _FILE_DIGESTS:
+        digest = hashlib.sha256()
+        with open(path, "rb") as stream:
+            for block in iter(lambda: stream.read(1 << 20), b""):
+                digest.update(block)
+        _FILE_DIGESTS[key] = digest.hexdigest()
+    return _FILE_DIGESTS[key]
+
+
 def _content_key(job: AnimateJob) -> str:
+    """The job's options and its files' contents, hashed (a file's hash kept while its size and
+    modification time hold)."""
     digest = hashlib.sha256(repr(sorted(asdict(job).items())).encode())
     for path in job.files():
-        with open(path, "rb") as stream:
-            for block in iter(lambda s=stream: s.read(1 << 20), b""):
-                digest.update(block)
+        digest.update(_file_digest(path).encode())
     return digest.hexdigest()
 
 
