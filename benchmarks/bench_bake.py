@@ -86,6 +86,22 @@ def read_in_a_fresh_process(mesh: Path, capture: Path) -> float:
     return time.perf_counter() - start
 
 
+def np_load_in_a_fresh_process(folder: Path, mesh: Path, capture: Path) -> float:
+    """Seconds a fresh process takes to ``np.load`` the input's arrays (points, normals and faces as the
+    PLY holds them, the capture's indices and weights) from one uncompressed ``.npz``: the read's floor."""
+    import warp_skin as ws
+
+    surface, weights = ws.load_mesh(mesh), ws.load_capture(capture)
+    arrays = folder / "same_arrays.npz"
+    np.savez(arrays, points=surface.points.astype(np.float32), faces=surface.faces.astype(np.int32),
+             normals=(surface.normals if surface.normals is not None else np.zeros((0, 3))).astype(np.float32),
+             indices=weights.indices, weights=weights.weights)  # fmt: skip
+    code = "import sys, numpy as np; d = np.load(sys.argv[1]); [d[k] for k in d.files]"
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code, str(arrays)], check=True, capture_output=True)
+    return time.perf_counter() - start
+
+
 def frames_after_the_first(
     folder: Path, mesh: Path, capture: Path, suffix: str, frames: int, tag: str, device: str
 ) -> float:
@@ -222,6 +238,9 @@ def main() -> None:
         ws.load_mesh(mesh), ws.load_capture(capture)
         read_seconds = time.perf_counter() - read_start
         fresh_read = statistics.median(read_in_a_fresh_process(mesh, capture) for _ in range(args.repeats))
+        fresh_np_load = statistics.median(
+            np_load_in_a_fresh_process(folder, mesh, capture) for _ in range(args.repeats)
+        )
         points = ws.load_mesh(mesh).point_count
         for suffix in args.formats:
             # Medians of --repeats fresh processes each, after one warm-up run (Warp's kernel cache filled).
@@ -254,6 +273,10 @@ def main() -> None:
     print(
         f"(reading the input: {read_seconds:.2f} s in a warm process, {fresh_read:.2f} s in a fresh one, its"
         " reader's imports included; start-up is a whole 1-frame run, its target 1 s plus the fresh read)"
+    )
+    print(
+        f"(np.load of the same arrays from one .npz in a fresh process: {fresh_np_load:.2f} s; the fresh read is"
+        f" {fresh_read / fresh_np_load:.2f}x it, target 2x: {'met' if fresh_read <= 2 * fresh_np_load else 'not met'})"
     )
     header = f"{'format':>8} | {'MB/frame':>8} | {'s/frame':>8} | {'floor':>8} | {'floor s':>8} | {'x floor':>7} |"
     print(header + f" {'target':>6} | {'met':>4} | {'start-up s':>10} | {'less read':>9} | {'met':>4}")

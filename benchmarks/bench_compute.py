@@ -13,7 +13,9 @@ animation in batches of 8 poses, as ``animate_frames`` deforms them. Rows, each 
 - points and normals, default: ``deform_with_normals`` as the device's default route takes it (the one
   pass on the CPU, the two kernels on CUDA);
 - ``animate_frames``, normals off and on: the whole compute path of ``warp-skin animate`` (poses from
-  the rig, frames handed out), no file;
+  the rig, frames handed out), no file; the Deformer's set-up included, and "steady": from the first
+  batch's last frame handed out to the last frame, over the frames after the first batch (the set-up
+  and the first batch left out, as ``bench_bake.py`` times frames after the first);
 - on CUDA, the first four again with Warp arrays in and out (the poses put on the device beforehand, the
   device synchronized once a pass): the kernels without the copies to the host.
 
@@ -28,6 +30,8 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import statistics
+import time
 from pathlib import Path
 
 import numpy as np
@@ -99,10 +103,15 @@ def main() -> None:
         def with_normals(one_pass):
             return lambda: _with_normals(deformer, normal_set, batches, one_pass)
 
+        steady = {False: [], True: []}  # per run: ms a frame from the first batch's last frame to the end
+
         def animate(normals: bool):
             def run():
+                stamps = []
                 for _ in animate_frames(source, frames, device=args.device, normals=normals, batch=BATCH):
-                    pass
+                    stamps.append(time.perf_counter())
+                if len(frames) > BATCH:
+                    steady[normals].append((stamps[-1] - stamps[BATCH - 1]) / (len(frames) - BATCH) * 1000)
 
             return run
 
@@ -141,6 +150,10 @@ def main() -> None:
         for name, run in rows:
             per_frame = median_seconds(run, args.repeats) / len(frames) * 1000
             base = per_frame if name.startswith("points only") else base  # each group against its points row
+            print(f"{mesh.point_count:>9} | {name:>34} | {per_frame:8.3f} | {per_frame / base:8.2f}")
+        for normals in (False, True) if len(frames) > BATCH else ():  # steady: frames past the first batch
+            per_frame = statistics.median(steady[normals][1:])  # the first run is median_seconds' warm-up
+            name = f"animate_frames, normals {'on' if normals else 'off'}, steady"
             print(f"{mesh.point_count:>9} | {name:>34} | {per_frame:8.3f} | {per_frame / base:8.2f}")
         deformer.close()
 

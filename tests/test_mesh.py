@@ -202,3 +202,173 @@ def test_obj_faces_encoded_once_stay_those_of_each_file(tmp_path):
     ws.save_mesh(tmp_path / "renamed.obj", renamed, renamed.points)
     groups = [x for x in (tmp_path / "renamed.obj").read_text().splitlines() if x[0] in "gf"]
     assert groups == ["g a", "f 1 2 3", "g b", "f 4 5 6"]
+
+
+def _ply_file(path, endian, vertex_fields, vertex, face_fields=None, faces=None, encoding="binary"):
+    """A PLY written by hand from numpy: the vertex element's (name, PLY type, numpy type) fields and
+    values, then optionally a face element (its list written as ``list <count> <index> vertex_indices``)."""
+    order = "<" if endian == "little" else ">"
+    header = ["ply", f"format {encoding}_{endian}_endian 1.0" if encoding == "binary" else "format ascii 1.0",
+              "comment written by hand", f"element vertex {len(vertex)}"]  # fmt: skip
+    header += [f"property {ply} {name}" for name, ply, _ in vertex_fields]
+    vertex_type = np.dtype([(name, order + kind) for name, _, kind in vertex_fields])
+    records = np.zeros(len(vertex), vertex_type)
+    for i, (name, _, _) in enumerate(vertex_fields):
+        records[name] = vertex[:, i]
+    blocks = [records.tobytes()]
+    if faces is not None:
+        header.append(f"element face {len(faces)}")
+        fields = []
+        for name, ply, kind in face_fields:
+            if name == "vertex_indices":
+                header.append(f"property list {ply[0]} {ply[1]} vertex_indices")
+                fields += [("n", order + kind[0]), ("i", order + kind[1], (3,))]
+            else:
+                header.append(f"property {ply} {name}")
+                fields.append((name, order + kind))
+        block = np.zeros(len(faces), np.dtype(fields))
+        block["n"], block["i"] = 3, faces
+        for name, _, _ in face_fields:
+            if name != "vertex_indices":
+                block[name] = np.arange(len(faces)) % 7
+        blocks.append(block.tobytes())
+    path.write_bytes(("\n".join(header) + "\nend_header\n").encode() + b"".join(blocks))
+    return path
+
+
+_XYZ = [("x", "float", "f4"), ("y", "float", "f4"), ("z", "float", "f4")]
+_TRIANGLE_LIST = [("vertex_indices", ("uchar", "int"), ("u1", "i4"))]
+
+
+_NUMPY_READ = "our writer,trimesh's writer,big endian,doubles and uint indices,face scalars,int counts,no faces"
+
+
+@pytest.mark.parametrize("case", [*_NUMPY_READ.split(","), "empty face element", "attributes and colours"])
+def test_binary_ply_read_with_numpy_as_trimesh_reads_it(case, tmp_path, rng):
+    # The numpy reader of binary triangle PLYs against trimesh's reader, field by field: the same mesh.
+    import trimesh
+
+    from warp_skin.io.mesh import _ply_mesh, _trimesh_ply
+    from warp_skin.io.ply import read_binary_triangles
+
+    n, path = 120, tmp_path / "mesh.ply"
+    points, faces = rng.normal(size=(n, 3)), rng.integers(0, n, size=(200, 3))
+    normals = rng.normal(size=(n, 3))
+    if case == "our writer":
+        ws.save_mesh(path, ws.Mesh(points=points, faces=faces), normals=normals,
+                     point_attributes={"part": rng.integers(0, 3, n).astype(np.int32)})  # fmt: skip
+    elif case == "trimesh's writer":
+        trimesh.Trimesh(vertices=points, faces=faces, process=False).export(path)
+    elif case == "attributes and colours":
+        colors = rng.integers(0, 255, (n, 3))
+        fields = _XYZ + [("red", "uchar", "u1"), ("green", "uchar", "u1"), ("blue", "uchar", "u1"),
+                         ("weight", "double", "f8"), ("id", "short", "i2")]  # fmt: skip
+        values = np.column_stack([points, colors, rng.random(n), rng.integers(-50, 50, n)])
+        _ply_file(path, "little", fields, values, _TRIANGLE_LIST, faces)
+    else:
+        xyz = [(a, "double", "f8") for a in "xyz"] if case == "doubles and uint indices" else _XYZ
+        face_list = {
+            "doubles and uint indices": [("vertex_indices", ("uchar", "uint"), ("u1", "u4"))],
+            "face scalars": [("flags", "int", "i4"), *_TRIANGLE_LIST, ("red", "uchar", "u1")],
+            "int counts": [("vertex_indices", ("int", "int"), ("i4", "i4"))],
+        }.get(case, _TRIANGLE_LIST)
+        keep = {"no faces": None, "empty face element": faces[:0]}.get(case, faces)
+        _ply_file(path, "big" if case == "big endian" else "little", xyz + [("nx", "float", "f4"),
+                  ("ny", "float", "f4"), ("nz", "float", "f4")], np.column_stack([points, normals]),
+                  face_list, keep)  # fmt: skip
+    assert read_binary_triangles(path) is not None, "the numpy reader stepped aside"
+    ours = ws.load_mesh(path)
+    expected = _ply_mesh(path, *_trimesh_ply(path))
+    np.testing.assert_array_equal(ours.points, expected.points)
+    assert ours.points.dtype == expected.points.dtype == np.float64
+    np.testing.assert_array_equal(ours.faces, expected.faces)
+    assert ours.faces.dtype == np.int64 and ours.faces.shape[1] == 3
+    for name in ("normals", "colors"):
+        mine, theirs = getattr(ours, name), getattr(expected, name)
+        assert (mine is None) == (theirs is None)
+        if mine is not None:
+            np.testing.assert_array_equal(mine, theirs)
+            assert mine.dtype == theirs.dtype
+    assert ours.point_attributes.keys() == expected.point_attributes.keys()
+    for name, values in expected.point_attributes.items():
+        np.testing.assert_array_equal(ours.point_attributes[name], values)
+        assert ours.point_attributes[name].dtype == values.dtype
+        assert ours.point_attributes[name].flags.writeable
+
+
+@pytest.mark.parametrize("case", ["ascii", "quads", "a further element", "a vertex list", "trailing bytes"])
+def test_other_plys_go_to_trimesh(case, tmp_path, rng):
+    # Layouts the numpy reader does not take are trimesh's to read or refuse, as before.
+    from warp_skin.io.mesh import _ply_mesh, _trimesh_ply
+    from warp_skin.io.ply import read_binary_triangles
+
+    n, path = 30, tmp_path / "mesh.ply"
+    points = rng.normal(size=(n, 3))
+    faces = rng.integers(0, n, size=(20, 3))
+    if case == "ascii":
+        lines = ["ply", "format ascii 1.0", f"element vertex {n}", "property float x", "property float y",
+                 "property float z", "element face 20", "property list uchar int vertex_indices",
+                 "end_header"]  # fmt: skip
+        lines += [" ".join(f"{v:.6f}" for v in p) for p in points] + ["3 " + " ".join(map(str, f)) for f in faces]
+        path.write_text("\n".join(lines) + "\n")
+    elif case == "quads":
+        _ply_file(path, "little", _XYZ, points, _TRIANGLE_LIST, faces)
+        data = bytearray(path.read_bytes())
+        start = data.index(b"end_header\n") + len(b"end_header\n") + 12 * n
+        data[start] = 4  # the first face claims four corners: the sizes no longer add up
+        data[start + 13 : start + 13] = (1).to_bytes(4, "little")
+        path.write_bytes(bytes(data))
+    elif case == "a further element":
+        _ply_file(path, "little", _XYZ, points, _TRIANGLE_LIST, faces)
+        text = path.read_bytes().replace(b"end_header\n", b"element edge 0\nproperty int vertex1\nend_header\n")
+        path.write_bytes(text)
+    elif case == "a vertex list":
+        _ply_file(path, "little", _XYZ, points, _TRIANGLE_LIST, faces)
+        listed = b"property float z\nproperty list uchar int k\n"
+        path.write_bytes(path.read_bytes().replace(b"property float z\n", listed))
+    else:
+        _ply_file(path, "little", _XYZ, points, _TRIANGLE_LIST, faces)
+        path.write_bytes(path.read_bytes() + b"\0" * 13)
+    assert read_binary_triangles(path) is None
+    try:
+        expected = _ply_mesh(path, *_trimesh_ply(path))
+    except ws.FileFormatError as error:
+        with pytest.raises(ws.FileFormatError, match="mesh.ply"):
+            ws.load_mesh(path)
+        assert "not a readable PLY" in str(error) or "not a PLY mesh" in str(error)
+        return
+    ours = ws.load_mesh(path)
+    np.testing.assert_array_equal(ours.points, expected.points)
+    np.testing.assert_array_equal(ours.faces, expected.faces)
+    if case == "ascii":
+        np.testing.assert_allclose(ours.points, points, atol=1e-6)
+        np.testing.assert_array_equal(ours.faces, faces)
+
+
+def test_binary_ply_faults_name_the_file(tmp_path, rng):
+    points, faces = rng.normal(size=(10, 3)), rng.integers(0, 10, size=(5, 3))
+    path = _ply_file(tmp_path / "far.ply", "little", _XYZ, points, _TRIANGLE_LIST, np.where(faces == 0, 10, faces))
+    with pytest.raises(ws.FileFormatError, match=r"far.ply: a face names vertex 10 of 10"):
+        ws.load_mesh(path)
+    broken = points.copy()
+    broken[3, 1] = np.nan
+    path = _ply_file(tmp_path / "nan.ply", "little", _XYZ, broken, _TRIANGLE_LIST, faces)
+    with pytest.raises(ws.FileFormatError, match=r"nan.ply: vertex"):
+        ws.load_mesh(path)
+    path = _ply_file(tmp_path / "cut.ply", "little", _XYZ, points, _TRIANGLE_LIST, faces)
+    path.write_bytes(path.read_bytes()[:-7])
+    with pytest.raises(ws.FileFormatError, match=r"cut.ply: not a readable PLY"):
+        ws.load_mesh(path)
+
+
+def test_a_binary_triangle_ply_reads_without_trimesh(tmp_path):
+    # In a fresh process, reading the layout most tools write costs no trimesh import (about 0.6 s).
+    import subprocess
+    import sys
+
+    path = tmp_path / "arm.ply"
+    (tmp_path / "arm.obj").write_text(demo.arm_obj_text(rings=4, segments=5))
+    ws.save_mesh(path, ws.load_mesh(tmp_path / "arm.obj"))
+    code = "import sys, warp_skin as ws; m = ws.load_mesh(sys.argv[1]); print(m.point_count, 'trimesh' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
+    assert result.stdout.split() == ["20", "False"]

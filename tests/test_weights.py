@@ -132,6 +132,25 @@ def test_smooth_holds_the_points_outside_the_group(arm, rng, device):
     assert not np.allclose(wt.dense_weights(smoothed)[group], reference_dense(capture)[group], atol=1e-3)
 
 
+@pytest.mark.parametrize("threads", [1, None])
+def test_smooth_keeps_each_points_k_heaviest_of_the_reference(arm, rng, device, threads):
+    # K below the regions: the smoothed rows (float64 reference) cut to their K heaviest, renormalized.
+    mesh, _ = arm
+    capture = random_capture(rng, mesh.points, regions=9, k=4)
+    smoothed = wt.smooth(capture, mesh.faces, iterations=3, step=0.6, max_influences=2, device=device, threads=threads)
+    dense = reference_dense(capture)
+    neighbours = [set() for _ in range(mesh.point_count)]
+    for a, b in edges_of(mesh.faces):
+        neighbours[a].add(b)
+        neighbours[b].add(a)
+    for _ in range(3):
+        dense = np.stack([0.4 * dense[i] + 0.6 * dense[sorted(neighbours[i])].mean(axis=0) for i in range(len(dense))])
+    assert smoothed.max_influences == 2
+    order = np.argsort(-smoothed.weights, axis=1, kind="stable")
+    assert (np.take_along_axis(smoothed.weights, order, 1) == smoothed.weights).all()  # heaviest first
+    assert_pairs(smoothed, [reference_pairs(row, 2) for row in dense])
+
+
 def symmetric_points(rng, half: int):
     right = rng.normal(size=(half, 3))
     right[:, 0] = np.abs(right[:, 0]) + 0.05

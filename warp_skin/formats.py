@@ -12,6 +12,7 @@ __all__ = [
     "MESH_SUFFIXES",
     "USD_SUFFIXES",
     "has_suffix",
+    "is_houdini_path",
     "suffix_of",
 ]
 
@@ -39,3 +40,8 @@ def suffix_of(path, known) -> str | None:
 def has_suffix(path, known) -> bool:
     """Whether ``path``'s name ends with one of ``known``."""
     return suffix_of(path, known) is not None
+
+
+def is_houdini_path(path) -> bool:
+    """Whether a file name ends in one of Houdini's geometry suffixes."""
+    return has_suffix(path, HOUDINI_SUFFIXES)

@@ -4,8 +4,10 @@ What TDs do to captures after deforming (Houdini's Capture Layer Paint, Capture 
 prune, mirror and copy) and what ML pipelines need to weight a scan or a garment from a rigged body:
 
 - :func:`limit`, :func:`prune`, :func:`normalize`: per point, on the host (numpy over all points at once).
-- :func:`smooth`: Laplacian smoothing of the weights over the mesh's edges, a Warp kernel per step over
-  (point, region), points outside a group held.
+- :func:`smooth`: Laplacian smoothing of the weights over the mesh's edges, points outside a group held:
+  the dense rows made, smoothed step by step and cut back to each point's K heaviest pairs by kernels on
+  the device (in point chunks on every core on the CPU); only the mesh's neighbour lists are made on the
+  host.
 - :func:`mirror`: each point on one side of a plane takes the weights of the point nearest its mirror image
   on the other side (a Warp hash-grid query), with left/right region names swapped.
 - :func:`transfer`: robust weight transfer (Abdrashitov et al., SIGGRAPH Asia 2023): each target point
@@ -128,6 +130,67 @@ def smooth_weights_rows(
         neighbour = neighbours[begin + k]
         for region in range(regions):
             smoothed[point, region] = smoothed[point, region] + share * weights[neighbour, region]
+
+
+@wp.kernel
+def dense_rows(
+    first: int,
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    # outputs
+    dense: wp.array2d(dtype=wp.float32),
+):
+    """A point's row of every region's weight from its (index, weight) pairs (a region twice adds up),
+    normalized where the point has weight (:func:`dense_weights` on the device). Launch: ``dim = points
+    of the chunk``, point ``first + tid``."""
+    point = first + wp.tid()
+    for region in range(dense.shape[1]):
+        dense[point, region] = 0.0
+    total = float(0.0)  # noqa: UP018  (a Warp variable the loop updates)
+    for slot in range(indices.shape[1]):
+        region = indices[point, slot]
+        if region >= 0:
+            dense[point, region] = dense[point, region] + weights[point, slot]
+            total += weights[point, slot]
+    if total > 0.0:
+        for region in range(dense.shape[1]):
+            dense[point, region] = dense[point, region] / total
+
+
+@wp.kernel
+def top_rows(
+    first: int,
+    dense: wp.array2d(dtype=wp.float32),
+    # outputs
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+):
+    """A point's K heaviest positive weights of its dense row, heaviest first (ties: the lower region),
+    normalized to sum 1; unused slots (-1, -1). K is the outputs' width. Launch: ``dim = points of the
+    chunk``, point ``first + tid``."""
+    point = first + wp.tid()
+    k = indices.shape[1]
+    for slot in range(k):
+        indices[point, slot] = -1
+        weights[point, slot] = -1.0
+    filled = int(0)  # noqa: UP018  (Warp variables the loops update)
+    for region in range(dense.shape[1]):
+        w = dense[point, region]
+        if w > 0.0 and (filled < k or w > weights[point, k - 1]):
+            slot = wp.min(filled, k - 1)
+            while slot > 0 and weights[point, slot - 1] < w:  # an equal weight stays ahead: the lower region
+                indices[point, slot] = indices[point, slot - 1]
+                weights[point, slot] = weights[point, slot - 1]
+                slot -= 1
+            indices[point, slot] = region
+            weights[point, slot] = w
+            if filled < k:
+                filled += 1
+    total = float(0.0)  # noqa: UP018
+    for slot in range(filled):
+        total += weights[point, slot]
+    for slot in range(filled):
+        weights[point, slot] = weights[point, slot] / total
 
 
 @wp.kernel
@@ -337,35 +400,12 @@ def smooth(
             moving[numbers] = 1
     device = _device(device)
     starts, neighbours = mesh_neighbours(faces, n)
-    dense = dense_weights(capture)
-    if capture.region_count and iterations:
-        current = wp.array(dense, dtype=wp.float32, device=device)
-        other = wp.empty_like(current)
-        inputs = [
-            wp.array(starts, dtype=wp.int32, device=device),
-            wp.array(neighbours if len(neighbours) else np.zeros(1, np.int32), dtype=wp.int32, device=device),
-            wp.array(moving, dtype=wp.int32, device=device),
-            float(step),
-        ]
-        if device.is_cuda:  # a thread a (point, region): neighbouring threads read neighbouring floats
-            for _ in range(iterations):
-                wp.launch(
-                    smooth_weights_step, dim=dense.shape, inputs=[*inputs, current], outputs=[other], device=device
-                )
-                current, other = other, current
-        else:  # a thread a point, in point chunks on every core
-            with _cpu_chunks(threads) as (cache, pool):
-                for _ in range(iterations):
-                    launch_point_chunks(
-                        smooth_weights_rows, device, n, 1,
-                        lambda _pose, first, count, current=current, other=other: [first, *inputs, current, other],
-                        cache=cache, pool=pool,
-                    )  # fmt: skip
-                    current, other = other, current
-        dense = current.numpy()
+    if capture.region_count:
+        indices, weights = _smoothed_pairs(capture, starts, neighbours, moving, iterations, step, k, device, threads)
+    else:  # no region: every pair unused
+        indices, weights = top_pairs(np.zeros((n, 0), np.float32), k)
     held = moving == 0
     out_k = max(k, capture.max_influences) if held.any() else k
-    indices, weights = top_pairs(dense, k)  # the smoothed points: their K heaviest
     if out_k > k:
         pad = ((0, 0), (0, out_k - k))
         indices, weights = np.pad(indices, pad, constant_values=-1), np.pad(weights, pad, constant_values=-1.0)
@@ -375,6 +415,45 @@ def smooth(
         indices[held] = np.pad(original[0], pad, constant_values=-1)[held]
         weights[held] = np.pad(original[1], pad, constant_values=-1.0)[held]
     return _with_weights(capture, indices, weights)
+
+
+def _smoothed_pairs(capture: Capture, starts, neighbours, moving, iterations: int, step: float, k: int, device,
+                    threads: int | None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The smoothed weights' K heaviest pairs a point (int32 and float32, shape [point_count, K]): the
+    dense rows made, smoothed and cut back to K on the device, in point chunks on every core on the CPU."""
+    n, regions = capture.point_count, capture.region_count
+    width = min(k, regions)  # the pairs a row can fill; top_pairs' padding to K follows
+    pairs = [wp.array(capture.indices, dtype=wp.int32, device=device),
+             wp.array(capture.weights, dtype=wp.float32, device=device)]  # fmt: skip
+    current = wp.empty((n, regions), dtype=wp.float32, device=device)
+    other = wp.empty_like(current)
+    top = [wp.empty((n, width), dtype=wp.int32, device=device), wp.empty((n, width), dtype=wp.float32, device=device)]
+    inputs = [
+        wp.array(starts, dtype=wp.int32, device=device),
+        wp.array(neighbours if len(neighbours) else np.zeros(1, np.int32), dtype=wp.int32, device=device),
+        wp.array(moving, dtype=wp.int32, device=device),
+        float(step),
+    ]
+    with _cpu_chunks(threads) if device.is_cpu else contextlib.nullcontext((None, None)) as (cache, pool):
+
+        def per_point(kernel, params) -> None:
+            launch_point_chunks(kernel, device, n, 1, lambda _pose, first, _count: [first, *params()],
+                                cache=cache, pool=pool)  # fmt: skip
+
+        per_point(dense_rows, lambda: [*pairs, current])
+        for _ in range(iterations):
+            if device.is_cuda:  # a thread a (point, region): neighbouring threads read neighbouring floats
+                wp.launch(smooth_weights_step, dim=(n, regions), inputs=[*inputs, current], outputs=[other],
+                          device=device)  # fmt: skip
+            else:  # a thread a point
+                per_point(smooth_weights_rows, lambda current=current, other=other: [*inputs, current, other])
+            current, other = other, current
+        per_point(top_rows, lambda: [current, *top])
+    indices, weights = top[0].numpy(), top[1].numpy()
+    if width < k:  # fewer regions than K: pad to K
+        pad = ((0, 0), (0, k - width))
+        indices, weights = np.pad(indices, pad, constant_values=-1), np.pad(weights, pad, constant_values=-1.0)
+    return indices, weights
 
 
 def mirror_paths(paths, rename=None) -> list[int]:

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..atomic import atomic_path, atomic_write, input_file, read_json_document
 from ..errors import CaptureError, FileFormatError, RigError, UsageError, WarpSkinError
+from ..formats import is_houdini_path
 from ..model.capture import Capture
 from ..model.checks import FLOAT32_MAX, finite_array, finite_number
 
@@ -75,8 +76,6 @@ def _jsonable(attributes: dict) -> dict:
 def load_capture(path) -> Capture:
     """Read a capture: a ``.json`` or ``.npz`` capture file, or a Houdini geometry file's ``boneCapture``
     (``.geo``, ``.bgeo``, ``.bgeo.sc``); a CaptureError names the file and what is wrong."""
-    from .houdini import is_houdini_path
-
     path = input_file(path, "capture file")
     if is_houdini_path(path):
         from .houdini import read_capture

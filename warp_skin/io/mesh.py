@@ -502,6 +502,24 @@ def _obj_faces(mesh: Mesh, with_normals: bool, records: ObjRecords | None) -> st
 
 # --- PLY ------------------------------------------------------------------------------------------
 def _load_ply(path: Path) -> Mesh:
+    from .ply import read_binary_triangles
+
+    native = read_binary_triangles(path)  # None: a layout trimesh reads (and judges)
+    if native is not None:
+        vertex = native.vertex
+        vertices, faces, vertex_data = np.column_stack([vertex[axis] for axis in _PLY_POSITION]), native.faces, vertex
+    else:
+        vertices, faces, vertex_data = _trimesh_ply(path)
+    try:
+        return _ply_mesh(path, vertices, faces, vertex_data)
+    except FileFormatError:
+        raise
+    except (ValueError, KeyError, IndexError, TypeError, AttributeError) as error:  # a damaged element list
+        raise FileFormatError(f"{path}: not a readable PLY mesh: {error}") from None
+
+
+def _trimesh_ply(path: Path) -> tuple:
+    """A PLY's (vertices, triangles, vertex element) as trimesh reads them."""
     import trimesh
 
     try:
@@ -511,17 +529,18 @@ def _load_ply(path: Path) -> Mesh:
     if not hasattr(loaded, "vertices"):
         raise FileFormatError(f"{path}: not a PLY mesh (no vertex element that trimesh could read)")
     try:
-        return _ply_mesh(path, loaded)
-    except (ValueError, KeyError, IndexError, TypeError, AttributeError) as error:  # a damaged element list
+        raw = loaded.metadata.get("_ply_raw", {}) if hasattr(loaded, "metadata") else {}
+        faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+        return loaded.vertices, faces, raw.get("vertex", {}).get("data")
+    except (ValueError, KeyError, IndexError, TypeError, AttributeError) as error:
         raise FileFormatError(f"{path}: not a readable PLY mesh: {error}") from None
 
 
-def _ply_mesh(path: Path, loaded) -> Mesh:
-    raw = loaded.metadata.get("_ply_raw", {}) if hasattr(loaded, "metadata") else {}
-    vertex_data = raw.get("vertex", {}).get("data")
-    points = finite_array(f"{path}: vertex", np.asarray(loaded.vertices, dtype=np.float64), shape=(None, 3),
+def _ply_mesh(path: Path, vertices, faces: np.ndarray, vertex_data) -> Mesh:
+    """A Mesh of a PLY's vertices (shape [N, 3]), triangles (shape [F, 3], int64) and vertex element (a
+    structured array, or a dict of arrays as trimesh gives an ASCII file's), checked."""
+    points = finite_array(f"{path}: vertex", np.asarray(vertices, dtype=np.float64), shape=(None, 3),
                           error=FileFormatError)  # fmt: skip
-    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
     if faces.size and (faces.min() < 0 or faces.max() >= len(points)):
         raise FileFormatError(f"{path}: a face names vertex {int(faces.max())} of {len(points)}")
     normals, colors, attributes = None, None, {}
@@ -541,7 +560,7 @@ def _ply_mesh(path: Path, loaded) -> Mesh:
                 colors = np.concatenate([colors, np.full((len(colors), 1), 255, np.uint8)], axis=1)
         for name in names:
             if name not in _PLY_POSITION + _PLY_NORMAL + _PLY_COLOR:
-                attributes[name] = np.asarray(vertex_data[name]).reshape(len(points), -1).squeeze(-1)
+                attributes[name] = np.array(vertex_data[name]).reshape(len(points), -1).squeeze(-1)
     return Mesh(
         points=points,
         faces=faces,

@@ -31,9 +31,9 @@ for ``.bgeo.sc``.
 
 from __future__ import annotations
 
-from ...formats import HOUDINI_SUFFIXES
+from ...formats import HOUDINI_SUFFIXES, is_houdini_path
 from .capture import CAPTURE_FORMS
-from .geometry import GeometryFile, is_houdini_path, read_geometry, write_geometry
+from .geometry import GeometryFile, read_geometry, write_geometry
 from .meshes import AttributeChanges, deformable_attributes, read_capture, read_mesh_fields, write_mesh
 from .skeleton import (
     Skeleton,

@@ -18,18 +18,11 @@ from ...errors import (
     MissingPackageError,
     UsageError,
 )
-from ...formats import HOUDINI_SUFFIXES, has_suffix
 from ...model.capture import Capture
 from .attributes import _POLYGON_RUNS, _STORAGE, _array_layout, _decode_values, _paged, _polygon_run
 from .bjson import _MAGIC, Flat, _BinaryReader, _BinaryWriter, _flat, _flat_tree, _is_map, _jsonable
 from .capture import capture_form, read_geometry_capture, set_geometry_capture
 from .container import _blosc, _unblosc
-
-
-def is_houdini_path(path) -> bool:
-    """Whether a file name ends in one of Houdini's geometry suffixes."""
-    return has_suffix(path, HOUDINI_SUFFIXES)
-
 
 # --- the file -------------------------------------------------------------------------------------
 _CLASSES = {"point": "pointattributes", "vertex": "vertexattributes", "primitive": "primitiveattributes",
