@@ -2,7 +2,8 @@
 beside the time of writing as many bytes the cheapest way the format allows, in one run.
 
 For each format: the start-up is a one-frame ``warp-skin animate`` in a fresh process (process start to
-that frame written, the input read included), the median of ``--repeats``. The frames after the first
+that frame written, the input read included), the median of ``--repeats``, Python's bytecode cached as an
+installed package has it (see :func:`child_environment`). The frames after the first
 are timed in this process, warm, through the path ``animate`` runs (``animate_frames`` into
 ``write_frames``): first frame written to last, over frames - 1, the median of ``--repeats``. The
 floors, measured here on the same bytes:
@@ -64,13 +65,21 @@ def make_input(folder: Path, point_count: int) -> tuple[Path, Path]:
     return folder / "arm.ply", folder / "cap.npz"
 
 
+def child_environment(folder: Path) -> dict:
+    """The fresh processes' environment: this one's, with Python's bytecode cached (in ``folder``'s own
+    pycache) as in an installed package, even where ``PYTHONDONTWRITEBYTECODE`` is set (so that each process
+    does not compile warp_skin's and Warp's sources again)."""
+    environment = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    return {**environment, "PYTHONPYCACHEPREFIX": str(folder / "pycache")}
+
+
 def run_animate(folder: Path, mesh: Path, capture: Path, suffix: str, frames: int, tag: str, device: str) -> float:
     """Seconds of one ``warp-skin animate`` process, from its start to its exit."""
     output = f"{tag}/x.{suffix}" if suffix in SEQUENCE_FILES else f"{tag}/x.$F4.{suffix}"
     command = [sys.executable, "-m", "warp_skin.cli", "animate", str(mesh), "--capture", str(capture), "--rig",
                str(RIG), "--frames", f"1-{frames}", "-o", output, "--device", device]  # fmt: skip
     start = time.perf_counter()
-    result = subprocess.run(command, cwd=folder, capture_output=True, text=True)
+    result = subprocess.run(command, cwd=folder, capture_output=True, text=True, env=child_environment(folder))
     seconds = time.perf_counter() - start
     if result.returncode != 0:
         raise SystemExit(f"animate failed: {result.stderr.strip()}")
@@ -82,7 +91,8 @@ def read_in_a_fresh_process(mesh: Path, capture: Path) -> float:
     imports included: trimesh for a PLY), from its start to its exit."""
     code = "import sys, warp_skin as ws; ws.load_mesh(sys.argv[1]); ws.load_capture(sys.argv[2])"
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-c", code, str(mesh), str(capture)], check=True, capture_output=True)
+    subprocess.run([sys.executable, "-c", code, str(mesh), str(capture)], check=True, capture_output=True,
+                   env=child_environment(mesh.parent))  # fmt: skip
     return time.perf_counter() - start
 
 
@@ -98,7 +108,8 @@ def np_load_in_a_fresh_process(folder: Path, mesh: Path, capture: Path) -> float
              indices=weights.indices, weights=weights.weights)  # fmt: skip
     code = "import sys, numpy as np; d = np.load(sys.argv[1]); [d[k] for k in d.files]"
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-c", code, str(arrays)], check=True, capture_output=True)
+    subprocess.run([sys.executable, "-c", code, str(arrays)], check=True, capture_output=True,
+                   env=child_environment(folder))  # fmt: skip
     return time.perf_counter() - start
 
 
@@ -237,7 +248,9 @@ def main() -> None:
         read_start = time.perf_counter()
         ws.load_mesh(mesh), ws.load_capture(capture)
         read_seconds = time.perf_counter() - read_start
+        read_in_a_fresh_process(mesh, capture)  # a warm-up: the readers' bytecode cached
         fresh_read = statistics.median(read_in_a_fresh_process(mesh, capture) for _ in range(args.repeats))
+        np_load_in_a_fresh_process(folder, mesh, capture)
         fresh_np_load = statistics.median(
             np_load_in_a_fresh_process(folder, mesh, capture) for _ in range(args.repeats)
         )

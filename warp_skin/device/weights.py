@@ -417,43 +417,70 @@ def smooth(
     return _with_weights(capture, indices, weights)
 
 
+class _RowKernels:
+    """Per-point weight kernels on one device: in point chunks on a pool of ``threads`` CPU cores (default
+    the process's), one launch on CUDA. A context manager: the pool ends with the block."""
+
+    def __init__(self, device, point_count: int, threads: int | None = None):
+        self.device, self.point_count, self.threads = device, point_count, threads
+
+    def __enter__(self):
+        self._chunks = _cpu_chunks(self.threads) if self.device.is_cpu else contextlib.nullcontext((None, None))
+        self.cache, self.pool = self._chunks.__enter__()
+        return self
+
+    def __exit__(self, *error):
+        return self._chunks.__exit__(*error)
+
+    def per_point(self, kernel, params) -> None:
+        """``kernel`` over every point; ``params()`` its arguments after the chunk's first point."""
+        launch_point_chunks(kernel, self.device, self.point_count, 1, lambda _pose, first, _count: [first, *params()],
+                            cache=self.cache, pool=self.pool)  # fmt: skip
+
+    def dense(self, capture: Capture):
+        """shape [point_count, region_count], Warp float32 on the device: :func:`dense_weights`."""
+        pairs = [wp.array(capture.indices, dtype=wp.int32, device=self.device),
+                 wp.array(capture.weights, dtype=wp.float32, device=self.device)]  # fmt: skip
+        out = wp.empty((self.point_count, capture.region_count), dtype=wp.float32, device=self.device)
+        self.per_point(dense_rows, lambda: [*pairs, out])
+        return out
+
+    def top(self, dense, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Each row's K heaviest pairs (int32 and float32, shape [point_count, K]), as
+        :func:`~warp_skin.model.capture.top_pairs` (ties: the lower region), from dense rows on the device."""
+        width = min(k, dense.shape[1])  # the pairs a row can fill; padded to K after
+        top = [wp.empty((self.point_count, width), dtype=wp.int32, device=self.device),
+               wp.empty((self.point_count, width), dtype=wp.float32, device=self.device)]  # fmt: skip
+        self.per_point(top_rows, lambda: [dense, *top])
+        indices, weights = top[0].numpy(), top[1].numpy()
+        if width < k:
+            pad = ((0, 0), (0, k - width))
+            indices, weights = np.pad(indices, pad, constant_values=-1), np.pad(weights, pad, constant_values=-1.0)
+        return indices, weights
+
+
 def _smoothed_pairs(capture: Capture, starts, neighbours, moving, iterations: int, step: float, k: int, device,
                     threads: int | None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The smoothed weights' K heaviest pairs a point (int32 and float32, shape [point_count, K]): the
     dense rows made, smoothed and cut back to K on the device, in point chunks on every core on the CPU."""
     n, regions = capture.point_count, capture.region_count
-    width = min(k, regions)  # the pairs a row can fill; top_pairs' padding to K follows
-    pairs = [wp.array(capture.indices, dtype=wp.int32, device=device),
-             wp.array(capture.weights, dtype=wp.float32, device=device)]  # fmt: skip
-    current = wp.empty((n, regions), dtype=wp.float32, device=device)
-    other = wp.empty_like(current)
-    top = [wp.empty((n, width), dtype=wp.int32, device=device), wp.empty((n, width), dtype=wp.float32, device=device)]
     inputs = [
         wp.array(starts, dtype=wp.int32, device=device),
         wp.array(neighbours if len(neighbours) else np.zeros(1, np.int32), dtype=wp.int32, device=device),
         wp.array(moving, dtype=wp.int32, device=device),
         float(step),
     ]
-    with _cpu_chunks(threads) if device.is_cpu else contextlib.nullcontext((None, None)) as (cache, pool):
-
-        def per_point(kernel, params) -> None:
-            launch_point_chunks(kernel, device, n, 1, lambda _pose, first, _count: [first, *params()],
-                                cache=cache, pool=pool)  # fmt: skip
-
-        per_point(dense_rows, lambda: [*pairs, current])
+    with _RowKernels(device, n, threads) as rows:
+        current = rows.dense(capture)
+        other = wp.empty_like(current)
         for _ in range(iterations):
             if device.is_cuda:  # a thread a (point, region): neighbouring threads read neighbouring floats
                 wp.launch(smooth_weights_step, dim=(n, regions), inputs=[*inputs, current], outputs=[other],
                           device=device)  # fmt: skip
             else:  # a thread a point
-                per_point(smooth_weights_rows, lambda current=current, other=other: [*inputs, current, other])
+                rows.per_point(smooth_weights_rows, lambda current=current, other=other: [*inputs, current, other])
             current, other = other, current
-        per_point(top_rows, lambda: [current, *top])
-    indices, weights = top[0].numpy(), top[1].numpy()
-    if width < k:  # fewer regions than K: pad to K
-        pad = ((0, 0), (0, k - width))
-        indices, weights = np.pad(indices, pad, constant_values=-1), np.pad(weights, pad, constant_values=-1.0)
-    return indices, weights
+        return rows.top(current, k)
 
 
 def mirror_paths(paths, rename=None) -> list[int]:
@@ -654,14 +681,19 @@ def transfer(
         device=device,
     )
     face, bary, matched = faces.numpy(), barycentric.numpy().astype(np.float64), accepted.numpy().astype(bool)
-    source_dense = dense_weights(capture).astype(np.float64)
+    with _RowKernels(device, capture.point_count) as rows:
+        source_dense = rows.dense(capture).numpy() if capture.region_count else np.zeros((capture.point_count, 0))
     corners = source_faces[np.maximum(face, 0)]
     closest = np.einsum("nk,nkr->nr", np.clip(bary, 0.0, 1.0), source_dense[corners])
     dense = np.where(matched[:, None], closest, 0.0)
     unmatched = np.nonzero(~matched)[0]
     if len(unmatched):
         dense = _inpaint(dense, matched, target_faces, closest)
-    indices, weights = top_pairs(dense.astype(np.float32), k)
+    if capture.region_count:
+        with _RowKernels(device, count) as rows:
+            indices, weights = rows.top(wp.array(dense.astype(np.float32), dtype=wp.float32, device=device), k)
+    else:  # no region: every pair unused
+        indices, weights = top_pairs(np.zeros((count, 0), np.float32), k)
     return Capture(
         indices=indices,
         weights=weights,
