@@ -130,8 +130,8 @@ def _launches(node) -> bool:
 
 
 def _launched_names(tree: ast.Module) -> set[str]:
-    """The names a module hands to a launch: loaded in a function that launches, passed to a function of
-    the module that launches, or in a module-level table such a name is bound to (strings, such as an
+    """The names a module hands to a launch: loaded in a function that launches, passed to a function (or
+    method) of the module that launches, or in a module-level table such a name is bound to (strings, such as an
     ``__all__`` entry or a docstring, are no launch)."""
     functions = [fn for fn in ast.walk(tree) if isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef))]
     launchers = {fn.name for fn in functions if _launches(fn)}
@@ -140,7 +140,10 @@ def _launched_names(tree: ast.Module) -> set[str]:
         if fn.name in launchers:
             found |= {n.id for n in ast.walk(fn) if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load)}
     for call in ast.walk(tree):
-        if isinstance(call, ast.Call) and isinstance(call.func, ast.Name) and call.func.id in launchers:
+        if not isinstance(call, ast.Call):
+            continue
+        callee = call.func.id if isinstance(call.func, ast.Name) else getattr(call.func, "attr", None)
+        if callee in launchers:  # a function of the module, or a method of one of its classes, that launches
             found |= {n.id for arg in call.args for n in ast.walk(arg) if isinstance(n, ast.Name)}
     changed = True
     while changed:
@@ -188,6 +191,9 @@ def test_the_launch_check_fails_without_the_launch():
     assert kernels_not_launched(defined + "def run(a):\n    wp.launch(k, dim=1, inputs=[a])\n") == []
     helper = "def _go(kernel, a):\n    wp.launch(kernel, dim=1, inputs=[a])\ndef run(a):\n    _go(k, a)\n"
     assert kernels_not_launched(defined + helper) == []
+    method = "class R:\n    def go(self, kernel, a):\n        wp.launch(kernel, dim=1, inputs=[a])\n"
+    assert kernels_not_launched(defined + method + "def run(a):\n    R().go(k, a)\n") == []
+    assert kernels_not_launched(defined + method + "def run(a):\n    R().stop(k, a)\n") == ["k"]
     table = "TABLE = {'x': k}\ndef run(a):\n    wp.launch(TABLE['x'], dim=1, inputs=[a])\n"
     assert kernels_not_launched(defined + table) == []
     # Every real kernel module fails the check once its launches are taken out.

@@ -372,3 +372,26 @@ def test_a_binary_triangle_ply_reads_without_trimesh(tmp_path):
     code = "import sys, warp_skin as ws; m = ws.load_mesh(sys.argv[1]); print(m.point_count, 'trimesh' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
     assert result.stdout.split() == ["20", "False"]
+
+
+def test_ply_frames_written_one_after_another_keep_their_own_points(tmp_path, rng):
+    # A thread reuses one vertex block for the frames it writes: each file (and each joined PLY) must still
+    # hold its own frame, on the calling thread and on writer threads alike.
+    from concurrent.futures import ThreadPoolExecutor
+
+    from warp_skin.io.mesh import _ply_bytes
+
+    mesh = ws.Mesh(points=rng.normal(size=(500, 3)), faces=rng.integers(0, 500, size=(300, 3)))
+    frames = [rng.normal(size=(500, 3)) for _ in range(6)]
+    normals = [rng.normal(size=(500, 3)) for _ in range(6)]
+    first = _ply_bytes(mesh, frames[0], normals[0], None, {})
+    for i in range(6):
+        ws.save_mesh(tmp_path / f"a.{i}.ply", mesh, frames[i], normals=normals[i])
+    with ThreadPoolExecutor(2) as pool:
+        list(pool.map(lambda i: ws.save_mesh(tmp_path / f"b.{i}.ply", mesh, frames[i], normals=normals[i]), range(6)))
+    assert first == _ply_bytes(mesh, frames[0], normals[0], None, {})
+    for name in ("a", "b"):
+        for i in range(6):
+            back = ws.load_mesh(tmp_path / f"{name}.{i}.ply")
+            np.testing.assert_array_equal(back.points, frames[i].astype(np.float32))
+            np.testing.assert_array_equal(back.normals, normals[i].astype(np.float32))

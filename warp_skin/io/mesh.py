@@ -620,9 +620,10 @@ def _ply_parts(mesh: Mesh, points, normals, colors, point_attributes: dict) -> l
         # Only float32 columns: the vertex element is a [count, 3 or 6] float32 array, filled a block at
         # a time (not a field at a time through strided writes).
         vertices = np.empty((len(points), len(fields)), dtype="<f4")
-        vertices[:, :3] = points
+        triples = vertices.view(_TRIPLE)  # [count, 1 or 2]: 12-byte copies, twice numpy's 4-byte strided ones
+        triples[:, 0] = _as_triples(points)
         if per_point_normals:
-            vertices[:, 3:] = normals
+            triples[:, 1] = _as_triples(normals)
     else:
         vertices = _structured_vertices(points, normals if per_point_normals else None, chosen_colors, columns, fields)
     lines = ["ply", "format binary_little_endian 1.0", "comment https://github.com/mikedh/trimesh",
@@ -632,6 +633,14 @@ def _ply_parts(mesh: Mesh, points, normals, colors, point_attributes: dict) -> l
     lines += [f"element face {len(faces)}", "property list uchar int vertex_indices"]  # as trimesh, even 0
     header = ("\n".join(lines) + "\nend_header\n").encode("ascii")
     return [header, vertices.reshape(-1).view(np.uint8), _face_block(mesh)]
+
+
+_TRIPLE = np.dtype((np.void, 12))  # three float32s as one element: a vertex element's block copied a point at a time
+
+
+def _as_triples(values) -> np.ndarray:
+    """shape [count]: an [count, 3] array's rows as float32 triples (one 12-byte element a row)."""
+    return np.ascontiguousarray(values, dtype="<f4").view(_TRIPLE).reshape(-1)
 
 
 def _structured_vertices(points, normals, colors, columns, fields) -> np.ndarray:
