@@ -449,6 +449,8 @@ class _RowKernels:
         """Each row's K heaviest pairs (int32 and float32, shape [point_count, K]), as
         :func:`~warp_skin.model.capture.top_pairs` (ties: the lower region), from dense rows on the device."""
         width = min(k, dense.shape[1])  # the pairs a row can fill; padded to K after
+        if width == 0:  # no region: every pair unused
+            return top_pairs(np.zeros((self.point_count, 0), np.float32), k)
         top = [wp.empty((self.point_count, width), dtype=wp.int32, device=self.device),
                wp.empty((self.point_count, width), dtype=wp.float32, device=self.device)]  # fmt: skip
         self.per_point(top_rows, lambda: [dense, *top])
@@ -682,18 +684,15 @@ def transfer(
     )
     face, bary, matched = faces.numpy(), barycentric.numpy().astype(np.float64), accepted.numpy().astype(bool)
     with _RowKernels(device, capture.point_count) as rows:
-        source_dense = rows.dense(capture).numpy() if capture.region_count else np.zeros((capture.point_count, 0))
+        source_dense = rows.dense(capture).numpy()
     corners = source_faces[np.maximum(face, 0)]
     closest = np.einsum("nk,nkr->nr", np.clip(bary, 0.0, 1.0), source_dense[corners])
     dense = np.where(matched[:, None], closest, 0.0)
     unmatched = np.nonzero(~matched)[0]
     if len(unmatched):
         dense = _inpaint(dense, matched, target_faces, closest)
-    if capture.region_count:
-        with _RowKernels(device, count) as rows:
-            indices, weights = rows.top(wp.array(dense.astype(np.float32), dtype=wp.float32, device=device), k)
-    else:  # no region: every pair unused
-        indices, weights = top_pairs(np.zeros((count, 0), np.float32), k)
+    with _RowKernels(device, count) as rows:
+        indices, weights = rows.top(wp.array(dense.astype(np.float32), dtype=wp.float32, device=device), k)
     return Capture(
         indices=indices,
         weights=weights,

@@ -63,10 +63,13 @@ def read_binary_triangles(path: Path) -> PlyTriangles | None:
         The file's :class:`PlyTriangles`; None when it is not a binary PLY of that layout, so that another
         reader judges it.
     """
-    data = path.read_bytes()
-    layout = _layout(data)
-    if layout is None:
-        return None
+    with open(path, "rb") as stream:
+        head = stream.read(_HEADER_LIMIT)
+        layout = _layout(head)
+        if layout is None:  # judged by the header alone: a file for trimesh is not read twice
+            return None
+        stream.seek(0)
+        data = stream.read()
     start, endian, elements = layout
     vertex_type = np.dtype([(name, endian + kind) for name, kind in elements[0][2]])
     vertex_count = elements[0][1]
