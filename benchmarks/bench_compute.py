@@ -13,7 +13,9 @@ animation in batches of 8 poses, as ``animate_frames`` deforms them. Rows, each 
 - points and normals, default: ``deform_with_normals`` as the device's default route takes it (the one
   pass on the CPU, the two kernels on CUDA);
 - ``animate_frames``, normals off and on: the whole compute path of ``warp-skin animate`` (poses from
-  the rig, frames handed out), no file; the Deformer's set-up included, and "steady": from the first
+  the rig, frames handed out), no file, each frame released as it comes; "reused": with the host
+  buffers ``write_frames`` lets it reuse (``reuse_buffers``, page-locked on CUDA); the Deformer's set-up
+  included, and "steady": from the first
   batch's last frame handed out to the last frame, over the frames after the first batch (the set-up
   and the first batch left out, as ``bench_bake.py`` times frames after the first);
 - on CUDA, the first four again with Warp arrays in and out (the poses put on the device beforehand, the
@@ -40,9 +42,11 @@ from bench_io import median_seconds  # the same median as the other tables (benc
 import warp_skin as ws
 from warp_skin import demo
 from warp_skin.pipeline.animation import RigSource, animate_frames
+from warp_skin.pipeline.overlap import MAX_FRAMES_IN_FLIGHT
 
 RIG = Path(__file__).resolve().parents[1] / "examples" / "arm_rig.json"
 BATCH = 8
+HELD = MAX_FRAMES_IN_FLIGHT  # frames a writer keeps unreleased: animate_frames' reuse_buffers as write_frames takes it
 
 
 def arm(point_count: int) -> tuple[ws.Mesh, ws.Rig, ws.Capture]:
@@ -103,15 +107,20 @@ def main() -> None:
         def with_normals(one_pass):
             return lambda: _with_normals(deformer, normal_set, batches, one_pass)
 
-        steady = {False: [], True: []}  # per run: ms a frame from the first batch's last frame to the end
+        steady = {}  # per (normals, reuse), per run: ms a frame from the first batch's last frame to the end
 
-        def animate(normals: bool):
+        def animate(normals: bool, reuse: bool = False):
             def run():
                 stamps = []
-                for _ in animate_frames(source, frames, device=args.device, normals=normals, batch=BATCH):
+                held = HELD if reuse else None
+                for frame in animate_frames(
+                    source, frames, device=args.device, normals=normals, batch=BATCH, reuse_buffers=held
+                ):
                     stamps.append(time.perf_counter())
+                    frame.release()  # a consumer done with the frame (write_frames releases once written)
                 if len(frames) > BATCH:
-                    steady[normals].append((stamps[-1] - stamps[BATCH - 1]) / (len(frames) - BATCH) * 1000)
+                    per_frame = (stamps[-1] - stamps[BATCH - 1]) / (len(frames) - BATCH) * 1000
+                    steady.setdefault((normals, reuse), []).append(per_frame)
 
             return run
 
@@ -145,15 +154,17 @@ def main() -> None:
             ("points and normals, default", with_normals(None)),
             ("animate_frames, normals off", animate(False)),
             ("animate_frames, normals on", animate(True)),
+            ("animate_frames, normals off, reused", animate(False, True)),
+            ("animate_frames, normals on, reused", animate(True, True)),
         ]
         base = None
         for name, run in rows:
             per_frame = median_seconds(run, args.repeats) / len(frames) * 1000
             base = per_frame if name.startswith("points only") else base  # each group against its points row
             print(f"{mesh.point_count:>9} | {name:>34} | {per_frame:8.3f} | {per_frame / base:8.2f}")
-        for normals in (False, True) if len(frames) > BATCH else ():  # steady: frames past the first batch
-            per_frame = statistics.median(steady[normals][1:])  # the first run is median_seconds' warm-up
-            name = f"animate_frames, normals {'on' if normals else 'off'}, steady"
+        for (normals, reuse), runs in steady.items():  # steady: frames past the first batch
+            per_frame = statistics.median(runs[1:])  # the first run is median_seconds' warm-up
+            name = f"animate_frames, normals {'on' if normals else 'off'}{', reused' if reuse else ''}, steady"
             print(f"{mesh.point_count:>9} | {name:>34} | {per_frame:8.3f} | {per_frame / base:8.2f}")
         deformer.close()
 

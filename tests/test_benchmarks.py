@@ -35,8 +35,9 @@ def test_bench_bake_prints_a_row_a_format():
 @pytest.mark.slow
 def test_bench_compute_prints_every_row():
     out = run_benchmark("benchmarks/bench_compute.py", "--points", "3000", "--frames", "16", "--repeats", "1")
-    names = ["points only", "2 kernels", "one pass", "normals, default", "normals off", "normals on"]
-    names += ["normals off, steady", "normals on, steady"]
+    names = ["points only", "2 kernels", "one pass", "normals, default", "normals off |", "normals on |"]
+    names += ["normals off, reused |", "normals on, reused |"]
+    names += [f"normals {n}{r}, steady" for r in ("", ", reused") for n in ("off", "on")]
     # (On CUDA four more rows, "..., Warp out", time the kernels without the copies to the host.)
     rows = [line for line in out.splitlines() if any(name in line for name in names) and "Warp out" not in line]
     assert len(rows) == len(names), out

@@ -159,7 +159,10 @@ def capture(prefix, count):
 smoothed = wt.smooth(capture("grid_", 0), data["faces"], iterations=6, step=0.5, max_influences=8, device="cpu",
                      threads=8)
 mirrored = wt.mirror(capture("mirror_", 0), data["mirror_points"], axis="x", device="cpu", threads=8)
-np.savez(sys.argv[2], smoothed=wt.dense_weights(smoothed), indices=mirrored.indices, weights=mirrored.weights)
+moved = wt.transfer(data["grid_points"], data["faces"], capture("xfer_", 0), data["lifted"], data["faces"],
+                    max_distance=0.02, max_influences=8, device="cpu")  # chunks on the default pool
+np.savez(sys.argv[2], smoothed=wt.dense_weights(smoothed), indices=mirrored.indices, weights=mirrored.weights,
+         moved=wt.dense_weights(moved))
 """
 
 
@@ -171,8 +174,10 @@ def grid_faces(side: int) -> np.ndarray:
 
 @pytest.mark.slow
 def test_weight_tools_in_fresh_processes_use_every_chunk_and_match_the_reference(tmp_path):
-    """smooth and mirror on 8 CPU threads, every chunk in use, in fresh processes: the smoothed weights
-    equal a float64 Laplacian of the same steps, the mirrored ones the nearest mirrored point's (k-d tree)."""
+    """smooth and mirror on 8 CPU threads and transfer on the default pool, every chunk in use, in fresh
+    processes: the smoothed weights equal a float64 Laplacian of the same steps, the mirrored ones the
+    nearest mirrored point's (k-d tree), the transferred ones the source's where a point lies on the
+    source and the mean of their neighbours' where it was lifted away (inpainted)."""
     spatial = pytest.importorskip("scipy.spatial", reason="scipy is not installed (the weights extra)")
     rng = np.random.default_rng(5)
     n = GRID * GRID
@@ -183,18 +188,33 @@ def test_weight_tools_in_fresh_processes_use_every_chunk_and_match_the_reference
     points = np.concatenate([right, right * [-1.0, 1.0, 1.0] + rng.normal(scale=1e-4, size=right.shape)])
     mirror_indices, mirror_weights = random_capture_arrays(rng, len(points), 2, 8, pad_fraction=0.0)
     paths = np.array([f"{side}_b{i}/cregion 0" for side in ("L", "R") for i in range(4)])
+    u, v = np.meshgrid(np.linspace(0, 1, GRID), np.linspace(0, 1, GRID), indexing="ij")
+    grid_points = np.stack([v.ravel(), np.zeros(n), u.ravel()], axis=1)  # point i * GRID + j at (v_j, 0, u_i)
+    bump = np.hypot(grid_points[:, 0] - 0.5, grid_points[:, 2] - 0.5) < 0.2
+    lifted = grid_points + np.where(bump, 0.1, 0.0)[:, None] * [0.0, 1.0, 0.0]
+    xfer_indices, xfer_weights = random_capture_arrays(rng, n, 3, 8, pad_fraction=0.0)  # every row sums to 1
     np.savez(tmp_path / "case.npz", grid_indices=grid_indices.astype(np.int32), grid_weights=grid_weights,
              faces=faces, mirror_indices=mirror_indices.astype(np.int32), mirror_weights=mirror_weights,
-             mirror_points=points, paths=paths)  # fmt: skip
+             mirror_points=points, paths=paths, grid_points=grid_points, lifted=lifted,
+             xfer_indices=xfer_indices.astype(np.int32), xfer_weights=xfer_weights)  # fmt: skip
     # float64 references
     dense = np.zeros((n, 8))
     np.add.at(dense, (np.repeat(np.arange(n), 3)[grid_indices.reshape(-1) >= 0], grid_indices[grid_indices >= 0]),
               grid_weights[grid_indices >= 0])  # fmt: skip
     sums = dense.sum(axis=1, keepdims=True)
     dense /= np.where(sums > 0, sums, 1.0)
+    source_dense = np.zeros((n, 8))
+    np.add.at(source_dense, (np.repeat(np.arange(n), 3), xfer_indices.reshape(-1)), xfer_weights.reshape(-1))
+    source_dense /= source_dense.sum(axis=1, keepdims=True)
     edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
     both = np.concatenate([edges, edges[:, ::-1]])
     counts = np.bincount(both[:, 0], minlength=n)
+
+    def neighbour_means(rows):
+        total = np.zeros_like(rows)
+        np.add.at(total, both[:, 0], rows[both[:, 1]])
+        return total / np.maximum(counts, 1)[:, None]
+
     for _ in range(6):
         total = np.zeros_like(dense)
         np.add.at(total, both[:, 0], dense[both[:, 1]])
@@ -226,3 +246,8 @@ def test_weight_tools_in_fresh_processes_use_every_chunk_and_match_the_reference
         np.testing.assert_allclose(out["smoothed"], dense, atol=2e-5)
         np.testing.assert_array_equal(out["indices"], expected_indices)
         np.testing.assert_array_equal(out["weights"], expected_weights)
+        moved = out["moved"].astype(np.float64)
+        on_source = np.abs(moved - source_dense).max(axis=1) < 1e-5
+        harmonic = np.abs(moved - neighbour_means(moved)).max(axis=1) < 1e-5
+        assert harmonic[bump].all() and (on_source | harmonic).all()
+        assert on_source[~bump].mean() > 0.95, on_source[~bump].mean()

@@ -206,6 +206,37 @@ def test_transfer_is_exact_at_coinciding_points_and_harmonic_elsewhere(arm, devi
         np.testing.assert_allclose(dense[i], dense[sorted(neighbours[i])].mean(axis=0), atol=1e-4)
 
 
+@pytest.mark.parametrize("solver", ["cg", "direct"])
+def test_the_inpainting_is_the_harmonic_extension_by_either_solver(rng, device, solver):
+    """Both solvers of the transfer's inpainting (Warp's conjugate gradients on the device, scipy's LU)
+    against the harmonic property itself: each unknown point's weights are its neighbours' mean."""
+    pytest.importorskip("scipy", reason="scipy is not installed (the weights extra)")
+    from warp_skin import _runtime
+
+    side = 60
+    u, v = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
+    index = np.arange(side * side).reshape(side, side)
+    a, b, c, d = index[:-1, :-1], index[1:, :-1], index[1:, 1:], index[:-1, 1:]
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    matched = np.hypot(u - 30, v - 30).ravel() > 12  # a disc of about 450 unknown points
+    dense = rng.random((side * side, 6))
+    dense /= dense.sum(axis=1, keepdims=True)
+    dense[~matched] = 0.0
+    wp = _runtime.init_warp()
+    rows = wp.array(dense.astype(np.float32), dtype=wp.float32, device=device)
+    with wt._RowKernels(_runtime.resolve_device(device), side * side) as kernels:
+        wt._inpaint(rows, matched, faces, kernels, solver=solver)
+    result = rows.numpy().astype(np.float64)
+    np.testing.assert_array_equal(result[matched], dense[matched].astype(np.float32))
+    neighbours = [set() for _ in range(side * side)]
+    for x, y in edges_of(faces):
+        neighbours[x].add(y)
+        neighbours[y].add(x)
+    for i in np.nonzero(~matched)[0]:
+        np.testing.assert_allclose(result[i], result[sorted(neighbours[i])].mean(axis=0), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(result.sum(axis=1), 1.0, atol=1e-6)
+
+
 def test_a_target_island_with_no_match_takes_its_closest_source_points(arm, device):
     mesh, rig = arm
     capture = ws.capture_regions(mesh.points, rig, max_influences=2)

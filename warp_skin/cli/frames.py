@@ -88,6 +88,7 @@ def _run_frames(source, frames: list, output: Path, job, args) -> int:
     this process: the one path every frame-producing command takes outside chunked runs."""
     from ..pipeline.animation import animate_frames, combined_mesh, weight_colors, write_frames
     from ..pipeline.job import deform_options
+    from ..pipeline.writers import writer_for
 
     mesh = combined_mesh(source.skins)
     notice = usd_memory_notice(output, mesh.point_count, len(frames), mesh.normals is not None)
@@ -101,7 +102,9 @@ def _run_frames(source, frames: list, output: Path, job, args) -> int:
     from ..pipeline.animation import houdini_attribute_changes
 
     changes = houdini_attribute_changes(source.skins) if job.houdini_attributes else None
-    frame_iter = animate_frames(source, frames, **deform_options(job, source))
+    # A frame a file: its arrays are reused once written (with_velocities keeps frames past that).
+    reuse = None if job.velocities else writer_for(output).frames_held
+    frame_iter = animate_frames(source, frames, reuse_buffers=reuse, **deform_options(job, source))
     if job.velocities:
         from ..pipeline.animation import with_velocities
 

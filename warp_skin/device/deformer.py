@@ -682,6 +682,7 @@ class Deformer:
         blend=None,
         group=None,
         shape_weights=None,
+        out=None,
     ):
         """The deformed points and normals of the same poses: :meth:`deform` and :meth:`deform_vectors`
         (``kind="normal"``) in one call. Where ``one_pass_normals`` holds (by default on the CPU), linear
@@ -698,19 +699,24 @@ class Deformer:
                 :class:`~warp_skin.device.vectors.VectorSet` from :meth:`put_vectors` (put once a sequence).
             normal_points: shape [normal_count], the point each normal belongs to (default: normal i on
                 point i).
+            out: (points, normals) to write into, each as :meth:`deform`'s ``out``; or None.
 
         Returns:
             (points, normals): shape [point_count, 3] and [normal_count, 3], each with a leading pose axis
-            for a pose axis; numpy, or Warp on this device for Warp input, as for :meth:`deform`.
+            for a pose axis; ``out`` if given, else numpy, or Warp on this device for Warp input, as for
+            :meth:`deform`.
         """
+        points_out, normals_out = (None, None) if out is None else out
         wp = _runtime.init_warp()
         normal_set = self._vector_set(normals, normal_points, ("normals", "normal_points"))
         options = dict(object_xform=object_xform, normalize=normalize, method=method, blend=blend, group=group)
         differentiable = self._differentiable(xforms, normal_set.vectors, shape_weights)
         one_pass = self.device.is_cpu if self.one_pass_normals is None else bool(self.one_pass_normals)
         if method != "linear" or not normal_set.in_point_order or differentiable or not one_pass:
-            points = self.deform(xforms, shape_weights=shape_weights, **options)
-            moved = self.deform_vectors(normal_set, xforms, kind="normal", shape_weights=shape_weights, **options)
+            points = self.deform(xforms, shape_weights=shape_weights, out=points_out, **options)
+            moved = self.deform_vectors(
+                normal_set, xforms, kind="normal", shape_weights=shape_weights, out=normals_out, **options
+            )
             return points, moved
         single = _single_pose(xforms)
         cache, data = self._poses(xforms, object_xform, method, False)
@@ -720,9 +726,9 @@ class Deformer:
             rest_normals = self._shaped(shape_weights, data, normals=rest_normals)
         # Each output as the two calls would give it: Warp for Warp poses, points or normals.
         warp_poses = _runtime.is_warp_array(xforms)
-        points_output = self._output(None, data, self.point_count, wp.vec3, warp_poses or self._warp_points)
+        points_output = self._output(points_out, data, self.point_count, wp.vec3, warp_poses or self._warp_points)
         normals_output = self._output(
-            None,
+            normals_out,
             data,
             self.point_count,
             wp.vec3,
@@ -742,8 +748,8 @@ class Deformer:
             pool=self._pool,
         )
         return (
-            self._result(points_output, single, None),
-            self._result(normals_output, single, None),
+            self._result(points_output, single, points_out),
+            self._result(normals_output, single, normals_out),
         )
 
     def _deform_tangents(self, tangents, xforms, normals, *, shape_weights, **options):

@@ -30,7 +30,7 @@ import numpy as np
 import warp as wp
 
 from .. import _runtime
-from ..errors import CaptureError, UsageError, require
+from ..errors import CaptureError, DeviceError, UsageError, require
 from ..model.capture import Capture, ordered_pairs, top_pairs
 from ..model.checks import finite_array, finite_number, whole_number
 from .launching import CpuPool, LaunchCache, default_threads, launch_items, launch_point_chunks
@@ -222,6 +222,7 @@ def nearest_in_grid(
 
 @wp.kernel
 def closest_on_surface(
+    first: int,
     mesh: wp.uint64,
     queries: wp.array(dtype=wp.vec3),
     query_normals: wp.array(dtype=wp.vec3),
@@ -235,8 +236,9 @@ def closest_on_surface(
     accepted: wp.array(dtype=wp.int32),
 ):
     """Each query's closest point on the mesh (face, barycentric weights of its corners); accepted when it
-    lies within ``max_distance`` and the surfaces' normals within the angle whose cosine is ``min_cosine``."""
-    i = wp.tid()
+    lies within ``max_distance`` and the surfaces' normals within the angle whose cosine is ``min_cosine``.
+    Launch: ``dim = queries of the chunk``, query ``first + tid``."""
+    i = first + wp.tid()
     q = queries[i]
     hit = wp.mesh_query_point_no_sign(mesh, q, 1.0e30)
     faces[i] = -1
@@ -259,6 +261,74 @@ def closest_on_surface(
         cosine = wp.dot(normal / length, query_normals[i])
     if wp.length(closest - q) <= max_distance and cosine >= min_cosine:
         accepted[i] = 1
+
+
+@wp.kernel
+def blend_corner_rows(
+    first: int,
+    faces: wp.array(dtype=wp.int32),
+    barycentric: wp.array(dtype=wp.vec3),
+    triangles: wp.array(dtype=wp.int32),
+    source_rows: wp.array2d(dtype=wp.float32),
+    # outputs
+    rows: wp.array2d(dtype=wp.float32),
+):
+    """A target point's dense row: its closest source triangle's corner rows blended by the barycentric
+    weights (each clamped to [0, 1]); a point with no closest face gets zeros. Launch: ``dim = points of
+    the chunk``, point ``first + tid``."""
+    point = first + wp.tid()
+    face = faces[point]
+    if face < 0:
+        for region in range(rows.shape[1]):
+            rows[point, region] = 0.0
+        return
+    w = barycentric[point]
+    w0, w1, w2 = wp.clamp(w[0], 0.0, 1.0), wp.clamp(w[1], 0.0, 1.0), wp.clamp(w[2], 0.0, 1.0)
+    a, b, c = triangles[3 * face], triangles[3 * face + 1], triangles[3 * face + 2]
+    for region in range(rows.shape[1]):
+        rows[point, region] = w0 * source_rows[a, region] + w1 * source_rows[b, region] + w2 * source_rows[c, region]
+
+
+@wp.kernel
+def harmonic_rhs(
+    first: int,
+    unknown: wp.array(dtype=wp.int32),
+    starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+    position: wp.array(dtype=wp.int32),
+    rows: wp.array2d(dtype=wp.float32),
+    # outputs
+    rhs: wp.array(dtype=wp.float64),
+):
+    """The harmonic system's right-hand side at unknown point ``first + tid``: each region's sum of its
+    known neighbours' weights (``position`` -1), written at ``region * unknown_count + i`` (a region's
+    column after another). Launch: ``dim = unknown points of the chunk``."""
+    i = first + wp.tid()
+    point = unknown[i]
+    count = unknown.shape[0]
+    for region in range(rows.shape[1]):
+        total = wp.float64(0.0)
+        for edge in range(starts[point], starts[point + 1]):
+            other = neighbours[edge]
+            if position[other] < 0:
+                total += wp.float64(rows[other, region])
+        rhs[region * count + i] = total
+
+
+@wp.kernel
+def harmonic_scatter(
+    first: int,
+    unknown: wp.array(dtype=wp.int32),
+    solution: wp.array(dtype=wp.float64),
+    # outputs
+    rows: wp.array2d(dtype=wp.float32),
+):
+    """Unknown point ``first + tid``'s row from the solution (laid out as :func:`harmonic_rhs`'s), negative
+    values clipped to 0. Launch: ``dim = unknown points of the chunk``."""
+    i = first + wp.tid()
+    count = unknown.shape[0]
+    for region in range(rows.shape[1]):
+        rows[unknown[i], region] = wp.float32(wp.max(solution[region * count + i], wp.float64(0.0)))
 
 
 # --- helpers --------------------------------------------------------------------------------------
@@ -436,6 +506,10 @@ class _RowKernels:
         """``kernel`` over every point; ``params()`` its arguments after the chunk's first point."""
         launch_point_chunks(kernel, self.device, self.point_count, 1, lambda _pose, first, _count: [first, *params()],
                             cache=self.cache, pool=self.pool)  # fmt: skip
+
+    def items(self, kernel, count: int, params: list) -> None:
+        """``kernel`` over ``count`` items (its first argument the chunk's first item), in chunks on the CPU."""
+        launch_items(kernel, self.device, count, params, cache=self.cache, pool=self.pool)
 
     def dense(self, capture: Capture):
         """shape [point_count, region_count], Warp float32 on the device: :func:`dense_weights`."""
@@ -667,32 +741,26 @@ def transfer(
     faces = wp.empty(count, dtype=wp.int32, device=device)
     barycentric = wp.zeros(count, dtype=wp.vec3, device=device)
     accepted = wp.empty(count, dtype=wp.int32, device=device)
-    wp.launch(
-        closest_on_surface,
-        dim=count,
-        inputs=[
-            mesh.id,
-            wp.array(target_points.astype(np.float32), dtype=wp.vec3, device=device),
-            wp.array(surface_normals(target_points, target_faces).astype(np.float32), dtype=wp.vec3, device=device),
-            wp.array(surface_normals(source_points, source_faces).astype(np.float32), dtype=wp.vec3, device=device),
-            mesh.indices,
-            float(max_distance),
-            float(math.cos(math.radians(max_angle))),
-        ],
-        outputs=[faces, barycentric, accepted],
-        device=device,
-    )
-    face, bary, matched = faces.numpy(), barycentric.numpy().astype(np.float64), accepted.numpy().astype(bool)
+    queries = [
+        mesh.id,
+        wp.array(target_points.astype(np.float32), dtype=wp.vec3, device=device),
+        wp.array(surface_normals(target_points, target_faces).astype(np.float32), dtype=wp.vec3, device=device),
+        wp.array(surface_normals(source_points, source_faces).astype(np.float32), dtype=wp.vec3, device=device),
+        mesh.indices,
+        float(max_distance),
+        float(math.cos(math.radians(max_angle))),
+    ]
     with _RowKernels(device, capture.point_count) as rows:
-        source_dense = rows.dense(capture).numpy()
-    corners = source_faces[np.maximum(face, 0)]
-    closest = np.einsum("nk,nkr->nr", np.clip(bary, 0.0, 1.0), source_dense[corners])
-    dense = np.where(matched[:, None], closest, 0.0)
-    unmatched = np.nonzero(~matched)[0]
-    if len(unmatched):
-        dense = _inpaint(dense, matched, target_faces, closest)
+        source_rows = rows.dense(capture)
     with _RowKernels(device, count) as rows:
-        indices, weights = rows.top(wp.array(dense.astype(np.float32), dtype=wp.float32, device=device), k)
+        rows.per_point(closest_on_surface, lambda: [*queries, faces, barycentric, accepted])  # the BVH only read
+        # Every target point's row from its closest source point; the unmatched ones' are solved for.
+        blended = wp.empty((count, capture.region_count), dtype=wp.float32, device=device)
+        rows.per_point(blend_corner_rows, lambda: [faces, barycentric, mesh.indices, source_rows, blended])
+        matched = accepted.numpy().astype(bool)
+        if not matched.all() and capture.region_count:
+            _inpaint(blended, matched, target_faces, rows)
+        indices, weights = rows.top(blended, k)
     return Capture(
         indices=indices,
         weights=weights,
@@ -704,33 +772,97 @@ def transfer(
     )
 
 
-def _inpaint(dense: np.ndarray, matched: np.ndarray, faces: np.ndarray, closest: np.ndarray) -> np.ndarray:
-    """The unmatched rows of ``dense`` as the harmonic extension of the matched ones over the mesh's edges;
-    a connected part with no matched point takes ``closest`` (its closest source points' weights)."""
+HARMONIC_TOLERANCE = 1e-10
+"""The conjugate gradients' relative residual for the harmonic inpainting on CUDA (each region's
+column against its right-hand side; the weights then agree with the direct solve to about 1e-10)."""
+
+
+def _inpaint(rows, matched: np.ndarray, faces: np.ndarray, kernels: _RowKernels, solver: str | None = None) -> None:
+    """The unmatched points' dense rows (``rows``: [point_count, region_count] Warp float32, each point's
+    closest-source row) replaced in place by the harmonic extension of the matched ones over the mesh's
+    edges; a connected part with no matched point keeps its closest-source rows.
+
+    The system (the uniform Laplacian of the unknown points, Dirichlet at the known ones, a right-hand
+    side a region, made on the device) is solved by ``solver``: ``"direct"``, scipy's sparse LU on the
+    host; ``"cg"``, Warp's conjugate gradients (:func:`_harmonic_cg`) on the device, every region's column
+    at once. None takes the faster as measured: conjugate gradients on CUDA, the LU on the CPU
+    (benchmarks/RESULTS.md)."""
     require("scipy.sparse", "weights", "transfer: inpainting unmatched points")
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import connected_components
-    from scipy.sparse.linalg import splu
 
     from .mush import mesh_neighbours
 
-    n = len(dense)
+    device = kernels.device
+    n, regions = rows.shape
     starts, neighbours = mesh_neighbours(faces, n)
-    rows = np.repeat(np.arange(n), np.diff(starts))
-    adjacency = csr_matrix((np.ones(len(rows)), (rows, neighbours)), shape=(n, n))
+    degree = np.diff(starts)
+    owners = np.repeat(np.arange(n, dtype=np.int32), degree)
+    adjacency = csr_matrix((np.ones(len(owners), np.int8), (owners, neighbours)), shape=(n, n))
     parts, labels = connected_components(adjacency, directed=False)
     anchored = np.bincount(labels[matched], minlength=parts) > 0
-    floating = ~matched & ~anchored[labels]
-    dense = dense.copy()
-    dense[floating] = closest[floating]
-    known = matched | floating
-    unknown = np.nonzero(~known)[0]
+    unknown = np.nonzero(~matched & anchored[labels])[0].astype(np.int32)  # the parts with no match: as they are
     if not len(unknown):
-        return dense
-    degree = np.diff(starts).astype(np.float64)
-    laplacian = (csr_matrix((degree, (np.arange(n), np.arange(n))), shape=(n, n)) - adjacency).tocsr()
-    system = laplacian[unknown][:, unknown].tocsc()
-    right = -(laplacian[unknown][:, np.nonzero(known)[0]] @ dense[known])
-    solution = splu(system).solve(np.asarray(right))
-    dense[unknown] = np.clip(solution, 0.0, None)
-    return dense
+        return
+    count = len(unknown)
+    position = np.full(n, -1, np.int32)
+    position[unknown] = np.arange(count, dtype=np.int32)
+    on_device = [wp.array(a if len(a) else np.zeros(1, np.int32), dtype=wp.int32, device=device)
+                 for a in (unknown, starts, neighbours, position)]  # fmt: skip
+    rhs = wp.empty(regions * count, dtype=wp.float64, device=device)
+    kernels.items(harmonic_rhs, count, [*on_device, rows, rhs])
+    # The unknown points' rows of the Laplacian: the degree on the diagonal, -1 at an unknown neighbour.
+    inside = (position[owners] >= 0) & (position[neighbours] >= 0)
+    system = (
+        np.concatenate([np.arange(count), position[owners[inside]]]),
+        np.concatenate([np.arange(count), position[neighbours[inside]]]),
+        np.concatenate([degree[unknown].astype(np.float64), np.full(int(inside.sum()), -1.0)]),
+    )
+    if solver is None:
+        solver = "cg" if device.is_cuda else "direct"
+    if solver == "cg":
+        solution = _harmonic_cg(system, count, regions, rhs, device)
+    else:
+        from scipy.sparse.linalg import splu
+
+        right = rhs.numpy().reshape(regions, count).T
+        solved = splu(csr_matrix((system[2], (system[0], system[1])), shape=(count, count)).tocsc()).solve(right)
+        solution = wp.array(np.ascontiguousarray(solved.T).reshape(-1), dtype=wp.float64, device=device)
+    kernels.items(harmonic_scatter, count, [on_device[0], solution, rows])
+
+
+def _harmonic_cg(system: tuple, count: int, columns: int, rhs, device):
+    """shape [columns * count], Warp float64: the solution of ``system`` ((rows, columns, values) of a
+    symmetric positive definite [count, count] matrix) for each of ``columns`` right-hand sides (``rhs``,
+    one after another) on ``device``, by Warp's batched conjugate gradients (``warp.optim.linear.cg`` on a
+    :class:`~warp.optim.linear.MultiRHSOperator`, Jacobi preconditioned), to :data:`HARMONIC_TOLERANCE`.
+
+    Raises:
+        DeviceError: the iterations end with a column's residual above its tolerance.
+    """
+    import warp.sparse as sparse
+    from warp.optim.linear import MultiRHSOperator, cg, preconditioner
+
+    rows, cols, values = system
+    matrix = sparse.bsr_from_triplets(
+        count,
+        count,
+        wp.array(rows.astype(np.int32), dtype=wp.int32, device=device),
+        wp.array(cols.astype(np.int32), dtype=wp.int32, device=device),
+        wp.array(values.astype(np.float64), dtype=wp.float64, device=device),
+    )
+    solution = wp.zeros_like(rhs)
+    _, residual, tolerance = cg(
+        MultiRHSOperator(matrix, columns),
+        rhs,
+        solution,
+        tol=HARMONIC_TOLERANCE,
+        maxiter=max(count, 100),
+        M=MultiRHSOperator(preconditioner(matrix, "diag"), columns),
+        check_every=50,
+    )
+    if not residual <= tolerance:
+        raise DeviceError(
+            f"transfer: the inpainting's conjugate gradients ended at residual {residual:.3g} above {tolerance:.3g}"
+        )
+    return solution

@@ -131,10 +131,10 @@ def save_mesh(
             :func:`warp_skin.pipeline.obj_text.prepare`); None formats in Python. The same bytes either way.
     """
     path = Path(path)
-    points = mesh.points if points is None else np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    points = mesh.points if points is None else _float_rows(points)
     if points.shape[0] != mesh.point_count:
         raise UsageError(f"{path}: {points.shape[0]} points for a mesh of {mesh.point_count}")
-    normals = mesh.normals if normals is None else np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    normals = mesh.normals if normals is None else _float_rows(normals)
     for name, values in (("points", points), ("normals", normals)):
         if values is not None and not np.all(np.isfinite(values)):
             bad = int(np.count_nonzero(~np.isfinite(values).all(axis=1)))
@@ -150,6 +150,15 @@ def save_mesh(
         velocities=velocities, capture_form=capture_form, houdini_attributes=houdini_attributes,
         obj_records=obj_records,
     )  # fmt: skip
+
+
+def _float_rows(values) -> np.ndarray:
+    """shape [count, 3]: float32 or float64 values as they are (a frame's float32 arrays are not copied:
+    every writer reads either exactly), anything else as float64."""
+    values = np.asarray(values)
+    if values.dtype not in (np.float32, np.float64):
+        values = values.astype(np.float64)
+    return values.reshape(-1, 3)
 
 
 def _save_obj(path: Path, mesh: Mesh, points, *, normals, velocities, obj_records, **_) -> None:
@@ -187,10 +196,16 @@ def _save_houdini(
         labels = [name for name, _ in mesh.parts]
         first_corners = np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3)[:, 0]
         names = [labels[i] for i in part_of_points(mesh.parts)[first_corners]]
+    # A new file's triangles as int32 once a faces array (a sequence's frames share them)
+    faces = mesh.faces if mesh.houdini is not None else _encoded_once(("houdini",), mesh, lambda: _int32_faces(mesh))
     write_mesh(
-        path, mesh.houdini, mesh.faces, points, normals=normals, capture=capture, own_capture=mesh.capture,
+        path, mesh.houdini, faces, points, normals=normals, capture=capture, own_capture=mesh.capture,
         velocities=velocities, capture_form=capture_form, attributes=houdini_attributes, primitive_names=names,
     )  # fmt: skip
+
+
+def _int32_faces(mesh: Mesh) -> np.ndarray:
+    return np.asarray(mesh.faces, dtype=np.int64).reshape(-1, 3).astype(np.int32)
 
 
 def _mesh_format(path: Path, what: str, error=FileFormatError):

@@ -81,6 +81,8 @@ class Frame:
         attributes: a Houdini skin's point and vertex attributes that the deformation changes,
             ``{(klass, name): values or None}`` (None: dropped, see
             :func:`warp_skin.io.houdini.deformable_attributes`), or None when not asked for.
+        buffer: (batch, index): the reused host batch (:class:`~warp_skin.pipeline.deforming.HostBatch`)
+            whose arrays ``points`` and ``normals`` view, for :meth:`release`; None for fresh arrays.
     """
 
     frame: float
@@ -88,6 +90,14 @@ class Frame:
     normals: np.ndarray | None
     velocities: np.ndarray | None = None
     attributes: dict | None = None
+    buffer: tuple | None = dataclasses.field(default=None, repr=False)
+
+    def release(self) -> None:
+        """Done with this frame's points and normals: with ``animate_frames(reuse_buffers=...)`` their
+        memory may now be written by a later batch (read them no more); otherwise nothing happens."""
+        if self.buffer is not None:
+            batch, index = self.buffer
+            batch.release(index)
 
 
 class RigSource:
@@ -359,6 +369,7 @@ def animate_frames(
     pinned=None,
     shape_weights=None,
     attributes: bool = False,
+    reuse_buffers: int | None = None,
 ) -> Iterator[Frame]:
     """Deform a source's frames, ``batch`` at a time, one Deformer per skin made once and reused.
 
@@ -383,6 +394,14 @@ def animate_frames(
             vertex normals other than N...) as Houdini's Bone Deform does, and drop its rotations
             (``orient``), into :attr:`Frame.attributes` (see :func:`houdini_attribute_changes`). Delta
             Mush moves points, not vectors: their vectors follow the linear blend.
+        reuse_buffers: None (default): every batch's frames are fresh arrays. A number: the frames the
+            caller keeps unreleased at most while the next batch is computed; the frames' points and
+            normals are then views of host arrays reused batch after batch (page-locked on CUDA:
+            :class:`~warp_skin.pipeline.deforming.HostBuffers`), and a batch's arrays are written
+            again only once each of its frames is released (:meth:`Frame.release`). ``write_frames`` releases a
+            frame once its file is written. Where no reused batch is free, or the results cannot be
+            written in place (several skin groups, Delta Mush, OBJ normals of face corners), the batch
+            gets fresh arrays.
 
     Yields:
         a :class:`Frame` per frame, in order.
@@ -417,11 +436,19 @@ def animate_frames(
 
     scene = SceneDeformer(groups, device=device, threads=threads, blends=blends, mush=mush, normals=deform_normals)
     changes = houdini_attribute_changes(skins) if attributes else None
+    ring = _host_buffers(reuse_buffers, batch, scene)
     try:
         for start in range(0, len(frame_list), batch):
             chunk = poses[start : start + batch]
+            shapes = None if ring is None else scene.out_shapes(len(chunk))
+            lent = None if shapes is None else ring.take(shapes, len(chunk))
             points, moved_normals = scene.deform(
-                chunk, normalize=normalize, masks=masks, pins=pins, smoothing=(smooth_iterations, smooth_step)
+                chunk,
+                normalize=normalize,
+                masks=masks,
+                pins=pins,
+                smoothing=(smooth_iterations, smooth_step),
+                out=None if lent is None else lent[1],
             )
             deformed_attributes = None
             if changes is not None:  # one Houdini skin: one group
@@ -438,9 +465,22 @@ def animate_frames(
                     attributes=None
                     if deformed_attributes is None
                     else {key: None if values is None else values[b] for key, values in deformed_attributes.items()},
+                    buffer=None if lent is None else (lent[0], b),
                 )
     finally:
         scene.close()
+
+
+def _host_buffers(reuse_buffers, batch: int, scene):
+    """The ring of host batches ``animate_frames`` deforms into (page-locked for a CUDA device), or None."""
+    if reuse_buffers is None:
+        return None
+    if isinstance(reuse_buffers, bool) or not isinstance(reuse_buffers, int) or reuse_buffers < 0:
+        raise UsageError(f"reuse_buffers: {reuse_buffers!r} (a whole number of frames, or None)")
+    from .deforming import HostBuffers
+
+    cuda = any(deformer.device.is_cuda for deformer in scene.deformers)
+    return HostBuffers.for_frames(reuse_buffers, batch, pinned=cuda)
 
 
 def houdini_attribute_changes(skins: list[Skin]):
@@ -500,7 +540,8 @@ def with_velocities(frames: Iterable[Frame], fps: float) -> Iterator[Frame]:
     def finished(before: Frame, frame: Frame, after: Frame) -> Frame:
         seconds = (after.frame - before.frame) / fps
         velocities = (after.points.astype(np.float64) - before.points) / seconds
-        return dataclasses.replace(frame, velocities=velocities.astype(np.float32))
+        # Held past the consumer's release of it (a neighbour's velocity reads it): never released.
+        return dataclasses.replace(frame, velocities=velocities.astype(np.float32), buffer=None)
 
     previous = current = None
     for frame in frames:
@@ -538,7 +579,9 @@ def write_frames(
         output: the file, or a pattern with ``$F``/``$F4``/``$FF`` for one file per frame; missing
             folders are created (as Houdini's ROPs do).
         mesh: the (combined) rest mesh whose structure is written.
-        frames: from :func:`animate_frames`.
+        frames: from :func:`animate_frames`; a frame a file is released (:meth:`Frame.release`) once
+            its file is written, so ``animate_frames(reuse_buffers=Writer.frames_held)`` may reuse its
+            arrays (a sequence's frames are not released).
         fps: the USD stage's frames per second.
         colors: shape [point_count, 3], floats in [0, 1], written as PLY vertex colours.
         on_frame: called after each frame is written (a progress bar).
@@ -568,6 +611,7 @@ def write_frames(
         target = Path(expand_frame_tokens(str(output), frame.frame))
         make_folders(target)
         writer.write_frame(target, mesh, frame, options)
+        frame.release()  # written: its arrays may take a later batch (animate_frames' reuse_buffers)
         return target
 
     def done(frame: Frame, target: Path) -> None:

@@ -103,14 +103,14 @@ def clip_path(output, frames: list) -> Path:
     return output.parent / f"{output.stem}.clips" / f"{output.stem}.{min(frames):g}-{max(frames):g}.usdc"
 
 
-def _deformed(job: AnimateJob, source, frames: list, neighbours: dict | None) -> Iterator:
+def _deformed(job: AnimateJob, source, frames: list, neighbours: dict | None, reuse_buffers=None) -> Iterator:
     """The chunk's frames deformed, in order; with ``job.velocities``, each with its velocities from its
     neighbours in the whole run (``neighbours``: frame -> (previous, next) of the run's frame list), which
-    are deformed too but not yielded."""
+    are deformed too but not yielded. ``reuse_buffers``: ``animate_frames``' (without velocities)."""
     from .animation import animate_frames, with_velocities
 
     if not job.velocities:
-        yield from animate_frames(source, frames, **deform_options(job, source))
+        yield from animate_frames(source, frames, reuse_buffers=reuse_buffers, **deform_options(job, source))
         return
     wanted = set(frames)
     extra = {n for f in frames for n in (neighbours or {}).get(f, (None, None)) if n is not None}
@@ -229,7 +229,10 @@ def render_chunk(
         target = targets[frame.frame]
         try:
             make_folders(target)
-            frame_writer.write_frame(target, mesh, frame, options)
+            try:
+                frame_writer.write_frame(target, mesh, frame, options)
+            finally:
+                frame.release()  # its arrays may take a later batch (reuse_buffers below)
             return (
                 frame.frame,
                 {
@@ -254,7 +257,7 @@ def render_chunk(
 
     def to_write() -> Iterator:
         # With velocities the skipped frames of the chunk are deformed too (their neighbours need them).
-        deformed = _deformed(job, source, frames if job.velocities else todo, neighbours)
+        deformed = _deformed(job, source, frames if job.velocities else todo, neighbours, frame_writer.frames_held)
         try:
             for frame in deformed:
                 if frame.frame in wanted:

@@ -2,17 +2,31 @@
 :class:`~warp_skin.Deformer` a skin group (:func:`~warp_skin.pipeline.scene.skin_groups`), and what a
 batch of checked poses (:class:`~warp_skin.pipeline.scene.FramePoses`) makes of them: the points (and
 normals) of every skin. ``animate_frames`` and ``deform_gltf`` deform through it.
+
+:class:`HostBuffers` are the host arrays ``animate_frames(reuse_buffers=...)`` deforms into, reused
+batch after batch: a batch's points (and normals) are written into a :class:`HostBatch`'s arrays, and each
+frame of the batch is a view of them. Once every frame of a batch is released (``Frame.release``, which
+``write_frames`` calls when a frame's file is written, on the writer thread), a later batch is written
+into the same arrays. A fresh large array costs its page faults (on the device machine's host about
+1 GB/s), and a copy from a CUDA device into pageable memory goes through the driver's staging buffer, so
+on CUDA the arrays are page-locked (made once, copied into at the bus's speed). Nothing waits for a
+release: when no batch is free and the ring is full, :meth:`HostBuffers.take` returns None and the batch
+gets fresh arrays, as without reuse. So frames that are never released (kept by the caller) stay valid;
+only a released frame's memory is written again.
 """
 
 from __future__ import annotations
 
+import math
+import threading
 from collections.abc import Sequence
 
 import numpy as np
 
+from ..errors import UsageError
 from .scene import FramePoses, SkinGroup
 
-__all__ = ["SceneDeformer"]
+__all__ = ["PINNED_LIMIT", "HostBatch", "HostBuffers", "SceneDeformer"]
 
 
 def _joined(parts: list[np.ndarray]) -> np.ndarray:
@@ -83,8 +97,30 @@ class SceneDeformer:
                 options["shape_weights"] = weights
         return options
 
+    def out_shapes(self, count: int) -> tuple[tuple[int, int, int], ...] | None:
+        """The shapes of a batch of ``count`` frames' results ((points,) or (points, normals), each
+        [count, items, 3]) where :meth:`deform` writes them into arrays it is given (``out``): one group,
+        no Delta Mush, and every normal a point's; else None (the results are made by joining or
+        copying)."""
+        if len(self.groups) != 1 or self.mush:
+            return None
+        points = (count, self.groups[0].skin.mesh.point_count, 3)
+        if not self.normals:
+            return (points,)
+        normal_set, used = self.rest_normals[0]
+        if normal_set is None or used is not None:
+            return None
+        return points, (count, len(self.groups[0].skin.mesh.normals), 3)
+
     def deform(
-        self, poses: Sequence[FramePoses], *, normalize: bool = True, masks=None, pins=None, smoothing=(10, 0.5)
+        self,
+        poses: Sequence[FramePoses],
+        *,
+        normalize: bool = True,
+        masks=None,
+        pins=None,
+        smoothing=(10, 0.5),
+        out: tuple[np.ndarray, ...] | None = None,
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """A batch: (points [batch, point_count, 3], normals [batch, normal_count, 3] or None), float32,
         every skin's in the source's order (one group's own result as it is: a source of one group is
@@ -96,7 +132,10 @@ class SceneDeformer:
             normalize: as for :meth:`~warp_skin.Deformer.deform`.
             masks, pins: per skin, the points that move and (Delta Mush) the points held, or None.
             smoothing: Delta Mush's (iterations, step).
+            out: float32 arrays of :meth:`out_shapes` to write the results into, or None (fresh arrays).
         """
+        if out is not None and self.out_shapes(len(poses)) != tuple(a.shape for a in out):
+            raise UsageError(f"out: {[a.shape for a in out]}, expected {self.out_shapes(len(poses))}")
         points, normals = [], []
         for g, (group, deformer) in enumerate(zip(self.groups, self.deformers, strict=True)):
             xforms = group.xforms(poses)
@@ -111,12 +150,12 @@ class SceneDeformer:
                     normals.append(_surface_normals(group.skin.mesh, points[-1]))
             elif self.normals:
                 moved_points, moved_normals = _deformed_with_normals(
-                    deformer, group.skin.mesh, self.rest_normals[g], xforms, options
+                    deformer, group.skin.mesh, self.rest_normals[g], xforms, options, out
                 )
                 points.append(moved_points)
                 normals.append(moved_normals)
             else:
-                points.append(deformer.deform(xforms, **options))
+                points.append(deformer.deform(xforms, out=None if out is None else out[0], **options))
         if len(self.groups) == 1:  # every skin, in the source's order
             return points[0], normals[0] if self.normals else None
         joined_points = np.concatenate(self._in_skin_order(points, "point_ranges"), axis=1)
@@ -155,15 +194,92 @@ def _rest_normals(deformer, mesh):
     return normal_set, None if used.all() else used
 
 
-def _deformed_with_normals(deformer, mesh, rest_normals, xforms: np.ndarray, options: dict):
+def _deformed_with_normals(deformer, mesh, rest_normals, xforms: np.ndarray, options: dict, out=None):
     """(points, normals) of a batch, shape [batch, point_count, 3] and [batch, normal_count, 3], float32:
-    in one pass of the points and normals kernel where every normal is used (one a point, linear
-    blending); unused OBJ ``vn`` lines are copied as they are."""
+    through ``deform_with_normals`` where every normal is used (into ``out``, where given); unused OBJ
+    ``vn`` lines are copied as they are."""
     normal_set, used = rest_normals
     if normal_set is not None and used is None:
-        return deformer.deform_with_normals(xforms, normal_set, **options)
+        return deformer.deform_with_normals(xforms, normal_set, out=out, **options)
     points = deformer.deform(xforms, **options)
     normals = np.broadcast_to(mesh.normals, (len(xforms), *mesh.normals.shape)).astype(np.float32)
     if normal_set is not None:
         normals[:, used] = deformer.deform_vectors(normal_set, xforms, kind="normal", **options)
     return points, normals
+
+
+# --- host batches reused ---------------------------------------------------------------------------
+PINNED_LIMIT = 1 << 30
+"""Bytes of page-locked memory a ring may hold, at most; past it the ring's arrays are pageable."""
+
+
+class HostBatch:
+    """One batch's host arrays (points [batch, point_count, 3], normals [batch, normal_count, 3] or
+    absent), float32, and the frames of the batch not yet released."""
+
+    def __init__(self, arrays: tuple[np.ndarray, ...], owners: tuple = ()):
+        self.arrays = arrays
+        self._owners = owners  # the page-locked Warp arrays behind ``arrays``, kept alive with them
+        self._out: set[int] = set()
+        self._lock = threading.Lock()
+
+    def lend(self, count: int) -> tuple[np.ndarray, ...]:
+        """The arrays for a batch of ``count`` frames (views of the first ``count`` rows), all out."""
+        with self._lock:
+            self._out = set(range(count))
+        return tuple(array[:count] for array in self.arrays)
+
+    def release(self, index: int) -> None:
+        """Frame ``index`` of the batch is done with (twice is once)."""
+        with self._lock:
+            self._out.discard(index)
+
+    def free(self) -> bool:
+        with self._lock:
+            return not self._out
+
+
+class HostBuffers:
+    """A ring of at most ``slots`` :class:`HostBatch`es of one run's shapes, made as needed.
+
+    Args:
+        slots: batches held at most; :meth:`for_frames` sizes it from the frames a consumer keeps.
+        pinned: page-locked arrays (a CUDA device's copies), while the ring stays within
+            :data:`PINNED_LIMIT`.
+    """
+
+    def __init__(self, slots: int, *, pinned: bool):
+        self.slots = max(1, int(slots))
+        self.pinned = pinned
+        self.batches: list[HostBatch] = []
+
+    @classmethod
+    def for_frames(cls, held: int, batch: int, *, pinned: bool) -> HostBuffers:
+        """A ring for a consumer that keeps up to ``held`` frames unreleased while the next batch of
+        ``batch`` frames is computed: the batches those frames span, and one to compute into."""
+        return cls(math.ceil(max(1, held) / max(1, batch)) + 1, pinned=pinned)
+
+    def take(self, shapes: tuple[tuple[int, int, int], ...], count: int) -> tuple[HostBatch, tuple] | None:
+        """A free batch with room for ``count`` frames of these array shapes ([batch, items, 3] each) and
+        its arrays lent for them, a new one while the ring has room, or None (fresh arrays, then)."""
+        for held in self.batches:
+            if len(held.arrays) == len(shapes) and all(
+                a.shape[1:] == s[1:] and a.shape[0] >= count for a, s in zip(held.arrays, shapes, strict=True)
+            ):
+                if held.free():
+                    return held, held.lend(count)
+        if len(self.batches) >= self.slots:
+            return None
+        made = self._made(shapes)
+        self.batches.append(made)
+        return made, made.lend(count)
+
+    def _made(self, shapes) -> HostBatch:
+        size = sum(math.prod(shape) * 4 for shape in shapes)
+        if not (self.pinned and size * self.slots <= PINNED_LIMIT):
+            return HostBatch(tuple(np.empty(shape, dtype=np.float32) for shape in shapes))
+        from .. import _runtime
+
+        wp = _runtime.init_warp()
+        owners = tuple(wp.empty(shape, dtype=wp.float32, device="cpu", pinned=True) for shape in shapes)
+        return HostBatch(tuple(owner.numpy() for owner in owners), owners)

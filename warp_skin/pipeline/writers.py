@@ -24,6 +24,7 @@ import numpy as np
 from ..atomic import atomic_write
 from ..errors import UsageError, require
 from ..formats import ALEMBIC_SUFFIXES, HOUDINI_SUFFIXES, USD_SUFFIXES, suffix_of
+from .overlap import MAX_FRAMES_IN_FLIGHT
 
 if TYPE_CHECKING:
     from ..io.mesh import ObjRecords
@@ -67,6 +68,13 @@ class Writer:
     write_sequence: Callable | None = None
     value_clips: bool = False
     records: Callable | None = None
+
+    @property
+    def frames_held(self) -> int | None:
+        """The frames ``write_frames`` keeps unreleased at most while the next are computed (a frame a
+        file: those waiting for or on a writer thread), for ``animate_frames(reuse_buffers=...)``; None
+        for a sequence writer, which does not release its frames."""
+        return None if self.sequence else MAX_FRAMES_IN_FLIGHT
 
     def check(self) -> None:
         """Refuse the output now (naming the extra) if its writer's package is missing."""

@@ -108,22 +108,41 @@ def _same_bytes(a: memoryview, b: memoryview) -> bool:
 
 
 _LAST_CHUNKS = threading.local()
-"""Per thread: the raw 1 MiB chunks of the last ``.sc`` written and their compressed bytes."""
+"""Per thread: the raw 1 MiB chunks of the last ``.sc`` written and their compressed bytes (``value``),
+and the two raw buffers the thread's files are joined into in turn (``buffers``)."""
 
 
-def _blosc(raw) -> list:
-    """``raw`` in a ``.sc`` container laid out as Houdini writes it (see :func:`_sc_chunks`): 1 MiB chunks,
-    blosc1 LZ4 with byte shuffle (typesize 4, one block a chunk, as in Houdini's files), compressed on all
-    cores; the container's parts, in file order.
+def _joined(parts: list) -> memoryview:
+    """The parts (bytes-like) one after another in this thread's raw buffer that the last file's chunks do
+    not view (two buffers taken in turn, kept at their size: a large fresh buffer a file costs its page
+    faults, more than the copy)."""
+    views = [memoryview(part).cast("B") for part in parts]
+    total = sum(len(view) for view in views)
+    buffers = getattr(_LAST_CHUNKS, "buffers", None) or [np.empty(0, np.uint8), np.empty(0, np.uint8)]
+    if len(buffers[0]) != total:
+        buffers[0] = np.empty(total, np.uint8)
+    raw, offset = buffers[0], 0
+    for view in views:
+        raw[offset : offset + len(view)] = np.frombuffer(view, np.uint8)
+        offset += len(view)
+    _LAST_CHUNKS.buffers = [buffers[1], buffers[0]]  # the next file's join goes into the other
+    return raw.data
+
+
+def _blosc(parts: list) -> list:
+    """``parts`` (bytes-like, one after another: the binary JSON) in a ``.sc`` container laid out as Houdini
+    writes it (see :func:`_sc_chunks`): 1 MiB chunks, blosc1 LZ4 with byte shuffle (typesize 4, one block
+    a chunk, as in Houdini's files), compressed on all cores; the container's parts, in file order.
 
     A chunk whose bytes are those of the same chunk in the last file this thread wrote (a sequence's
     topology and unchanged attributes: only P's and N's pages change) takes that chunk's compressed bytes
     again: a comparison of 8-byte words in place of a compression (several times the cost).
     The compressor is deterministic, so the file is the same either way."""
     blosc = _blosc_module()
-    view = memoryview(raw).cast("B")
-    pieces = [view[i : i + _SC_CHUNK] for i in range(0, max(len(view), 1), _SC_CHUNK)] or [view]
     last_pieces, last_chunks = getattr(_LAST_CHUNKS, "value", ((), ()))
+    _LAST_CHUNKS.value = ((), ())  # none until this file's chunks are made (a failure below leaves none)
+    view = _joined(parts)  # into the buffer the last file's pieces do not view
+    pieces = [view[i : i + _SC_CHUNK] for i in range(0, max(len(view), 1), _SC_CHUNK)] or [view]
     chunks: list = [None] * len(pieces)
     for i, piece in enumerate(pieces):
         if i < len(last_pieces) and _same_bytes(last_pieces[i], piece):

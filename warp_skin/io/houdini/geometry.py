@@ -355,12 +355,13 @@ class GeometryFile:
     def from_mesh(cls, points: np.ndarray, faces: np.ndarray) -> GeometryFile:
         """A new file of triangles: points, a polygon run of closed triangles, no other attribute."""
         points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        faces = np.asarray(faces).reshape(-1, 3)
+        corners = faces.reshape(-1) if faces.dtype == np.int32 else faces.reshape(-1).astype(np.int32)
         tree = Flat([
             "fileversion", "18.5.506", "hasindex", False,
             "pointcount", len(points), "vertexcount", faces.size, "primitivecount", len(faces),
             "info", {"software": "warp_skin", "primcount_summary": f"{len(faces):10d} Polygons\n"},
-            "topology", Flat(["pointref", Flat(["indices", faces.reshape(-1).astype(np.int32)])]),
+            "topology", Flat(["pointref", Flat(["indices", corners])]),
             "attributes", Flat(["pointattributes", Flat()]),
             "primitives", Flat([Flat([Flat(["type", "p_r"]), Flat(["s_v", 0, "n_p", len(faces),
                                                                   "r_v", np.array([3, len(faces)], np.int32)])])])
@@ -440,16 +441,15 @@ def write_geometry(path, geometry: GeometryFile) -> None:
     if stem.endswith(".bgeo"):
         writer = _BinaryWriter()
         writer.value(tree)
-        data = writer.bytes()
+        parts = writer.parts  # the binary JSON's pieces, joined once below only where a codec needs one block
     elif stem.endswith(".geo"):
-        data = json.dumps(_jsonable(tree), separators=(",", ":")).encode("utf-8")
+        parts = [json.dumps(_jsonable(tree), separators=(",", ":")).encode("utf-8")]
     else:
         raise UsageError(f"{path}: Houdini files are .geo, .bgeo or .bgeo.sc")
-    parts = [data]
     if name.endswith(".sc"):
-        parts = _blosc(data)
+        parts = _blosc(parts)
     elif name.endswith(".gz"):
-        parts = [gzip.compress(data, compresslevel=6)]
+        parts = [gzip.compress(b"".join(parts), compresslevel=6)]
     with atomic_write(path, "wb") as stream:
         for part in parts:
             stream.write(part)
