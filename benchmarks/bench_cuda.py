@@ -3,7 +3,7 @@
 Warp arrays in and out (no host copies). Each row is the median of CUDA-event timings after warm-up, for
 a plain ``Deformer.deform`` call and for the same call replayed from a captured CUDA graph, with the two
 LBS kernels side by side: ``gather`` (each thread reads its four matrices from global memory, one launch
-per pose) and ``staged`` (each block stages its blend matrices in shared memory, up to 8 poses a launch);
+per pose) and ``staged`` (each block stages its blend matrices in shared memory, up to 16 poses a block);
 ``*`` marks the one ``Deformer.staged_matrices = None`` (the default) picks for the layout. Influences
 are drawn per point at random (the worst
 case for the gather) or in mesh order (neighbouring points share regions, as on a real mesh).

@@ -329,12 +329,15 @@ def test_cuda_graph_replays_new_poses(rng, staged):
 
 
 @pytest.mark.parametrize(
-    "k, r, pose_count, four_points_a_thread",
-    [(4, 64, 1, False), (4, 64, 1, True), (4, 64, 11, False), (2, 200, 3, False)],
+    "k, r, pose_count, four_points_a_thread, points_a_thread",
+    [(4, 64, 1, False, 1), (4, 64, 1, True, 4), (4, 64, 11, False, 2), (2, 200, 3, False, 1)],
 )
-def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, k, r, pose_count, four_points_a_thread):
+def test_staged_kernel_with_cpu_blocks_of_256_threads(
+    rng, monkeypatch, k, r, pose_count, four_points_a_thread, points_a_thread
+):
     # With Warp's CPU blocks on, the staged kernel runs on the CPU as on CUDA: 256 threads a block
-    # sharing one tile of matrices, each thread on its own points (4 of them for one big pose).
+    # sharing one tile of matrices, each thread on its own points (4 of them for one big pose, 2 for a
+    # block of 16 poses).
     wp = _runtime.init_warp()
     monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
     if four_points_a_thread:
@@ -344,7 +347,7 @@ def test_staged_kernel_with_cpu_blocks_of_256_threads(rng, monkeypatch, k, r, po
     poses = np.stack([np.stack([random_affine(rng) for _ in range(r)]) for _ in range(pose_count)])
     deformer = ws.Deformer(cap, points, device="cpu")
     deformer.staged_matrices = True
-    assert staged_layout(deformer, pose_count)[2] == (4 if four_points_a_thread else 1)
+    assert staged_layout(deformer, pose_count)[2] == points_a_thread
     out = deformer.deform(poses)
     for p in range(pose_count):
         assert_close(out[p], lbs(points, indices, weights, cap.rest_inverse, poses[p]))

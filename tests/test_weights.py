@@ -206,6 +206,20 @@ def test_transfer_is_exact_at_coinciding_points_and_harmonic_elsewhere(arm, devi
         np.testing.assert_allclose(dense[i], dense[sorted(neighbours[i])].mean(axis=0), atol=1e-4)
 
 
+def test_transfers_point_normals_are_the_area_weighted_normals(rng, device):
+    """The device's point normals against numpy's float64 ones (``mush.surface_normals``), a point on no
+    face included."""
+    from warp_skin import _runtime
+    from warp_skin.device.mush import surface_normals
+
+    wp = _runtime.init_warp()
+    points = rng.normal(size=(300, 3))
+    faces = np.stack([rng.choice(299, size=3, replace=False) for _ in range(500)])  # point 299 on no face
+    got = wt._point_normals(wp.array(points.astype(np.float32), dtype=wp.vec3, device=device), faces, device).numpy()
+    np.testing.assert_allclose(got, surface_normals(points, faces), atol=2e-5)
+    np.testing.assert_array_equal(got[299], [0.0, 0.0, 1.0])
+
+
 @pytest.mark.parametrize("solver", ["cg", "direct"])
 def test_the_inpainting_is_the_harmonic_extension_by_either_solver(rng, device, solver):
     """Both solvers of the transfer's inpainting (Warp's conjugate gradients on the device, scipy's LU)

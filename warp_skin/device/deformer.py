@@ -81,7 +81,7 @@ class Deformer:
             gather kernel on the CPU. False: the gather kernel (each thread reads its blend matrices from
             global memory, one launch per pose). True: the staged kernel wherever it can run (linear
             blending, no tape, up to 512 regions): each block stages its matrices in shared memory and
-            deforms up to 8 poses a launch (on the CPU far slower, there for tests).
+            deforms up to 16 poses a block (on the CPU far slower, there for tests).
         one_pass_normals: None (default): the faster route for points and normals on this device
             (:meth:`deform_with_normals`): the one-pass kernel on the CPU, the points kernel and then the
             normals kernel on CUDA, as measured (``benchmarks/bench_compute.py``). True or False force one.
@@ -416,6 +416,8 @@ class Deformer:
             if not (array.device.is_cpu and array.ptr == host.ctypes.data):
                 wp = _runtime.init_warp()
                 wp.copy(wp.array(host.reshape(array.shape + (-1,)), dtype=array.dtype, device="cpu", copy=False), array)
+                if array.device.is_cuda:  # into page-locked memory the copy is asynchronous: done before return
+                    wp.synchronize_stream(array.device.stream)
             result = host.reshape(array.shape[0], array.shape[1], -1) if out is None else host
         if out is not None:
             return out

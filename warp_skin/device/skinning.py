@@ -399,7 +399,14 @@ STAGED_BLOCK_DIM = 256
 """Threads a block of the staged kernel on CUDA (and on the CPU with ``wp.config.enable_cpu_blocks``)."""
 
 STAGED_SHARED_BYTES = 24576
-"""Shared memory a block's staged matrices may take: 512 regions of one pose, or 8 poses of 64 regions."""
+"""Shared memory a block's staged matrices of one pose may take: 512 regions."""
+
+STAGED_POSES_SHARED_BYTES = 49152
+"""Shared memory a block's staged matrices of several poses may take (a block's static limit, 48 KiB):
+16 poses of 64 regions."""
+
+STAGED_MAX_POSE_CHUNK = 16
+"""Poses a block of the staged kernel stages at most."""
 
 STAGED_FOUR_POINTS_FROM = 4_000_000
 """From this many points a one-pose staged launch gives each thread 4 points (see :func:`staged_layout`)."""
@@ -409,19 +416,25 @@ def staged_layout(region_count: int, pose_count: int, point_count: int) -> tuple
     """(region capacity, pose chunk, points per thread) for :func:`skin_points_staged_kernel`, or None when
     the regions do not fit in shared memory.
 
-    The capacity is R rounded up to 16 and the chunk a power of two up to 8, so few variants compile.
-    Many poses run best at 8 poses a block and 1 point a thread; one pose at 4 points a thread from
+    The capacity is R rounded up to 16 and the chunk a power of two up to :data:`STAGED_MAX_POSE_CHUNK`, so
+    few variants compile. Many poses run best at 16 poses a block (as many as
+    :data:`STAGED_POSES_SHARED_BYTES` holds) and, from 8 poses a block, 2 points a thread (each block's
+    tile load then serves twice the points); one pose at 4 points a thread from
     :data:`STAGED_FOUR_POINTS_FROM` points (more threads hide the tile load below that). Measured on an
     H200: benchmarks/RESULTS.md.
     """
     capacity = -(-max(region_count, 1) // 16) * 16
-    fits = STAGED_SHARED_BYTES // (capacity * 48)  # a 3x4 float32 matrix is 48 bytes
-    if fits < 1:
+    if STAGED_SHARED_BYTES // (capacity * 48) < 1:  # a 3x4 float32 matrix is 48 bytes
         return None
+    fits = STAGED_POSES_SHARED_BYTES // (capacity * 48)
     chunk = 1
-    while chunk * 2 <= min(8, fits) and chunk < pose_count:
+    while chunk * 2 <= min(STAGED_MAX_POSE_CHUNK, fits) and chunk < pose_count:
         chunk *= 2
-    points_per_thread = 4 if chunk == 1 and point_count >= STAGED_FOUR_POINTS_FROM else 1
+    points_per_thread = 1
+    if chunk == 1 and point_count >= STAGED_FOUR_POINTS_FROM:
+        points_per_thread = 4
+    elif chunk >= 8:
+        points_per_thread = 2
     return capacity, chunk, points_per_thread
 
 

@@ -264,6 +264,20 @@ def closest_on_surface(
 
 
 @wp.kernel
+def unit_normals(
+    sums: wp.array2d(dtype=wp.vec3),
+    # outputs
+    normals: wp.array(dtype=wp.vec3),
+):
+    """A point's summed face normals (row 0 of ``sums``) as a unit vector; (0, 0, 1) for a point on no
+    face (as :func:`~warp_skin.device.mush.surface_normals`). Launch: ``dim = point_count``."""
+    point = wp.tid()
+    normal = sums[0, point]
+    length = wp.length(normal)
+    normals[point] = wp.where(length > 0.0, normal / length, wp.vec3(0.0, 0.0, 1.0))
+
+
+@wp.kernel
 def blend_corner_rows(
     first: int,
     faces: wp.array(dtype=wp.int32),
@@ -730,8 +744,6 @@ def transfer(
         )
     k = capture.max_influences if max_influences is None else _whole("max_influences", max_influences, 1)
     k = min(k, max(1, capture.region_count))  # no more slots than regions
-    from .mush import surface_normals
-
     device = _device(device)
     mesh = wp.Mesh(
         points=wp.array(source_points.astype(np.float32), dtype=wp.vec3, device=device),
@@ -741,11 +753,12 @@ def transfer(
     faces = wp.empty(count, dtype=wp.int32, device=device)
     barycentric = wp.zeros(count, dtype=wp.vec3, device=device)
     accepted = wp.empty(count, dtype=wp.int32, device=device)
+    targets = wp.array(target_points.astype(np.float32), dtype=wp.vec3, device=device)
     queries = [
         mesh.id,
-        wp.array(target_points.astype(np.float32), dtype=wp.vec3, device=device),
-        wp.array(surface_normals(target_points, target_faces).astype(np.float32), dtype=wp.vec3, device=device),
-        wp.array(surface_normals(source_points, source_faces).astype(np.float32), dtype=wp.vec3, device=device),
+        targets,
+        _point_normals(targets, target_faces, device),
+        _point_normals(mesh.points, source_faces, device),
         mesh.indices,
         float(max_distance),
         float(math.cos(math.radians(max_angle))),
@@ -775,6 +788,23 @@ def transfer(
 HARMONIC_TOLERANCE = 1e-10
 """The conjugate gradients' relative residual for the harmonic inpainting on CUDA (each region's
 column against its right-hand side; the weights then agree with the direct solve to about 1e-10)."""
+
+
+def _point_normals(points, faces: np.ndarray, device):
+    """shape [point_count], Warp vec3 on ``device``: unit area-weighted point normals of the triangles
+    (``points``: a Warp vec3 array), summed by Delta Mush's face kernel. One launch, also on the CPU (its
+    atomic adds are plain adds there), where it is faster than numpy's
+    :func:`~warp_skin.device.mush.surface_normals` (benchmarks/RESULTS.md)."""
+    from .mush import accumulate_face_normals
+
+    count = points.shape[0]
+    sums = wp.zeros((1, count), dtype=wp.vec3, device=device)
+    triangles = wp.array(faces.astype(np.int32).reshape(-1, 3), dtype=wp.vec3i, device=device)
+    wp.launch(accumulate_face_normals, dim=(1, len(faces)), inputs=[points.reshape((1, count)), triangles],
+              outputs=[sums], device=device)  # fmt: skip
+    normals = wp.empty(count, dtype=wp.vec3, device=device)
+    wp.launch(unit_normals, dim=count, inputs=[sums], outputs=[normals], device=device)
+    return normals
 
 
 def _inpaint(rows, matched: np.ndarray, faces: np.ndarray, kernels: _RowKernels, solver: str | None = None) -> None:
