@@ -42,6 +42,44 @@ def test_obj_save_keeps_every_non_point_line(arm_obj, tmp_path):
     np.testing.assert_allclose(ws.load_mesh(out).points, moved, rtol=1e-8)
 
 
+@pytest.mark.parametrize("records", [False, True])
+def test_a_read_obj_is_written_back_line_for_line_with_new_records(tmp_path, monkeypatch, records):
+    """Kept lines verbatim (comments, groups, UVs, faces, any UTF-8), v and vn records in place with the
+    new numbers as %.9g, a v record's tail (colours) kept: against the file's own lines rewritten here."""
+    rng = np.random.default_rng(3)
+    lines = ["# a comment: ünïcode", "mtllib a.mtl", "o thing"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in rng.normal(size=(5, 3))]
+    lines += ["vt 0.5 0.5", "vn 0 0 1", "vn 0 1 0", "g côté", "usemtl red"]
+    lines += ["v 1 2 3 0.25 0.5 0.75", "v 4 5 6", "v 7 8 9 1 0 0"]  # colours after two of them
+    lines += ["vn 1 0 0", "f 1/1/1 2/1/2 3/1/3", "f 4//1 5//2 6//3 7//1", "s off", "f 7 8 6"]
+    source = tmp_path / "in.obj"
+    source.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    mesh = ws.load_mesh(source)
+    points, normals = rng.normal(size=(8, 3)), rng.normal(size=(3, 3))
+    obj_records = None
+    if records:  # the compiled formatters, forced on for a small mesh
+        from warp_skin.io import mesh as mesh_io
+        from warp_skin.pipeline.obj_text import prepare
+
+        obj_records = prepare()
+        monkeypatch.setattr(mesh_io, "FAST_RECORDS_FROM", 1)
+    for frame in range(2):  # the template is made once, then reused
+        moved = points + frame
+        ws.save_mesh(tmp_path / "out.obj", mesh, moved, normals=normals, obj_records=obj_records)
+        expected, v, vn = [], iter(moved), iter(normals)
+        for line in lines:
+            fields = line.split()
+            if fields[0] == "v":
+                x, y, z = next(v)
+                expected.append(" ".join([f"v {x:.9g} {y:.9g} {z:.9g}", *fields[4:]]))
+            elif fields[0] == "vn":
+                x, y, z = next(vn)
+                expected.append(f"vn {x:.9g} {y:.9g} {z:.9g}")
+            else:
+                expected.append(line)
+        assert (tmp_path / "out.obj").read_bytes() == ("\n".join(expected) + "\n").encode("utf-8")
+
+
 def test_ply_round_trip_keeps_order_normals_and_attributes(arm_obj, tmp_path):
     mesh = ws.load_mesh(arm_obj)
     rng = np.random.default_rng(1)

@@ -488,20 +488,60 @@ def _obj_text(mesh: Mesh, points: np.ndarray, normals: np.ndarray | None, record
         kind = ("obj", per_point_normals, tuple((str(n), int(c)) for n, c in mesh.parts or ()))  # groups' names
         faces = _encoded_once(kind, mesh, lambda: _obj_faces(mesh, per_point_normals, records).encode("utf-8"))
         return b"".join([_records("v", points, records), normal_block, faces])
-    # A mesh read from an OBJ: every line as it was but the v / vn records (a v line's tail kept).
-    v_lines = _records("v", points, records).decode("ascii").split("\n")
-    vn_lines = (
-        _records("vn", normals, records).decode("ascii").split("\n") if normals is not None and len(normals) else []
-    )
+    # A mesh read from an OBJ: every line as it was but the v / vn records (a v line's tail kept), from
+    # the file's template made once: runs of kept lines as text, runs of records as slices of the blocks.
+    blocks = {"v": _Lines(_records("v", points, records))}
+    if normals is not None and len(normals):
+        blocks["vn"] = _Lines(_records("vn", normals, records))
     out = []
-    for line in mesh._obj_lines:
-        if isinstance(line, str):
-            out.append(line)
-        elif line[0] == "v":
-            out.append(f"{v_lines[line[1]]} {line[2]}" if line[2] else v_lines[line[1]])
+    for segment in _encoded_once(("obj-template",), mesh, lambda: _obj_template(mesh._obj_lines)):
+        if isinstance(segment, bytes):
+            out.append(segment)
         else:
-            out.append(vn_lines[line[1]])
-    return ("\n".join(out) + "\n").encode("utf-8")
+            kind, first, count, tail = segment
+            out.append(blocks[kind].run(first, count, tail))
+    return b"".join(out)
+
+
+class _Lines:
+    """A block of newline-terminated records, sliced by record number."""
+
+    def __init__(self, block: bytes):
+        self.block = block
+        self.ends = np.flatnonzero(np.frombuffer(block, dtype=np.uint8) == 10) + 1  # one past each newline
+
+    def run(self, first: int, count: int, tail: bytes = b"") -> bytes:
+        """Records ``first .. first + count - 1``, newline-terminated; ``tail`` (one record) added after
+        its text, a space between."""
+        start = int(self.ends[first - 1]) if first else 0
+        end = int(self.ends[first + count - 1])
+        if tail:
+            return self.block[start : end - 1] + b" " + tail + b"\n"
+        return self.block[start:end]
+
+
+def _obj_template(lines: list) -> list:
+    """A read OBJ's lines as segments: ``bytes`` (kept lines, UTF-8, each newline-terminated, joined) and
+    ``(kind, first, count, tail)``: ``count`` consecutive ``v`` / ``vn`` records from record ``first``
+    (a ``v`` record with a tail is a run of its own)."""
+    segments: list = []
+    text: list[str] = []
+    for line in lines:
+        if isinstance(line, str):
+            text.append(line)
+            continue
+        if text:
+            segments.append(("\n".join(text) + "\n").encode("utf-8"))
+            text = []
+        kind, index, tail = line[0], line[1], (line[2] if len(line) > 2 else "")
+        last = segments[-1] if segments else None
+        if not tail and isinstance(last, tuple) and last[0] == kind and not last[3] and last[1] + last[2] == index:
+            segments[-1] = (kind, last[1], last[2] + 1, b"")
+        else:
+            segments.append((kind, index, 1, tail.encode("utf-8")))
+    if text:
+        segments.append(("\n".join(text) + "\n").encode("utf-8"))
+    return segments
 
 
 def _obj_faces(mesh: Mesh, with_normals: bool, records: ObjRecords | None) -> str:
