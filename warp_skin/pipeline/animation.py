@@ -408,6 +408,10 @@ def animate_frames(
     """
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise UsageError(f"batch: {batch!r} (a whole number, at least 1)")
+    if reuse_buffers is not None and (
+        isinstance(reuse_buffers, bool) or not isinstance(reuse_buffers, int) or reuse_buffers < 0
+    ):
+        raise UsageError(f"reuse_buffers: {reuse_buffers!r} (a whole number of frames, or None)")
     frame_list = source.default_frames() if frames is None else [_frame_number(f) for f in frames]
     skins = source.skins
     masks = _group_masks(group, skins, source.name)
@@ -475,8 +479,6 @@ def _host_buffers(reuse_buffers, batch: int, scene):
     """The ring of host batches ``animate_frames`` deforms into (page-locked for a CUDA device), or None."""
     if reuse_buffers is None:
         return None
-    if isinstance(reuse_buffers, bool) or not isinstance(reuse_buffers, int) or reuse_buffers < 0:
-        raise UsageError(f"reuse_buffers: {reuse_buffers!r} (a whole number of frames, or None)")
     from .deforming import HostBuffers
 
     cuda = any(deformer.device.is_cuda for deformer in scene.deformers)

@@ -7,9 +7,9 @@ normals) of every skin. ``animate_frames`` and ``deform_gltf`` deform through it
 batch after batch: a batch's points (and normals) are written into a :class:`HostBatch`'s arrays, and each
 frame of the batch is a view of them. Once every frame of a batch is released (``Frame.release``, which
 ``write_frames`` calls when a frame's file is written, on the writer thread), a later batch is written
-into the same arrays. A fresh large array costs its page faults (on the device machine's host about
-1 GB/s), and a copy from a CUDA device into pageable memory goes through the driver's staging buffer, so
-on CUDA the arrays are page-locked (made once, copied into at the bus's speed). Nothing waits for a
+into the same arrays. A fresh large array costs its page faults, and a copy from a CUDA device into
+pageable memory goes through the driver's staging buffer, so on CUDA the arrays are page-locked (made
+once, copied into at the bus's speed; the figures are in benchmarks/RESULTS.md). Nothing waits for a
 release: when no batch is free and the ring is full, :meth:`HostBuffers.take` returns None and the batch
 gets fresh arrays, as without reuse. So frames that are never released (kept by the caller) stay valid;
 only a released frame's memory is written again.
@@ -262,12 +262,12 @@ class HostBuffers:
     def take(self, shapes: tuple[tuple[int, int, int], ...], count: int) -> tuple[HostBatch, tuple] | None:
         """A free batch with room for ``count`` frames of these array shapes ([batch, items, 3] each) and
         its arrays lent for them, a new one while the ring has room, or None (fresh arrays, then)."""
-        for held in self.batches:
-            if len(held.arrays) == len(shapes) and all(
-                a.shape[1:] == s[1:] and a.shape[0] >= count for a, s in zip(held.arrays, shapes, strict=True)
+        for batch in self.batches:
+            if len(batch.arrays) == len(shapes) and all(
+                a.shape[1:] == s[1:] and a.shape[0] >= count for a, s in zip(batch.arrays, shapes, strict=True)
             ):
-                if held.free():
-                    return held, held.lend(count)
+                if batch.free():
+                    return batch, batch.lend(count)
         if len(self.batches) >= self.slots:
             return None
         made = self._made(shapes)
