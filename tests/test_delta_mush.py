@@ -34,6 +34,44 @@ def test_delta_mush_matches_the_reference(device, rng, iterations, step):
     np.testing.assert_allclose(out[pinned], skinned[pinned], atol=1e-5)
 
 
+@pytest.mark.parametrize("route", ["default", "kernels"])
+@pytest.mark.parametrize("case", ["tube", "hostile", "no edge"])
+def test_edge_lists_on_the_device_match_a_set_of_edges(device, rng, case, route):
+    """The CSR edge lists (the device's default: kernels on CUDA, numpy on the CPU; and the kernels on
+    every device) against the edges collected into sets: ascending, each once, none to itself; points on
+    no edge have none."""
+    from warp_skin import _runtime
+    from warp_skin.device.mush import device_neighbours, sorted_neighbours
+
+    points, faces = tube(rings=30, segments=40)
+    count = len(points) + 3  # three points on no face
+    if case == "hostile":  # repeated and reversed faces, degenerate ones, a fan of 500 faces on point 0
+        fan = np.stack([np.zeros(500, np.int64), rng.integers(1, count, 500), rng.integers(1, count, 500)], -1)
+        faces = np.concatenate([faces, faces[:50], faces[:50, ::-1], [[5, 5, 7], [9, 9, 9]], fan])
+    elif case == "no edge":
+        faces = np.array([[4, 4, 4], [2, 2, 2]])
+    sets = [set() for _ in range(count)]
+    for face in faces:
+        for a, b in ((face[0], face[1]), (face[1], face[2]), (face[2], face[0])):
+            if a != b:
+                sets[a].add(int(b))
+                sets[b].add(int(a))
+    made = device_neighbours if route == "default" else sorted_neighbours
+    starts, neighbours = (a.numpy() for a in made(faces, count, _runtime.resolve_device(device)))
+    assert starts.dtype == neighbours.dtype == np.int32
+    assert starts.tolist() == np.concatenate([[0], np.cumsum([len(s) for s in sets])]).tolist()
+    assert neighbours.tolist() == [b for s in sets for b in sorted(s)]
+
+
+def test_edge_lists_refuse_a_corner_past_the_points(device):
+    from warp_skin import _runtime
+    from warp_skin.device.mush import device_neighbours, sorted_neighbours
+
+    for made in (device_neighbours, sorted_neighbours):
+        with pytest.raises(ValueError, match="faces: a corner is past the mesh's 4 points"):
+            made(np.array([[0, 1, 4]]), 4, _runtime.resolve_device(device))
+
+
 @pytest.mark.parametrize("axis, degrees", [("z", 90.0), ("x", 150.0), ("x", 180.0)])  # elbow; candy wrappers
 def test_delta_mush_keeps_volume_where_linear_blending_loses_it(axis, degrees):
     points, faces = tube()

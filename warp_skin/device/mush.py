@@ -25,7 +25,7 @@ from ..errors import UsageError
 from ..model.checks import finite_number
 from .launching import launch_point_chunks
 
-__all__ = ["DeltaMush", "mesh_neighbours", "surface_normals"]
+__all__ = ["DeltaMush", "device_neighbours", "mesh_neighbours", "sorted_neighbours", "surface_normals"]
 
 MAX_ITERATIONS = 10_000
 
@@ -47,6 +47,45 @@ def mesh_neighbours(faces: np.ndarray, point_count: int) -> tuple[np.ndarray, np
     sources, targets = keys // max(point_count, 1), keys % max(point_count, 1)
     starts = np.concatenate([[0], np.cumsum(np.bincount(sources, minlength=point_count))])
     return starts.astype(np.int32), targets.astype(np.int32)
+
+
+def device_neighbours(faces: np.ndarray, point_count: int, device) -> tuple:
+    """(starts [point_count + 1], neighbours [E]), Warp int32 on ``device``: :func:`mesh_neighbours`'s CSR
+    arrays. On CUDA they are made there (:func:`sorted_neighbours`); on the CPU numpy's sort of the nearly
+    sorted keys is the faster (benchmarks/RESULTS.md) and its arrays are copied over."""
+    wp = _runtime.init_warp()
+    faces = np.asarray(faces).reshape(-1, 3)
+    if device.is_cuda and len(faces):
+        return sorted_neighbours(faces, point_count, device)
+    starts, neighbours = mesh_neighbours(faces, point_count)
+    return wp.array(starts, dtype=wp.int32, device=device), wp.array(neighbours, dtype=wp.int32, device=device)
+
+
+def sorted_neighbours(faces: np.ndarray, point_count: int, device) -> tuple:
+    """:func:`device_neighbours`'s arrays made by kernels on ``device`` (``faces``: [face_count >= 1, 3]):
+    every edge's key radix-sorted, repeats and edges to a corner itself dropped, the targets kept in
+    order and counted a source."""
+    wp = _runtime.init_warp()
+    if faces.min() < 0 or faces.max() >= point_count:
+        raise UsageError(f"faces: a corner is past the mesh's {point_count} points")
+    count = 6 * len(faces)  # every edge both ways
+    sentinel = point_count * point_count  # a corner's edge to itself: after every real key
+    keys = wp.empty(2 * count, dtype=wp.int64, device=device)  # the second half: the sort's scratch
+    wp.launch(edge_keys, dim=len(faces), inputs=[wp.array(faces.astype(np.int32), dtype=wp.vec3i, device=device),
+              point_count], outputs=[keys], device=device)  # fmt: skip
+    wp.utils.radix_sort_pairs(keys, wp.empty(2 * count, dtype=wp.int32, device=device), count,
+                              end_bit=max(sentinel.bit_length(), 1))  # fmt: skip
+    flags, slots = wp.empty(count, dtype=wp.int32, device=device), wp.empty(count, dtype=wp.int32, device=device)
+    wp.launch(first_of_runs, dim=count, inputs=[keys, sentinel], outputs=[flags], device=device)
+    wp.utils.array_scan(flags, slots, inclusive=False)
+    last = np.concatenate([slots[count - 1 :].numpy(), flags[count - 1 :].numpy()])
+    neighbours = wp.empty(int(last.sum()), dtype=wp.int32, device=device)
+    counts = wp.zeros(point_count + 1, dtype=wp.int32, device=device)  # the last stays 0: the scan's total
+    starts = wp.empty(point_count + 1, dtype=wp.int32, device=device)
+    wp.launch(compact_neighbours, dim=count, inputs=[keys, flags, slots, point_count], outputs=[neighbours, counts],
+              device=device)  # fmt: skip
+    wp.utils.array_scan(counts, starts, inclusive=False)
+    return starts, neighbours
 
 
 def surface_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -83,6 +122,66 @@ def check_settings(iterations, step, names: tuple[str, str] = ("iterations", "st
 
 
 # --- the kernels ----------------------------------------------------------------------------------
+# --- the edge lists -----------------------------------------------------------------------------------
+@wp.kernel
+def edge_keys(
+    faces: wp.array(dtype=wp.vec3i),
+    point_count: wp.int64,
+    # outputs
+    keys: wp.array(dtype=wp.int64),
+):
+    """Triangle ``tid``'s six directed edges as keys ``source * point_count + target`` at ``6 * tid``; an
+    edge from a corner to itself gets ``point_count ** 2``. Launch: ``dim = face_count``."""
+    face = wp.tid()
+    corners = faces[face]
+    for k in range(3):
+        a = wp.int64(corners[k])
+        b = wp.int64(corners[(k + 1) % 3])
+        forward = point_count * point_count
+        backward = point_count * point_count
+        if a != b:
+            forward = a * point_count + b
+            backward = b * point_count + a
+        keys[6 * face + 2 * k] = forward
+        keys[6 * face + 2 * k + 1] = backward
+
+
+@wp.kernel
+def first_of_runs(
+    keys: wp.array(dtype=wp.int64),
+    sentinel: wp.int64,
+    # outputs
+    flags: wp.array(dtype=wp.int32),
+):
+    """1 where sorted key ``tid`` is below ``sentinel`` and differs from the key before, else 0.
+    Launch: ``dim = key_count``."""
+    i = wp.tid()
+    key = keys[i]
+    first = key < sentinel
+    if i > 0:
+        first = first and keys[i - 1] != key
+    flags[i] = wp.where(first, 1, 0)
+
+
+@wp.kernel
+def compact_neighbours(
+    keys: wp.array(dtype=wp.int64),
+    flags: wp.array(dtype=wp.int32),
+    slots: wp.array(dtype=wp.int32),
+    point_count: wp.int64,
+    # outputs
+    neighbours: wp.array(dtype=wp.int32),
+    counts: wp.array(dtype=wp.int32),
+):
+    """A flagged key's target at its slot (the flags' exclusive scan) and one more edge for its source.
+    Launch: ``dim = key_count``."""
+    i = wp.tid()
+    if flags[i] != 0:
+        key = keys[i]
+        neighbours[slots[i]] = wp.int32(key % point_count)
+        wp.atomic_add(counts, wp.int32(key / point_count), 1)
+
+
 # --- Delta Mush -------------------------------------------------------------------------------------
 @wp.kernel
 def smooth_point_chunk(
@@ -217,10 +316,8 @@ class DeltaMush:
         self.point_count = int(rest_points.shape[0])
         self.rest_points = rest_points
         faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-        starts, neighbours = mesh_neighbours(faces, self.point_count)
+        self.starts, self.neighbours = device_neighbours(faces, self.point_count, self.device)
         self.faces = wp.array(faces.astype(np.int32), dtype=wp.vec3i, device=self.device)
-        self.starts = wp.array(starts, dtype=wp.int32, device=self.device)
-        self.neighbours = wp.array(neighbours, dtype=wp.int32, device=self.device)
         self.no_pins = wp.zeros(0, dtype=wp.int32, device=self.device)
         self._deltas: dict = {}
 

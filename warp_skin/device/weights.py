@@ -330,6 +330,37 @@ def harmonic_rhs(
 
 
 @wp.kernel
+def harmonic_triplets(
+    first: int,
+    unknown: wp.array(dtype=wp.int32),
+    starts: wp.array(dtype=wp.int32),
+    neighbours: wp.array(dtype=wp.int32),
+    position: wp.array(dtype=wp.int32),
+    firsts: wp.array(dtype=wp.int32),
+    # outputs
+    rows: wp.array(dtype=wp.int32),
+    columns: wp.array(dtype=wp.int32),
+    values: wp.array(dtype=wp.float64),
+):
+    """Unknown point ``first + tid``'s row of the harmonic system (the uniform Laplacian of the unknown
+    points), as triplets from ``firsts[i]``: its degree on the diagonal, then an entry an edge, -1 at an
+    unknown neighbour's column and 0 on the diagonal at a known one. Launch: ``dim = unknown points of
+    the chunk``."""
+    i = first + wp.tid()
+    point = unknown[i]
+    slot = firsts[i]
+    rows[slot] = i
+    columns[slot] = i
+    values[slot] = wp.float64(starts[point + 1] - starts[point])
+    for edge in range(starts[point], starts[point + 1]):
+        slot += 1
+        other = position[neighbours[edge]]
+        rows[slot] = i
+        columns[slot] = wp.where(other >= 0, other, i)
+        values[slot] = wp.where(other >= 0, wp.float64(-1.0), wp.float64(0.0))
+
+
+@wp.kernel
 def harmonic_scatter(
     first: int,
     unknown: wp.array(dtype=wp.int32),
@@ -462,7 +493,7 @@ def smooth(
     Returns:
         a new Capture.
     """
-    from .mush import check_settings, mesh_neighbours
+    from .mush import check_settings, device_neighbours
 
     iterations, step = check_settings(iterations, step)
     k = capture.max_influences if max_influences is None else _whole("max_influences", max_influences, 1)
@@ -483,7 +514,7 @@ def smooth(
             moving = np.zeros(n, dtype=np.int32)
             moving[numbers] = 1
     device = _device(device)
-    starts, neighbours = mesh_neighbours(faces, n)
+    starts, neighbours = device_neighbours(faces, n, device)
     if capture.region_count:
         indices, weights = _smoothed_pairs(capture, starts, neighbours, moving, iterations, step, k, device, threads)
     else:  # no region: every pair unused
@@ -552,14 +583,10 @@ class _RowKernels:
 def _smoothed_pairs(capture: Capture, starts, neighbours, moving, iterations: int, step: float, k: int, device,
                     threads: int | None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The smoothed weights' K heaviest pairs a point (int32 and float32, shape [point_count, K]): the
-    dense rows made, smoothed and cut back to K on the device, in point chunks on every core on the CPU."""
+    dense rows made, smoothed and cut back to K on the device, in point chunks on every core on the CPU
+    (``starts``, ``neighbours``: the mesh's edges, Warp int32 on ``device``)."""
     n, regions = capture.point_count, capture.region_count
-    inputs = [
-        wp.array(starts, dtype=wp.int32, device=device),
-        wp.array(neighbours if len(neighbours) else np.zeros(1, np.int32), dtype=wp.int32, device=device),
-        wp.array(moving, dtype=wp.int32, device=device),
-        float(step),
-    ]
+    inputs = [starts, neighbours, wp.array(moving, dtype=wp.int32, device=device), float(step)]
     with _RowKernels(device, n, threads) as rows:
         current = rows.dense(capture)
         other = wp.empty_like(current)
@@ -821,15 +848,14 @@ def _inpaint(rows, matched: np.ndarray, faces: np.ndarray, kernels: _RowKernels,
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import connected_components
 
-    from .mush import mesh_neighbours
+    from .mush import device_neighbours
 
     device = kernels.device
     n, regions = rows.shape
-    starts, neighbours = mesh_neighbours(faces, n)
-    degree = np.diff(starts)
-    owners = np.repeat(np.arange(n, dtype=np.int32), degree)
-    adjacency = csr_matrix((np.ones(len(owners), np.int8), (owners, neighbours)), shape=(n, n))
-    parts, labels = connected_components(adjacency, directed=False)
+    edges = device_neighbours(faces, n, device)
+    starts, neighbours = (a.numpy() for a in edges)
+    parts, labels = connected_components(csr_matrix((np.ones(len(neighbours), np.int8), neighbours, starts),
+                                                    shape=(n, n)), directed=False)  # fmt: skip
     anchored = np.bincount(labels[matched], minlength=parts) > 0
     unknown = np.nonzero(~matched & anchored[labels])[0].astype(np.int32)  # the parts with no match: as they are
     if not len(unknown):
@@ -837,17 +863,15 @@ def _inpaint(rows, matched: np.ndarray, faces: np.ndarray, kernels: _RowKernels,
     count = len(unknown)
     position = np.full(n, -1, np.int32)
     position[unknown] = np.arange(count, dtype=np.int32)
-    on_device = [wp.array(a if len(a) else np.zeros(1, np.int32), dtype=wp.int32, device=device)
-                 for a in (unknown, starts, neighbours, position)]  # fmt: skip
+    unknown_on, position_on = (wp.array(a, dtype=wp.int32, device=device) for a in (unknown, position))
     rhs = wp.empty(regions * count, dtype=wp.float64, device=device)
-    kernels.items(harmonic_rhs, count, [*on_device, rows, rhs])
-    # The unknown points' rows of the Laplacian: the degree on the diagonal, -1 at an unknown neighbour.
-    inside = (position[owners] >= 0) & (position[neighbours] >= 0)
-    system = (
-        np.concatenate([np.arange(count), position[owners[inside]]]),
-        np.concatenate([np.arange(count), position[neighbours[inside]]]),
-        np.concatenate([degree[unknown].astype(np.float64), np.full(int(inside.sum()), -1.0)]),
-    )
+    kernels.items(harmonic_rhs, count, [unknown_on, *edges, position_on, rows, rhs])
+    # The unknown points' rows of the Laplacian, as triplets: a row's first its degree on the diagonal,
+    # then an entry an edge: -1 at an unknown neighbour, 0 on the diagonal at a known one.
+    firsts = np.concatenate([[0], np.cumsum(np.diff(starts)[unknown] + 1)]).astype(np.int32)
+    system = [wp.empty(int(firsts[-1]), dtype=dtype, device=device) for dtype in (wp.int32, wp.int32, wp.float64)]
+    kernels.items(harmonic_triplets, count, [unknown_on, *edges, position_on,
+                                             wp.array(firsts, dtype=wp.int32, device=device), *system])  # fmt: skip
     if solver is None:
         solver = "cg" if device.is_cuda else "direct"
     if solver == "cg":
@@ -855,15 +879,17 @@ def _inpaint(rows, matched: np.ndarray, faces: np.ndarray, kernels: _RowKernels,
     else:
         from scipy.sparse.linalg import splu
 
+        triplets = [a.numpy() for a in system]
         right = rhs.numpy().reshape(regions, count).T
-        solved = splu(csr_matrix((system[2], (system[0], system[1])), shape=(count, count)).tocsc()).solve(right)
+        solved = splu(csr_matrix((triplets[2], (triplets[0], triplets[1])), shape=(count, count)).tocsc()).solve(right)
         solution = wp.array(np.ascontiguousarray(solved.T).reshape(-1), dtype=wp.float64, device=device)
-    kernels.items(harmonic_scatter, count, [on_device[0], solution, rows])
+    kernels.items(harmonic_scatter, count, [unknown_on, solution, rows])
 
 
-def _harmonic_cg(system: tuple, count: int, columns: int, rhs, device):
+def _harmonic_cg(system: list, count: int, columns: int, rhs, device):
     """shape [columns * count], Warp float64: the solution of ``system`` ((rows, columns, values) of a
-    symmetric positive definite [count, count] matrix) for each of ``columns`` right-hand sides (``rhs``,
+    symmetric positive definite [count, count] matrix's triplets, Warp int32, int32 and float64 on
+    ``device``; repeats summed) for each of ``columns`` right-hand sides (``rhs``,
     one after another) on ``device``, by Warp's batched conjugate gradients (``warp.optim.linear.cg`` on a
     :class:`~warp.optim.linear.MultiRHSOperator`, Jacobi preconditioned), to :data:`HARMONIC_TOLERANCE`.
 
@@ -873,14 +899,7 @@ def _harmonic_cg(system: tuple, count: int, columns: int, rhs, device):
     import warp.sparse as sparse
     from warp.optim.linear import MultiRHSOperator, cg, preconditioner
 
-    rows, cols, values = system
-    matrix = sparse.bsr_from_triplets(
-        count,
-        count,
-        wp.array(rows.astype(np.int32), dtype=wp.int32, device=device),
-        wp.array(cols.astype(np.int32), dtype=wp.int32, device=device),
-        wp.array(values.astype(np.float64), dtype=wp.float64, device=device),
-    )
+    matrix = sparse.bsr_from_triplets(count, count, *system)
     solution = wp.zeros_like(rhs)
     _, residual, tolerance = cg(
         MultiRHSOperator(matrix, columns),
