@@ -86,9 +86,15 @@ def main() -> None:
         ("mirror x", lambda: weights.mirror(capture, points, axis="x", device=args.device)),
         *(
             [
-                (f"smooth x{args.iterations}, 1 thread",
-                 lambda: weights.smooth(capture, faces, iterations=args.iterations, device="cpu", threads=1)),
-                ("mirror x, 1 thread", lambda: weights.mirror(capture, points, axis="x", device="cpu", threads=1)),
+                row
+                for threads in (1, 2)
+                for row in (
+                    (f"smooth x{args.iterations}, {threads} thread{'s' * (threads > 1)}",
+                     lambda threads=threads: weights.smooth(capture, faces, iterations=args.iterations, device="cpu",
+                                                            threads=threads)),
+                    (f"mirror x, {threads} thread{'s' * (threads > 1)}",
+                     lambda threads=threads: weights.mirror(capture, points, axis="x", device="cpu", threads=threads)),
+                )
             ]
             if cpu
             else []
@@ -97,14 +103,14 @@ def main() -> None:
          lambda: weights.transfer(points, faces, capture, lifted, faces, max_distance=0.05, device=args.device)),
     ]  # fmt: skip
     print()
-    print(f"{'tool':>30} | {'seconds':>8} | {'M points/s':>10} | {f'{cores} threads / 1':>14}")
-    print("-" * 72)
+    print(f"{'tool':>30} | {'seconds':>8} | {'M points/s':>10} | {f'x the {cores} threads':>16}")
+    print("-" * 74)
     timed = {}
     for name, run in rows:
         timed[name] = seconds = median_seconds(run, args.repeats)
-        one = timed.get(name.removesuffix(", 1 thread")) if name.endswith(", 1 thread") else None
-        ratio = f"{seconds / one:13.2f}x" if one else ""
-        print(f"{name:>30} | {seconds:8.3f} | {len(points) / seconds / 1e6:10.2f} | {ratio:>14}")
+        every = timed.get(name.rsplit(", ", 1)[0]) if name.endswith(("thread", "threads")) else None
+        ratio = f"{seconds / every:15.2f}x" if every else ""  # the 1- and 2-thread runs against every core
+        print(f"{name:>30} | {seconds:8.3f} | {len(points) / seconds / 1e6:10.2f} | {ratio:>16}")
 
 
 if __name__ == "__main__":

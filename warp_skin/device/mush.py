@@ -37,15 +37,22 @@ def mesh_neighbours(faces: np.ndarray, point_count: int) -> tuple[np.ndarray, np
     if faces.size and (faces.min() < 0 or faces.max() >= point_count):
         raise UsageError(f"faces: a corner is past the mesh's {point_count} points")
     a, b, c = faces.T
-    sources = np.concatenate([a, b, c, b, c, a])  # every edge both ways
-    targets = np.concatenate([b, c, a, a, b, c])
-    keep = sources != targets
-    # Sorted, then repeats dropped: np.unique does the same but is many times slower on 10M+ keys.
-    keys = np.sort(sources[keep] * point_count + targets[keep], kind="stable")
+    n = max(point_count, 1)
+    # Every edge both ways as a key source * n + target, sorted (nearly sorted already: numpy's stable
+    # sort is fast on it), repeats dropped, then a corner's edges to itself. np.unique does the same but is
+    # many times slower on 10M+ keys.
+    keys = np.concatenate([a * n + b, b * n + c, c * n + a, b * n + a, c * n + b, a * n + c])
+    keys.sort(kind="stable")
     if len(keys):
-        keys = keys[np.concatenate([[True], keys[1:] != keys[:-1]])]
-    sources, targets = keys // max(point_count, 1), keys % max(point_count, 1)
-    starts = np.concatenate([[0], np.cumsum(np.bincount(sources, minlength=point_count))])
+        first = np.empty(len(keys), dtype=bool)
+        first[0] = True
+        np.not_equal(keys[1:], keys[:-1], out=first[1:])
+        keys = keys[first]
+    sources, targets = np.divmod(keys, n)
+    keep = sources != targets
+    sources, targets = sources[keep], targets[keep]
+    starts = np.zeros(point_count + 1, dtype=np.int64)
+    np.cumsum(np.bincount(sources, minlength=point_count), out=starts[1:])
     return starts.astype(np.int32), targets.astype(np.int32)
 
 
