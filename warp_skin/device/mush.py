@@ -58,11 +58,12 @@ def mesh_neighbours(faces: np.ndarray, point_count: int) -> tuple[np.ndarray, np
 
 def device_neighbours(faces: np.ndarray, point_count: int, device) -> tuple:
     """(starts [point_count + 1], neighbours [E]), Warp int32 on ``device``: :func:`mesh_neighbours`'s CSR
-    arrays. On CUDA they are made there (:func:`sorted_neighbours`); on the CPU numpy's sort of the nearly
-    sorted keys is the faster (benchmarks/RESULTS.md) and its arrays are copied over."""
+    arrays. On CUDA they are made there (:func:`sorted_neighbours`, below 357M triangles); on the CPU
+    numpy's sort of the nearly sorted keys is the faster (benchmarks/RESULTS.md) and its arrays are copied
+    over."""
     wp = _runtime.init_warp()
     faces = np.asarray(faces).reshape(-1, 3)
-    if device.is_cuda and len(faces):
+    if device.is_cuda and 0 < 6 * len(faces) < 2**31:  # the kernels' slots are int32
         return sorted_neighbours(faces, point_count, device)
     starts, neighbours = mesh_neighbours(faces, point_count)
     return wp.array(starts, dtype=wp.int32, device=device), wp.array(neighbours, dtype=wp.int32, device=device)
@@ -73,6 +74,7 @@ def sorted_neighbours(faces: np.ndarray, point_count: int, device) -> tuple:
     every edge's key radix-sorted, repeats and edges to a corner itself dropped, the targets kept in
     order and counted a source."""
     wp = _runtime.init_warp()
+    point_count = int(point_count)
     if faces.min() < 0 or faces.max() >= point_count:
         raise UsageError(f"faces: a corner is past the mesh's {point_count} points")
     count = 6 * len(faces)  # every edge both ways
