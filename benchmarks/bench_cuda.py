@@ -18,10 +18,13 @@ pose (56 bytes at K = 4, one pose and full storage; 40 for auto, 32 for unorm16)
 ``wp.copy`` of a buffer as big as 56 bytes a point and pose (read + write), measured in the same run;
 "of copy" is effective bandwidth over copy bandwidth.
 
+Each layout's rows are followed by ``reads`` (measured in the same run): a kernel making the
+staged kernel's tile load, its 4 x K shared-memory matrix reads (48 bytes an influence and pose) and its
+arithmetic for the same indices, writing nothing. Its time is what the kernel takes before its write
+stream: where it is near the staged row, the kernel is bound by its shared-memory reads, not by memory.
+
     python benchmarks/bench_cuda.py --sizes 1000000 4000000 16000000 --poses 64
 """
-
-from __future__ import annotations
 
 import argparse
 import statistics
@@ -31,6 +34,7 @@ from bench_lbs import make_rig
 
 import warp_skin as ws
 from warp_skin import _runtime
+from warp_skin.device import skinning
 
 
 def cuda_median_ms(wp, run, device, warmup=5, repeats=21) -> float:
@@ -47,6 +51,65 @@ def cuda_median_ms(wp, run, device, warmup=5, repeats=21) -> float:
         wp.synchronize_event(end)
         times.append(wp.get_event_elapsed_time(start, end))
     return statistics.median(times)
+
+
+def staged_reads_kernel(wp, influence_count: int, capacity: int, pose_chunk: int, points_per_thread: int):
+    """The staged kernel's tile load, shared-memory reads and arithmetic with no write: ``moved`` is
+    stored only where it exceeds 1e30, which never happens, so the compiler keeps every read."""
+    index_vector = wp.types.vector(influence_count, wp.int32)
+    weight_vector = wp.types.vector(influence_count, wp.float32)
+
+    def staged_reads(
+        rest_points: wp.array(dtype=wp.vec3),
+        indices: wp.array(dtype=index_vector),
+        weights: wp.array(dtype=weight_vector),
+        skin_rows: wp.array2d(dtype=skinning.mat34),
+        # outputs
+        never: wp.array(dtype=wp.vec3),
+    ):
+        chunk, block, lane = wp.tid()
+        first_pose = chunk * wp.static(pose_chunk)
+        rows = wp.tile_load(skin_rows, shape=(pose_chunk, capacity), offset=(first_pose, 0), storage="shared")
+        for step in range(wp.static(points_per_thread)):
+            point = (block * wp.static(points_per_thread) + step) * wp.block_dim() + lane
+            if point < rest_points.shape[0]:
+                rest = rest_points[point]
+                regions = indices[point]
+                point_weights = weights[point]
+                rest_h = wp.vec4(rest[0], rest[1], rest[2], 1.0)
+                for q in range(wp.static(pose_chunk)):
+                    moved = wp.vec3(0.0)
+                    for k in range(wp.static(influence_count)):
+                        moved += point_weights[k] * (wp.tile_extract(rows, q, regions[k]) @ rest_h)
+                    if moved[0] > 1.0e30:
+                        never[0] = moved
+
+    return wp.kernel(staged_reads, module="unique", module_options={"enable_backward": False})
+
+
+def reads_ms(wp, device, capture, points, pose_count: int) -> float:
+    """Median ms of :func:`staged_reads_kernel` for this capture over ``pose_count`` poses, launched as the
+    staged kernel is (:func:`warp_skin.device.skinning.staged_layout`)."""
+    n, k = len(points), capture.max_influences
+    capacity, chunk, per_thread = skinning.staged_layout(capture.region_count, pose_count, n)
+    kernel = staged_reads_kernel(wp, k, capacity, chunk, per_thread)
+    indices = np.ascontiguousarray(np.maximum(capture.indices, 0), dtype=np.int32)
+    weights = np.ascontiguousarray(np.maximum(capture.weights, 0), dtype=np.float32)
+    rng = np.random.default_rng(3)
+    args = [
+        wp.array(points, dtype=wp.vec3, device=device),
+        wp.array(indices, dtype=wp.types.vector(k, wp.int32), device=device),
+        wp.array(weights, dtype=wp.types.vector(k, wp.float32), device=device),
+        wp.array(rng.normal(size=(pose_count, capacity, 3, 4)).astype(np.float32), dtype=skinning.mat34, device=device),
+        wp.zeros(1, dtype=wp.vec3, device=device),
+    ]
+    block = skinning.STAGED_BLOCK_DIM
+    dim = (-(-pose_count // chunk), -(-n // (block * per_thread)), block)
+
+    def run():
+        wp.launch(kernel, dim=dim, inputs=args[:4], outputs=args[4:], block_dim=block, device=device)
+
+    return cuda_median_ms(wp, run, device)
 
 
 def main() -> None:
@@ -71,7 +134,7 @@ def main() -> None:
     )
     print(header)
     print("-" * len(header))
-    rows = [(n, 1) for n in args.sizes] + ([(1_000_000, args.poses)] if args.poses else [])
+    rows = [(n, 1) for n in args.sizes] + ([(1_000_000, args.poses)] if args.poses > 1 else [])
     for n, pose_count in rows:
         # The copy baseline, once per size: 56 bytes a point and pose, half read and half written.
         source = wp.empty((input_bytes + 12) * n * pose_count // 8, dtype=wp.float32, device=device)
@@ -94,6 +157,15 @@ def main() -> None:
                     wp, device, deformer, poses_wp, layout, storage_bytes[storage], copy_gbs, full_best
                 )
                 del deformer
+            reads = reads_ms(wp, device, capture, points, pose_count)
+            gbs = (storage_bytes["full"] + 12 * pose_count) * n / reads / 1e6
+            order = "mesh" if mesh_order else "random"
+            print(
+                f"{n:>10} {pose_count:>5} {order:>10} {'full':>7} {'reads':>6} | {'':>9} | "
+                f"{reads:8.3f} {gbs:6.0f} | "
+                f"{copy_gbs:9.0f} | {gbs / copy_gbs:7.0%} | {n * pose_count / reads / 1e6:6.1f} | {'':>13} | "
+                f"{full_best / reads:8.2f}x"
+            )
             del poses_wp
     # Correctness on the device against the CPU path, same inputs.
     capture, points, xforms = make_rig(100_000, args.influences, args.regions)
