@@ -6,7 +6,8 @@ The scene: one mesh of ``--points`` points, ``--joints`` joints in a chain, ``--
 ``--influences`` joints a point (built with usd-core as a .usdc). Every row is end to end, file in to
 file out: open, flatten, skin every frame, set the samples, write the .usdc; the median of
 ``--repeats`` runs after one warm-up, each writing a fresh file (the previous one removed first, and
-not timed).
+not timed). The clip-writer rows write the point samples as value-clip layers from worker processes
+(``bake_usd(clip_writers=N)``), started as the package starts them in a process that has threads.
 
     python benchmarks/bench_usdskel.py                       # 1M points, 64 joints, 48 frames
     python benchmarks/bench_usdskel.py --points 200000 --device cuda:0
@@ -127,6 +128,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--folder", help="where the scene and outputs go (default: a temporary folder)")
+    cores = min(16, os.cpu_count() or 1)
+    parser.add_argument("--clip-writers", type=int, nargs="*", default=sorted({4, cores}),
+                        help="a bake_usd(clip_writers=N) row each N (default 4 and the cores, to 16)")  # fmt: skip
     args = parser.parse_args()
 
     from pxr import Usd, UsdGeom
@@ -138,6 +142,13 @@ def main() -> None:
         source = build_scene(folder / "scene.usdc", args.points, args.joints, args.frames, args.influences)
         ours_out, usd_out, floor_out = folder / "ours.usdc", folder / "usdskel.usdc", folder / "floor.usdc"
         ours = median_seconds(lambda: bake_usd(source, ours_out, device=args.device), ours_out, args.repeats)
+        clipped = {}
+        for writers in args.clip_writers:
+            clips_out = folder / f"clips{writers}.usdc"
+            clipped[writers] = median_seconds(
+                lambda w=writers, o=clips_out: bake_usd(source, o, device=args.device, clip_writers=w), clips_out,
+                args.repeats,
+            )  # fmt: skip
         usdskel = median_seconds(lambda: run_usdskel(source, usd_out), usd_out, args.repeats)
         baked = Usd.Stage.Open(str(usd_out if usd_out.exists() else ours_out))
         attribute = UsdGeom.Mesh(baked.GetPrimAtPath("/Crowd/Skin")).GetPointsAttr()
@@ -157,6 +168,7 @@ def main() -> None:
     print(f"{'':40} | {'seconds':>8} | {'x ours':>7}")
     for name, seconds in (
         ("warp_skin bake_usd", ours),
+        *((f"warp_skin bake_usd, {w} clip writers", t) for w, t in clipped.items()),
         ("UsdSkel.BakeSkinning + Export", usdskel),
         ("usd-core floor (FromNumpy, Set, Export)", floor),
     ):

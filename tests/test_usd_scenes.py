@@ -48,18 +48,26 @@ def world_points(stage, path, time):
     return world[:, :3], normals, matrix
 
 
-def assert_bakes_agree(source, tmp_path, *, suffix=".usdc", device="cpu"):
-    """Ours and BakeSkinning's agree in world space within 1e-5 of the scene's size at every whole frame:
-    points, normals (to 1e-4 in direction) and rigid transforms. Returns the report."""
-    report = bake_usd(source, tmp_path / f"ours{suffix}", device=device)
+def assert_bakes_agree(source, tmp_path, *, suffix=".usdc", device="cpu", clip_writers=0):
+    """Ours and BakeSkinning's agree in world space within 1e-5 of the scene's size at every whole frame
+    (with ``clip_writers``, also halfway between samples, where clips meet): points, normals (to 1e-4 in
+    direction) and rigid transforms; the points' samples and defaults are BakeSkinning's. Returns the report."""
+    report = bake_usd(source, tmp_path / f"ours{suffix}", device=device, clip_writers=clip_writers)
     ours = Usd.Stage.Open(str(report.output))
     reference = baked_by_usd(source)
     assert report.point_prims or report.xform_prims
     for path in report.point_prims:  # the same samples: a reader between them interpolates the same
-        theirs = UsdGeom.PointBased(reference.GetPrimAtPath(path)).GetPointsAttr().GetTimeSamples()
-        assert UsdGeom.PointBased(ours.GetPrimAtPath(path)).GetPointsAttr().GetTimeSamples() == theirs
+        theirs = UsdGeom.PointBased(reference.GetPrimAtPath(path)).GetPointsAttr()
+        mine = UsdGeom.PointBased(ours.GetPrimAtPath(path)).GetPointsAttr()
+        assert mine.GetTimeSamples() == theirs.GetTimeSamples()
+        default = np.asarray(theirs.Get(), dtype=np.float64)  # the rest points, or a still prim's skinned ones
+        size = max(1e-9, float(np.ptp(default, axis=0).max()))
+        np.testing.assert_allclose(np.asarray(mine.Get()), default, atol=1e-5 * size, err_msg=f"{path} default")
     whole = np.arange(np.ceil(ours.GetStartTimeCode()), np.floor(ours.GetEndTimeCode()) + 1)
-    for time in sorted(set(report.frames) | {float(f) for f in whole}):
+    times = set(report.frames) | {float(f) for f in whole}
+    if clip_writers:
+        times |= {(a + b) / 2 for a, b in zip(report.frames, report.frames[1:], strict=False)}
+    for time in sorted(times):
         for path in report.point_prims:
             mine, my_normals, _ = world_points(ours, path, time)
             theirs, their_normals, _ = world_points(reference, path, time)
@@ -306,3 +314,70 @@ def test_a_scene_nothing_animates_bakes_its_default_as_usdskel_does(tmp_path):
     theirs = UsdGeom.Mesh(reference.GetPrimAtPath("/Face/Mesh")).GetPointsAttr()
     assert points.GetTimeSamples() == [] == theirs.GetTimeSamples()
     np.testing.assert_allclose(np.asarray(points.Get()), np.asarray(theirs.Get()), atol=1e-5)
+
+
+# --- value clips written by worker processes (bake_usd(clip_writers=N), warp-skin bake --clip-writers) ---
+def test_a_bake_written_as_value_clips_opens_as_usdskels_stage(tmp_path):
+    # Four point prims (vertex and faceVarying normals, curves), three rigid ones, 30 frames in two clips.
+    source = USD_ASSETS / "openusd_lbs.usda"
+    if not source.is_file():
+        pytest.skip(f"{source} is not here (../shared/assets/usd)")
+    report = assert_bakes_agree(source, tmp_path, clip_writers=2)
+    assert report.clips == tmp_path / "ours.clips"
+    assert sorted(p.name for p in report.clips.iterdir()) == [
+        "ours.1-15.usdc", "ours.16-30.usdc", "ours.manifest.usda", "ours.rest.usdc"
+    ]  # fmt: skip
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left
+
+
+def test_value_clips_of_a_frame_each_samples_between_frames_and_a_usda_output(tmp_path, monkeypatch):
+    from warp_skin.pipeline import bake
+
+    # A chunk a frame (more chunks than writers can hold at once), samples between whole frames, 30 fps.
+    monkeypatch.setattr(bake, "CHUNK_BYTES", 1)
+    source = features_scene(tmp_path / "features.usda", method="classicLinear")
+    report = assert_bakes_agree(source, tmp_path, suffix=".usda", clip_writers=2)
+    layers = sorted(p.name for p in report.clips.iterdir() if p.name not in ("ours.manifest.usda", "ours.rest.usdc"))
+    assert len(layers) == len(report.frames) > 4
+    (tmp_path / "two").mkdir()
+    assert_bakes_agree(several_roots_scene(tmp_path / "two.usdc"), tmp_path / "two", clip_writers=3)
+
+
+def test_a_failed_clip_bake_leaves_an_older_output_and_its_clips_as_they_were(tmp_path, monkeypatch):
+    from warp_skin.pipeline import bake
+
+    source = several_roots_scene(tmp_path / "two.usda")
+    bake_usd(source, tmp_path / "out.usdc", device="cpu", clip_writers=2)
+    before = {p.name: p.read_bytes() for p in [tmp_path / "out.usdc", *(tmp_path / "out.clips").iterdir()]}
+    monkeypatch.setattr(bake, "CHUNK_BYTES", 1)  # a layer a frame: some written before the fault
+    frame = bake._clip_frame
+    monkeypatch.setattr(bake, "_clip_frame", lambda w, b, time: frame(w, b, time) if time < 3 else _fault())
+    with pytest.raises(OSError, match="disk full"):
+        bake_usd(source, tmp_path / "out.usdc", device="cpu", clip_writers=2)
+    after = {p.name: p.read_bytes() for p in [tmp_path / "out.usdc", *(tmp_path / "out.clips").iterdir()]}
+    assert after == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.clips", "out.usdc", "two.usda"]
+    with pytest.raises(ws.UsageError, match="clip_writers: -1"):
+        bake_usd(source, tmp_path / "x.usdc", clip_writers=-1)
+
+
+def _fault():
+    raise OSError(28, "disk full")
+
+
+def test_the_bake_command_writes_value_clips(tmp_path):
+    source = several_roots_scene(tmp_path / "two.usda")
+    result = run_cli("bake", source, "-o", "baked.usdc", "--clip-writers", "2", "--device", "cpu", cwd=tmp_path)
+    assert result.returncode == 0 and result.stderr == "", result.stderr
+    assert "(the point samples in value clips in baked.clips)" in result.stdout
+    reference = baked_by_usd(source)
+    ours = Usd.Stage.Open(str(tmp_path / "baked.usdc"))
+    for time in (1.0, 2.5, 4.0):
+        for path in ("/Left/Mesh", "/Right/Mesh"):
+            np.testing.assert_allclose(
+                world_points(ours, path, time)[0], world_points(reference, path, time)[0], atol=1e-5
+            )
+    assert_one_line_error(
+        run_cli("bake", source, "-o", "x.usdc", "--clip-writers", "-2", cwd=tmp_path),
+        "--clip-writers: -2 (a whole number, 0 to 256)",
+    )

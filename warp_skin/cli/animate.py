@@ -167,14 +167,16 @@ def _cmd_bake(args) -> int:
         progress.update(1, total=total)
 
     try:
-        report = bake_usd(args.scene, output, frames=frames, device=_device_name(args.device), progress=frame_done)
+        report = bake_usd(args.scene, output, frames=frames, device=_device_name(args.device), progress=frame_done,
+                          clip_writers=args.clip_writers)  # fmt: skip
     finally:
         progress.close()
     for notice in report.notices:
         print(f"warp-skin: notice: {notice}")
     print(
         f"warp-skin: baked {len(report.point_prims)} point prims and {len(report.xform_prims)} rigid transforms at "
-        f"{len(report.frames)} frames to {report.output}{progress.rate()}"
+        f"{len(report.frames)} frames to {report.output}"
+        f"{'' if report.clips is None else f' (the point samples in value clips in {report.clips})'}{progress.rate()}"
     )
     return 0
 
@@ -187,5 +189,8 @@ def _add_bake_parser(commands) -> None:
     bake.add_argument("-o", "--output", required=True, help="the baked stage (.usd, .usda, .usdc)")
     bake.add_argument("--frames", help="time codes to bake, e.g. 1-48 (default: the stage's whole range)")
     bake.add_argument("--device", default="auto", help="cpu, cuda, cuda:N, or auto (CUDA when present)")
+    bake.add_argument("--clip-writers", type=int, default=0, metavar="N",
+                      help="write the point samples as value-clip layers in OUTPUT's .clips folder, N processes "
+                      "side by side (default 0: one layer, as UsdSkel.BakeSkinning writes)")  # fmt: skip
     _add_progress_option(bake)
     bake.set_defaults(run=_cmd_bake)

@@ -46,7 +46,7 @@ _OPTION_CHECKS = {
     "max_influences": _whole(1), "smooth_iterations": _whole(0, 10_000), "regions": _whole(0),
     "smooth_step": _finite(positive=True, at_most=1.0), "dropoff": _finite(positive=True),
     "iterations": _whole(0, 10_000), "step": _finite(positive=True, at_most=1.0), "threshold": _finite(),
-    "max_distance": _finite(), "max_angle": _finite(),
+    "max_distance": _finite(), "max_angle": _finite(), "clip_writers": _whole(0, 256),
     "fps": _finite(positive=True), "frame": _finite(), "rest_frame": _finite(),
 }  # fmt: skip
 
