@@ -89,7 +89,7 @@ def staged_reads_kernel(wp, influence_count: int, capacity: int, pose_chunk: int
 
 def reads_ms(wp, device, capture, points, pose_count: int) -> float:
     """Median ms of :func:`staged_reads_kernel` for this capture over ``pose_count`` poses, launched as the
-    staged kernel is (:func:`warp_skin.device.skinning.staged_layout`)."""
+    staged kernel is (:func:`warp_skin.device.skinning.staged_layout`) and replayed from a CUDA graph."""
     n, k = len(points), capture.max_influences
     capacity, chunk, per_thread = skinning.staged_layout(capture.region_count, pose_count, n)
     kernel = staged_reads_kernel(wp, k, capacity, chunk, per_thread)
@@ -109,7 +109,10 @@ def reads_ms(wp, device, capture, points, pose_count: int) -> float:
     def run():
         wp.launch(kernel, dim=dim, inputs=args[:4], outputs=args[4:], block_dim=block, device=device)
 
-    return cuda_median_ms(wp, run, device)
+    run()  # loaded before the capture
+    with wp.ScopedCapture(device=device) as capture_scope:  # replayed as the graph ms column is
+        run()
+    return cuda_median_ms(wp, lambda g=capture_scope.graph: wp.capture_launch(g), device)
 
 
 def main() -> None:

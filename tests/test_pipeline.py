@@ -266,10 +266,15 @@ def writer_threads() -> list[str]:
     return [t.name for t in threading.enumerate() if t.name.startswith("warp_skin_writer") or "sequence" in t.name]
 
 
-@pytest.mark.parametrize("suffix", [".$F4.ply", ".$F4.obj", ".usdc"])
-def test_frames_written_beside_the_compute_match_one_thread(arm_rig_files, suffix):
+@pytest.mark.parametrize(
+    ("suffix", "writers"), [(".$F4.ply", 2), (".$F4.ply", 4), (".$F4.obj", 2), (".$F4.obj", 4), (".usdc", 2)]
+)
+def test_frames_written_beside_the_compute_match_one_thread(arm_rig_files, suffix, writers, monkeypatch):
     from warp_skin.pipeline.animation import RigSource, animate_frames, write_frames
+    from warp_skin.pipeline.overlap import write_each
 
+    # Files a frame on as many writer threads as a 16-core host takes (WRITER_THREADS) and as the VM's.
+    monkeypatch.setitem(write_each.__kwdefaults__, "threads", writers)
     folder, rig, capture = arm_rig_files
     mesh = ws.load_mesh(folder / "arm.obj")
     if suffix == ".usdc":

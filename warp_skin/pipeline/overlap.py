@@ -22,6 +22,7 @@ iterator is closed on the computing thread either way.
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 from collections import deque
@@ -31,8 +32,10 @@ from typing import TypeVar
 
 __all__ = ["MAX_FRAMES_IN_FLIGHT", "WRITER_THREADS", "write_each", "write_sequence"]
 
-WRITER_THREADS = 2
-"""Threads that write files a frame, beside the thread that computes them."""
+WRITER_THREADS = min(4, max(2, (os.cpu_count() or 2) // 4))
+"""Threads that write files a frame, beside the thread that computes them: a quarter of the cores, 2 to 4
+(a 16-core host wrote a 1M-point PLY cache at 17.5 ms a frame on 4 against 24.7 ms on 2:
+benchmarks/RESULTS.md)."""
 MAX_FRAMES_IN_FLIGHT = 2 * WRITER_THREADS
 """Computed frames waiting for a writer, at most."""
 
