@@ -4,6 +4,9 @@ use each feature (tests/usd_scenes.py)."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from helpers import SHARED_ASSETS, assert_one_line_error, run_cli
@@ -381,3 +384,20 @@ def test_the_bake_command_writes_value_clips(tmp_path):
         run_cli("bake", source, "-o", "x.usdc", "--clip-writers", "-2", cwd=tmp_path),
         "--clip-writers: -2 (a whole number, 0 to 256)",
     )
+
+
+def test_a_script_baking_with_clip_writers_outside_a_main_guard_gets_one_clear_error(tmp_path):
+    # Writers that do not fork run the script again as they start (as any process pool's do): the bake is
+    # refused by name, with nothing written, rather than hanging or giving a broken-pool traceback.
+    source = several_roots_scene(tmp_path / "two.usda")
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "import threading, time\n"
+        "threading.Thread(target=time.sleep, args=(60,), daemon=True).start()  # a thread: the fork server\n"
+        "from warp_skin.pipeline.bake import bake_usd\n"
+        f"bake_usd({str(source)!r}, 'out.usdc', device='cpu', clip_writers=2)\n"
+    )
+    result = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 1
+    assert "UsageError: clip_writers: a writer process ended abruptly" in result.stderr.splitlines()[-1]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["two.usda", "unguarded.py"]

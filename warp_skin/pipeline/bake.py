@@ -42,6 +42,7 @@ import sys
 import tempfile
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -456,6 +457,13 @@ def _context():
     return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
 
 
+def _writers_lost() -> UsageError:
+    return UsageError(
+        "clip_writers: a writer process ended abruptly (killed, out of memory, or started from a script that "
+        "bakes outside an 'if __name__ == \"__main__\":' block, which each writer then runs again)"
+    )
+
+
 class _Chunk:
     """A chunk being filled: its shared buffer ([frames + 1, rows, 3]: its frames, then the next chunk's
     first, so that a clip interpolates up to the next clip's first sample as one layer would) and times."""
@@ -480,7 +488,7 @@ class ClipWriters:
         self.output = Path(output)
         self._pool = ProcessPoolExecutor(max_workers=count, mp_context=_context(), initializer=_prepare_writer)
         for _ in range(count):  # every writer starts now and imports usd-core while the bake reads its stage
-            self._pool.submit(int)
+            self._submit_job(int)
         self._count = count
         shared = Path("/dev/shm")
         self._scratch = Path(tempfile.mkdtemp(prefix="warp_skin_clips_", dir=shared if shared.is_dir() else None))
@@ -552,14 +560,23 @@ class ClipWriters:
         name = f"{self.output.stem}.{own[0]:g}-{own[-1]:g}.usdc"
         label = str(clip_folder(self.output) / name)
         job = ClipJob(str(self._folder / name), label, str(chunk.path), self._rows, times, self._prims)
-        self._pending.append((self._pool.submit(write_clip, job), chunk.path))
+        self._pending.append((self._submit_job(write_clip, job), chunk.path))
         self._layers.append((name, own[0], times[-1]))
         while len(self._pending) > self._count:  # a chunk a writer in memory, however long the bake
             self._wait_oldest()
 
+    def _submit_job(self, function, *args) -> Future:
+        try:
+            return self._pool.submit(function, *args)
+        except BrokenProcessPool:
+            raise _writers_lost() from None
+
     def _wait_oldest(self) -> None:
         future, buffer = self._pending.pop(0)
-        future.result()
+        try:
+            future.result()
+        except BrokenProcessPool:
+            raise _writers_lost() from None
         with contextlib.suppress(FileNotFoundError):
             os.unlink(buffer)
 
