@@ -407,8 +407,6 @@ def write_clip(job: ClipJob) -> str:
 def _write_clip(job: ClipJob) -> str:
     from pxr import Sdf, Usd, UsdGeom
 
-    from ..io.usd import vt_points
-
     data = np.memmap(job.buffer, dtype=np.float32, mode="r", shape=(len(job.times), job.rows, 3))
     layer = Sdf.Layer.CreateAnonymous(".usdc")
     stage = Usd.Stage.Open(layer)
@@ -605,9 +603,9 @@ class ClipWriters:
                 attributes = {"points": geometry.CreatePointsAttr(), "extent": geometry.CreateExtentAttr()}
                 if prim.normal_count:
                     attributes["normals"] = geometry.CreateNormalsAttr()
-                for attribute_name, attribute in attributes.items():
+                for attribute_name, attribute in attributes.items() if with_values else ():
                     value = defaults.get(prim.path, {}).get(attribute_name)
-                    if with_values and value is not None:
+                    if value is not None:
                         attribute.Set(value)
             del authored
         manifest.Export(str(self._folder / f"{stem}.manifest.usda"))
