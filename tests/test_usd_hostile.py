@@ -67,6 +67,12 @@ def _nan_animation(stage):
     anim.GetTranslationsAttr().Set(Vt.Vec3fArray([Gf.Vec3f(math.nan, 0, 0), Gf.Vec3f(0, 1, 0)]), 3)
 
 
+def _nan_rotation(stage):
+    rotation = Gf.Quatf(1, Gf.Vec3f(0, 0, 0))
+    anim = UsdSkel.Animation(stage.GetPrimAtPath(ANIM))
+    anim.GetRotationsAttr().Set(Vt.QuatfArray([rotation, Gf.Quatf(math.nan, Gf.Vec3f(0, 0, 0))]), 2)
+
+
 def _empty_joint_name(stage):
     UsdSkel.Skeleton(stage.GetPrimAtPath(SKEL)).GetJointsAttr().Set(["hip", ""])
 
@@ -100,6 +106,7 @@ CASES = [
     (_nan_bind_transform, "/Face/Skel.bindTransforms: transform 1 ('hip/knee') is not finite"),
     (_projective_rest_transform, "/Face/Skel.restTransforms: transform 0 ('hip'): not an affine transform"),
     (_nan_animation, "/Face/Skel/Anim.translations: not finite at time 3"),
+    (_nan_rotation, "/Face/Skel/Anim.rotations: not finite at time 2"),
     (_empty_joint_name, "/Face/Skel.joints: joint 1 has an empty name"),
     (_repeated_joint_name, "/Face/Skel.joints: 'hip' is named more than once"),
     (_missing_skeleton, "/Face/Mesh.skel:skeleton: /Face/Gone is not a Skeleton (no such prim)"),

@@ -154,6 +154,28 @@ def test_a_blend_shape_weight_sample_of_the_wrong_length_bakes_as_usdskel_does(t
     assert f"warp-skin: notice: {report.notices[0]}" in result.stdout
 
 
+def test_zero_weights_are_no_influence_and_the_used_pairs_come_first():
+    """openusd_lbs.usda's meshes have zero weights among their influences: each point's capture holds the
+    file's non-zero (joint, weight) pairs, in the file's order, then unused slots (-1, 0)."""
+    source = USD_ASSETS / "openusd_lbs.usda"
+    if not source.exists():
+        pytest.skip(f"{source} is not in the shared assets")
+    stage = Usd.Stage.Open(str(source))
+    for skin in ws.load_usd(source).skins:
+        binding = UsdSkel.BindingAPI(stage.GetPrimAtPath(skin.path))
+        k = skin.capture.indices.shape[1]
+        joints = np.asarray(binding.GetJointIndicesPrimvar().Get()).reshape(-1, k)
+        weights = np.asarray(binding.GetJointWeightsPrimvar().Get()).reshape(-1, k)
+        joints = np.broadcast_to(joints, skin.capture.indices.shape)  # a constant binding: one row for all
+        weights = np.broadcast_to(weights, skin.capture.indices.shape)
+        for point in range(skin.capture.point_count):
+            used = weights[point] != 0
+            expected = list(zip(joints[point][used], weights[point][used], strict=True))
+            expected += [(-1, 0.0)] * (k - len(expected))
+            got = list(zip(skin.capture.indices[point], skin.capture.weights[point], strict=True))
+            assert [(int(j), float(w)) for j, w in got] == [(int(j), float(w)) for j, w in expected], (skin.path, point)
+
+
 def test_the_bake_command(tmp_path):
     source = features_scene(tmp_path / "features.usda")
     result = run_cli("bake", source, "-o", "baked.usda", "--frames", "2-4", "--device", "cpu", cwd=tmp_path)

@@ -365,8 +365,7 @@ def _check_skeleton(path: Path, skel, query) -> None:
             value = attribute.Get() if time is None else attribute.Get(time)
             if value is None:
                 continue
-            array = np.asarray([tuple(v.imaginary) + (v.real,) for v in value] if "Quat" in type(value).__name__
-                               else value, dtype=np.float64)  # fmt: skip
+            array = np.asarray(value, dtype=np.float64)  # a quaternion array reads (i, j, k, real)
             if not np.all(np.isfinite(array)):
                 at = "its default" if time is None else f"time {time:g}"
                 raise FileFormatError(f"{path}: {anim.GetPrim().GetPath()}.{attribute.GetName()}: not finite at {at}")
@@ -404,10 +403,13 @@ def _skin(path: Path, stage, query, skeleton, UsdGeom, with_faces: bool = True) 
         bad = indices[(indices < 0) | (indices >= len(joints))][0]
         raise FileFormatError(f"{where}.primvars:skel:jointIndices: joint {bad} of {len(joints)}")
     # A zero weight is no influence; the used pairs go first, as a Capture keeps them.
-    indices = np.where(weights != 0.0, indices, -1)
-    order = np.argsort(indices < 0, axis=1, kind="stable")
-    indices = np.take_along_axis(indices, order, axis=1).astype(np.int32)
-    weights = np.where(indices >= 0, np.take_along_axis(weights, order, axis=1), 0.0)
+    unused = weights == 0.0
+    if unused.any():
+        indices = np.where(unused, -1, indices)
+        order = np.argsort(indices < 0, axis=1, kind="stable")
+        indices = np.take_along_axis(indices, order, axis=1)
+        weights = np.where(indices >= 0, np.take_along_axis(weights, order, axis=1), 0.0)
+    indices = indices.astype(np.int32)
     capture = Capture(
         indices=indices,
         weights=weights,
