@@ -182,6 +182,27 @@ def test_mirror_takes_the_nearest_mirrored_point_with_names_swapped(rng, device)
         wt.mirror(random_capture(rng, points, 2, 1, paths=["L_leg/cregion 0", "spine"]), points, device=device)
 
 
+def test_mirror_finds_sources_past_the_first_search_radius(rng, device):
+    """Targets whose images are far from every source (no symmetry, one point far out) are found by the
+    widened searches, each the nearest source by a brute-force float64 search."""
+    right = rng.normal(size=(300, 3))
+    right[:, 0] = np.abs(right[:, 0]) + 0.05
+    left = rng.normal(size=(300, 3))
+    left[:, 0] = -np.abs(left[:, 0]) - 0.05
+    far = np.array([[-40.0, 3.0, -2.0]])
+    points = np.concatenate([right, left, far])
+    capture = random_capture(rng, points, regions=4, k=2, paths=[f"L_{i}/cregion 0" for i in range(2)]
+                             + [f"R_{i}/cregion 0" for i in range(2)])  # fmt: skip
+    mirrored = wt.mirror(capture, points, axis="x", device=device)
+    targets = np.arange(300, len(points))
+    images = points[targets] * [-1.0, 1.0, 1.0]
+    nearest = np.argmin(np.linalg.norm(right[None, :, :] - images[:, None, :], axis=2), axis=1)
+    partner = np.array([2, 3, 0, 1, -1])  # an unused slot's -1 indexes the last
+    np.testing.assert_array_equal(mirrored.indices[targets], partner[capture.indices[nearest]])
+    np.testing.assert_array_equal(mirrored.weights[targets], capture.weights[nearest])
+    np.testing.assert_array_equal(mirrored.indices[:300], capture.indices[:300])
+
+
 def test_transfer_is_exact_at_coinciding_points_and_harmonic_elsewhere(arm, device):
     mesh, rig = arm
     capture = ws.capture_regions(mesh.points, rig, max_influences=2)

@@ -221,6 +221,33 @@ def nearest_in_grid(
 
 
 @wp.kernel
+def mirror_influences(
+    first: int,
+    targets: wp.array(dtype=wp.int32),
+    sources: wp.array(dtype=wp.int32),
+    nearest: wp.array(dtype=wp.int32),
+    partners: wp.array(dtype=wp.int32),
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    # outputs
+    mirrored_indices: wp.array2d(dtype=wp.int32),
+    mirrored_weights: wp.array2d(dtype=wp.float32),
+):
+    """Target point ``targets[i]`` takes the pairs of source point ``sources[nearest[i]]``, each region
+    swapped for its partner (an unused slot's -1 kept). Launch: ``dim = targets of the chunk``, target
+    ``first + tid``."""
+    i = first + wp.tid()
+    target = targets[i]
+    source = sources[nearest[i]]
+    for k in range(indices.shape[1]):
+        region = indices[source, k]
+        if region >= 0:
+            region = partners[region]
+        mirrored_indices[target, k] = region
+        mirrored_weights[target, k] = weights[source, k]
+
+
+@wp.kernel
 def closest_on_surface(
     first: int,
     mesh: wp.uint64,
@@ -678,14 +705,26 @@ def mirror(
         return _with_weights(capture, capture.indices.copy(), capture.weights.copy())
     if not len(sources):
         raise UsageError(f"source: no point on the {source}{axis} side to mirror from")
-    images = points[targets].copy()
+    points32 = points.astype(np.float32)
+    images = points32[targets]
     images[:, a] = -images[:, a]
-    nearest = _nearest(points[sources], images, scale, _device(device), threads)
-    chosen = sources[nearest]
-    indices, weights = capture.indices.copy(), capture.weights.copy()
-    taken = capture.indices[chosen]
-    indices[targets] = np.append(partners, -1)[taken]  # an unused pair's -1 picks the appended -1
-    weights[targets] = capture.weights[chosen]
+    device = _device(device)
+    with _cpu_chunks(threads) if device.is_cpu else contextlib.nullcontext((None, None)) as (cache, pool):
+        nearest = _nearest(points32[sources], images, scale, device, cache, pool)
+        indices = wp.array(capture.indices, dtype=wp.int32, device=device)  # a copy: the untouched rows kept
+        weights = wp.array(capture.weights, dtype=wp.float32, device=device)
+        params = [
+            wp.array(targets.astype(np.int32), dtype=wp.int32, device=device),
+            wp.array(sources.astype(np.int32), dtype=wp.int32, device=device),
+            nearest,
+            wp.array(partners, dtype=wp.int32, device=device),
+            wp.array(capture.indices, dtype=wp.int32, device=device, copy=False),
+            wp.array(capture.weights, dtype=wp.float32, device=device, copy=False),
+            indices,
+            weights,
+        ]
+        launch_items(mirror_influences, device, len(targets), params, cache=cache, pool=pool)
+        indices, weights = indices.numpy(), weights.numpy()
     return _with_weights(capture, indices, weights)
 
 
@@ -700,31 +739,36 @@ def _cpu_chunks(threads: int | None):
         pool.close()
 
 
-def _nearest(grid_points: np.ndarray, queries: np.ndarray, scale: float, device, threads: int | None) -> np.ndarray:
-    """Index of the grid point nearest each query (a hash grid; the radius doubled for queries it missed);
-    on the CPU in query chunks on ``threads`` cores."""
-    grid_array = wp.array(grid_points.astype(np.float32), dtype=wp.vec3, device=device)
-    count = len(grid_points)
-    radius = max(scale, 1e-6) * 2.0 / max(count, 1) ** 0.5  # a mesh is a surface: spacing ~ size / sqrt(N)
-    found = np.full(len(queries), -1, dtype=np.int64)
-    pending = np.arange(len(queries))
-    with _cpu_chunks(threads) as (cache, pool):  # the pool, on the CPU, across every radius
-        while len(pending):
-            cells = int(np.clip(scale / radius, 1, 128))
-            grid = wp.HashGrid(cells, cells, cells, device=device)
-            grid.build(grid_array, radius)
-            query_array = wp.array(queries[pending].astype(np.float32), dtype=wp.vec3, device=device)
-            nearest = wp.empty(len(pending), dtype=wp.int32, device=device)
-            distances = wp.empty(len(pending), dtype=wp.float32, device=device)
-            params = [grid.id, grid_array, query_array, float(radius), nearest, distances]
-            launch_items(nearest_in_grid, device, len(pending), params, cache=cache, pool=pool)
-            hits = nearest.numpy()
-            found[pending[hits >= 0]] = hits[hits >= 0]
-            pending = pending[hits < 0]
-            radius *= 2.0
-            if radius > 4.0 * max(scale, 1e-6) + float(np.abs(queries).max(initial=0.0)) * 4.0:
-                raise UsageError("points: a mirror image is farther from every source point than the mesh is wide")
-    return found
+def _nearest(grid_points: np.ndarray, queries: np.ndarray, scale: float, device, cache, pool):
+    """wp.array of int32 on ``device``: the index of the grid point nearest each query (float32 [n, 3];
+    a hash grid, the radius doubled for queries it missed); on the CPU in query chunks on ``pool``."""
+    grid_array = wp.array(grid_points, dtype=wp.vec3, device=device)
+    radius = max(scale, 1e-6) * 2.0 / max(len(grid_points), 1) ** 0.5  # a surface: spacing ~ size / sqrt(N)
+    found = None  # host int32 [queries], once a pass has missed some
+    pending = None  # the queries still missed (None: all of them, before the first pass)
+    while True:
+        cells = int(np.clip(scale / radius, 1, 128))
+        grid = wp.HashGrid(cells, cells, cells, device=device)
+        grid.build(grid_array, radius)
+        asked = queries if pending is None else queries[pending]
+        nearest = wp.empty(len(asked), dtype=wp.int32, device=device)
+        distances = wp.empty(len(asked), dtype=wp.float32, device=device)
+        params = [grid.id, grid_array, wp.array(asked, dtype=wp.vec3, device=device), float(radius), nearest, distances]
+        launch_items(nearest_in_grid, device, len(asked), params, cache=cache, pool=pool)
+        hits = nearest.numpy()
+        missed = hits < 0
+        if pending is None and not missed.any():
+            return nearest  # every query found in one pass: no host round trip of the result
+        if found is None:
+            found, pending = hits, np.nonzero(missed)[0]
+        else:
+            found[pending[~missed]] = hits[~missed]
+            pending = pending[missed]
+        if not len(pending):
+            return wp.array(found, dtype=wp.int32, device=device)
+        radius *= 2.0
+        if radius > 4.0 * max(scale, 1e-6) + float(np.abs(queries).max(initial=0.0)) * 4.0:
+            raise UsageError("points: a mirror image is farther from every source point than the mesh is wide")
 
 
 def transfer(
