@@ -17,6 +17,8 @@ on the Deformer's worker threads (the step's chunks all finish before the next s
 skinning does; the face normals (a scatter) and the rest offsets run in one launch.
 """
 
+import itertools
+
 import numpy as np
 import warp as wp
 
@@ -36,19 +38,23 @@ def mesh_neighbours(faces: np.ndarray, point_count: int) -> tuple[np.ndarray, np
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if faces.size and (faces.min() < 0 or faces.max() >= point_count):
         raise UsageError(f"faces: a corner is past the mesh's {point_count} points")
-    a, b, c = faces.T
-    n = max(point_count, 1)
-    # Every edge both ways as a key source * n + target, sorted (nearly sorted already: numpy's stable
+    # Every edge both ways as a key source << 32 | target, sorted (nearly sorted already: numpy's stable
     # sort is fast on it), repeats dropped, then a corner's edges to itself. np.unique does the same but is
     # many times slower on 10M+ keys.
-    keys = np.concatenate([a * n + b, b * n + c, c * n + a, b * n + a, c * n + b, a * n + c])
+    corners = [np.ascontiguousarray(faces[:, i], dtype=np.uint64) for i in range(3)]
+    keys = np.empty(6 * len(faces), dtype=np.uint64)
+    for slot, (source, target) in enumerate(itertools.permutations(corners, 2)):
+        part = keys[slot * len(faces) : (slot + 1) * len(faces)]
+        np.left_shift(source, np.uint64(32), out=part)
+        np.bitwise_or(part, target, out=part)
     keys.sort(kind="stable")
     if len(keys):
         first = np.empty(len(keys), dtype=bool)
         first[0] = True
         np.not_equal(keys[1:], keys[:-1], out=first[1:])
         keys = keys[first]
-    sources, targets = np.divmod(keys, n)
+    sources = (keys >> np.uint64(32)).astype(np.int64)
+    targets = keys.astype(np.uint32).astype(np.int64)
     keep = sources != targets
     sources, targets = sources[keep], targets[keep]
     starts = np.zeros(point_count + 1, dtype=np.int64)
