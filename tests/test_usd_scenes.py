@@ -356,10 +356,10 @@ def test_a_bake_written_as_value_clips_opens_as_usdskels_stage(tmp_path):
 
 
 def test_value_clips_of_a_frame_each_samples_between_frames_and_a_usda_output(tmp_path, monkeypatch):
-    from warp_skin.pipeline import bake
+    from warp_skin.pipeline.bake import clips
 
     # A chunk a frame (more chunks than writers can hold at once), samples between whole frames, 30 fps.
-    monkeypatch.setattr(bake, "CHUNK_BYTES", 1)
+    monkeypatch.setattr(clips, "CHUNK_BYTES", 1)
     source = features_scene(tmp_path / "features.usda", method="classicLinear")
     report = assert_bakes_agree(source, tmp_path, suffix=".usda", clip_writers=2)
     layers = sorted(p.name for p in report.clips.iterdir() if p.name not in ("ours.manifest.usda", "ours.rest.usdc"))
@@ -369,14 +369,14 @@ def test_value_clips_of_a_frame_each_samples_between_frames_and_a_usda_output(tm
 
 
 def test_a_failed_clip_bake_leaves_an_older_output_and_its_clips_as_they_were(tmp_path, monkeypatch):
-    from warp_skin.pipeline import bake
+    from warp_skin.pipeline.bake import clips, usdskel
 
     source = several_roots_scene(tmp_path / "two.usda")
     bake_usd(source, tmp_path / "out.usdc", device="cpu", clip_writers=2)
     before = {p.name: p.read_bytes() for p in [tmp_path / "out.usdc", *(tmp_path / "out.clips").iterdir()]}
-    monkeypatch.setattr(bake, "CHUNK_BYTES", 1)  # a layer a frame: some written before the fault
-    frame = bake._clip_frame
-    monkeypatch.setattr(bake, "_clip_frame", lambda w, b, time: frame(w, b, time) if time < 3 else _fault())
+    monkeypatch.setattr(clips, "CHUNK_BYTES", 1)  # a layer a frame: some written before the fault
+    frame = usdskel._clip_frame
+    monkeypatch.setattr(usdskel, "_clip_frame", lambda w, b, time: frame(w, b, time) if time < 3 else _fault())
     with pytest.raises(OSError, match="disk full"):
         bake_usd(source, tmp_path / "out.usdc", device="cpu", clip_writers=2)
     after = {p.name: p.read_bytes() for p in [tmp_path / "out.usdc", *(tmp_path / "out.clips").iterdir()]}
