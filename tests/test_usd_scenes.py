@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -347,12 +348,16 @@ def test_a_bake_written_as_value_clips_opens_as_usdskels_stage(tmp_path):
     source = USD_ASSETS / "openusd_lbs.usda"
     if not source.is_file():
         pytest.skip(f"{source} is not here (../shared/assets/usd)")
+    shared = Path("/dev/shm")
+    chunks_before = set(shared.glob("warp_skin_clips_*")) if shared.is_dir() else set()
     report = assert_bakes_agree(source, tmp_path, clip_writers=2)
     assert report.clips == tmp_path / "ours.clips"
     assert sorted(p.name for p in report.clips.iterdir()) == [
         "ours.1-15.usdc", "ours.16-30.usdc", "ours.manifest.usda", "ours.rest.usdc"
     ]  # fmt: skip
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left
+    if shared.is_dir():  # the chunks' shared buffers are gone
+        assert set(shared.glob("warp_skin_clips_*")) == chunks_before
 
 
 def test_value_clips_of_a_frame_each_samples_between_frames_and_a_usda_output(tmp_path, monkeypatch):

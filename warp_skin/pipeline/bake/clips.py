@@ -24,12 +24,13 @@ clips as they were.
 from __future__ import annotations
 
 import contextlib
+import mmap
 import multiprocessing
 import os
 import shutil
 import sys
 import tempfile
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,8 +44,8 @@ __all__ = ["CHUNK_BYTES", "MAX_CLIP_WRITERS", "ClipJob", "ClipPrim", "ClipWriter
 
 CHUNK_BYTES = 128 << 20
 """A chunk's samples at most (its shared buffer), unless one frame is larger. Each chunk's layer also holds
-the next chunk's first frame, so larger chunks write fewer repeated frames; at most a chunk a writer
-and the two being filled are in memory at once."""
+the next chunk's first frame, so larger chunks write fewer repeated frames; at most a chunk a writer,
+the two being filled and the next one (made ready) are in memory at once."""
 
 MAX_CLIP_WRITERS = 256
 """Writer processes a bake may start, at most."""
@@ -149,13 +150,35 @@ def _writers_lost() -> UsageError:
     )
 
 
+def shared_buffer(path: Path, shape: tuple[int, ...]) -> np.ndarray:
+    """A float32 array of ``shape`` over a new file at ``path``, shared with any process that maps the file.
+
+    On Linux the file's pages are allocated (``posix_fallocate``) and mapped (``MAP_POPULATE``) here, in
+    two calls, so that writing into the array takes no page fault (a fault a 4 KiB page otherwise), and a
+    full ``/dev/shm`` is an ``OSError`` now rather than a bus error at the first write past its end.
+    Elsewhere a ``numpy.memmap``.
+    """
+    if not (hasattr(os, "posix_fallocate") and hasattr(mmap, "MAP_POPULATE")):
+        return np.memmap(path, dtype=np.float32, mode="w+", shape=shape)
+    count = int(np.prod(shape))
+    size = 4 * max(count, 1)  # a mapping is never empty
+    handle = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
+    try:
+        os.posix_fallocate(handle, 0, size)
+        mapping = mmap.mmap(handle, size, flags=mmap.MAP_SHARED | mmap.MAP_POPULATE)
+    finally:
+        os.close(handle)
+    return np.frombuffer(mapping, dtype=np.float32, count=count).reshape(shape)
+
+
 class _Chunk:
-    """A chunk being filled: its shared buffer ([frames + 1, rows, 3]: its frames, then the next chunk's
-    first, so that a clip interpolates up to the next clip's first sample as one layer would) and times."""
+    """A chunk of ``frames`` frames: its shared buffer ([frames + 1, rows, 3]: its frames, then the next
+    chunk's first, so that a clip interpolates up to the next clip's first sample as one layer would) and
+    the times given so far."""
 
     def __init__(self, path: Path, frames: int, rows: int):
-        self.path = path
-        self.buffer = np.memmap(path, dtype=np.float32, mode="w+", shape=(frames + 1, rows, 3))
+        self.path, self.frames = path, frames
+        self.buffer = shared_buffer(path, (frames + 1, rows, 3))
         self.times: list[float] = []
 
 
@@ -184,9 +207,13 @@ class ClipWriters:
         self._prims: tuple[ClipPrim, ...] = ()
         self._rows = 0
         self._frames_a_chunk = 1
+        self._frames_unassigned = 0  # frames to come that no chunk made has room for
         self._filling: _Chunk | None = None
         self._full: _Chunk | None = None
         self._made = 0  # chunks made, for their buffers' names
+        # The next chunk's buffer is made on this thread while the one before fills (no Warp, no usd-core).
+        self._maker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="warp_skin_clip_chunks")
+        self._next: Future | None = None
 
     def __enter__(self) -> ClipWriters:
         return self
@@ -195,7 +222,8 @@ class ClipWriters:
         for future, _ in self._pending:
             future.cancel()
         self._pool.shutdown(wait=True, cancel_futures=True)
-        self._filling = self._full = None
+        self._maker.shutdown(wait=True, cancel_futures=True)
+        self._filling = self._full = self._next = None
         shutil.rmtree(self._scratch, ignore_errors=True)
         if not self._committed:
             shutil.rmtree(self._folder, ignore_errors=True)
@@ -210,6 +238,18 @@ class ClipWriters:
         by_size = max(1, CHUNK_BYTES // max(1, 12 * offset))
         by_writers = -(-frame_count // self._count)  # a chunk a writer, where chunks that size fit
         self._frames_a_chunk = max(1, min(by_size, by_writers))
+        self._frames_unassigned = frame_count
+        self._next = self._make_chunk()
+
+    def _make_chunk(self) -> Future | None:
+        """The next chunk (the last one just big enough), made on the maker thread; None: every frame to
+        come has its chunk."""
+        frames = min(self._frames_a_chunk, self._frames_unassigned)
+        if frames <= 0:
+            return None
+        self._frames_unassigned -= frames
+        self._made += 1
+        return self._maker.submit(_Chunk, self._scratch / f"chunk{self._made}.f32", frames, self._rows)
 
     @property
     def prims(self) -> tuple[ClipPrim, ...]:
@@ -220,8 +260,10 @@ class ClipWriters:
         """shape [rows, 3] float32: the buffer rows to compute the frame at ``time`` into (each prim's rows
         from its :attr:`ClipPrim.offset`). Times come in increasing order."""
         if self._filling is None:
-            self._made += 1
-            self._filling = _Chunk(self._scratch / f"chunk{self._made}.f32", self._frames_a_chunk, self._rows)
+            if self._next is None:
+                raise UsageError("ClipWriters.frame: more frames than start() was told of")
+            self._filling = self._next.result()
+            self._next = self._make_chunk()  # made while this one fills
         chunk = self._filling
         chunk.times.append(float(time))
         return chunk.buffer[len(chunk.times) - 1]
@@ -234,13 +276,14 @@ class ClipWriters:
             self._full.buffer[-1] = chunk.buffer[len(chunk.times) - 1]
             self._submit(self._full, chunk.times[-1])
             self._full = None
-        if len(chunk.times) == self._frames_a_chunk:
+        if len(chunk.times) == chunk.frames:
             self._full, self._filling = chunk, None
 
     def _submit(self, chunk: _Chunk, next_time: float | None) -> None:
         own = tuple(chunk.times)
         times = own if next_time is None else (*own, next_time)
-        chunk.buffer.flush()
+        if isinstance(chunk.buffer, np.memmap):
+            chunk.buffer.flush()
         chunk.buffer = None
         name = f"{self.output.stem}.{own[0]:g}-{own[-1]:g}.usdc"
         label = str(clip_folder(self.output) / name)
