@@ -117,20 +117,22 @@ def frames_after_the_first(
     folder: Path, mesh: Path, capture: Path, suffix: str, frames: int, tag: str, device: str
 ) -> float:
     """Seconds a frame after the first, in this (warm) process, through the same path ``animate`` runs
-    (``animate_frames`` into ``write_frames``): the time from the first frame written to the last, over
-    frames - 1. For a USD cache (one file, written as frames come and saved at the end) the whole run
-    less a one-frame run's, over frames - 1."""
+    (``animate_frames`` into ``write_frames``, a frame a file reusing written frames' arrays): the time from
+    the first frame written to the last, over frames - 1. For a USD cache (one file, written as frames come
+    and saved at the end) the whole run less a one-frame run's, over frames - 1."""
     import warp_skin as ws
     from warp_skin.pipeline.animation import RigSource, animate_frames, write_frames
+    from warp_skin.pipeline.writers import writer_for
 
     source = RigSource(ws.load_mesh(mesh), ws.load_capture(capture), ws.Rig.load(RIG))
     output = folder / tag / (f"x.{suffix}" if suffix in SEQUENCE_FILES else f"x.$F4.{suffix}")
+    reuse = writer_for(output).frames_held  # as warp-skin animate runs: written frames' arrays reused
 
     def run(count: int) -> tuple[float, list]:
         stamps = []
         start = time.perf_counter()
-        write_frames(output, source.skins[0].mesh, animate_frames(source, [float(f) for f in range(1, count + 1)],
-                     device=device), on_frame=lambda frame: stamps.append(time.perf_counter()))  # fmt: skip
+        deformed = animate_frames(source, [float(f) for f in range(1, count + 1)], device=device, reuse_buffers=reuse)
+        write_frames(output, source.skins[0].mesh, deformed, on_frame=lambda frame: stamps.append(time.perf_counter()))
         return time.perf_counter() - start, stamps
 
     if suffix in SEQUENCE_FILES:

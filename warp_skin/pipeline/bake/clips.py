@@ -14,8 +14,11 @@ saves the chunk's clip layer. Beside ``wave.usdc``:
   output weaker than the clips, so that the stage's defaults are BakeSkinning's (a default in the
   output's own layer would hide the clips' samples).
 
-The writers are forked where this process has one thread (Linux), else started by a fork server (or
-spawned where there is none), as a forked child of a threaded process can deadlock; as with any
+The writers are forked where this process has one thread (Linux), else started by Python's fork server
+(or spawned where there is none), as a forked child of a threaded process can deadlock. The fork server
+is asked to preload usd-core and this module (:data:`FORK_SERVER_PRELOAD`, through
+``multiprocessing.set_forkserver_preload``, which replaces a list set before; a server already running
+keeps its own), so that a writer starts in milliseconds rather than importing them; as with any
 process pool, a script that bakes must guard its entry point (``if __name__ == "__main__":``). The clips
 go to a temporary folder renamed into place at the end, so a failed bake leaves an older output and its
 clips as they were.
@@ -40,7 +43,16 @@ import numpy as np
 from ...errors import FileFormatError, UsageError
 from ...io.usd import vt_points
 
-__all__ = ["CHUNK_BYTES", "MAX_CLIP_WRITERS", "ClipJob", "ClipPrim", "ClipWriters", "clip_folder", "write_clip"]
+__all__ = [
+    "CHUNK_BYTES",
+    "FORK_SERVER_PRELOAD",
+    "MAX_CLIP_WRITERS",
+    "ClipJob",
+    "ClipPrim",
+    "ClipWriters",
+    "clip_folder",
+    "write_clip",
+]
 
 CHUNK_BYTES = 128 << 20
 """A chunk's samples at most (its shared buffer), unless one frame is larger. Each chunk's layer also holds
@@ -121,12 +133,16 @@ def _write_clip(job: ClipJob) -> str:
 
 
 def _prepare_writer() -> None:
-    """A writer's start: usd-core imported before its first chunk comes; an interrupt (Ctrl-C reaches the
-    whole process group) left to the baking process, which stops the writers and removes their layers."""
+    """A writer's start: usd-core imported and its first use made (the schema registry, the crate format)
+    before the first chunk comes; an interrupt (Ctrl-C reaches the whole process group) left to the baking
+    process, which stops the writers and removes their layers."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from pxr import Sdf, Usd, UsdGeom  # noqa: F401
+    from pxr import Sdf, Usd, UsdGeom
+
+    stage = Usd.Stage.Open(Sdf.Layer.CreateAnonymous(".usdc"))
+    UsdGeom.PointBased(stage.OverridePrim("/Warm")).CreatePointsAttr().Set(vt_points(1)[0], 1.0)
 
 
 def _single_threaded() -> bool:
@@ -136,11 +152,20 @@ def _single_threaded() -> bool:
         return False
 
 
+FORK_SERVER_PRELOAD = ("__main__", "pxr.Sdf", "pxr.Usd", "pxr.UsdGeom", "pxr.Vt", __name__)
+"""What the fork server imports as it starts (Python's default, ``__main__``, first), so that each writer
+forked from it starts with usd-core and this module loaded rather than importing them itself."""
+
+
 def _context():
     if sys.platform.startswith("linux") and _single_threaded():
         return multiprocessing.get_context("fork")
-    methods = multiprocessing.get_all_start_methods()
-    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    # The process's one fork server takes the list when it starts (a server already running keeps its own).
+    context.set_forkserver_preload(list(FORK_SERVER_PRELOAD))
+    return context
 
 
 def _writers_lost() -> UsageError:
