@@ -395,6 +395,38 @@ def _fault():
     raise OSError(28, "disk full")
 
 
+def test_clip_chunks_go_to_the_temporary_folder_where_shared_memory_has_no_room(tmp_path, monkeypatch):
+    import tempfile
+
+    from warp_skin.pipeline.bake import clips
+
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setattr(clips, "SHARED_MEMORY", tmp_path / "no-shm")  # no such folder: no room
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    chosen = []
+    folder_for = clips._scratch_folder
+    monkeypatch.setattr(clips, "_scratch_folder", lambda needed: chosen.append(folder_for(needed)) or chosen[-1])
+    (tmp_path / "out").mkdir()
+    assert_bakes_agree(several_roots_scene(tmp_path / "two.usda"), tmp_path / "out", clip_writers=2)
+    assert [folder.parent for folder in chosen] == [scratch]
+    assert list(scratch.iterdir()) == []  # the chunks gone with the bake
+
+
+def test_a_chunk_with_no_room_is_one_error_naming_its_folder_and_nothing_is_written(tmp_path, monkeypatch):
+    from warp_skin.pipeline.bake import clips
+
+    def no_room(path, shape):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(clips, "shared_buffer", no_room)
+    source = several_roots_scene(tmp_path / "two.usda")
+    with pytest.raises(ws.FileFormatError, match=r"warp_skin_clips_\w+: no room for a \d+ MB chunk of clip frames "
+                       r"\(No space left on device\)"):  # fmt: skip
+        bake_usd(source, tmp_path / "out.usdc", device="cpu", clip_writers=2)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["two.usda"]
+
+
 def test_the_bake_command_writes_value_clips(tmp_path):
     source = several_roots_scene(tmp_path / "two.usda")
     result = run_cli("bake", source, "-o", "baked.usdc", "--clip-writers", "2", "--device", "cpu", cwd=tmp_path)
@@ -426,5 +458,8 @@ def test_a_script_baking_with_clip_writers_outside_a_main_guard_gets_one_clear_e
     )
     result = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=240)
     assert result.returncode == 1
-    assert "UsageError: clip_writers: a writer process ended abruptly" in result.stderr.splitlines()[-1]
+    # Python's resource tracker may warn after it of the semaphores the writers' own runs of the script
+    # left (its lines name it); the last line besides is ours.
+    lines = [line for line in result.stderr.splitlines() if "resource_tracker" not in line]
+    assert "UsageError: clip_writers: a writer process ended abruptly" in lines[-1]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["two.usda", "unguarded.py"]

@@ -3,8 +3,8 @@
 The animated point prims' samples are written as value-clip layers side by side rather than one after
 another in the baking process (usd-core's ``Set`` and ``Save`` hold Python's GIL: threads would take
 turns). The baking process computes each frame into a chunk's shared buffer (a file in ``/dev/shm`` where
-there is one) and hands the full chunk to a writer process, which copies it into usd-core's arrays and
-saves the chunk's clip layer. Beside ``wave.usdc``:
+it has room for the chunks alive at once, else in the temporary folder) and hands the full chunk to a
+writer process, which copies it into usd-core's arrays and saves the chunk's clip layer. Beside ``wave.usdc``:
 
 - ``wave.clips/wave.<first>-<last>.usdc``: a chunk's samples of every clipped prim's ``points``,
   ``normals`` (where baked) and ``extent``, and the next chunk's first sample (so that a reader between
@@ -180,7 +180,7 @@ def shared_buffer(path: Path, shape: tuple[int, ...]) -> np.ndarray:
 
     On Linux the file's pages are allocated (``posix_fallocate``) and mapped (``MAP_POPULATE``) here, in
     two calls, so that writing into the array takes no page fault (a fault a 4 KiB page otherwise), and a
-    full ``/dev/shm`` is an ``OSError`` now rather than a bus error at the first write past its end.
+    folder without room is an ``OSError`` here rather than a bus error at the first write past its end.
     Elsewhere a ``numpy.memmap``.
     """
     if not (hasattr(os, "posix_fallocate") and hasattr(mmap, "MAP_POPULATE")):
@@ -196,6 +196,22 @@ def shared_buffer(path: Path, shape: tuple[int, ...]) -> np.ndarray:
     return np.frombuffer(mapping, dtype=np.float32, count=count).reshape(shape)
 
 
+SHARED_MEMORY = Path("/dev/shm")
+"""Where the chunks go when it has room for them (a memory file system); else the system's temporary folder."""
+
+
+def _scratch_folder(needed: int) -> Path:
+    """A new folder for chunks taking up to ``needed`` bytes: in :data:`SHARED_MEMORY` where it is a folder
+    with that much free (a container's is often 64 MB), else in the system's temporary folder (on disk:
+    slower, but it holds them)."""
+    try:
+        status = os.statvfs(SHARED_MEMORY)
+        free = status.f_bavail * status.f_frsize
+    except (OSError, AttributeError):  # no such folder, or no statvfs (Windows)
+        free = 0
+    return Path(tempfile.mkdtemp(prefix="warp_skin_clips_", dir=SHARED_MEMORY if free >= needed else None))
+
+
 class _Chunk:
     """A chunk of ``frames`` frames: its shared buffer ([frames + 1, rows, 3]: its frames, then the next
     chunk's first, so that a clip interpolates up to the next clip's first sample as one layer would) and
@@ -203,7 +219,13 @@ class _Chunk:
 
     def __init__(self, path: Path, frames: int, rows: int):
         self.path, self.frames = path, frames
-        self.buffer = shared_buffer(path, (frames + 1, rows, 3))
+        try:
+            self.buffer = shared_buffer(path, (frames + 1, rows, 3))
+        except OSError as error:
+            size = 12 * (frames + 1) * rows / 1e6
+            raise FileFormatError(
+                f"{path.parent}: no room for a {size:.0f} MB chunk of clip frames ({error.strerror or error})"
+            ) from None
         self.times: list[float] = []
 
 
@@ -223,8 +245,7 @@ class ClipWriters:
         for _ in range(count):  # every writer starts now and imports usd-core while the bake reads its stage
             self._submit_job(int)
         self._count = count
-        shared = Path("/dev/shm")
-        self._scratch = Path(tempfile.mkdtemp(prefix="warp_skin_clips_", dir=shared if shared.is_dir() else None))
+        self._scratch: Path | None = None  # the chunks' folder, made by start()
         self._folder = Path(tempfile.mkdtemp(prefix=f".{self.output.stem}.clips.", dir=self.output.parent))
         self._committed = False
         self._pending: list[tuple[Future, Path]] = []
@@ -249,7 +270,8 @@ class ClipWriters:
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._maker.shutdown(wait=True, cancel_futures=True)
         self._filling = self._full = self._next = None
-        shutil.rmtree(self._scratch, ignore_errors=True)
+        if self._scratch is not None:
+            shutil.rmtree(self._scratch, ignore_errors=True)
         if not self._committed:
             shutil.rmtree(self._folder, ignore_errors=True)
 
@@ -264,6 +286,8 @@ class ClipWriters:
         by_writers = -(-frame_count // self._count)  # a chunk a writer, where chunks that size fit
         self._frames_a_chunk = max(1, min(by_size, by_writers))
         self._frames_unassigned = frame_count
+        # At most a chunk a writer, the two being filled and the next are alive at once.
+        self._scratch = _scratch_folder((self._count + 3) * 4 * (self._frames_a_chunk + 1) * self._rows * 3)
         self._next = self._make_chunk()
 
     def _make_chunk(self) -> Future | None:
