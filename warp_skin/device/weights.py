@@ -227,11 +227,9 @@ def mirror_influences(
     sources: wp.array(dtype=wp.int32),
     nearest: wp.array(dtype=wp.int32),
     partners: wp.array(dtype=wp.int32),
+    # in and out: the source rows read, the target rows written (no point is both)
     indices: wp.array2d(dtype=wp.int32),
     weights: wp.array2d(dtype=wp.float32),
-    # outputs
-    mirrored_indices: wp.array2d(dtype=wp.int32),
-    mirrored_weights: wp.array2d(dtype=wp.float32),
 ):
     """Target point ``targets[i]`` takes the pairs of source point ``sources[nearest[i]]``, each region
     swapped for its partner (an unused slot's -1 kept). Launch: ``dim = targets of the chunk``, target
@@ -243,8 +241,8 @@ def mirror_influences(
         region = indices[source, k]
         if region >= 0:
             region = partners[region]
-        mirrored_indices[target, k] = region
-        mirrored_weights[target, k] = weights[source, k]
+        indices[target, k] = region
+        weights[target, k] = weights[source, k]
 
 
 @wp.kernel
@@ -711,15 +709,14 @@ def mirror(
     device = _device(device)
     with _cpu_chunks(threads) if device.is_cpu else contextlib.nullcontext((None, None)) as (cache, pool):
         nearest = _nearest(points32[sources], images, scale, device, cache, pool)
-        indices = wp.array(capture.indices, dtype=wp.int32, device=device)  # a copy: the untouched rows kept
+        # Copies (the capture is left as it is), whose target rows the kernel overwrites.
+        indices = wp.array(capture.indices, dtype=wp.int32, device=device)
         weights = wp.array(capture.weights, dtype=wp.float32, device=device)
         params = [
             wp.array(targets.astype(np.int32), dtype=wp.int32, device=device),
             wp.array(sources.astype(np.int32), dtype=wp.int32, device=device),
             nearest,
             wp.array(partners, dtype=wp.int32, device=device),
-            wp.array(capture.indices, dtype=wp.int32, device=device, copy=False),
-            wp.array(capture.weights, dtype=wp.float32, device=device, copy=False),
             indices,
             weights,
         ]

@@ -136,14 +136,15 @@ def bake_usd(
         progress: called with (frames done, frames in all) after each frame.
         clip_writers: 0 writes every sample into the output's layer, as BakeSkinning does. N > 0: the
             animated point prims' samples go to value-clip layers written by N worker processes, in
-            ``<stem>.clips/`` beside the output (see this module's docstring); the output opens
+            ``<stem>.clips/`` beside the output (see :mod:`warp_skin.pipeline.bake.clips`); the output opens
             as the same stage, its defaults from a sublayer there. The frames are then baked in
             increasing order.
 
     Raises:
         MissingPackageError: usd-core is not installed.
         FileFormatError, ShapeError: what :func:`warp_skin.io.usd_scene.load_usd` and the blend shape
-            weights refuse, naming the file and the prim or attribute.
+            weights refuse, naming the file and the prim or attribute. FileFormatError also: a clip
+            chunk with no room in its folder, or a clip layer that cannot be written, named.
     """
     require("pxr", "usd", "USD baking")
 
