@@ -165,8 +165,9 @@ def point_attribute(tree, name):
         (lambda t: point_attribute(t, "boneCapture")[7]["rawpagedata"].__setitem__(0, 5), "names region 5 of 2"),
         (lambda t: t[t.index("primitives") + 1][0][0].__setitem__(1, "NURBSCurve"), "unsupported primitive type"),
         (lambda t: point_attribute(t, "P")[-1]["rawpagedata"].pop(), "16 values of paged data"),
+        (lambda t: t[t.index("attributes") + 1][1][0].pop(), "point attribute 0: not a header and a body"),
     ],
-    ids=["page count", "nan weight", "region index", "primitive type", "short pages"],
+    ids=["page count", "nan weight", "region index", "primitive type", "short pages", "no body"],
 )
 def test_bad_files_give_one_line_errors(tmp_path, mutate, match):
     path = damaged(tmp_path, "bad.geo", mutate)

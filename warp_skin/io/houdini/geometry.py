@@ -68,21 +68,27 @@ class GeometryFile:
 
     # --- attributes ---
     def _attributes(self, klass: str) -> list:
+        """The class's attributes as ``(header, body)`` pairs, each entry checked to be both."""
         attributes = self.tree.get("attributes")
         if attributes is None:
             return []
-        return list(_flat(attributes).get(_CLASSES[klass]) or [])
+        pairs = []
+        for i, entry in enumerate(_flat(attributes).get(_CLASSES[klass]) or []):
+            if not isinstance(entry, list) or len(entry) != 2:
+                raise GeometryFormatError(f"{klass} attribute {i}: not a header and a body")
+            pairs.append((entry[0], entry[1]))
+        return pairs
 
     def attribute(self, klass: str, name: str):
         """The ``(header, body)`` of an attribute, or None."""
-        for entry in self._attributes(klass):
-            header = _flat(entry[0])
+        for header, body in self._attributes(klass):
+            header = _flat(header)
             if header.get("name") == name:
-                return header, _flat(entry[1])
+                return header, _flat(body)
         return None
 
     def attribute_names(self, klass: str) -> list[str]:
-        return [_flat(entry[0]).get("name") for entry in self._attributes(klass)]
+        return [_flat(header).get("name") for header, _ in self._attributes(klass)]
 
     def numeric(self, klass: str, name: str) -> np.ndarray | None:
         """A numeric attribute as shape [count, size], or None if absent."""
@@ -139,6 +145,7 @@ class GeometryFile:
         self._attribute_list(klass).append(Flat([header, body]))
 
     def remove_attribute(self, klass: str, name: str) -> None:
+        self._attributes(klass)  # every entry checked to be a header and a body
         entries = self._attribute_list(klass)
         entries[:] = [e for e in entries if _flat(e[0]).get("name") != name]
 
