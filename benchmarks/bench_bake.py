@@ -16,10 +16,10 @@ floors, measured here on the same bytes:
 - alembic: the frames' positions and normals through ``imath.V3fArrayFromBuffer`` and an
   ``OPolyMeshSchema``'s ``set``: one Ogawa ``.abc`` (``.abc``, the ``alembic`` extra).
 
-Targets (issue 25): PLY within 2x of raw, .bgeo.sc within 2x of blosc, .usdc within 1.5x of usd-core,
-OBJ within 4x of raw; start-up under 1 s plus the time to read the input (read in a fresh process, as
-the run reads it: the reader's imports, trimesh for a PLY, are part of reading). Alembic has no target of its
-own in the issue: it is held to the USD cache's, 1.5x of its library's floor.
+Each floor is the median of ``--repeats`` runs, as the frames are. Targets (issue 36): PLY within 1.5x of
+raw, OBJ within 3x, .bgeo.sc within 1.3x of blosc, .abc within 1.2x of Alembic, .usdc at most its
+library's floor; start-up under 0.5 s plus the time to read the input (read in a fresh process, as the
+run reads it: the reader's imports, trimesh for a PLY, are part of reading).
 
     python benchmarks/bench_bake.py                      # 200k points, 48 frames, every format
     python benchmarks/bench_bake.py --points 1000000 --formats ply bgeo.sc usdc
@@ -42,12 +42,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "examples" / "arm_rig.json"
 TARGETS = {
-    "ply": ("raw", 2.0),
-    "bgeo.sc": ("blosc", 2.0),
-    "usdc": ("usd-core", 1.5),
-    "abc": ("alembic", 1.5),  # the issue names no target for Alembic: the USD cache's, against its own library
-    "obj": ("raw", 4.0),
+    "ply": ("raw", 1.5),
+    "bgeo.sc": ("blosc", 1.3),
+    "usdc": ("usd-core", 1.0),
+    "abc": ("alembic", 1.2),
+    "obj": ("raw", 3.0),
 }
+START_UP_TARGET = 0.5  # seconds beyond the fresh read
 SEQUENCE_FILES = ("usdc", "abc")  # one file a sequence, written as frames come
 
 
@@ -232,6 +233,17 @@ def alembic_floor(folder: Path, cache: Path) -> float:
     return (time.perf_counter() - start) / len(frames)
 
 
+def format_floor(suffix: str, folder: Path, outputs: list[Path]) -> float:
+    """Seconds a frame of ``suffix``'s floor on the frames of ``outputs`` (the files of a run)."""
+    if suffix == "usdc":
+        return usd_floor(folder, outputs[0])
+    if suffix == "abc":
+        return alembic_floor(folder, outputs[0])
+    if suffix == "bgeo.sc":
+        return blosc_floor(folder, outputs)
+    return raw_floor(folder, [path.stat().st_size for path in outputs])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=200_000)
@@ -271,14 +283,7 @@ def main() -> None:
             )
             outputs = sorted((folder / f"many_{suffix}").iterdir())
             floor_name, target = TARGETS[suffix]
-            if suffix == "usdc":
-                floor = usd_floor(folder, outputs[0])
-            elif suffix == "abc":
-                floor = alembic_floor(folder, outputs[0])
-            elif suffix == "bgeo.sc":
-                floor = blosc_floor(folder, outputs)
-            else:
-                floor = raw_floor(folder, [path.stat().st_size for path in outputs])
+            floor = statistics.median(format_floor(suffix, folder, outputs) for _ in range(args.repeats))
             size = sum(path.stat().st_size for path in outputs) / len(
                 outputs if suffix not in SEQUENCE_FILES else range(args.frames)
             )
@@ -287,7 +292,8 @@ def main() -> None:
     print(f"\n{points:,} points x {args.frames} frames, device {args.device}; {machine}; medians of {args.repeats}")
     print(
         f"(reading the input: {read_seconds:.2f} s in a warm process, {fresh_read:.2f} s in a fresh one, its"
-        " reader's imports included; start-up is a whole 1-frame run, its target 1 s plus the fresh read)"
+        " reader's imports included; start-up is a whole 1-frame run, its target"
+        f" {START_UP_TARGET} s plus the fresh read)"
     )
     print(
         f"(np.load of the same arrays from one .npz in a fresh process: {fresh_np_load:.2f} s; the fresh read is"
@@ -301,7 +307,7 @@ def main() -> None:
         print(
             f"{suffix:>8} | {size / 1e6:8.2f} | {per_frame:8.4f} | {floor_name:>8} | {floor:8.4f} | {ratio:7.2f} |"
             f" {target:5.1f}x | {'yes' if ratio <= target else 'no':>4} | {one:10.2f} | {ours:9.2f} |"
-            f" {'yes' if ours <= 1.0 else 'no':>4}"
+            f" {'yes' if ours <= START_UP_TARGET else 'no':>4}"
         )
 
 

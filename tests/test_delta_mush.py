@@ -63,6 +63,54 @@ def test_edge_lists_on_the_device_match_a_set_of_edges(device, rng, case, route)
     assert neighbours.tolist() == [b for s in sets for b in sorted(s)]
 
 
+def hostile_faces(rng, count: int, size: int) -> np.ndarray:
+    """``size`` random triangles over ``count`` points, with repeats, reversals, degenerate ones and a fan
+    on point 0."""
+    faces = rng.integers(0, count, (size, 3))
+    fan = np.stack(
+        [np.zeros(size // 10, np.int64), rng.integers(1, count, size // 10), rng.integers(1, count, size // 10)], -1
+    )
+    return np.concatenate([faces, faces[:50], faces[:50, ::-1], [[5, 5, 7], [9, 9, 9]], fan])
+
+
+def edge_sets(faces: np.ndarray, count: int) -> tuple[list, list]:
+    """The CSR arrays of the edges collected into Python sets (the reference)."""
+    sets = [set() for _ in range(count)]
+    for a, b, c in faces.tolist():
+        for u, v in ((a, b), (b, c), (c, a)):
+            if u != v:
+                sets[u].add(v)
+                sets[v].add(u)
+    return np.concatenate([[0], np.cumsum([len(s) for s in sets])]).tolist(), [b for s in sets for b in sorted(s)]
+
+
+@pytest.mark.parametrize("threads, keys_a_range", [(1, 1000), (2, 1 << 17), (3, 1 << 17), (7, 1 << 17), (2, 8)])
+def test_edge_lists_in_ranges_match_a_set_of_edges(rng, monkeypatch, threads, keys_a_range):
+    """The edge lists made in point ranges (a range a thread, or more: 16 on one thread, 255 at most) against
+    the sets: every range, the last one short, three points on no face past the last range's corners."""
+    from warp_skin.device import mush
+
+    count = 1003
+    faces = hostile_faces(rng, count - 3, 2000)
+    monkeypatch.setattr(mush, "PARALLEL_EDGE_FACES", 1)
+    monkeypatch.setattr(mush, "KEYS_A_RANGE", keys_a_range)
+    starts, neighbours = mush.mesh_neighbours(faces, count, threads=threads)
+    assert starts.dtype == neighbours.dtype == np.int32
+    assert (starts.tolist(), neighbours.tolist()) == edge_sets(faces, count)
+
+
+def test_edge_lists_in_ranges_at_size_match_a_set_of_edges(rng):
+    """Above PARALLEL_EDGE_FACES triangles on 4 threads, 200k points in random order."""
+    from warp_skin.device import mush
+
+    count = 200_000
+    faces = hostile_faces(rng, count, mush.PARALLEL_EDGE_FACES + 1000)
+    starts, neighbours = mush.mesh_neighbours(faces, count, threads=4)
+    expected_starts, expected = edge_sets(faces, count)
+    assert starts.tolist() == expected_starts
+    assert neighbours.tolist() == expected
+
+
 def test_edge_lists_refuse_a_corner_past_the_points(device):
     from warp_skin import _runtime
     from warp_skin.device.mush import device_neighbours, sorted_neighbours

@@ -269,11 +269,10 @@ def decompose(
 
     device = _runtime.resolve_device(device)
     n, f = frames.shape[1], frames.shape[0]
-    neighbours = mesh_neighbours(faces, n) if faces is not None and len(faces) else (np.zeros(n + 1, np.int32), [])
-    data = kernels.make_data(
-        rest.astype(np.float32), frames.astype(np.float32), bones, k, neighbours, device,
-        default_threads() if threads is None else whole_number("threads", threads, 1, error=UsageError),
-    )  # fmt: skip
+    threads = default_threads() if threads is None else whole_number("threads", threads, 1, error=UsageError)
+    neighbours = (mesh_neighbours(faces, n, threads=threads) if faces is not None and len(faces)
+                  else (np.zeros(n + 1, np.int32), []))  # fmt: skip
+    data = kernels.make_data(rest.astype(np.float32), frames.astype(np.float32), bones, k, neighbours, device, threads)
     try:
         rmse = []
 

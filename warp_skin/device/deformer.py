@@ -532,7 +532,7 @@ class Deformer:
             raise UsageError('method="delta_mush" is not differentiable (no tape through its smoothing)')
         iterations, step = check_settings(iterations, step)
         if self._mush is None:
-            self._mush = DeltaMush(self.model.rest_points, self.faces)
+            self._mush = DeltaMush(self.model.rest_points, self.faces, threads=self.threads)
         single = _single_pose(xforms)
         cache, data = self._poses(xforms, object_xform, "linear", False)
         mask = self._upload_group(group)

@@ -18,6 +18,7 @@ skinning does; the face normals (a scatter) and the rest offsets run in one laun
 """
 
 import itertools
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import warp as wp
@@ -25,53 +26,116 @@ import warp as wp
 from .. import _runtime
 from ..errors import UsageError
 from ..model.checks import finite_number
-from .launching import launch_point_chunks
+from .launching import default_threads, launch_point_chunks
 
-__all__ = ["DeltaMush", "device_neighbours", "mesh_neighbours", "sorted_neighbours", "surface_normals"]
+__all__ = [
+    "PARALLEL_EDGE_FACES",
+    "DeltaMush",
+    "device_neighbours",
+    "mesh_neighbours",
+    "sorted_neighbours",
+    "surface_normals",
+]
 
 MAX_ITERATIONS = 10_000
 
 
-def mesh_neighbours(faces: np.ndarray, point_count: int) -> tuple[np.ndarray, np.ndarray]:
+PARALLEL_EDGE_FACES = 1 << 17
+"""From this many triangles :func:`mesh_neighbours` sorts the edges in ranges of source points (on
+threads); below it, all at once."""
+KEYS_A_RANGE = 1 << 17
+"""About how many edge keys a range holds (a range's sort then works in a core's cache)."""
+
+
+def mesh_neighbours(
+    faces: np.ndarray, point_count: int, *, threads: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """(starts [point_count + 1], neighbours [E]): each point's edge neighbours over the triangles,
-    ascending, as CSR arrays."""
+    ascending, as int32 CSR arrays.
+
+    Every edge both ways is a key ``source << 32 | target``; the keys are sorted (nearly sorted already:
+    numpy's stable sort is fast on them), repeats and a corner's edges to itself dropped. From
+    :data:`PARALLEL_EDGE_FACES` triangles, runs of triangles are keyed and grouped by range of source
+    point, then each range (about :data:`KEYS_A_RANGE` keys) sorted on its own, on ``threads`` threads
+    (default: the cores this process may use; numpy releases the GIL in these loops). The arrays are the
+    same either way.
+    """
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if faces.size and (faces.min() < 0 or faces.max() >= point_count):
         raise UsageError(f"faces: a corner is past the mesh's {point_count} points")
-    # Every edge both ways as a key source << 32 | target, sorted (nearly sorted already: numpy's stable
-    # sort is fast on it), repeats dropped, then a corner's edges to itself. np.unique does the same but is
-    # many times slower on 10M+ keys.
+    workers = default_threads() if threads is None else max(1, int(threads))
+    parts = min(max(workers, 6 * len(faces) // KEYS_A_RANGE), 255, point_count)  # uint8 range numbers
+    if len(faces) < PARALLEL_EDGE_FACES or parts < 2:
+        counts, targets = _range_edges(_edge_keys(faces), 0, point_count)
+    else:
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="warp_skin_edges") as pool:
+            counts, targets = _edges_in_ranges(faces, point_count, parts, pool)
+    starts = np.zeros(point_count + 1, dtype=np.int32)
+    np.cumsum(counts, out=starts[1:])
+    return starts, targets
+
+
+def _edge_keys(faces: np.ndarray) -> np.ndarray:
+    """uint64 [6 * face_count]: every edge of ``faces`` (int64 [F, 3]) both ways, ``source << 32 | target``.
+    np.unique would do what :func:`_range_edges` does but is many times slower on 10M+ keys."""
     corners = [np.ascontiguousarray(faces[:, i], dtype=np.uint64) for i in range(3)]
     keys = np.empty(6 * len(faces), dtype=np.uint64)
     for slot, (source, target) in enumerate(itertools.permutations(corners, 2)):
         part = keys[slot * len(faces) : (slot + 1) * len(faces)]
         np.left_shift(source, np.uint64(32), out=part)
         np.bitwise_or(part, target, out=part)
+    return keys
+
+
+def _range_edges(keys: np.ndarray, first: int, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """(edges a point [count], int64; targets, int32, ascending a point) of points ``first .. first +
+    count`` from their edges' keys (sorted here, in place)."""
     keys.sort(kind="stable")
     if len(keys):
-        first = np.empty(len(keys), dtype=bool)
-        first[0] = True
-        np.not_equal(keys[1:], keys[:-1], out=first[1:])
-        keys = keys[first]
+        unique = np.empty(len(keys), dtype=bool)
+        unique[0] = True
+        np.not_equal(keys[1:], keys[:-1], out=unique[1:])
+        keys = keys[unique]
     sources = (keys >> np.uint64(32)).astype(np.int64)
-    targets = keys.astype(np.uint32).astype(np.int64)
+    targets = keys.astype(np.uint32)
     keep = sources != targets
-    sources, targets = sources[keep], targets[keep]
-    starts = np.zeros(point_count + 1, dtype=np.int64)
-    np.cumsum(np.bincount(sources, minlength=point_count), out=starts[1:])
-    return starts.astype(np.int32), targets.astype(np.int32)
+    return np.bincount(sources[keep] - first, minlength=count), targets[keep].astype(np.int32)
 
 
-def device_neighbours(faces: np.ndarray, point_count: int, device) -> tuple:
+def _edges_in_ranges(faces: np.ndarray, point_count: int, parts: int, pool) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_range_edges` of the whole mesh on ``pool``: ``parts`` runs of triangles keyed and grouped by
+    range of source point (a radix sort of uint8 range numbers), then each of ``parts`` point ranges
+    gathered from every run and sorted (``parts`` from 2 to 255)."""
+    size = -(-point_count // parts)
+
+    def grouped(run: int) -> tuple[np.ndarray, np.ndarray]:
+        keys = _edge_keys(faces[len(faces) * run // parts : len(faces) * (run + 1) // parts])
+        ranges = ((keys >> np.uint64(32)) // np.uint64(size)).astype(np.uint8)
+        bounds = np.zeros(parts + 1, dtype=np.int64)
+        np.cumsum(np.bincount(ranges, minlength=parts), out=bounds[1:])
+        return keys[np.argsort(ranges, kind="stable")], bounds
+
+    runs = list(pool.map(grouped, range(parts)))
+
+    def edges_of(part: int) -> tuple[np.ndarray, np.ndarray]:
+        keys = np.concatenate([keys[bounds[part] : bounds[part + 1]] for keys, bounds in runs])
+        first = part * size
+        return _range_edges(keys, first, max(0, min(size, point_count - first)))
+
+    ranges = list(pool.map(edges_of, range(parts)))
+    return np.concatenate([counts for counts, _ in ranges]), np.concatenate([targets for _, targets in ranges])
+
+
+def device_neighbours(faces: np.ndarray, point_count: int, device, *, threads: int | None = None) -> tuple:
     """(starts [point_count + 1], neighbours [E]), Warp int32 on ``device``: :func:`mesh_neighbours`'s CSR
     arrays. On CUDA they are made there (:func:`sorted_neighbours`, below 357M triangles); on the CPU
-    numpy's sort of the nearly sorted keys is the faster (benchmarks/RESULTS.md) and its arrays are copied
-    over."""
+    numpy's sort of the nearly sorted keys is the faster (benchmarks/RESULTS.md), on ``threads`` cores
+    (default: the process's), and its arrays are copied over."""
     wp = _runtime.init_warp()
     faces = np.asarray(faces).reshape(-1, 3)
     if device.is_cuda and 0 < 6 * len(faces) < 2**31:  # the kernels' slots are int32
         return sorted_neighbours(faces, point_count, device)
-    starts, neighbours = mesh_neighbours(faces, point_count)
+    starts, neighbours = mesh_neighbours(faces, point_count, threads=threads)
     return wp.array(starts, dtype=wp.int32, device=device), wp.array(neighbours, dtype=wp.int32, device=device)
 
 
@@ -323,15 +387,16 @@ class DeltaMush:
     Args:
         rest_points: shape [point_count], Warp vec3, on the device.
         faces: shape [face_count, 3], the triangles.
+        threads: CPU cores the edge lists are made on (default: the process's); the device's own on CUDA.
     """
 
-    def __init__(self, rest_points, faces):
+    def __init__(self, rest_points, faces, threads: int | None = None):
         wp = _runtime.init_warp()
         self.device = rest_points.device
         self.point_count = int(rest_points.shape[0])
         self.rest_points = rest_points
         faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-        self.starts, self.neighbours = device_neighbours(faces, self.point_count, self.device)
+        self.starts, self.neighbours = device_neighbours(faces, self.point_count, self.device, threads=threads)
         self.faces = wp.array(faces.astype(np.int32), dtype=wp.vec3i, device=self.device)
         self.no_pins = wp.zeros(0, dtype=wp.int32, device=self.device)
         self._deltas: dict = {}

@@ -545,7 +545,7 @@ def smooth(
             moving = np.zeros(n, dtype=np.int32)
             moving[numbers] = 1
     device = _device(device)
-    starts, neighbours = device_neighbours(faces, n, device)
+    starts, neighbours = device_neighbours(faces, n, device, threads=threads)
     if capture.region_count:
         indices, weights = _smoothed_pairs(capture, starts, neighbours, moving, iterations, step, k, device, threads)
     else:  # no region: every pair unused
@@ -899,7 +899,7 @@ def _inpaint(rows, matched: np.ndarray, faces: np.ndarray, kernels: _RowKernels,
 
     device = kernels.device
     n, regions = rows.shape
-    edges = device_neighbours(faces, n, device)
+    edges = device_neighbours(faces, n, device, threads=kernels.threads)
     starts, neighbours = (a.numpy() for a in edges)
     parts, labels = connected_components(csr_matrix((np.ones(len(neighbours), np.int8), neighbours, starts),
                                                     shape=(n, n)), directed=False)  # fmt: skip
