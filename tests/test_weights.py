@@ -182,9 +182,13 @@ def test_mirror_takes_the_nearest_mirrored_point_with_names_swapped(rng, device)
         wt.mirror(random_capture(rng, points, 2, 1, paths=["L_leg/cregion 0", "spine"]), points, device=device)
 
 
-def test_mirror_finds_sources_past_the_first_search_radius(rng, device):
+@pytest.mark.parametrize("max_cells", [None, 8])
+def test_mirror_finds_sources_past_the_first_search_radius(rng, device, monkeypatch, max_cells):
     """Targets whose images are far from every source (no symmetry, one point far out) are found by the
-    widened searches, each the nearest source by a brute-force float64 search."""
+    widened searches, each the nearest source by a brute-force float64 search; also with the hash grid cut
+    to 8 cells (every cell's slot shared by many)."""
+    if max_cells is not None:
+        monkeypatch.setattr(wt, "MAX_GRID_CELLS", max_cells)
     right = rng.normal(size=(300, 3))
     right[:, 0] = np.abs(right[:, 0]) + 0.05
     left = rng.normal(size=(300, 3))
@@ -201,6 +205,20 @@ def test_mirror_finds_sources_past_the_first_search_radius(rng, device):
     np.testing.assert_array_equal(mirrored.indices[targets], partner[capture.indices[nearest]])
     np.testing.assert_array_equal(mirrored.weights[targets], capture.weights[nearest])
     np.testing.assert_array_equal(mirrored.indices[:300], capture.indices[:300])
+
+
+@pytest.mark.parametrize("extent", [(2.0, 0.0, 2.0), (1.0, 2.0, 0.5), (100.0, 1e-3, 1e-3)])
+def test_mirror_grid_spans_the_points_within_its_cells(extent):
+    """The nearest search's hash grid: a slot a cell across the points' extent while that fits, else cut to
+    no more than MAX_GRID_CELLS, and not far below it."""
+    radius = 0.004
+    cells = wt._grid_cells(np.array(extent), radius)
+    assert np.prod(cells, dtype=np.int64) <= wt.MAX_GRID_CELLS
+    spanned = [int(np.ceil(span / radius)) + 1 for span in extent]
+    if np.prod(spanned, dtype=np.int64) <= wt.MAX_GRID_CELLS:
+        assert list(cells) == spanned
+    else:
+        assert np.prod(cells, dtype=np.int64) > wt.MAX_GRID_CELLS / 3
 
 
 def test_transfer_is_exact_at_coinciding_points_and_harmonic_elsewhere(arm, device):

@@ -424,10 +424,15 @@ def dense_weights(capture: Capture) -> np.ndarray:
     return (dense / np.where(sums > 0, sums, 1.0)).astype(np.float32)
 
 
+def _spans(points: np.ndarray) -> np.ndarray:
+    """float64 [3]: the points' extent along x, y and z ([count, 3], count >= 1), a column at a time
+    (numpy's axis-0 reduction of an [count, 3] array is ten times slower)."""
+    return np.array([float(np.ptp(points[:, axis])) for axis in range(points.shape[1])])
+
+
 def _largest_span(points: np.ndarray) -> float:
-    """The points' largest extent along x, y or z ([count, 3], count >= 1), a column at a time (numpy's
-    axis-0 reduction of an [count, 3] array is ten times slower)."""
-    return max(float(np.ptp(points[:, axis])) for axis in range(points.shape[1]))
+    """The points' largest extent along x, y or z ([count, 3], count >= 1)."""
+    return float(_spans(points).max())
 
 
 def _points(name: str, points, count: int | None = None) -> np.ndarray:
@@ -736,16 +741,31 @@ def _cpu_chunks(threads: int | None):
         pool.close()
 
 
+MAX_GRID_CELLS = 1 << 22
+"""The most cells a nearest-point hash grid has (two int32 a cell)."""
+
+
+def _grid_cells(extent: np.ndarray, radius: float) -> tuple[int, int, int]:
+    """A hash grid's cells an axis for points spanning ``extent`` ([3]) in cells ``radius`` wide: enough
+    that no two cells the points span share a slot (a grid wraps around), the longest axis halved while
+    there are more than :data:`MAX_GRID_CELLS` (a surface's points then fill few of the slots)."""
+    cells = [int(min(np.ceil(span / radius) + 1, MAX_GRID_CELLS)) for span in extent]
+    while cells[0] * cells[1] * cells[2] > MAX_GRID_CELLS:
+        longest = int(np.argmax(cells))
+        cells[longest] = max(1, cells[longest] // 2)
+    return cells[0], cells[1], cells[2]
+
+
 def _nearest(grid_points: np.ndarray, queries: np.ndarray, scale: float, device, cache, pool):
     """wp.array of int32 on ``device``: the index of the grid point nearest each query (float32 [n, 3];
     a hash grid, the radius doubled for queries it missed); on the CPU in query chunks on ``pool``."""
     grid_array = wp.array(grid_points, dtype=wp.vec3, device=device)
+    extent = _spans(grid_points) if len(grid_points) else np.zeros(3)
     radius = max(scale, 1e-6) * 2.0 / max(len(grid_points), 1) ** 0.5  # a surface: spacing ~ size / sqrt(N)
     found = None  # host int32 [queries], once a pass has missed some
     pending = None  # the queries still missed (None: all of them, before the first pass)
     while True:
-        cells = int(np.clip(scale / radius, 1, 128))
-        grid = wp.HashGrid(cells, cells, cells, device=device)
+        grid = wp.HashGrid(*_grid_cells(extent, radius), device=device)
         grid.build(grid_array, radius)
         asked = queries if pending is None else queries[pending]
         nearest = wp.empty(len(asked), dtype=wp.int32, device=device)
