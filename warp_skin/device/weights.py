@@ -221,15 +221,48 @@ def nearest_in_grid(
 
 
 @wp.kernel
+def gather_points(
+    first: int,
+    points: wp.array(dtype=wp.vec3d),
+    rows: wp.array(dtype=wp.int32),
+    flip: wp.vec3,
+    # outputs
+    gathered: wp.array(dtype=wp.vec3),
+):
+    """``gathered[i] = points[rows[i]]`` scaled by ``flip`` (1 or -1 an axis: a mirror image), float32.
+    Launch: ``dim = rows of the chunk``, row ``first + tid``."""
+    i = first + wp.tid()
+    gathered[i] = wp.cw_mul(wp.vec3(points[rows[i]]), flip)
+
+
+@wp.kernel
+def copy_pairs(
+    first: int,
+    indices: wp.array2d(dtype=wp.int32),
+    weights: wp.array2d(dtype=wp.float32),
+    # outputs
+    out_indices: wp.array2d(dtype=wp.int32),
+    out_weights: wp.array2d(dtype=wp.float32),
+):
+    """A point's (index, weight) pairs copied. Launch: ``dim = points of the chunk``, point ``first + tid``."""
+    point = first + wp.tid()
+    for k in range(indices.shape[1]):
+        out_indices[point, k] = indices[point, k]
+        out_weights[point, k] = weights[point, k]
+
+
+@wp.kernel
 def mirror_influences(
     first: int,
     targets: wp.array(dtype=wp.int32),
     sources: wp.array(dtype=wp.int32),
     nearest: wp.array(dtype=wp.int32),
     partners: wp.array(dtype=wp.int32),
-    # in and out: the source rows read, the target rows written (no point is both)
     indices: wp.array2d(dtype=wp.int32),
     weights: wp.array2d(dtype=wp.float32),
+    # outputs: the target rows
+    out_indices: wp.array2d(dtype=wp.int32),
+    out_weights: wp.array2d(dtype=wp.float32),
 ):
     """Target point ``targets[i]`` takes the pairs of source point ``sources[nearest[i]]``, each region
     swapped for its partner (an unused slot's -1 kept). Launch: ``dim = targets of the chunk``, target
@@ -241,8 +274,8 @@ def mirror_influences(
         region = indices[source, k]
         if region >= 0:
             region = partners[region]
-        indices[target, k] = region
-        weights[target, k] = weights[source, k]
+        out_indices[target, k] = region
+        out_weights[target, k] = weights[source, k]
 
 
 @wp.kernel
@@ -695,9 +728,10 @@ def mirror(
         raise UsageError(f"axis: {axis!r} is not x, y or z")
     if source not in ("+", "-"):
         raise UsageError(f"source: {source!r} is not '+' or '-'")
-    points = _points("points", points, capture.point_count).astype(np.float64)
+    points = np.ascontiguousarray(_points("points", points, capture.point_count), dtype=np.float64)
     a = "xyz".index(axis)
-    scale = _largest_span(points) if len(points) else 1.0
+    spans = _spans(points) if len(points) else np.ones(3)
+    scale = float(spans.max())
     tolerance = (
         1e-5 * max(scale, 1e-12) if tolerance is None else finite_number("tolerance", tolerance, error=UsageError)
     )
@@ -708,25 +742,26 @@ def mirror(
         return _with_weights(capture, capture.indices.copy(), capture.weights.copy())
     if not len(sources):
         raise UsageError(f"source: no point on the {source}{axis} side to mirror from")
-    points32 = points.astype(np.float32)
-    images = points32[targets]
-    images[:, a] = -images[:, a]
     device = _device(device)
     with _cpu_chunks(threads) if device.is_cpu else contextlib.nullcontext((None, None)) as (cache, pool):
-        nearest = _nearest(points32[sources], images, scale, device, cache, pool)
-        # Copies (the capture is left as it is), whose target rows the kernel overwrites.
-        indices = wp.array(capture.indices, dtype=wp.int32, device=device)
-        weights = wp.array(capture.weights, dtype=wp.float32, device=device)
-        params = [
-            wp.array(targets.astype(np.int32), dtype=wp.int32, device=device),
-            wp.array(sources.astype(np.int32), dtype=wp.int32, device=device),
-            nearest,
-            wp.array(partners, dtype=wp.int32, device=device),
-            indices,
-            weights,
-        ]
-        launch_items(mirror_influences, device, len(targets), params, cache=cache, pool=pool)
-        indices, weights = indices.numpy(), weights.numpy()
+        # The gathers, the copy and the mirrored rows are kernels (in chunks on the CPU's pool).
+        rows = wp.array(points, dtype=wp.vec3d, device=device)
+        sources = wp.array(sources.astype(np.int32), dtype=wp.int32, device=device)
+        targets = wp.array(targets.astype(np.int32), dtype=wp.int32, device=device)
+        flip = wp.vec3(*(-1.0 if k == a else 1.0 for k in range(3)))
+        grid_points = wp.empty(sources.shape[0], dtype=wp.vec3, device=device)
+        images = wp.empty(targets.shape[0], dtype=wp.vec3, device=device)
+        launch_items(gather_points, device, sources.shape[0], [rows, sources, wp.vec3(1.0, 1.0, 1.0), grid_points],
+                     cache=cache, pool=pool)  # fmt: skip
+        launch_items(gather_points, device, targets.shape[0], [rows, targets, flip, images], cache=cache, pool=pool)
+        nearest = _nearest(grid_points, images, spans, scale, device, cache, pool)  # spans: the sources' at most
+        pairs = [wp.array(capture.indices, dtype=wp.int32, device=device, copy=False),
+                 wp.array(capture.weights, dtype=wp.float32, device=device, copy=False)]  # fmt: skip
+        out = [wp.empty_like(pairs[0]), wp.empty_like(pairs[1])]  # the capture is left as it is
+        launch_items(copy_pairs, device, capture.point_count, [*pairs, *out], cache=cache, pool=pool)
+        params = [targets, sources, nearest, wp.array(partners, dtype=wp.int32, device=device), *pairs, *out]
+        launch_items(mirror_influences, device, targets.shape[0], params, cache=cache, pool=pool)
+        indices, weights = out[0].numpy(), out[1].numpy()
     return _with_weights(capture, indices, weights)
 
 
@@ -756,22 +791,22 @@ def _grid_cells(extent: np.ndarray, radius: float) -> tuple[int, int, int]:
     return cells[0], cells[1], cells[2]
 
 
-def _nearest(grid_points: np.ndarray, queries: np.ndarray, scale: float, device, cache, pool):
-    """wp.array of int32 on ``device``: the index of the grid point nearest each query (float32 [n, 3];
-    a hash grid, the radius doubled for queries it missed); on the CPU in query chunks on ``pool``."""
-    grid_array = wp.array(grid_points, dtype=wp.vec3, device=device)
-    extent = _spans(grid_points) if len(grid_points) else np.zeros(3)
-    radius = max(scale, 1e-6) * 2.0 / max(len(grid_points), 1) ** 0.5  # a surface: spacing ~ size / sqrt(N)
+def _nearest(grid_points, queries, extent: np.ndarray, scale: float, device, cache, pool):
+    """wp.array of int32 on ``device``: the index of the grid point nearest each query (``grid_points``,
+    ``queries``: wp.array of vec3 on ``device``; ``extent`` [3]: the grid points' span an axis, or more; a
+    hash grid, the radius doubled for queries it missed); on the CPU in query chunks on ``pool``."""
+    count = grid_points.shape[0]
+    radius = max(scale, 1e-6) * 2.0 / max(count, 1) ** 0.5  # a surface: spacing ~ size / sqrt(N)
     found = None  # host int32 [queries], once a pass has missed some
     pending = None  # the queries still missed (None: all of them, before the first pass)
     while True:
         grid = wp.HashGrid(*_grid_cells(extent, radius), device=device)
-        grid.build(grid_array, radius)
-        asked = queries if pending is None else queries[pending]
-        nearest = wp.empty(len(asked), dtype=wp.int32, device=device)
-        distances = wp.empty(len(asked), dtype=wp.float32, device=device)
-        params = [grid.id, grid_array, wp.array(asked, dtype=wp.vec3, device=device), float(radius), nearest, distances]
-        launch_items(nearest_in_grid, device, len(asked), params, cache=cache, pool=pool)
+        grid.build(grid_points, radius)
+        asked = queries if pending is None else wp.array(queries.numpy()[pending], dtype=wp.vec3, device=device)
+        nearest = wp.empty(asked.shape[0], dtype=wp.int32, device=device)
+        distances = wp.empty(asked.shape[0], dtype=wp.float32, device=device)
+        params = [grid.id, grid_points, asked, float(radius), nearest, distances]
+        launch_items(nearest_in_grid, device, asked.shape[0], params, cache=cache, pool=pool)
         hits = nearest.numpy()
         missed = hits < 0
         if pending is None and not missed.any():
@@ -784,7 +819,7 @@ def _nearest(grid_points: np.ndarray, queries: np.ndarray, scale: float, device,
         if not len(pending):
             return wp.array(found, dtype=wp.int32, device=device)
         radius *= 2.0
-        if radius > 4.0 * max(scale, 1e-6) + float(np.abs(queries).max(initial=0.0)) * 4.0:
+        if radius > 4.0 * max(scale, 1e-6) + float(np.abs(queries.numpy()).max(initial=0.0)) * 4.0:
             raise UsageError("points: a mirror image is farther from every source point than the mesh is wide")
 
 
