@@ -445,21 +445,25 @@ def test_the_bake_command_writes_value_clips(tmp_path):
     )
 
 
-def test_a_script_baking_with_clip_writers_outside_a_main_guard_gets_one_clear_error(tmp_path):
-    # Writers that do not fork run the script again as they start (as any process pool's do): the bake is
-    # refused by name, with nothing written, rather than hanging or giving a broken-pool traceback.
+def test_a_script_baking_with_clip_writers_outside_a_main_guard_bakes_once(tmp_path):
+    # Writers from the fork server start without the script's main module, so they do not run the
+    # script (and its bake) again as a process pool's children otherwise do: one bake, BakeSkinning's.
     source = several_roots_scene(tmp_path / "two.usda")
     script = tmp_path / "unguarded.py"
     script.write_text(
         "import threading, time\n"
         "threading.Thread(target=time.sleep, args=(60,), daemon=True).start()  # a thread: the fork server\n"
+        "print('script started')\n"
         "from warp_skin.pipeline.bake import bake_usd\n"
         f"bake_usd({str(source)!r}, 'out.usdc', device='cpu', clip_writers=2)\n"
     )
     result = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, timeout=240)
-    assert result.returncode == 1
-    # Python's resource tracker may warn after it of the semaphores the writers' own runs of the script
-    # left (its lines name it); the last line besides is ours.
-    lines = [line for line in result.stderr.splitlines() if "resource_tracker" not in line]
-    assert "UsageError: clip_writers: a writer process ended abruptly" in lines[-1]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["two.usda", "unguarded.py"]
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.count("script started") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.clips", "out.usdc", "two.usda", "unguarded.py"]
+    ours, reference = Usd.Stage.Open(str(tmp_path / "out.usdc")), baked_by_usd(source)
+    for time in (1.0, 2.5, 4.0):
+        for path in ("/Left/Mesh", "/Right/Mesh"):
+            np.testing.assert_allclose(
+                world_points(ours, path, time)[0], world_points(reference, path, time)[0], atol=1e-5
+            )

@@ -18,10 +18,12 @@ The writers are forked where this process has one thread (Linux), else started b
 (or spawned where there is none), as a forked child of a threaded process can deadlock. The fork server
 is asked to preload usd-core and this module (:data:`FORK_SERVER_PRELOAD`, through
 ``multiprocessing.set_forkserver_preload``, which replaces a list set before; a server already running
-keeps its own), so that a writer starts in milliseconds rather than importing them; as with any
-process pool, a script that bakes must guard its entry point (``if __name__ == "__main__":``). The clips
-go to a temporary folder renamed into place at the end, so a failed bake leaves an older output and its
-clips as they were.
+keeps its own), so that a writer starts in milliseconds rather than importing them. A writer is started
+without the baking process's main module (:func:`_main_left_out`): Python's fork-server and spawned
+children otherwise run the main script again before their first job (its imports: Warp's, about a
+second a writer on a 16-core host; a bake outside a main guard, again), and the writers' jobs name only
+this module's functions. The clips go to a temporary folder renamed into place at the end, so a failed
+bake leaves an older output and its clips as they were.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import os
 import shutil
 import sys
 import tempfile
+import types
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -152,9 +155,27 @@ def _single_threaded() -> bool:
         return False
 
 
-FORK_SERVER_PRELOAD = ("__main__", "pxr.Sdf", "pxr.Usd", "pxr.UsdGeom", "pxr.Vt", __name__)
-"""What the fork server imports as it starts (Python's default, ``__main__``, first), so that each writer
-forked from it starts with usd-core and this module loaded rather than importing them itself."""
+FORK_SERVER_PRELOAD = ("pxr.Sdf", "pxr.Usd", "pxr.UsdGeom", "pxr.Vt", __name__)
+"""What the fork server imports as it starts, so that each writer forked from it starts with usd-core
+and this module loaded rather than importing them itself. (Python's default, ``__main__``, is left out:
+the writers are started without it, :func:`_main_left_out`.)"""
+
+
+@contextlib.contextmanager
+def _main_left_out():
+    """Within the block, processes started by Python's fork server or spawned do not load the main module:
+    ``sys.modules["__main__"]`` is a module with no file or spec, so ``multiprocessing`` prepares none
+    (it would run the main script again in each child, as ``__mp_main__``, before the child's first job).
+    Used only around starting the writers, in the baking process's thread."""
+    main = sys.modules.get("__main__")
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        if main is None:
+            del sys.modules["__main__"]
+        else:
+            sys.modules["__main__"] = main
 
 
 def _context():
@@ -169,10 +190,7 @@ def _context():
 
 
 def _writers_lost() -> UsageError:
-    return UsageError(
-        "clip_writers: a writer process ended abruptly (killed, out of memory, or started from a script that "
-        "bakes outside an 'if __name__ == \"__main__\":' block, which each writer then runs again)"
-    )
+    return UsageError("clip_writers: a writer process ended abruptly (killed, or out of memory)")
 
 
 def shared_buffer(path: Path, shape: tuple[int, ...]) -> np.ndarray:
@@ -343,8 +361,10 @@ class ClipWriters:
             self._wait_oldest()
 
     def _submit_job(self, function, *args) -> Future:
+        """``function(*args)`` on a writer; a submission may start a writer (without the main module)."""
         try:
-            return self._pool.submit(function, *args)
+            with _main_left_out():
+                return self._pool.submit(function, *args)
         except BrokenProcessPool:
             raise _writers_lost() from None
 
