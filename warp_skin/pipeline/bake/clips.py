@@ -166,7 +166,8 @@ def _main_left_out():
     """Within the block, processes started by Python's fork server or spawned do not load the main module:
     ``sys.modules["__main__"]`` is a module with no file or spec, so ``multiprocessing`` prepares none
     (it would run the main script again in each child, as ``__mp_main__``, before the child's first job).
-    Used only around starting the writers, in the baking process's thread."""
+    Used around each submission to a pool of such writers (a submission may start one), in the baking
+    process's thread; a forked writer prepares nothing and keeps the main module as it is."""
     main = sys.modules.get("__main__")
     sys.modules["__main__"] = types.ModuleType("__main__")
     try:
@@ -259,7 +260,9 @@ class ClipWriters:
 
     def __init__(self, output: Path, count: int):
         self.output = Path(output)
-        self._pool = ProcessPoolExecutor(max_workers=count, mp_context=_context(), initializer=_prepare_writer)
+        context = _context()
+        self._forked = context.get_start_method() == "fork"  # a forked writer prepares nothing: main as it is
+        self._pool = ProcessPoolExecutor(max_workers=count, mp_context=context, initializer=_prepare_writer)
         for _ in range(count):  # every writer starts now and imports usd-core while the bake reads its stage
             self._submit_job(int)
         self._count = count
@@ -363,7 +366,7 @@ class ClipWriters:
     def _submit_job(self, function, *args) -> Future:
         """``function(*args)`` on a writer; a submission may start a writer (without the main module)."""
         try:
-            with _main_left_out():
+            with contextlib.nullcontext() if self._forked else _main_left_out():
                 return self._pool.submit(function, *args)
         except BrokenProcessPool:
             raise _writers_lost() from None
