@@ -111,6 +111,14 @@ def test_edge_lists_in_ranges_at_size_match_a_set_of_edges(rng):
     assert neighbours.tolist() == expected
 
 
+@pytest.mark.parametrize("threads", [0, -1, 2.5, True])
+def test_edge_lists_refuse_threads_that_are_not_a_count(threads):
+    from warp_skin.device.mush import mesh_neighbours
+
+    with pytest.raises(ValueError, match=r"threads: .* \(a whole number, at least 1\)"):
+        mesh_neighbours(np.array([[0, 1, 2]]), 3, threads=threads)
+
+
 def test_edge_lists_refuse_a_corner_past_the_points(device):
     from warp_skin import _runtime
     from warp_skin.device.mush import device_neighbours, sorted_neighbours

@@ -25,10 +25,11 @@ import warp as wp
 
 from .. import _runtime
 from ..errors import UsageError
-from ..model.checks import finite_number
+from ..model.checks import finite_number, whole_number
 from .launching import default_threads, launch_point_chunks
 
 __all__ = [
+    "KEYS_A_RANGE",
     "PARALLEL_EDGE_FACES",
     "DeltaMush",
     "device_neighbours",
@@ -63,7 +64,7 @@ def mesh_neighbours(
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if faces.size and (faces.min() < 0 or faces.max() >= point_count):
         raise UsageError(f"faces: a corner is past the mesh's {point_count} points")
-    workers = default_threads() if threads is None else max(1, int(threads))
+    workers = default_threads() if threads is None else whole_number("threads", threads, 1, error=UsageError)
     parts = min(max(workers, 6 * len(faces) // KEYS_A_RANGE), 255, point_count)  # uint8 range numbers
     if len(faces) < PARALLEL_EDGE_FACES or parts < 2:
         counts, targets = _range_edges(_edge_keys(faces), 0, point_count)

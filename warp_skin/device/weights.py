@@ -745,15 +745,15 @@ def mirror(
     device = _device(device)
     with _cpu_chunks(threads) if device.is_cpu else contextlib.nullcontext((None, None)) as (cache, pool):
         # The gathers, the copy and the mirrored rows are kernels (in chunks on the CPU's pool).
-        rows = wp.array(points, dtype=wp.vec3d, device=device)
+        rest = wp.array(points, dtype=wp.vec3d, device=device)
         sources = wp.array(sources.astype(np.int32), dtype=wp.int32, device=device)
         targets = wp.array(targets.astype(np.int32), dtype=wp.int32, device=device)
         flip = wp.vec3(*(-1.0 if k == a else 1.0 for k in range(3)))
         grid_points = wp.empty(sources.shape[0], dtype=wp.vec3, device=device)
         images = wp.empty(targets.shape[0], dtype=wp.vec3, device=device)
-        launch_items(gather_points, device, sources.shape[0], [rows, sources, wp.vec3(1.0, 1.0, 1.0), grid_points],
+        launch_items(gather_points, device, sources.shape[0], [rest, sources, wp.vec3(1.0, 1.0, 1.0), grid_points],
                      cache=cache, pool=pool)  # fmt: skip
-        launch_items(gather_points, device, targets.shape[0], [rows, targets, flip, images], cache=cache, pool=pool)
+        launch_items(gather_points, device, targets.shape[0], [rest, targets, flip, images], cache=cache, pool=pool)
         nearest = _nearest(grid_points, images, spans, scale, device, cache, pool)  # spans: the sources' at most
         pairs = [wp.array(capture.indices, dtype=wp.int32, device=device, copy=False),
                  wp.array(capture.weights, dtype=wp.float32, device=device, copy=False)]  # fmt: skip
@@ -799,10 +799,11 @@ def _nearest(grid_points, queries, extent: np.ndarray, scale: float, device, cac
     radius = max(scale, 1e-6) * 2.0 / max(count, 1) ** 0.5  # a surface: spacing ~ size / sqrt(N)
     found = None  # host int32 [queries], once a pass has missed some
     pending = None  # the queries still missed (None: all of them, before the first pass)
+    host_queries = None  # the queries on the host, once a pass has missed some
     while True:
         grid = wp.HashGrid(*_grid_cells(extent, radius), device=device)
         grid.build(grid_points, radius)
-        asked = queries if pending is None else wp.array(queries.numpy()[pending], dtype=wp.vec3, device=device)
+        asked = queries if pending is None else wp.array(host_queries[pending], dtype=wp.vec3, device=device)
         nearest = wp.empty(asked.shape[0], dtype=wp.int32, device=device)
         distances = wp.empty(asked.shape[0], dtype=wp.float32, device=device)
         params = [grid.id, grid_points, asked, float(radius), nearest, distances]
@@ -812,14 +813,14 @@ def _nearest(grid_points, queries, extent: np.ndarray, scale: float, device, cac
         if pending is None and not missed.any():
             return nearest  # every query found in one pass: no host round trip of the result
         if found is None:
-            found, pending = hits, np.nonzero(missed)[0]
+            found, pending, host_queries = hits, np.nonzero(missed)[0], queries.numpy()
         else:
             found[pending[~missed]] = hits[~missed]
             pending = pending[missed]
         if not len(pending):
             return wp.array(found, dtype=wp.int32, device=device)
         radius *= 2.0
-        if radius > 4.0 * max(scale, 1e-6) + float(np.abs(queries.numpy()).max(initial=0.0)) * 4.0:
+        if radius > 4.0 * max(scale, 1e-6) + float(np.abs(host_queries).max(initial=0.0)) * 4.0:
             raise UsageError("points: a mirror image is farther from every source point than the mesh is wide")
 
 
