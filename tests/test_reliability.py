@@ -187,6 +187,22 @@ def test_long_output_names_and_plain_permissions(arm):
     assert (folder / name).stat().st_mode & 0o777 == 0o666 & ~umask
 
 
+def test_an_atomic_write_makes_its_file_and_leaves_nothing_else(tmp_path):
+    from warp_skin.atomic import atomic_path
+
+    target = tmp_path / "cache.0001.abc"
+    target.write_bytes(b"earlier output")
+    with atomic_path(target) as temporary:
+        # No file is there yet: the writer creates one (a truncated file is written out as it closes).
+        assert not temporary.exists() and temporary.name == target.name and temporary.parent.parent == tmp_path
+        temporary.write_bytes(b"new")
+    assert target.read_bytes() == b"new" and sorted(p.name for p in tmp_path.iterdir()) == [target.name]
+    with pytest.raises(RuntimeError, match="writer failed"), atomic_path(target) as temporary:
+        temporary.write_bytes(b"partial")
+        raise RuntimeError("writer failed")
+    assert target.read_bytes() == b"new" and sorted(p.name for p in tmp_path.iterdir()) == [target.name]
+
+
 def one_key_short(gltf):
     """The first clip's first rotation sampler loses its last output key."""
     animation = gltf.animations[0]

@@ -1,11 +1,12 @@
-"""The file primitives every layer uses. Atomic writes: every file warp_skin writes goes to a temporary
-file beside it, renamed into place only when complete, so that a failed or interrupted write leaves
+"""The file primitives every layer uses. Atomic writes: every file warp_skin writes is written in a new
+folder beside it and renamed into place only when complete, so that a failed or interrupted write leaves
 neither a partial file nor a clobbered one. And the one checked read of a JSON document."""
 
 import contextlib
 import json
 import os
 import re
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -28,14 +29,17 @@ def _umask() -> int:
 
 @contextlib.contextmanager
 def atomic_path(path):
-    """A temporary file beside ``path`` to write to, renamed over ``path`` only when the block succeeds.
+    """A path to write ``path`` through, renamed over ``path`` only when the block succeeds.
 
-    A failed or interrupted write leaves neither a partial file nor a clobbered old one. The temporary
-    name is short (any name legal for ``path`` works) and keeps ``path``'s suffix (USD picks its format
-    by it); the file ends with the permissions a plain ``open(path, "w")`` would give.
+    A failed or interrupted write leaves neither a partial file nor a clobbered old one. The path is
+    ``path``'s own name in a new private folder beside ``path`` (removed at the end), so it keeps the
+    suffix (USD picks its format by it) and no file is there until the block writes one: the writer
+    creates the file rather than truncating one (ext4 and XFS write a truncated file's data out when it
+    is closed, and the close waits for that; a new file's data is written out later). The file ends with
+    the permissions a plain ``open(path, "w")`` would give.
 
     Raises:
-        FileFormatError: the folder does not exist.
+        FileFormatError: the folder does not exist, or nothing can be written there.
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
@@ -44,24 +48,20 @@ def atomic_path(path):
     if path.is_dir():
         raise FileFormatError(f"{path}: is a folder, not a file")
     try:
-        handle, temporary = tempfile.mkstemp(prefix=".ws", suffix=f".tmp{path.suffix[:16]}", dir=folder)
-    except OSError as error:  # named by the path asked for, not by the temporary file beside it
+        scratch = tempfile.mkdtemp(prefix=".ws", dir=folder)
+    except OSError as error:  # named by the path asked for, not by the temporary folder beside it
         raise FileFormatError(f"{path}: cannot write here ({error.strerror or error})") from None
-    os.close(handle)
+    temporary = Path(scratch) / path.name
     try:
-        yield Path(temporary)
+        yield temporary
         os.chmod(temporary, 0o666 & ~_umask())
         os.replace(temporary, path)
     except OSError as error:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
-        if error.filename is not None and Path(error.filename) != Path(temporary):
+        if error.filename is not None and Path(error.filename) != temporary:
             raise  # another file's fault: its own name says which
         raise FileFormatError(f"{path}: cannot write ({error.strerror or error}); nothing was written") from None
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
-        raise
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 def make_folders(path) -> None:
