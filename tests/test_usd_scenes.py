@@ -416,10 +416,10 @@ def test_clip_chunks_go_to_the_temporary_folder_where_shared_memory_has_no_room(
 def test_a_chunk_with_no_room_is_one_error_naming_its_folder_and_nothing_is_written(tmp_path, monkeypatch):
     from warp_skin.pipeline.bake import clips
 
-    def no_room(path, shape):
+    def no_room(handle, rows, offset):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(clips, "shared_buffer", no_room)
+    monkeypatch.setattr(clips, "_write_rows", no_room)
     source = several_roots_scene(tmp_path / "two.usda")
     with pytest.raises(ws.FileFormatError, match=r"warp_skin_clips_\w+: no room for a \d+ MB chunk of clip frames "
                        r"\(No space left on device\)"):  # fmt: skip

@@ -2,9 +2,10 @@
 
 The animated point prims' samples are written as value-clip layers side by side rather than one after
 another in the baking process (usd-core's ``Set`` and ``Save`` hold Python's GIL: threads would take
-turns). The baking process computes each frame into a chunk's shared buffer (a file in ``/dev/shm`` where
-it has room for the chunks alive at once, else in the temporary folder) and hands the full chunk to a
-writer process, which copies it into usd-core's arrays and saves the chunk's clip layer. Beside ``wave.usdc``:
+turns). The baking process computes each frame into one of a few staging arrays, which threads copy into
+a chunk's file (in ``/dev/shm`` where it has room for the chunks alive at once, else in the temporary
+folder), and hands the full chunk to a writer process, which reads it into usd-core's arrays and saves
+the chunk's clip layer. Beside ``wave.usdc``:
 
 - ``wave.clips/wave.<first>-<last>.usdc``: a chunk's samples of every clipped prim's ``points``,
   ``normals`` (where baked) and ``extent``, and the next chunk's first sample (so that a reader between
@@ -28,8 +29,8 @@ bake leaves an older output and its clips as they were.
 
 from __future__ import annotations
 
+import collections
 import contextlib
-import mmap
 import multiprocessing
 import os
 import shutil
@@ -48,6 +49,7 @@ from ...io.usd import vt_points
 
 __all__ = [
     "CHUNK_BYTES",
+    "FRAME_COPIERS",
     "FORK_SERVER_PRELOAD",
     "MAX_CLIP_WRITERS",
     "ClipJob",
@@ -58,9 +60,9 @@ __all__ = [
 ]
 
 CHUNK_BYTES = 128 << 20
-"""A chunk's samples at most (its shared buffer), unless one frame is larger. Each chunk's layer also holds
+"""A chunk's samples at most (its file), unless one frame is larger. Each chunk's layer also holds
 the next chunk's first frame, so larger chunks write fewer repeated frames; at most a chunk a writer,
-the two being filled and the next one (made ready) are in memory at once."""
+the two being filled and one being closed are in memory at once."""
 
 MAX_CLIP_WRITERS = 256
 """Writer processes a bake may start, at most."""
@@ -79,7 +81,7 @@ class ClipPrim:
 
 @dataclass(frozen=True)
 class ClipJob:
-    """A chunk for a writer: the layer to write, the shared buffer ([len(times), rows, 3] float32) and what
+    """A chunk for a writer: the layer to write, the chunk's file ([len(times), rows, 3] float32) and what
     its rows are."""
 
     layer: str
@@ -110,7 +112,6 @@ def write_clip(job: ClipJob) -> str:
 def _write_clip(job: ClipJob) -> str:
     from pxr import Sdf, Usd, UsdGeom
 
-    data = np.memmap(job.buffer, dtype=np.float32, mode="r", shape=(len(job.times), job.rows, 3))
     layer = Sdf.Layer.CreateAnonymous(".usdc")
     stage = Usd.Stage.Open(layer)
     attributes = []  # made before the change block: a stage does not recompose inside one
@@ -118,21 +119,31 @@ def _write_clip(job: ClipJob) -> str:
         geometry = UsdGeom.PointBased(stage.OverridePrim(prim.path))
         normals = geometry.CreateNormalsAttr() if prim.normal_count else None
         attributes.append((prim, geometry.CreatePointsAttr(), geometry.CreateExtentAttr(), normals))
-    with Sdf.ChangeBlock():
+    with open(job.buffer, "rb", buffering=0) as chunk, Sdf.ChangeBlock():
         for prim, points, extent, normals in attributes:
             for row, time in enumerate(job.times):
-                values, view = vt_points(prim.point_count)
-                np.copyto(view, data[row, prim.offset : prim.offset + prim.point_count])
+                at = (row * job.rows + prim.offset) * 12
+                values = _read_points(chunk, at, prim.point_count, job.buffer)
                 points.Set(values, time)
                 extent.Set(UsdGeom.PointBased.ComputeExtent(values), time)
                 if normals is not None:
-                    start = prim.offset + prim.point_count
-                    values, view = vt_points(prim.normal_count)
-                    np.copyto(view, data[row, start : start + prim.normal_count])
-                    normals.Set(values, time)
-    del data
+                    normals.Set(_read_points(chunk, at + 12 * prim.point_count, prim.normal_count, job.buffer), time)
     layer.Export(job.layer)
     return job.layer
+
+
+def _read_points(chunk, offset: int, count: int, name: str):
+    """A new Vt.Vec3fArray of ``count`` points read from the open file ``chunk`` at byte ``offset``,
+    straight into the array's storage."""
+    values, view = vt_points(count)
+    target = memoryview(view).cast("B")
+    chunk.seek(offset)
+    while target:
+        read = chunk.readinto(target)
+        if not read:
+            raise OSError(f"{name}: the chunk ends {len(target)} bytes short")
+        target = target[read:]
+    return values
 
 
 def _prepare_writer() -> None:
@@ -194,27 +205,6 @@ def _writers_lost() -> UsageError:
     return UsageError("clip_writers: a writer process ended abruptly (killed, or out of memory)")
 
 
-def shared_buffer(path: Path, shape: tuple[int, ...]) -> np.ndarray:
-    """A float32 array of ``shape`` over a new file at ``path``, shared with any process that maps the file.
-
-    On Linux the file's pages are allocated (``posix_fallocate``) and mapped (``MAP_POPULATE``) here, in
-    two calls, so that writing into the array takes no page fault (a fault a 4 KiB page otherwise), and a
-    folder without room is an ``OSError`` here rather than a bus error at the first write past its end.
-    Elsewhere a ``numpy.memmap``.
-    """
-    if not (hasattr(os, "posix_fallocate") and hasattr(mmap, "MAP_POPULATE")):
-        return np.memmap(path, dtype=np.float32, mode="w+", shape=shape)
-    count = int(np.prod(shape))
-    size = 4 * max(count, 1)  # a mapping is never empty
-    handle = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o600)
-    try:
-        os.posix_fallocate(handle, 0, size)
-        mapping = mmap.mmap(handle, size, flags=mmap.MAP_SHARED | mmap.MAP_POPULATE)
-    finally:
-        os.close(handle)
-    return np.frombuffer(mapping, dtype=np.float32, count=count).reshape(shape)
-
-
 SHARED_MEMORY = Path("/dev/shm")
 """Where the chunks go when it has room for them (a memory file system); else the system's temporary folder."""
 
@@ -231,31 +221,56 @@ def _scratch_folder(needed: int) -> Path:
     return Path(tempfile.mkdtemp(prefix="warp_skin_clips_", dir=SHARED_MEMORY if free >= needed else None))
 
 
+def _remove(path: Path) -> None:
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(path)
+
+
+def _write_rows(handle: int, rows: np.ndarray, offset: int) -> None:
+    """``rows`` (float32, contiguous) into the open file ``handle`` at byte ``offset``."""
+    data = memoryview(rows).cast("B")
+    if hasattr(os, "pwrite"):  # positioned: several threads write one file at once
+        while data:
+            written = os.pwrite(handle, data, offset)
+            data, offset = data[written:], offset + written
+        return
+    os.lseek(handle, offset, os.SEEK_SET)  # one copying thread where there is no pwrite (Windows)
+    while data:
+        data = data[os.write(handle, data) :]
+
+
+FRAME_COPIERS = 3
+"""Threads copying the baking process's frames into the chunk files (``os.pwrite``, which holds no GIL)
+while the next frames are computed; the baking process holds one frame more than that in memory."""
+
+
 class _Chunk:
-    """A chunk of ``frames`` frames: its shared buffer ([frames + 1, rows, 3]: its frames, then the next
-    chunk's first, so that a clip interpolates up to the next clip's first sample as one layer would) and
-    the times given so far."""
+    """A chunk of ``frames`` frames: its file of [frames + 1, rows, 3] float32 (its frames, then the next
+    chunk's first, so that a clip interpolates up to the next clip's first sample as one layer would),
+    open for the copies into it, the copies made so far and the times given."""
 
     def __init__(self, path: Path, frames: int, rows: int):
-        self.path, self.frames = path, frames
-        try:
-            self.buffer = shared_buffer(path, (frames + 1, rows, 3))
-        except OSError as error:
-            size = 12 * (frames + 1) * rows / 1e6
-            raise FileFormatError(
-                f"{path.parent}: no room for a {size:.0f} MB chunk of clip frames ({error.strerror or error})"
-            ) from None
+        self.path, self.frames, self.rows = path, frames, rows
+        flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+        self.handle: int | None = os.open(path, flags, 0o600)
+        self.copies: list[Future] = []
         self.times: list[float] = []
+
+    def close(self) -> None:
+        if self.handle is not None:
+            os.close(self.handle)
+            self.handle = None
 
 
 class ClipWriters:
     """``count`` writer processes and the chunks they write, for one output (a context manager).
 
     Made before the bake reads its stage, so that the writers fork from a process with one thread. Then
-    :meth:`start` names the clipped prims; :meth:`frame` gives the buffer rows a frame is computed into and
-    :meth:`frame_done` says it is; :meth:`finish` waits for every layer; :meth:`author` writes the manifest
-    and the rest layer and authors the clips on the output's stage; :meth:`commit` moves the clips into
-    place. Leaving the block without :meth:`commit` removes everything written.
+    :meth:`start` names the clipped prims; :meth:`frame` gives the rows a frame is computed into and
+    :meth:`frame_done` says it is (the frame is then copied into its chunk's file on a copying thread);
+    :meth:`finish` waits for every layer; :meth:`author` writes the manifest and the rest layer and
+    authors the clips on the output's stage; :meth:`commit` moves the clips into place. Leaving the block
+    without :meth:`commit` removes everything written.
     """
 
     def __init__(self, output: Path, count: int):
@@ -277,10 +292,17 @@ class ClipWriters:
         self._frames_unassigned = 0  # frames to come that no chunk made has room for
         self._filling: _Chunk | None = None
         self._full: _Chunk | None = None
-        self._made = 0  # chunks made, for their buffers' names
-        # The next chunk's buffer is made on this thread while the one before fills (no Warp, no usd-core).
-        self._maker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="warp_skin_clip_chunks")
-        self._next: Future | None = None
+        self._closing: collections.deque[tuple[_Chunk, float | None]] = collections.deque()  # (chunk, next time)
+        self._open: list[_Chunk] = []  # chunks whose files are open
+        self._made = 0  # chunks made, for their files' names
+        # Frames are copied into the chunk files, and written chunk files removed, on these threads (no
+        # Warp, no usd-core); each frame is computed into one of the staging arrays while others are copied.
+        self._copiers = FRAME_COPIERS if hasattr(os, "pwrite") else 1
+        self._copier = ThreadPoolExecutor(max_workers=self._copiers, thread_name_prefix="warp_skin_clip_frames")
+        self._staging: list[np.ndarray] = []
+        self._pinned: list = []  # the page-locked Warp arrays the staging arrays view, where pinned
+        self._staging_copies: list[list[Future]] = []  # each staging array's copies in flight
+        self._given = 0  # frames given by frame()
 
     def __enter__(self) -> ClipWriters:
         return self
@@ -289,15 +311,22 @@ class ClipWriters:
         for future, _ in self._pending:
             future.cancel()
         self._pool.shutdown(wait=True, cancel_futures=True)
-        self._maker.shutdown(wait=True, cancel_futures=True)
-        self._filling = self._full = self._next = None
+        self._copier.shutdown(wait=True, cancel_futures=True)
+        for chunk in self._open:
+            chunk.close()
+        self._filling = self._full = None
+        self._closing.clear()
+        self._open.clear()
+        self._staging, self._pinned = [], []
         if self._scratch is not None:
             shutil.rmtree(self._scratch, ignore_errors=True)
         if not self._committed:
             shutil.rmtree(self._folder, ignore_errors=True)
 
-    def start(self, prims: list[tuple[str, int, int]], frame_count: int) -> None:
-        """The clipped prims as (path, point count, normal count), and the number of frames to come."""
+    def start(self, prims: list[tuple[str, int, int]], frame_count: int, *, pinned: bool = False) -> None:
+        """The clipped prims as (path, point count, normal count), and the number of frames to come;
+        ``pinned``: the staging arrays in page-locked memory (frames computed on a GPU are copied into it
+        by DMA)."""
         offset, laid_out = 0, []
         for path, points, normals in prims:
             laid_out.append(ClipPrim(path, points, normals, offset))
@@ -307,19 +336,19 @@ class ClipWriters:
         by_writers = -(-frame_count // self._count)  # a chunk a writer, where chunks that size fit
         self._frames_a_chunk = max(1, min(by_size, by_writers))
         self._frames_unassigned = frame_count
-        # At most a chunk a writer, the two being filled and the next are alive at once.
+        # At most a chunk a writer, the two being filled and one whose copies end are alive at once.
         self._scratch = _scratch_folder((self._count + 3) * 4 * (self._frames_a_chunk + 1) * self._rows * 3)
-        self._next = self._make_chunk()
+        if pinned:
+            from ... import _runtime
 
-    def _make_chunk(self) -> Future | None:
-        """The next chunk (the last one just big enough), made on the maker thread; None: every frame to
-        come has its chunk."""
-        frames = min(self._frames_a_chunk, self._frames_unassigned)
-        if frames <= 0:
-            return None
-        self._frames_unassigned -= frames
-        self._made += 1
-        return self._maker.submit(_Chunk, self._scratch / f"chunk{self._made}.f32", frames, self._rows)
+            wp = _runtime.init_warp()
+            self._pinned = [
+                wp.empty(self._rows * 3, dtype=wp.float32, device="cpu", pinned=True) for _ in range(self._copiers + 1)
+            ]
+            self._staging = [array.numpy().reshape(self._rows, 3) for array in self._pinned]
+        else:
+            self._staging = [np.empty((self._rows, 3), dtype=np.float32) for _ in range(self._copiers + 1)]
+        self._staging_copies = [[] for _ in self._staging]
 
     @property
     def prims(self) -> tuple[ClipPrim, ...]:
@@ -327,34 +356,63 @@ class ClipWriters:
         return self._prims
 
     def frame(self, time: float) -> np.ndarray:
-        """shape [rows, 3] float32: the buffer rows to compute the frame at ``time`` into (each prim's rows
-        from its :attr:`ClipPrim.offset`). Times come in increasing order."""
+        """shape [rows, 3] float32: the rows to compute the frame at ``time`` into (each prim's rows from its
+        :attr:`ClipPrim.offset`), until :meth:`frame_done`. Times come in increasing order."""
         if self._filling is None:
-            if self._next is None:
+            frames = min(self._frames_a_chunk, self._frames_unassigned)
+            if frames <= 0:
                 raise UsageError("ClipWriters.frame: more frames than start() was told of")
-            self._filling = self._next.result()
-            self._next = self._make_chunk()  # made while this one fills
-        chunk = self._filling
-        chunk.times.append(float(time))
-        return chunk.buffer[len(chunk.times) - 1]
+            self._frames_unassigned -= frames
+            self._made += 1
+            self._filling = _Chunk(self._scratch / f"chunk{self._made}.f32", frames, self._rows)
+            self._open.append(self._filling)
+        self._filling.times.append(float(time))
+        staging = self._given % len(self._staging)
+        self._given += 1
+        for copy in self._staging_copies[staging]:  # the array's last frame copied out
+            self._copied(copy)
+        self._staging_copies[staging] = []
+        return self._staging[staging]
 
     def frame_done(self) -> None:
-        """The frame last given by :meth:`frame` is computed: it also ends the full chunk before it, which
-        goes to a writer; its own chunk, once full, waits for the next frame."""
+        """The frame last given by :meth:`frame` is computed: it is copied into its chunk and into the full
+        chunk before it, if any, which then goes to a writer once its copies end; its own chunk, once
+        full, waits for the next frame."""
         chunk = self._filling
+        staging = (self._given - 1) % len(self._staging)
+        rows, copies = self._staging[staging], self._staging_copies[staging]
+        copies.append(self._copy(rows, chunk, len(chunk.times) - 1))
         if self._full is not None:
-            self._full.buffer[-1] = chunk.buffer[len(chunk.times) - 1]
-            self._submit(self._full, chunk.times[-1])
+            copies.append(self._copy(rows, self._full, self._full.frames))
+            self._closing.append((self._full, chunk.times[-1]))
             self._full = None
         if len(chunk.times) == chunk.frames:
             self._full, self._filling = chunk, None
+        while self._closing and all(copy.done() for copy in self._closing[0][0].copies):
+            self._submit(*self._closing.popleft())
+
+    def _copy(self, rows: np.ndarray, chunk: _Chunk, slot: int) -> Future:
+        copy = self._copier.submit(_write_rows, chunk.handle, rows, slot * self._rows * 12)
+        chunk.copies.append(copy)
+        return copy
+
+    def _copied(self, copy: Future) -> None:
+        try:
+            copy.result()
+        except OSError as error:
+            size = 12 * (self._frames_a_chunk + 1) * self._rows / 1e6
+            raise FileFormatError(
+                f"{self._scratch}: no room for a {size:.0f} MB chunk of clip frames ({error.strerror or error})"
+            ) from None
 
     def _submit(self, chunk: _Chunk, next_time: float | None) -> None:
+        """``chunk`` to a writer, its copies waited for (and the oldest layers, while every writer has one)."""
+        for copy in chunk.copies:
+            self._copied(copy)
+        chunk.close()
+        self._open.remove(chunk)
         own = tuple(chunk.times)
         times = own if next_time is None else (*own, next_time)
-        if isinstance(chunk.buffer, np.memmap):
-            chunk.buffer.flush()
-        chunk.buffer = None
         name = f"{self.output.stem}.{own[0]:g}-{own[-1]:g}.usdc"
         label = str(clip_folder(self.output) / name)
         job = ClipJob(str(self._folder / name), label, str(chunk.path), self._rows, times, self._prims)
@@ -377,15 +435,16 @@ class ClipWriters:
             future.result()
         except BrokenProcessPool:
             raise _writers_lost() from None
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(buffer)
+        self._copier.submit(_remove, buffer)  # its pages freed there, not on this thread
 
     def finish(self) -> None:
         """Hand the last chunks to the writers and wait for every layer."""
         for chunk in (self._full, self._filling):
             if chunk is not None and chunk.times:
-                self._submit(chunk, None)
+                self._closing.append((chunk, None))
         self._full = self._filling = None
+        while self._closing:
+            self._submit(*self._closing.popleft())
         while self._pending:
             self._wait_oldest()
 

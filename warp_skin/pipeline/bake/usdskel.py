@@ -194,7 +194,8 @@ def _bake(source, output: Path, frames, device, threads, progress, writers: Clip
             times = times[:1]
         clipped = [] if writers is None or len(times) < 2 else [b for b in bakers if b.skin.path not in static]
         if clipped:
-            writers.start([(b.skin.path, b.skin.mesh.point_count, _normal_count(b)) for b in clipped], len(times))
+            prims = [(b.skin.path, b.skin.mesh.point_count, _normal_count(b)) for b in clipped]
+            writers.start(prims, len(times), pinned=clipped[0].deformer.device.is_cuda)
         for done, time in enumerate(times, 1):
             code = Usd.TimeCode(time)
             if clipped:
