@@ -50,6 +50,7 @@ from ...io.usd import vt_points
 __all__ = [
     "CHUNK_BYTES",
     "FRAME_COPIERS",
+    "STAGING_BYTES",
     "FORK_SERVER_PRELOAD",
     "MAX_CLIP_WRITERS",
     "ClipJob",
@@ -81,8 +82,9 @@ class ClipPrim:
 
 @dataclass(frozen=True)
 class ClipJob:
-    """A chunk for a writer: the layer to write, the chunk's file ([len(times), rows, 3] float32) and what
-    its rows are."""
+    """A chunk for a writer: the layer to write, the chunk's file ([frames, rows, 3] float32), what its rows
+    are, and the times: its frames', then (with ``next_buffer``) the next chunk's first, row 0 of that
+    chunk's file."""
 
     layer: str
     label: str
@@ -90,6 +92,7 @@ class ClipJob:
     rows: int
     times: tuple[float, ...]
     prims: tuple[ClipPrim, ...]
+    next_buffer: str | None = None
 
 
 def clip_folder(output: Path) -> Path:
@@ -119,15 +122,19 @@ def _write_clip(job: ClipJob) -> str:
         geometry = UsdGeom.PointBased(stage.OverridePrim(prim.path))
         normals = geometry.CreateNormalsAttr() if prim.normal_count else None
         attributes.append((prim, geometry.CreatePointsAttr(), geometry.CreateExtentAttr(), normals))
-    with open(job.buffer, "rb", buffering=0) as chunk, Sdf.ChangeBlock():
+    own = len(job.times) - (job.next_buffer is not None)
+    with contextlib.ExitStack() as files, Sdf.ChangeBlock():
+        chunk = files.enter_context(open(job.buffer, "rb", buffering=0))
+        following = None if job.next_buffer is None else files.enter_context(open(job.next_buffer, "rb", buffering=0))
         for prim, points, extent, normals in attributes:
             for row, time in enumerate(job.times):
-                at = (row * job.rows + prim.offset) * 12
-                values = _read_points(chunk, at, prim.point_count, job.buffer)
+                source, name, at = (chunk, job.buffer, row) if row < own else (following, job.next_buffer, 0)
+                at = (at * job.rows + prim.offset) * 12
+                values = _read_points(source, at, prim.point_count, name)
                 points.Set(values, time)
                 extent.Set(UsdGeom.PointBased.ComputeExtent(values), time)
                 if normals is not None:
-                    normals.Set(_read_points(chunk, at + 12 * prim.point_count, prim.normal_count, job.buffer), time)
+                    normals.Set(_read_points(source, at + 12 * prim.point_count, prim.normal_count, name), time)
     layer.Export(job.layer)
     return job.layer
 
@@ -241,13 +248,17 @@ def _write_rows(handle: int, rows: np.ndarray, offset: int) -> None:
 
 FRAME_COPIERS = 3
 """Threads copying the baking process's frames into the chunk files (``os.pwrite``, which holds no GIL)
-while the next frames are computed; the baking process holds one frame more than that in memory."""
+while the next frames are computed, at most; the baking process holds one frame more than that in memory
+(its staging arrays), within :data:`STAGING_BYTES`."""
+
+STAGING_BYTES = 256 << 20
+"""The staging arrays' bytes at most, unless two frames are larger (two are always held)."""
 
 
 class _Chunk:
-    """A chunk of ``frames`` frames: its file of [frames + 1, rows, 3] float32 (its frames, then the next
-    chunk's first, so that a clip interpolates up to the next clip's first sample as one layer would),
-    open for the copies into it, the copies made so far and the times given."""
+    """A chunk of ``frames`` frames: its file of [frames, rows, 3] float32, open for the copies into it, the
+    copies its layer waits for (its own, and the next chunk's first frame, which its layer also holds so
+    that a clip interpolates up to the next clip's first sample as one layer would) and the times given."""
 
     def __init__(self, path: Path, frames: int, rows: int):
         self.path, self.frames, self.rows = path, frames, rows
@@ -268,8 +279,9 @@ class ClipWriters:
     Made before the bake reads its stage, so that the writers fork from a process with one thread. Then
     :meth:`start` names the clipped prims; :meth:`frame` gives the rows a frame is computed into and
     :meth:`frame_done` says it is (the frame is then copied into its chunk's file on a copying thread);
-    :meth:`finish` waits for every layer; :meth:`author` writes the manifest and the rest layer and
-    authors the clips on the output's stage; :meth:`commit` moves the clips into place. Leaving the block
+    :meth:`hand_over` gives the last chunks to the writers; :meth:`author` writes the manifest and the
+    rest layer and authors the clips on the output's stage; :meth:`finish` waits for every layer;
+    :meth:`commit` moves the clips into place. Leaving the block
     without :meth:`commit` removes everything written.
     """
 
@@ -292,13 +304,13 @@ class ClipWriters:
         self._frames_unassigned = 0  # frames to come that no chunk made has room for
         self._filling: _Chunk | None = None
         self._full: _Chunk | None = None
-        self._closing: collections.deque[tuple[_Chunk, float | None]] = collections.deque()  # (chunk, next time)
+        self._closing: collections.deque[tuple[_Chunk, _Chunk | None]] = collections.deque()  # (chunk, the next)
         self._open: list[_Chunk] = []  # chunks whose files are open
         self._made = 0  # chunks made, for their files' names
         # Frames are copied into the chunk files, and written chunk files removed, on these threads (no
         # Warp, no usd-core); each frame is computed into one of the staging arrays while others are copied.
-        self._copiers = FRAME_COPIERS if hasattr(os, "pwrite") else 1
-        self._copier = ThreadPoolExecutor(max_workers=self._copiers, thread_name_prefix="warp_skin_clip_frames")
+        copiers = FRAME_COPIERS if hasattr(os, "pwrite") else 1
+        self._copier = ThreadPoolExecutor(max_workers=copiers, thread_name_prefix="warp_skin_clip_frames")
         self._staging: list[np.ndarray] = []
         self._pinned: list = []  # the page-locked Warp arrays the staging arrays view, where pinned
         self._staging_copies: list[list[Future]] = []  # each staging array's copies in flight
@@ -337,17 +349,18 @@ class ClipWriters:
         self._frames_a_chunk = max(1, min(by_size, by_writers))
         self._frames_unassigned = frame_count
         # At most a chunk a writer, the two being filled and one whose copies end are alive at once.
-        self._scratch = _scratch_folder((self._count + 3) * 4 * (self._frames_a_chunk + 1) * self._rows * 3)
+        self._scratch = _scratch_folder((self._count + 3) * 4 * self._frames_a_chunk * self._rows * 3)
+        copiers = FRAME_COPIERS if hasattr(os, "pwrite") else 1
+        staged = max(2, min(copiers + 1, STAGING_BYTES // max(1, 12 * self._rows)))
         if pinned:
             from ... import _runtime
 
             wp = _runtime.init_warp()
-            self._pinned = [
-                wp.empty(self._rows * 3, dtype=wp.float32, device="cpu", pinned=True) for _ in range(self._copiers + 1)
-            ]
+            shape = self._rows * 3
+            self._pinned = [wp.empty(shape, dtype=wp.float32, device="cpu", pinned=True) for _ in range(staged)]
             self._staging = [array.numpy().reshape(self._rows, 3) for array in self._pinned]
         else:
-            self._staging = [np.empty((self._rows, 3), dtype=np.float32) for _ in range(self._copiers + 1)]
+            self._staging = [np.empty((self._rows, 3), dtype=np.float32) for _ in range(staged)]
         self._staging_copies = [[] for _ in self._staging]
 
     @property
@@ -375,16 +388,16 @@ class ClipWriters:
         return self._staging[staging]
 
     def frame_done(self) -> None:
-        """The frame last given by :meth:`frame` is computed: it is copied into its chunk and into the full
-        chunk before it, if any, which then goes to a writer once its copies end; its own chunk, once
-        full, waits for the next frame."""
+        """The frame last given by :meth:`frame` is computed: it is copied into its chunk; the full chunk
+        before it, if any, goes to a writer once that copy and its own end (its layer reads this frame from
+        this chunk's file); its own chunk, once full, waits for the next frame."""
         chunk = self._filling
         staging = (self._given - 1) % len(self._staging)
-        rows, copies = self._staging[staging], self._staging_copies[staging]
-        copies.append(self._copy(rows, chunk, len(chunk.times) - 1))
+        copy = self._copy(self._staging[staging], chunk, len(chunk.times) - 1)
+        self._staging_copies[staging].append(copy)
         if self._full is not None:
-            copies.append(self._copy(rows, self._full, self._full.frames))
-            self._closing.append((self._full, chunk.times[-1]))
+            self._full.copies.append(copy)
+            self._closing.append((self._full, chunk))
             self._full = None
         if len(chunk.times) == chunk.frames:
             self._full, self._filling = chunk, None
@@ -400,22 +413,26 @@ class ClipWriters:
         try:
             copy.result()
         except OSError as error:
-            size = 12 * (self._frames_a_chunk + 1) * self._rows / 1e6
+            size = 12 * self._frames_a_chunk * self._rows / 1e6
             raise FileFormatError(
                 f"{self._scratch}: no room for a {size:.0f} MB chunk of clip frames ({error.strerror or error})"
             ) from None
 
-    def _submit(self, chunk: _Chunk, next_time: float | None) -> None:
-        """``chunk`` to a writer, its copies waited for (and the oldest layers, while every writer has one)."""
+    def _submit(self, chunk: _Chunk, following: _Chunk | None) -> None:
+        """``chunk`` to a writer, its copies waited for (and the oldest layers, while every writer has one);
+        ``following``: the next chunk, whose first frame the layer also holds."""
         for copy in chunk.copies:
             self._copied(copy)
         chunk.close()
         self._open.remove(chunk)
         own = tuple(chunk.times)
-        times = own if next_time is None else (*own, next_time)
+        times = own if following is None else (*own, following.times[0])
         name = f"{self.output.stem}.{own[0]:g}-{own[-1]:g}.usdc"
         label = str(clip_folder(self.output) / name)
-        job = ClipJob(str(self._folder / name), label, str(chunk.path), self._rows, times, self._prims)
+        job = ClipJob(
+            str(self._folder / name), label, str(chunk.path), self._rows, times, self._prims,
+            next_buffer=None if following is None else str(following.path),
+        )  # fmt: skip
         self._pending.append((self._submit_job(write_clip, job), chunk.path))
         self._layers.append((name, own[0], times[-1]))
         while len(self._pending) > self._count:  # a chunk a writer in memory, however long the bake
@@ -435,16 +452,22 @@ class ClipWriters:
             future.result()
         except BrokenProcessPool:
             raise _writers_lost() from None
+        # The layer before (submitted, so waited for, first) read this chunk's first frame too.
         self._copier.submit(_remove, buffer)  # its pages freed there, not on this thread
 
-    def finish(self) -> None:
-        """Hand the last chunks to the writers and wait for every layer."""
+    def hand_over(self) -> None:
+        """Hand the last chunks to the writers: every layer is named (:meth:`author` may follow) and may
+        still be being written."""
         for chunk in (self._full, self._filling):
             if chunk is not None and chunk.times:
                 self._closing.append((chunk, None))
         self._full = self._filling = None
         while self._closing:
             self._submit(*self._closing.popleft())
+
+    def finish(self) -> None:
+        """Hand the last chunks to the writers and wait for every layer."""
+        self.hand_over()
         while self._pending:
             self._wait_oldest()
 

@@ -230,7 +230,7 @@ def _bake(source, output: Path, frames, device, threads, progress, writers: Clip
         baked.SetStartTimeCode(min(times[0], baked.GetStartTimeCode()))
         baked.SetEndTimeCode(max(times[-1], baked.GetEndTimeCode()))
     if clipped:
-        writers.finish()
+        writers.hand_over()  # every layer named; the writers write the last ones while this layer is exported
         writers.author(baked, _take_defaults(baked, [b.skin.path for b in clipped]))
     layer = baked.GetRootLayer()
     del baked  # no stage composes the layer now: its sublayer (in the clips folder) is not there yet
@@ -240,6 +240,7 @@ def _bake(source, output: Path, frames, device, threads, progress, writers: Clip
         # The temporary name keeps the output's suffix, so the layer is written in its format.
         layer.Export(str(temporary), args={"format": _format(output)})
         if clipped:
+            writers.finish()
             writers.commit()
     return BakeReport(
         output=output,
