@@ -360,17 +360,18 @@ def test_a_bake_written_as_value_clips_opens_as_usdskels_stage(tmp_path):
         assert set(shared.glob("warp_skin_clips_*")) == chunks_before
 
 
-def test_value_clips_of_a_frame_each_samples_between_frames_and_a_usda_output(tmp_path, monkeypatch):
+def test_value_clips_of_a_frame_each_samples_between_frames_and_a_usda_output(tmp_path, monkeypatch, device):
     from warp_skin.pipeline.bake import clips
 
-    # A chunk a frame (more chunks than writers can hold at once), samples between whole frames, 30 fps.
+    # A chunk a frame (more chunks than writers can hold at once), samples between whole frames, 30 fps;
+    # each layer's last sample read from the next chunk's file; on CUDA through page-locked staging.
     monkeypatch.setattr(clips, "CHUNK_BYTES", 1)
     source = features_scene(tmp_path / "features.usda", method="classicLinear")
-    report = assert_bakes_agree(source, tmp_path, suffix=".usda", clip_writers=2)
+    report = assert_bakes_agree(source, tmp_path, suffix=".usda", device=device, clip_writers=2)
     layers = sorted(p.name for p in report.clips.iterdir() if p.name not in ("ours.manifest.usda", "ours.rest.usdc"))
     assert len(layers) == len(report.frames) > 4
     (tmp_path / "two").mkdir()
-    assert_bakes_agree(several_roots_scene(tmp_path / "two.usdc"), tmp_path / "two", clip_writers=3)
+    assert_bakes_agree(several_roots_scene(tmp_path / "two.usdc"), tmp_path / "two", device=device, clip_writers=3)
 
 
 def test_a_failed_clip_bake_leaves_an_older_output_and_its_clips_as_they_were(tmp_path, monkeypatch):

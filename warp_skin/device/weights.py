@@ -745,9 +745,10 @@ def mirror(
     device = _device(device)
     with _cpu_chunks(threads) if device.is_cpu else contextlib.nullcontext((None, None)) as (cache, pool):
         # The gathers, the copy and the mirrored rows are kernels (in chunks on the CPU's pool).
-        rest = wp.array(points, dtype=wp.vec3d, device=device)
-        sources = wp.array(sources.astype(np.int32), dtype=wp.int32, device=device)
-        targets = wp.array(targets.astype(np.int32), dtype=wp.int32, device=device)
+        host = device.is_cpu  # the host arrays themselves, not copies
+        rest = wp.array(points, dtype=wp.vec3d, device=device, copy=not host)
+        sources = wp.array(sources.astype(np.int32), dtype=wp.int32, device=device, copy=not host)
+        targets = wp.array(targets.astype(np.int32), dtype=wp.int32, device=device, copy=not host)
         flip = wp.vec3(*(-1.0 if k == a else 1.0 for k in range(3)))
         grid_points = wp.empty(sources.shape[0], dtype=wp.vec3, device=device)
         images = wp.empty(targets.shape[0], dtype=wp.vec3, device=device)
