@@ -260,8 +260,8 @@ class _Chunk:
     copies its layer waits for (its own, and the next chunk's first frame, which its layer also holds so
     that a clip interpolates up to the next clip's first sample as one layer would) and the times given."""
 
-    def __init__(self, path: Path, frames: int, rows: int):
-        self.path, self.frames, self.rows = path, frames, rows
+    def __init__(self, path: Path, frames: int):
+        self.path, self.frames = path, frames
         flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
         self.handle: int | None = os.open(path, flags, 0o600)
         self.copies: list[Future] = []
@@ -281,8 +281,8 @@ class ClipWriters:
     :meth:`frame_done` says it is (the frame is then copied into its chunk's file on a copying thread);
     :meth:`hand_over` gives the last chunks to the writers; :meth:`author` writes the manifest and the
     rest layer and authors the clips on the output's stage; :meth:`finish` waits for every layer;
-    :meth:`commit` moves the clips into place. Leaving the block
-    without :meth:`commit` removes everything written.
+    :meth:`commit` moves the clips into place. Leaving the block without :meth:`commit` removes
+    everything written.
     """
 
     def __init__(self, output: Path, count: int):
@@ -377,7 +377,7 @@ class ClipWriters:
                 raise UsageError("ClipWriters.frame: more frames than start() was told of")
             self._frames_unassigned -= frames
             self._made += 1
-            self._filling = _Chunk(self._scratch / f"chunk{self._made}.f32", frames, self._rows)
+            self._filling = _Chunk(self._scratch / f"chunk{self._made}.f32", frames)
             self._open.append(self._filling)
         self._filling.times.append(float(time))
         staging = self._given % len(self._staging)
