@@ -309,8 +309,8 @@ class ClipWriters:
         self._made = 0  # chunks made, for their files' names
         # Frames are copied into the chunk files, and written chunk files removed, on these threads (no
         # Warp, no usd-core); each frame is computed into one of the staging arrays while others are copied.
-        copiers = FRAME_COPIERS if hasattr(os, "pwrite") else 1
-        self._copier = ThreadPoolExecutor(max_workers=copiers, thread_name_prefix="warp_skin_clip_frames")
+        self._copiers = FRAME_COPIERS if hasattr(os, "pwrite") else 1
+        self._copier = ThreadPoolExecutor(max_workers=self._copiers, thread_name_prefix="warp_skin_clip_frames")
         self._staging: list[np.ndarray] = []
         self._pinned: list = []  # the page-locked Warp arrays the staging arrays view, where pinned
         self._staging_copies: list[list[Future]] = []  # each staging array's copies in flight
@@ -350,8 +350,7 @@ class ClipWriters:
         self._frames_unassigned = frame_count
         # At most a chunk a writer, the two being filled and one whose copies end are alive at once.
         self._scratch = _scratch_folder((self._count + 3) * 4 * self._frames_a_chunk * self._rows * 3)
-        copiers = FRAME_COPIERS if hasattr(os, "pwrite") else 1
-        staged = max(2, min(copiers + 1, STAGING_BYTES // max(1, 12 * self._rows)))
+        staged = max(2, min(self._copiers + 1, STAGING_BYTES // max(1, 12 * self._rows)))
         if pinned:
             from ... import _runtime
 
